@@ -1,0 +1,149 @@
+//! Acting: the policy mean tanh(MLP(obs)) with W* and b* materialised once into plain f32
+//! arrays, so an action costs one pass over the weights and no tensor dispatch.
+
+use burn::tensor::backend::Backend;
+use burn::tensor::Tensor;
+
+use crate::adapt::adapt;
+use crate::batch::{HostBatch, TaskBatch};
+use crate::layout::ModelLayout;
+use crate::model::MacawModel;
+use crate::nets::PolicyState;
+use crate::MacawError;
+
+/// One dense layer y = x W + b, W row-major `d_in x d_out`.
+#[derive(Clone, Debug, PartialEq)]
+struct Dense {
+    d_in: usize,
+    d_out: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// A deterministic policy ready to act.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Actor {
+    layers: Vec<Dense>,
+    obs_mean: Option<Vec<f32>>,
+    obs_std: Option<Vec<f32>>,
+    buf: [Vec<f32>; 2],
+}
+
+impl Actor {
+    /// Materialises the policy body of task `task` from per-layer thetas (`[T, P]`).
+    pub fn from_thetas<B: Backend>(layout: &ModelLayout, thetas: &[Tensor<B, 2>], task: usize) -> Self {
+        let layers: Vec<Dense> = layout
+            .policy
+            .layers
+            .iter()
+            .zip(thetas)
+            .map(|(spec, theta)| {
+                let rows = theta.dims()[0];
+                let row = theta.clone().narrow(0, task.min(rows - 1), 1);
+                let v: Vec<f32> = row.into_data().convert::<f32>().to_vec().expect("f32");
+                let nw = spec.d_in * spec.d_out;
+                Dense { d_in: spec.d_in, d_out: spec.d_out, w: v[..nw].to_vec(), b: v[nw..].to_vec() }
+            })
+            .collect();
+        let width = layers.iter().map(|l| l.d_out.max(l.d_in)).max().unwrap_or(0);
+        Self { layers, obs_mean: None, obs_std: None, buf: [vec![0.0; width], vec![0.0; width]] }
+    }
+
+    /// The unadapted policy of a model.
+    pub fn meta<B: Backend>(model: &MacawModel<B>) -> Self {
+        let state = PolicyState::initial(&model.layout, &model.params);
+        Self::from_thetas(&model.layout, &state.body.thetas(), 0).with_normalization(model)
+    }
+
+    /// Adapts a model on one task's batch (value step(s), then policy step(s)) and returns
+    /// the adapted policy.
+    pub fn adapted<B: Backend>(model: &MacawModel<B>, batch: &HostBatch, device: &B::Device) -> Result<Self, MacawError> {
+        if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
+            return Err(MacawError::Data(format!(
+                "batch has observation/action sizes {}/{}, the model expects {}/{}",
+                batch.obs_dim, batch.act_dim, model.info.obs_dim, model.info.act_dim
+            )));
+        }
+        let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
+        let adapted = adapt(&model.layout, model.config(), &model.params, &tb, false);
+        let actor = Self::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0).with_normalization(model);
+        if !actor.is_finite() {
+            return Err(MacawError::NonFinite("adapted policy has NaN or infinite weights".into()));
+        }
+        Ok(actor)
+    }
+
+    fn with_normalization<B: Backend>(mut self, model: &MacawModel<B>) -> Self {
+        self.obs_mean = model.info.obs_mean.clone();
+        self.obs_std = model.info.obs_std.clone();
+        self
+    }
+
+    /// Whether every weight is finite.
+    pub fn is_finite(&self) -> bool {
+        self.layers.iter().all(|l| l.w.iter().chain(&l.b).all(|v| v.is_finite()))
+    }
+
+    /// Observation size.
+    pub fn obs_dim(&self) -> usize {
+        self.layers[0].d_in
+    }
+
+    /// Action size.
+    pub fn act_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.d_out)
+    }
+
+    /// Writes the mean action tanh(MLP(obs)) into `out`, without allocating.
+    pub fn act_into(&mut self, obs: &[f32], out: &mut [f32]) -> Result<(), MacawError> {
+        if obs.len() != self.obs_dim() || out.len() != self.act_dim() {
+            return Err(MacawError::Data(format!(
+                "observation of size {} and action buffer of size {}; the policy takes {} and gives {}",
+                obs.len(),
+                out.len(),
+                self.obs_dim(),
+                self.act_dim()
+            )));
+        }
+        if obs.iter().any(|v| !v.is_finite()) {
+            return Err(MacawError::Data("observation contains NaN or infinite values".into()));
+        }
+        let act_dim = self.act_dim();
+        let [a, b] = &mut self.buf;
+        a[..obs.len()].copy_from_slice(obs);
+        if let (Some(m), Some(s)) = (&self.obs_mean, &self.obs_std) {
+            for ((x, m), s) in a.iter_mut().zip(m).zip(s) {
+                *x = (*x - m) / s.max(1e-8);
+            }
+        }
+        let (mut cur, mut next) = (a, b);
+        let n = self.layers.len();
+        for (li, l) in self.layers.iter().enumerate() {
+            let y = &mut next[..l.d_out];
+            y.copy_from_slice(&l.b);
+            for (i, &x) in cur[..l.d_in].iter().enumerate() {
+                let row = &l.w[i * l.d_out..(i + 1) * l.d_out];
+                for (yj, wj) in y.iter_mut().zip(row) {
+                    *yj += x * wj;
+                }
+            }
+            if li + 1 < n {
+                for v in y.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            std::mem::swap(&mut cur, &mut next);
+        }
+        for (o, v) in out.iter_mut().zip(&cur[..act_dim]) {
+            *o = v.tanh();
+        }
+        Ok(())
+    }
+
+    /// The mean action as a new vector.
+    pub fn act(&mut self, obs: &[f32]) -> Result<Vec<f32>, MacawError> {
+        let mut out = vec![0.0; self.act_dim()];
+        self.act_into(obs, &mut out)?;
+        Ok(out)
+    }
+}

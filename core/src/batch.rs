@@ -1,0 +1,258 @@
+//! Offline transitions of one task, the derived fields MACAW needs (Monte-Carlo returns,
+//! terminal observations and discounts), and batches of several tasks as tensors.
+
+use burn::tensor::backend::Backend;
+use burn::tensor::{Tensor, TensorData};
+use rand::Rng;
+
+use crate::MacawError;
+
+/// One trajectory as recorded by a behaviour policy.
+#[derive(Clone, Debug, Default)]
+pub struct Trajectory {
+    /// Observations s_0 .. s_{L-1}, each of the observation size.
+    pub obs: Vec<Vec<f32>>,
+    /// Actions a_0 .. a_{L-1}.
+    pub actions: Vec<Vec<f32>>,
+    /// Rewards r_0 .. r_{L-1}.
+    pub rewards: Vec<f32>,
+    /// Observation after the last step, s_L.
+    pub last_obs: Vec<f32>,
+    /// Whether the episode ended by termination (the value after it is zero) rather than by
+    /// the time limit (the value after it is bootstrapped).
+    pub terminated: bool,
+}
+
+/// The transitions of one task, flat and row-major, with MACAW's derived fields.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TaskBuffer {
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// `[n, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// `[n, act_dim]`.
+    pub actions: Vec<f32>,
+    /// `[n]`.
+    pub rewards: Vec<f32>,
+    /// `[n, obs_dim]`.
+    pub next_obs: Vec<f32>,
+    /// `[n]`: 1 where the transition ended the episode by termination.
+    pub terminals: Vec<f32>,
+    /// `[n]`: sum_{i >= t} gamma^(i - t) r_i within the trajectory.
+    pub mc_return: Vec<f32>,
+    /// `[n, obs_dim]`: the trajectory's last observation s_L.
+    pub terminal_obs: Vec<f32>,
+    /// `[n]`: gamma^(L - t), or 0 when the trajectory terminated.
+    pub terminal_discount: Vec<f32>,
+}
+
+impl TaskBuffer {
+    /// An empty buffer.
+    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+        Self { obs_dim, act_dim, ..Default::default() }
+    }
+
+    /// Number of transitions.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether there are no transitions.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Appends a trajectory and computes its derived fields.
+    pub fn push(&mut self, traj: &Trajectory, gamma: f64) -> Result<(), MacawError> {
+        let l = traj.rewards.len();
+        let bad = |what: String| Err(MacawError::Data(what));
+        if l == 0 {
+            return bad("empty trajectory".into());
+        }
+        if traj.obs.len() != l || traj.actions.len() != l {
+            return bad(format!("trajectory has {} observations, {} actions, {} rewards", traj.obs.len(), traj.actions.len(), l));
+        }
+        if traj.obs.iter().chain([&traj.last_obs]).any(|o| o.len() != self.obs_dim) {
+            return bad(format!("an observation is not of size {}", self.obs_dim));
+        }
+        if traj.actions.iter().any(|a| a.len() != self.act_dim) {
+            return bad(format!("an action is not of size {}", self.act_dim));
+        }
+        let finite = traj.obs.iter().chain(&traj.actions).flatten().chain(&traj.rewards).chain(&traj.last_obs).all(|v| v.is_finite());
+        if !finite {
+            return bad("trajectory contains NaN or infinite values".into());
+        }
+        let mut ret = vec![0.0f64; l];
+        let mut acc = 0.0f64;
+        for t in (0..l).rev() {
+            acc = traj.rewards[t] as f64 + gamma * acc;
+            ret[t] = acc;
+        }
+        for t in 0..l {
+            self.obs.extend(&traj.obs[t]);
+            self.actions.extend(&traj.actions[t]);
+            self.rewards.push(traj.rewards[t]);
+            self.next_obs.extend(if t + 1 < l { &traj.obs[t + 1] } else { &traj.last_obs });
+            self.terminals.push(if t + 1 == l && traj.terminated { 1.0 } else { 0.0 });
+            self.mc_return.push(ret[t] as f32);
+            self.terminal_obs.extend(&traj.last_obs);
+            let disc = if traj.terminated { 0.0 } else { gamma.powi((l - t) as i32) };
+            self.terminal_discount.push(disc as f32);
+        }
+        Ok(())
+    }
+
+    /// Indices of `n` contiguous transitions from a random start (wrapping around).
+    pub fn contiguous_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
+        let start = rng.random_range(0..self.len());
+        (0..n).map(|i| (start + i) % self.len()).collect()
+    }
+
+    /// Indices of `n` transitions drawn uniformly with replacement.
+    pub fn uniform_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
+        (0..n).map(|_| rng.random_range(0..self.len())).collect()
+    }
+
+    /// The transitions at `idx`.
+    pub fn gather(&self, idx: &[usize]) -> HostBatch {
+        let rows = |v: &[f32], w: usize| idx.iter().flat_map(|&i| v[i * w..(i + 1) * w].iter().copied()).collect::<Vec<_>>();
+        HostBatch {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            len: idx.len(),
+            obs: rows(&self.obs, self.obs_dim),
+            actions: rows(&self.actions, self.act_dim),
+            mc_return: rows(&self.mc_return, 1),
+            terminal_obs: rows(&self.terminal_obs, self.obs_dim),
+            terminal_discount: rows(&self.terminal_discount, 1),
+        }
+    }
+}
+
+/// The fields of a batch of one task that the losses read, in host memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HostBatch {
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// Number of transitions.
+    pub len: usize,
+    /// `[len, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// `[len, act_dim]`.
+    pub actions: Vec<f32>,
+    /// `[len]`.
+    pub mc_return: Vec<f32>,
+    /// `[len, obs_dim]`.
+    pub terminal_obs: Vec<f32>,
+    /// `[len]`.
+    pub terminal_discount: Vec<f32>,
+}
+
+impl HostBatch {
+    /// Checks sizes and values.
+    pub fn validate(&self) -> Result<(), MacawError> {
+        let (n, o, a) = (self.len, self.obs_dim, self.act_dim);
+        let sizes = [
+            ("obs", self.obs.len(), n * o),
+            ("actions", self.actions.len(), n * a),
+            ("mc_return", self.mc_return.len(), n),
+            ("terminal_obs", self.terminal_obs.len(), n * o),
+            ("terminal_discount", self.terminal_discount.len(), n),
+        ];
+        for (name, got, want) in sizes {
+            if got != want {
+                return Err(MacawError::Data(format!("batch field {name} has {got} values, expected {want}")));
+            }
+        }
+        let fields = [&self.obs, &self.actions, &self.mc_return, &self.terminal_obs, &self.terminal_discount];
+        if fields.iter().any(|f| f.iter().any(|v| !v.is_finite())) {
+            return Err(MacawError::Data("batch contains NaN or infinite values".into()));
+        }
+        if n == 0 {
+            return Err(MacawError::Data("batch is empty".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A batch of several tasks as tensors: `[T, N, ...]`.
+#[derive(Clone, Debug)]
+pub struct TaskBatch<B: Backend> {
+    /// `[T, N, obs]`.
+    pub obs: Tensor<B, 3>,
+    /// `[T, N, act]`.
+    pub actions: Tensor<B, 3>,
+    /// `[T, N, 1]`.
+    pub mc_return: Tensor<B, 3>,
+    /// `[T, N, obs]`.
+    pub terminal_obs: Tensor<B, 3>,
+    /// `[T, N, 1]`.
+    pub terminal_discount: Tensor<B, 3>,
+}
+
+impl<B: Backend> TaskBatch<B> {
+    /// Stacks equally sized host batches (one per task).
+    pub fn from_host(batches: &[HostBatch], device: &B::Device) -> Result<Self, MacawError> {
+        let first = batches.first().ok_or_else(|| MacawError::Data("no task in batch".into()))?;
+        for b in batches {
+            b.validate()?;
+            if (b.len, b.obs_dim, b.act_dim) != (first.len, first.obs_dim, first.act_dim) {
+                return Err(MacawError::Data("task batches differ in size".into()));
+            }
+        }
+        let (t, n) = (batches.len(), first.len);
+        let stack = |f: fn(&HostBatch) -> &Vec<f32>, w: usize| {
+            let v: Vec<f32> = batches.iter().flat_map(|b| f(b).iter().copied()).collect();
+            Tensor::<B, 3>::from_data(TensorData::new(v, [t, n, w]), device)
+        };
+        Ok(Self {
+            obs: stack(|b| &b.obs, first.obs_dim),
+            actions: stack(|b| &b.actions, first.act_dim),
+            mc_return: stack(|b| &b.mc_return, 1),
+            terminal_obs: stack(|b| &b.terminal_obs, first.obs_dim),
+            terminal_discount: stack(|b| &b.terminal_discount, 1),
+        })
+    }
+
+    /// Number of tasks.
+    pub fn tasks(&self) -> usize {
+        self.obs.dims()[0]
+    }
+
+    /// Moves the batch to another backend with the same primitive (e.g. into an autodiff graph).
+    pub fn map<B2: Backend>(&self, f: impl Fn(Tensor<B, 3>) -> Tensor<B2, 3>) -> TaskBatch<B2> {
+        TaskBatch {
+            obs: f(self.obs.clone()),
+            actions: f(self.actions.clone()),
+            mc_return: f(self.mc_return.clone()),
+            terminal_obs: f(self.terminal_obs.clone()),
+            terminal_discount: f(self.terminal_discount.clone()),
+        }
+    }
+}
+
+/// Draws a meta-training minibatch: `tasks` distinct buffers, from each an inner batch of
+/// `inner_n` contiguous transitions from a random start and an outer batch of `outer_n`
+/// uniformly drawn transitions. Returns (task indices, inner batches, outer batches).
+pub fn sample_meta_batch(
+    buffers: &[TaskBuffer],
+    tasks: usize,
+    inner_n: usize,
+    outer_n: usize,
+    rng: &mut impl Rng,
+) -> Result<(Vec<usize>, Vec<HostBatch>, Vec<HostBatch>), MacawError> {
+    if tasks > buffers.len() {
+        return Err(MacawError::Config(format!("{tasks} tasks per step but only {} training buffers", buffers.len())));
+    }
+    if let Some(i) = buffers.iter().position(TaskBuffer::is_empty) {
+        return Err(MacawError::Data(format!("training buffer {i} is empty")));
+    }
+    let chosen = rand::seq::index::sample(rng, buffers.len(), tasks).into_vec();
+    let inner = chosen.iter().map(|&i| buffers[i].gather(&buffers[i].contiguous_indices(inner_n, rng))).collect();
+    let outer = chosen.iter().map(|&i| buffers[i].gather(&buffers[i].uniform_indices(outer_n, rng))).collect();
+    Ok((chosen, inner, outer))
+}

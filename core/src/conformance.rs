@@ -1,0 +1,135 @@
+//! Cross-checking entry point: given a model file and a batch file, write the adapted
+//! parameters of every task and the meta-gradient of every tensor, so that any other
+//! implementation can be compared tensor by tensor.
+//!
+//! Batch file (safetensors, f32): `inner.obs` `[T, N, obs]`, `inner.actions` `[T, N, act]`,
+//! `inner.mc_return` `[T, N]`, `inner.terminal_obs` `[T, N, obs]`, `inner.terminal_discount`
+//! `[T, N]`, and the same five under `outer.`.
+//! Output file: `grad.<tensor>` (the tensor's file shape), `adapted.<tensor>` (`[T, ...]`) for
+//! every adapted network tensor, `loss.value_inner`, `loss.policy_inner`, `loss.value_outer`,
+//! `loss.policy_outer` (`[T]`) and `objective` (`[1]`).
+
+use burn::tensor::backend::Backend;
+use burn::tensor::{Tensor, TensorData};
+
+use crate::adapt::adapt;
+use crate::batch::TaskBatch;
+use crate::layout::{MlpSpec, ModelLayout};
+use crate::meta::meta_gradient;
+use crate::model_file;
+use crate::nets::MlpState;
+use crate::params::Params;
+use crate::tensor_file::TensorFile;
+use crate::MacawError;
+
+const FIELDS: [&str; 5] = ["obs", "actions", "mc_return", "terminal_obs", "terminal_discount"];
+
+fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().to_vec().expect("f32 data")
+}
+
+/// Writes inner and outer batches into a batch file.
+pub fn batch_file<B: Backend>(inner: &TaskBatch<B>, outer: &TaskBatch<B>) -> TensorFile {
+    let mut file = TensorFile::default();
+    for (prefix, b) in [("inner", inner), ("outer", outer)] {
+        let tensors = [&b.obs, &b.actions, &b.mc_return, &b.terminal_obs, &b.terminal_discount];
+        for (field, t) in FIELDS.iter().zip(tensors) {
+            let [tk, n, w] = t.dims();
+            let shape = if w == 1 && (*field == "mc_return" || *field == "terminal_discount") { vec![tk, n] } else { vec![tk, n, w] };
+            file.insert(format!("{prefix}.{field}"), shape, host(t.clone()));
+        }
+    }
+    file
+}
+
+/// Reads inner and outer batches from a batch file, checking names, shapes and values.
+pub fn read_batch_file<B: Backend>(
+    file: &TensorFile,
+    obs_dim: usize,
+    act_dim: usize,
+    device: &B::Device,
+) -> Result<(TaskBatch<B>, TaskBatch<B>), MacawError> {
+    let mut out = Vec::new();
+    for prefix in ["inner", "outer"] {
+        let mut ts = Vec::new();
+        let mut tn: Option<(usize, usize)> = None;
+        for (field, width) in FIELDS.iter().zip([obs_dim, act_dim, 1, obs_dim, 1]) {
+            let name = format!("{prefix}.{field}");
+            let t = file.tensors.get(&name).ok_or_else(|| MacawError::Data(format!("batch file has no tensor {name}")))?;
+            let (tk, n) = match t.shape.as_slice() {
+                [tk, n] if width == 1 => (*tk, *n),
+                [tk, n, w] if *w == width => (*tk, *n),
+                s => return Err(MacawError::Data(format!("{name} has shape {s:?}, expected [T, N, {width}]"))),
+            };
+            if *tn.get_or_insert((tk, n)) != (tk, n) {
+                return Err(MacawError::Data(format!("{name} has shape {:?}, other {prefix} fields differ", t.shape)));
+            }
+            if t.data.iter().any(|v| !v.is_finite()) {
+                return Err(MacawError::Data(format!("{name} contains NaN or infinite values")));
+            }
+            ts.push(Tensor::<B, 3>::from_data(TensorData::new(t.data.clone(), [tk, n, width]), device));
+        }
+        let mut it = ts.into_iter();
+        let mut next = || it.next().expect("five fields");
+        out.push(TaskBatch { obs: next(), actions: next(), mc_return: next(), terminal_obs: next(), terminal_discount: next() });
+    }
+    let outer = out.pop().expect("outer");
+    let inner = out.pop().expect("inner");
+    if inner.tasks() != outer.tasks() {
+        return Err(MacawError::Data("inner and outer batches have different task counts".into()));
+    }
+    Ok((inner, outer))
+}
+
+fn push_adapted<B: Backend>(
+    file: &mut TensorFile,
+    layout: &ModelLayout,
+    spec: &MlpSpec,
+    state: &MlpState<B>,
+    params: &Params<B>,
+    tasks: usize,
+) {
+    for (l, s) in spec.layers.iter().zip(&state.layers) {
+        for (role, t) in s.raw(l, params, tasks) {
+            let idx = match role {
+                "z" => l.z.expect("z"),
+                "w" => l.w,
+                _ => l.b,
+            };
+            let t_spec = &layout.tensors[idx];
+            let mut shape = vec![tasks];
+            shape.extend(&t_spec.file_shape);
+            file.insert(format!("adapted.{}", t_spec.name), shape, host(t));
+        }
+    }
+}
+
+/// Runs the conformance computation on file contents and returns the output file's bytes.
+pub fn run<B: Backend>(model_bytes: &[u8], batch_bytes: &[u8], device: &B::Device) -> Result<Vec<u8>, MacawError> {
+    let model = model_file::from_bytes::<B>(model_bytes, device)?;
+    let batch = TensorFile::from_bytes(batch_bytes).map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
+    let (inner, outer) = read_batch_file::<B>(&batch, model.info.obs_dim, model.info.act_dim, device)?;
+    let (layout, config) = (&model.layout, model.config());
+    let (objective, terms, grads) = meta_gradient(layout, config, &model.params, &inner, &outer);
+    let mut file = TensorFile::default();
+    for (spec, g) in layout.tensors.iter().zip(grads.tensors) {
+        file.insert(format!("grad.{}", spec.name), spec.file_shape.clone(), host(g));
+    }
+    let tasks = inner.tasks();
+    let adapted = adapt(layout, config, &model.params, &inner, false);
+    push_adapted(&mut file, layout, &layout.value, &adapted.value, &model.params, tasks);
+    push_adapted(&mut file, layout, &layout.policy, &adapted.policy.body, &model.params, tasks);
+    if let (Some(spec), Some(state)) = (&layout.head, &adapted.policy.head) {
+        push_adapted(&mut file, layout, spec, state, &model.params, tasks);
+    }
+    for (name, t) in [
+        ("value_inner", terms.value_inner),
+        ("policy_inner", terms.policy_inner),
+        ("value_outer", terms.value_outer),
+        ("policy_outer", terms.policy_outer),
+    ] {
+        file.insert(format!("loss.{name}"), vec![tasks], host(t));
+    }
+    file.insert("objective", vec![1], vec![objective as f32]);
+    Ok(file.to_bytes())
+}

@@ -1,0 +1,187 @@
+//! Weight-transform and plain layers: their effective parameters theta = (W*, b*) and one SGD
+//! step on them, for several tasks at once.
+//!
+//! A weight-transform layer has z (`[1, c]`), W^wt (`[P, c]`) and b^wt (`[1, P]`), and
+//! theta = z W^wt^T + b^wt (`[1, P]`); the first d_in*d_out entries of theta, row-major, are W*
+//! (`d_in x d_out`), the rest b*, and y = x W* + b*. Given g = dL/dtheta of an inner loss,
+//! dL/dz = g W^wt, dL/dW^wt = g^T z, dL/db^wt = g. The step never builds the `P x c` update of
+//! W^wt: an adapted layer keeps W^wt plus a list of rank-one corrections (one per step), so
+//! W_eff = W^wt - sum_i a_i g_i^T z_i, and every product with W_eff is a product with W^wt plus
+//! a few dot products. This is the same function, so gradients through it are the same.
+//!
+//! The leading dimension of every state tensor is the task: `1` for the shared meta-parameters
+//! (broadcast over tasks) and `T` once adapted.
+
+use burn::tensor::activation::softplus;
+use burn::tensor::backend::Backend;
+use burn::tensor::Tensor;
+
+use crate::config::LayerKind;
+use crate::layout::LayerSpec;
+use crate::params::Params;
+
+/// One rank-one correction `-coef * g^T z` of W^wt (per task).
+#[derive(Clone, Debug)]
+struct Correction<B: Backend> {
+    /// `[T, P]`.
+    g: Tensor<B, 2>,
+    /// `[T or 1, c]`.
+    z: Tensor<B, 2>,
+    /// `[1, 1]`.
+    coef: Tensor<B, 2>,
+}
+
+/// Row-wise dot product of `[T, n]` tensors (broadcasting a leading 1): `[T, 1]`.
+fn row_dot<B: Backend>(a: Tensor<B, 2>, b: Tensor<B, 2>) -> Tensor<B, 2> {
+    (a * b).sum_dim(1)
+}
+
+/// The state of one layer during adaptation, for every task of a batch.
+#[derive(Clone, Debug)]
+pub struct LayerState<B: Backend> {
+    /// Effective parameters (W* flattened row-major, then b*): `[T or 1, P]`.
+    pub theta: Tensor<B, 2>,
+    /// z (weight-transform layers): `[T or 1, c]`.
+    z: Option<Tensor<B, 2>>,
+    /// b^wt (weight-transform layers): `[T or 1, P]`.
+    b: Option<Tensor<B, 2>>,
+    corrections: Vec<Correction<B>>,
+}
+
+/// Step sizes softplus(raw) of a layer, each `[1, 1]`: (z, W, b) or (W, b).
+fn step_sizes<B: Backend>(spec: &LayerSpec, params: &Params<B>) -> Vec<Tensor<B, 2>> {
+    let raw = softplus(params.tensors[spec.step].clone(), 1.0);
+    let n = raw.dims()[1];
+    (0..n).map(|i| raw.clone().narrow(1, i, 1)).collect()
+}
+
+impl<B: Backend> LayerState<B> {
+    /// The state of the meta-parameters (task dimension 1).
+    pub fn initial(spec: &LayerSpec, params: &Params<B>) -> Self {
+        let w = params.tensors[spec.w].clone();
+        let b = params.tensors[spec.b].clone();
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let z = params.tensors[spec.z.expect("weight-transform layer has z")].clone();
+                let theta = z.clone().matmul(w.transpose()) + b.clone();
+                Self { theta, z: Some(z), b: Some(b), corrections: Vec::new() }
+            }
+            LayerKind::Plain => {
+                let theta = Tensor::cat(vec![w.reshape([1, spec.d_in * spec.d_out]), b], 1);
+                Self { theta, z: None, b: None, corrections: Vec::new() }
+            }
+        }
+    }
+
+    /// W_eff^T applied to each row of `g` (`[T, P]` -> `[T, c]`).
+    fn w_eff_t_times(&self, w: &Tensor<B, 2>, g: Tensor<B, 2>) -> Tensor<B, 2> {
+        let mut m = g.clone().matmul(w.clone());
+        for c in &self.corrections {
+            m = m - c.z.clone() * row_dot(c.g.clone(), g.clone()) * c.coef.clone();
+        }
+        m
+    }
+
+    /// theta = W_eff z + b for these raw parameters.
+    fn assemble(w: &Tensor<B, 2>, z: &Tensor<B, 2>, b: &Tensor<B, 2>, corrections: &[Correction<B>]) -> Tensor<B, 2> {
+        let mut theta = z.clone().matmul(w.clone().transpose()) + b.clone();
+        for c in corrections {
+            theta = theta - c.g.clone() * (row_dot(c.z.clone(), z.clone()) * c.coef.clone());
+        }
+        theta
+    }
+
+    /// One SGD step with the layer's learned step sizes, given `g = dL/dtheta` (`[T, P]`).
+    /// With `first_order`, the inner gradients (of theta and of the raw parameters) are
+    /// treated as constants.
+    pub fn step(&self, spec: &LayerSpec, params: &Params<B>, g: Tensor<B, 2>, first_order: bool) -> Self {
+        let g = if first_order { g.detach() } else { g };
+        let steps = step_sizes(spec, params);
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let w = &params.tensors[spec.w];
+                let (z, b) = (self.z.clone().expect("z"), self.b.clone().expect("b"));
+                let (a_z, a_w, a_b) = (steps[0].clone(), steps[1].clone(), steps[2].clone());
+                let mut dz = self.w_eff_t_times(w, g.clone());
+                let mut z_old = z.clone();
+                if first_order {
+                    dz = dz.detach();
+                    z_old = z_old.detach();
+                }
+                let z_new = z - dz * a_z;
+                let b_new = b - g.clone() * a_b;
+                let mut corrections = self.corrections.clone();
+                corrections.push(Correction { g, z: z_old, coef: a_w });
+                let theta = Self::assemble(w, &z_new, &b_new, &corrections);
+                Self { theta, z: Some(z_new), b: Some(b_new), corrections }
+            }
+            LayerKind::Plain => {
+                let nw = spec.d_in * spec.d_out;
+                let g_w = g.clone().narrow(1, 0, nw) * steps[0].clone();
+                let g_b = g.narrow(1, nw, spec.d_out) * steps[1].clone();
+                let theta = self.theta.clone() - Tensor::cat(vec![g_w, g_b], 1);
+                Self { theta, z: None, b: None, corrections: Vec::new() }
+            }
+        }
+    }
+
+    /// `(1 - tau) self + tau other` in raw parameters, without gradient (the soft update of a
+    /// target network; `other` is an adaptation of `self`'s meta-parameters).
+    pub fn mix(&self, other: &Self, tau: f64, spec: &LayerSpec, params: &Params<B>) -> Self {
+        let lerp = |a: &Tensor<B, 2>, b: &Tensor<B, 2>| a.clone().detach().mul_scalar(1.0 - tau) + b.clone().detach().mul_scalar(tau);
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let w = params.tensors[spec.w].clone().detach();
+                let z = lerp(self.z.as_ref().expect("z"), other.z.as_ref().expect("z"));
+                let b = lerp(self.b.as_ref().expect("b"), other.b.as_ref().expect("b"));
+                let scaled = |cs: &[Correction<B>], s: f64| {
+                    cs.iter()
+                        .map(|c| Correction { g: c.g.clone().detach(), z: c.z.clone().detach(), coef: c.coef.clone().detach().mul_scalar(s) })
+                        .collect::<Vec<_>>()
+                };
+                let mut corrections = scaled(&self.corrections, 1.0 - tau);
+                corrections.extend(scaled(&other.corrections, tau));
+                let theta = Self::assemble(&w, &z, &b, &corrections);
+                Self { theta, z: Some(z), b: Some(b), corrections }
+            }
+            LayerKind::Plain => Self { theta: lerp(&self.theta, &other.theta), z: None, b: None, corrections: Vec::new() },
+        }
+    }
+
+    /// The adapted raw parameters in file shapes, one row per task: z `[T, c]`, W^wt
+    /// `[T, P, c]` (materialised) and b^wt `[T, P]`; or W `[T, d_in, d_out]` and b `[T, d_out]`.
+    /// Used by the conformance output, never on a hot path.
+    pub fn raw(&self, spec: &LayerSpec, params: &Params<B>, tasks: usize) -> Vec<(&'static str, Tensor<B, 3>)> {
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let w = params.tensors[spec.w].clone();
+                let [p, c] = w.dims();
+                let mut w_eff: Tensor<B, 3> = w.unsqueeze::<3>().repeat_dim(0, tasks);
+                for corr in &self.corrections {
+                    let g = corr.g.clone().reshape([tasks, p, 1]);
+                    let z = corr.z.clone().expand([tasks, c]).reshape([tasks, 1, c]);
+                    w_eff = w_eff - g.matmul(z) * corr.coef.clone().unsqueeze::<3>();
+                }
+                let z = self.z.clone().expect("z").expand([tasks, c]);
+                let b = self.b.clone().expect("b").expand([tasks, p]);
+                vec![("z", z.unsqueeze_dim(1)), ("w", w_eff), ("b", b.unsqueeze_dim(1))]
+            }
+            LayerKind::Plain => {
+                let nw = spec.d_in * spec.d_out;
+                let theta = self.theta.clone().expand([tasks, nw + spec.d_out]);
+                let w = theta.clone().narrow(1, 0, nw).reshape([tasks, spec.d_in, spec.d_out]);
+                let b = theta.narrow(1, nw, spec.d_out).unsqueeze_dim(1);
+                vec![("w", w), ("b", b)]
+            }
+        }
+    }
+}
+
+/// W* (`[T, d_in, d_out]`) and b* (`[T, 1, d_out]`) of a theta (`[T, P]`).
+pub fn split_theta<B: Backend>(theta: &Tensor<B, 2>, spec: &LayerSpec) -> (Tensor<B, 3>, Tensor<B, 3>) {
+    let t = theta.dims()[0];
+    let nw = spec.d_in * spec.d_out;
+    let w = theta.clone().narrow(1, 0, nw).reshape([t, spec.d_in, spec.d_out]);
+    let b = theta.clone().narrow(1, nw, spec.d_out).reshape([t, 1, spec.d_out]);
+    (w, b)
+}

@@ -1,0 +1,60 @@
+//! # macaw-core
+//!
+//! MACAW (Meta-Actor-Critic with Advantage Weighting, Mitchell et al., ICML 2021): weight-
+//! transform networks, the MACAW losses, the inner loop with learned step sizes, the outer
+//! loop with exact second-order meta-gradients, and the model file format. Portable: no
+//! threads, no file system, no physics engine; it builds for `wasm32-unknown-unknown`.
+//!
+//! The data path through the crate:
+//! [`batch`] (offline transitions) -> [`meta`] (meta-training) -> [`model_file`] (exported
+//! model) -> [`adapt`] (adaptation on a task's batch) -> [`actor`] (actions).
+//! All tensor code is generic over a burn backend `B`; the default CPU backend is
+//! [`burn_flex::Flex`].
+
+pub mod actor;
+pub mod adapt;
+pub mod baseline;
+pub mod batch;
+pub mod config;
+pub mod conformance;
+pub mod layers;
+pub mod layout;
+pub mod losses;
+pub mod meta;
+pub mod model;
+pub mod model_file;
+pub mod nets;
+pub mod optim;
+pub mod params;
+pub mod synthetic;
+pub mod tensor_file;
+
+pub use actor::Actor;
+pub use batch::{HostBatch, TaskBatch, TaskBuffer, Trajectory};
+pub use config::{LayerKind, MacawConfig, MetaGradient};
+pub use layout::ModelLayout;
+pub use meta::{MetaLearner, MetaReport};
+pub use model::MacawModel;
+pub use params::Params;
+
+/// The default CPU backend.
+pub type Cpu = burn_flex::Flex;
+/// The default CPU backend with first-order autodiff.
+pub type CpuAutodiff = burn::backend::Autodiff<burn_flex::Flex>;
+
+/// Every error of the crate.
+#[derive(Debug, thiserror::Error)]
+pub enum MacawError {
+    /// A configuration value is out of range.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// Input data has the wrong shape or bad values.
+    #[error("invalid data: {0}")]
+    Data(String),
+    /// A model file cannot be read.
+    #[error("invalid model file: {0}")]
+    ModelFile(#[from] model_file::ModelFileError),
+    /// A loss or gradient became NaN or infinite.
+    #[error("non-finite value: {0}")]
+    NonFinite(String),
+}

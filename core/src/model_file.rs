@@ -1,0 +1,118 @@
+//! The model file: safetensors with every tensor under its layout name (file shapes: vectors
+//! rank 1) and JSON metadata under the `__metadata__` key `macaw` (format name and version,
+//! configuration, sizes, environment id, normalisation). Loads from bytes, so it works in wasm.
+
+use std::collections::HashMap;
+
+use burn::tensor::backend::Backend;
+use burn::tensor::{Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+use crate::model::{layout_for, MacawModel, ModelInfo};
+use crate::params::Params;
+use crate::tensor_file::{TensorFile, TensorFileError};
+
+/// Format name stored in every model file.
+pub const FORMAT: &str = "macaw-model";
+/// Current format version.
+pub const FORMAT_VERSION: u32 = 1;
+/// Metadata key holding the JSON header.
+pub const METADATA_KEY: &str = "macaw";
+
+/// Why a model file cannot be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelFileError {
+    /// Not a safetensors file, truncated or corrupt.
+    #[error(transparent)]
+    Container(#[from] TensorFileError),
+    /// The `macaw` metadata entry is missing.
+    #[error("no `{METADATA_KEY}` metadata: this safetensors file is not a MACAW model")]
+    MissingMetadata,
+    /// The metadata is not valid JSON of the expected shape.
+    #[error("metadata is not valid: {0}")]
+    BadMetadata(String),
+    /// Another format or a newer version.
+    #[error("unsupported format {format} version {version} (this build reads {FORMAT} version {FORMAT_VERSION})")]
+    Unsupported {
+        /// Format name found.
+        format: String,
+        /// Version found.
+        version: u32,
+    },
+    /// A tensor the configuration requires is absent.
+    #[error("tensor {0} is missing")]
+    MissingTensor(String),
+    /// A tensor is present that the configuration does not know.
+    #[error("unexpected tensor {0} (does the configuration match the file?)")]
+    UnexpectedTensor(String),
+    /// A tensor has another shape than the configuration implies.
+    #[error("tensor {name} has shape {found:?}, expected {expected:?}")]
+    Shape {
+        /// Tensor name.
+        name: String,
+        /// Shape the layout requires.
+        expected: Vec<usize>,
+        /// Shape in the file.
+        found: Vec<usize>,
+    },
+    /// A tensor holds NaN or infinite values.
+    #[error("tensor {0} contains NaN or infinite values")]
+    NonFinite(String),
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    format: String,
+    format_version: u32,
+    #[serde(flatten)]
+    info: ModelInfo,
+}
+
+/// Serialises a model to bytes.
+pub fn to_bytes<B: Backend>(model: &MacawModel<B>) -> Vec<u8> {
+    let mut file = TensorFile::default();
+    for (spec, values) in model.layout.tensors.iter().zip(model.params.to_host()) {
+        file.insert(spec.name.clone(), spec.file_shape.clone(), values);
+    }
+    let header = Header { format: FORMAT.into(), format_version: FORMAT_VERSION, info: model.info.clone() };
+    file.metadata = HashMap::from([(METADATA_KEY.to_string(), serde_json::to_string(&header).expect("serialisable"))]);
+    file.to_bytes()
+}
+
+/// Loads a model from bytes, checking format, configuration, names, shapes and values.
+pub fn from_bytes<B: Backend>(bytes: &[u8], device: &B::Device) -> Result<MacawModel<B>, ModelFileError> {
+    let file = TensorFile::from_bytes(bytes)?;
+    let json = file.metadata.get(METADATA_KEY).ok_or(ModelFileError::MissingMetadata)?;
+    let header: Header = serde_json::from_str(json).map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
+    if header.format != FORMAT || header.format_version != FORMAT_VERSION {
+        return Err(ModelFileError::Unsupported { format: header.format, version: header.format_version });
+    }
+    let info = header.info;
+    info.config.validate().map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
+    if info.obs_dim == 0 || info.act_dim == 0 {
+        return Err(ModelFileError::BadMetadata("observation and action sizes must be positive".into()));
+    }
+    for (name, v) in [("obs_mean", &info.obs_mean), ("obs_std", &info.obs_std)] {
+        if let Some(v) = v {
+            if v.len() != info.obs_dim || v.iter().any(|x| !x.is_finite()) {
+                return Err(ModelFileError::BadMetadata(format!("{name} must hold {} finite values", info.obs_dim)));
+            }
+        }
+    }
+    let layout = layout_for(&info.config, info.obs_dim, info.act_dim);
+    if let Some(name) = file.tensors.keys().find(|n| layout.index_of(n).is_none()) {
+        return Err(ModelFileError::UnexpectedTensor(name.clone()));
+    }
+    let mut tensors = Vec::with_capacity(layout.tensors.len());
+    for spec in &layout.tensors {
+        let t = file.tensors.get(&spec.name).ok_or_else(|| ModelFileError::MissingTensor(spec.name.clone()))?;
+        if t.shape != spec.file_shape {
+            return Err(ModelFileError::Shape { name: spec.name.clone(), expected: spec.file_shape.clone(), found: t.shape.clone() });
+        }
+        if t.data.iter().any(|v| !v.is_finite()) {
+            return Err(ModelFileError::NonFinite(spec.name.clone()));
+        }
+        tensors.push(Tensor::from_data(TensorData::new(t.data.clone(), spec.shape), device));
+    }
+    Ok(MacawModel { info, layout, params: Params { tensors } })
+}

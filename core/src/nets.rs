@@ -1,0 +1,181 @@
+//! Forward and backward passes of the MLPs over effective parameters theta, for several tasks
+//! at once. The backward pass is written out (it is the inner loop's gradient), so that the
+//! outer loop's autodiff differentiates through plain tensor operations, and adaptation needs
+//! no autodiff at all.
+
+use burn::tensor::activation::relu;
+use burn::tensor::backend::Backend;
+use burn::tensor::Tensor;
+
+use crate::layers::{split_theta, LayerState};
+use crate::layout::{MlpSpec, ModelLayout};
+use crate::params::Params;
+
+/// The per-layer states of one MLP.
+#[derive(Clone, Debug)]
+pub struct MlpState<B: Backend> {
+    /// One state per layer.
+    pub layers: Vec<LayerState<B>>,
+}
+
+impl<B: Backend> MlpState<B> {
+    /// The meta-parameters' state.
+    pub fn initial(spec: &MlpSpec, params: &Params<B>) -> Self {
+        Self { layers: spec.layers.iter().map(|l| LayerState::initial(l, params)).collect() }
+    }
+
+    /// One SGD step of every layer given dL/dtheta per layer.
+    pub fn step(&self, spec: &MlpSpec, params: &Params<B>, grads: Vec<Tensor<B, 2>>, first_order: bool) -> Self {
+        let layers = self
+            .layers
+            .iter()
+            .zip(&spec.layers)
+            .zip(grads)
+            .map(|((state, l), g)| state.step(l, params, g, first_order))
+            .collect();
+        Self { layers }
+    }
+
+    /// Soft update `(1 - tau) self + tau other`, without gradient.
+    pub fn mix(&self, other: &Self, tau: f64, spec: &MlpSpec, params: &Params<B>) -> Self {
+        let layers = self
+            .layers
+            .iter()
+            .zip(&other.layers)
+            .zip(&spec.layers)
+            .map(|((a, b), l)| a.mix(b, tau, l, params))
+            .collect();
+        Self { layers }
+    }
+
+    /// The effective parameters without gradient.
+    pub fn detach(&self) -> Vec<Tensor<B, 2>> {
+        self.layers.iter().map(|l| l.theta.clone().detach()).collect()
+    }
+
+    /// The effective parameters.
+    pub fn thetas(&self) -> Vec<Tensor<B, 2>> {
+        self.layers.iter().map(|l| l.theta.clone()).collect()
+    }
+}
+
+/// What the backward pass needs from the forward pass.
+#[derive(Clone, Debug)]
+pub struct Trace<B: Backend> {
+    /// Input of each layer: `[T, N, d_in]`.
+    pub inputs: Vec<Tensor<B, 3>>,
+    /// Pre-activation (output before ReLU) of each layer: `[T, N, d_out]`.
+    pub pre: Vec<Tensor<B, 3>>,
+}
+
+impl<B: Backend> Trace<B> {
+    /// Output of the last layer (no activation).
+    pub fn output(&self) -> Tensor<B, 3> {
+        self.pre.last().expect("at least one layer").clone()
+    }
+}
+
+/// Forward pass of an MLP (ReLU between layers) for inputs `[T, N, d_in]` and thetas
+/// `[T or 1, P]` per layer.
+pub fn forward<B: Backend>(spec: &MlpSpec, thetas: &[Tensor<B, 2>], x: Tensor<B, 3>) -> Trace<B> {
+    let n = spec.layers.len();
+    let mut inputs = Vec::with_capacity(n);
+    let mut pre = Vec::with_capacity(n);
+    let mut h = x;
+    for (i, (layer, theta)) in spec.layers.iter().zip(thetas).enumerate() {
+        let (w, b) = split_theta(theta, layer);
+        let p = h.clone().matmul(w) + b;
+        inputs.push(h);
+        if i + 1 < n {
+            h = relu(p.clone());
+        } else {
+            h = p.clone();
+        }
+        pre.push(p);
+    }
+    Trace { inputs, pre }
+}
+
+/// Sets to zero the entries where `pre <= 0` (the derivative of ReLU).
+pub fn relu_backward<B: Backend>(grad: Tensor<B, 3>, pre: &Tensor<B, 3>) -> Tensor<B, 3> {
+    grad.mask_fill(pre.clone().lower_equal_elem(0.0), 0.0)
+}
+
+/// Backward pass of an MLP: given dL/d(output) (`[T, N, d_out]`), returns dL/dtheta of every
+/// layer (`[T, P]`) and dL/d(input) (`[T, N, d_in]`). `extra` adds a gradient on the
+/// pre-activation of one hidden layer (the advantage head reads it).
+pub fn backward<B: Backend>(
+    spec: &MlpSpec,
+    thetas: &[Tensor<B, 2>],
+    trace: &Trace<B>,
+    d_out: Tensor<B, 3>,
+    extra: Option<(usize, Tensor<B, 3>)>,
+) -> (Vec<Tensor<B, 2>>, Tensor<B, 3>) {
+    let n = spec.layers.len();
+    let mut grads = vec![None; n];
+    let mut d_pre = d_out;
+    let mut d_in = None;
+    for i in (0..n).rev() {
+        let layer = &spec.layers[i];
+        if let Some((j, g)) = &extra {
+            if *j == i {
+                d_pre = d_pre + g.clone();
+            }
+        }
+        let t = d_pre.dims()[0];
+        let d_w = trace.inputs[i].clone().swap_dims(1, 2).matmul(d_pre.clone());
+        let d_b = d_pre.clone().sum_dim(1);
+        grads[i] = Some(Tensor::cat(
+            vec![d_w.reshape([t, layer.d_in * layer.d_out]), d_b.reshape([t, layer.d_out])],
+            1,
+        ));
+        let (w, _) = split_theta(&thetas[i], layer);
+        let d_h = d_pre.matmul(w.swap_dims(1, 2));
+        if i == 0 {
+            d_in = Some(d_h);
+            break;
+        }
+        d_pre = relu_backward(d_h, &trace.pre[i - 1]);
+    }
+    (grads.into_iter().map(|g| g.expect("every layer visited")).collect(), d_in.expect("first layer visited"))
+}
+
+/// The states of a policy: body and optional advantage head.
+#[derive(Clone, Debug)]
+pub struct PolicyState<B: Backend> {
+    /// Body obs -> act (pre-tanh).
+    pub body: MlpState<B>,
+    /// Advantage head.
+    pub head: Option<MlpState<B>>,
+}
+
+impl<B: Backend> PolicyState<B> {
+    /// The meta-parameters' state.
+    pub fn initial(layout: &ModelLayout, params: &Params<B>) -> Self {
+        Self {
+            body: MlpState::initial(&layout.policy, params),
+            head: layout.head.as_ref().map(|h| MlpState::initial(h, params)),
+        }
+    }
+}
+
+/// Policy mean tanh(body(obs)) and the body's trace.
+pub fn policy_mean<B: Backend>(layout: &ModelLayout, body: &[Tensor<B, 2>], obs: Tensor<B, 3>) -> (Tensor<B, 3>, Trace<B>) {
+    let trace = forward(&layout.policy, body, obs);
+    (trace.output().tanh(), trace)
+}
+
+/// Index of the body layer whose pre-activation feeds the advantage head (the last hidden).
+pub fn head_source_layer(layout: &ModelLayout) -> usize {
+    layout.policy.layers.len() - 2
+}
+
+/// Input of the advantage head before its ReLU: last hidden pre-activation ++ action.
+pub fn head_input<B: Backend>(layout: &ModelLayout, trace: &Trace<B>, act: Tensor<B, 3>) -> Tensor<B, 3> {
+    Tensor::cat(vec![trace.pre[head_source_layer(layout)].clone(), act], 2)
+}
+
+/// Value V(obs): `[T, N, 1]`.
+pub fn value<B: Backend>(layout: &ModelLayout, thetas: &[Tensor<B, 2>], obs: Tensor<B, 3>) -> Tensor<B, 3> {
+    forward(&layout.value, thetas, obs).output()
+}

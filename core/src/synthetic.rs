@@ -1,0 +1,112 @@
+//! A physics-free task family for tests and the quick start: a point in the plane must reach
+//! one of many goals on a circle. The goal is not observed (observation = position), so the
+//! policy has to infer it from the rewards in the task's offline data. Behaviour data comes
+//! from a scripted controller whose noise falls over its "lifetime", so each buffer holds
+//! poor to good behaviour, like the replay buffer of a learning agent.
+
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::actor::Actor;
+use crate::batch::{TaskBuffer, Trajectory};
+use crate::MacawError;
+
+/// The point-robot goal family.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointGoal {
+    /// Number of goals (tasks), evenly spaced on the circle.
+    pub tasks: usize,
+    /// Radius of the circle.
+    pub radius: f32,
+    /// Displacement per unit action per step.
+    pub speed: f32,
+    /// Steps per episode.
+    pub horizon: usize,
+}
+
+impl Default for PointGoal {
+    fn default() -> Self {
+        Self { tasks: 40, radius: 1.0, speed: 0.1, horizon: 20 }
+    }
+}
+
+/// Observation size (position).
+pub const OBS_DIM: usize = 2;
+/// Action size (velocity command in [-1, 1]^2).
+pub const ACT_DIM: usize = 2;
+
+impl PointGoal {
+    /// The goal of a task.
+    pub fn goal(&self, task: usize) -> [f32; 2] {
+        let angle = std::f32::consts::TAU * task as f32 / self.tasks as f32;
+        [self.radius * angle.cos(), self.radius * angle.sin()]
+    }
+
+    /// Held-out tasks: every fourth.
+    pub fn test_tasks(&self) -> Vec<usize> {
+        (0..self.tasks).filter(|t| t % 4 == 2).collect()
+    }
+
+    /// Training tasks: the others.
+    pub fn train_tasks(&self) -> Vec<usize> {
+        (0..self.tasks).filter(|t| t % 4 != 2).collect()
+    }
+
+    /// One step: new position and reward (minus the distance to the goal after the step).
+    pub fn step(&self, task: usize, pos: [f32; 2], action: &[f32]) -> ([f32; 2], f32) {
+        let g = self.goal(task);
+        let a = [action[0].clamp(-1.0, 1.0), action[1].clamp(-1.0, 1.0)];
+        let p = [pos[0] + self.speed * a[0], pos[1] + self.speed * a[1]];
+        let d = ((p[0] - g[0]).powi(2) + (p[1] - g[1]).powi(2)).sqrt();
+        (p, -d)
+    }
+
+    /// Return of one deterministic episode from the origin.
+    pub fn rollout(&self, task: usize, actor: &mut Actor) -> Result<f32, MacawError> {
+        let mut pos = [0.0f32; 2];
+        let mut ret = 0.0;
+        let mut act = [0.0f32; 2];
+        for _ in 0..self.horizon {
+            actor.act_into(&pos, &mut act)?;
+            let (p, r) = self.step(task, pos, &act);
+            pos = p;
+            ret += r;
+        }
+        Ok(ret)
+    }
+
+    /// Offline data of one task: `trajectories` episodes of a scripted controller that heads
+    /// for the goal with a probability, and otherwise in a random direction, that rises from
+    /// 0 to 1 over the episodes, plus Gaussian action noise of standard deviation 0.3.
+    pub fn behaviour_buffer(&self, task: usize, trajectories: usize, gamma: f64, seed: u64) -> TaskBuffer {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut buf = TaskBuffer::new(OBS_DIM, ACT_DIM);
+        let g = self.goal(task);
+        for j in 0..trajectories {
+            let skill = j as f32 / (trajectories.max(2) - 1) as f32;
+            let mut pos = [0.05 * rng.sample::<f32, _>(StandardNormal), 0.05 * rng.sample::<f32, _>(StandardNormal)];
+            let wander: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+            let mut traj = Trajectory::default();
+            for _ in 0..self.horizon {
+                let to_goal = [g[0] - pos[0], g[1] - pos[1]];
+                let dist = (to_goal[0].powi(2) + to_goal[1].powi(2)).sqrt().max(1e-6);
+                let gain = (dist / self.speed).min(1.0);
+                let dir = if rng.random::<f32>() < skill {
+                    [gain * to_goal[0] / dist, gain * to_goal[1] / dist]
+                } else {
+                    [wander.cos(), wander.sin()]
+                };
+                let noise: [f32; 2] = [StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)];
+                let a = [(dir[0] + 0.3 * noise[0]).clamp(-1.0, 1.0), (dir[1] + 0.3 * noise[1]).clamp(-1.0, 1.0)];
+                let (p, r) = self.step(task, pos, &a);
+                traj.obs.push(pos.to_vec());
+                traj.actions.push(a.to_vec());
+                traj.rewards.push(r);
+                pos = p;
+            }
+            traj.last_obs = pos.to_vec();
+            buf.push(&traj, gamma).expect("well-formed synthetic trajectory");
+        }
+        buf
+    }
+}
