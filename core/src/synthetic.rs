@@ -110,3 +110,113 @@ impl PointGoal {
         buf
     }
 }
+
+/// The quick start: meta-train on the training goals, then compare on the held-out goals the
+/// adapted policy, the unadapted meta-policy and a multi-task policy trained on the same data.
+#[derive(Clone, Debug)]
+pub struct QuickStart {
+    /// Task family.
+    pub family: PointGoal,
+    /// MACAW configuration (small networks; see [`QuickStart::default`]).
+    pub config: crate::MacawConfig,
+    /// Meta-training steps.
+    pub meta_steps: usize,
+    /// Training steps of the multi-task baseline (each on the same number of tasks).
+    pub multitask_steps: usize,
+    /// Behaviour episodes per task.
+    pub trajectories_per_task: usize,
+    /// Seed of data, initialisation and sampling.
+    pub seed: u64,
+}
+
+impl Default for QuickStart {
+    fn default() -> Self {
+        let mut config = crate::MacawConfig::default();
+        config.net.hidden = vec![32, 32];
+        config.net.head_hidden = vec![16];
+        config.net.latent_dim = 16;
+        config.inner.batch_size = 64;
+        config.outer.batch_size = 64;
+        config.inner.step_size_init = 1e-2;
+        config.outer.value_lr = 1e-3;
+        config.outer.policy_lr = 1e-3;
+        config.outer.adaptation_lr = 1e-3;
+        Self { family: PointGoal::default(), config, meta_steps: 600, multitask_steps: 600, trajectories_per_task: 50, seed: 0 }
+    }
+}
+
+/// Mean returns on the held-out tasks.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct QuickStartReport {
+    /// Adapted MACAW policy (one value and one policy step on each test task's data).
+    pub adapted: f32,
+    /// The meta-policy without adaptation.
+    pub unadapted: f32,
+    /// Multi-task policy trained on the pooled training data.
+    pub multitask: f32,
+    /// Adapted return per test task.
+    pub adapted_per_task: Vec<f32>,
+    /// The last meta-step's losses.
+    pub last_step: crate::MetaReport,
+}
+
+impl QuickStart {
+    /// Runs data generation, meta-training, the baseline and the evaluation; calls `progress`
+    /// after every meta-step.
+    pub fn run(&self, mut progress: impl FnMut(&crate::MetaReport)) -> Result<QuickStartReport, MacawError> {
+        use crate::batch::{sample_meta_batch, TaskBatch};
+        use crate::model::MacawModel;
+        type B = crate::Cpu;
+        let device = Default::default();
+        let gamma = self.config.loss.gamma;
+        let f = &self.family;
+        let buffers: Vec<TaskBuffer> =
+            (0..f.tasks).map(|t| f.behaviour_buffer(t, self.trajectories_per_task, gamma, self.seed)).collect();
+        let train: Vec<TaskBuffer> = f.train_tasks().iter().map(|&t| buffers[t].clone()).collect();
+        let mut model = MacawModel::<B>::init("point-goal", OBS_DIM, ACT_DIM, self.config.clone(), self.seed, &device)?;
+        let mut learner = crate::MetaLearner::new(model.layout.clone(), self.config.clone(), model.params.clone())?;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(self.seed.wrapping_add(1));
+        let (tasks, n_in, n_out) = (self.config.outer.tasks_per_step, self.config.inner.batch_size, self.config.outer.batch_size);
+        let mut last = crate::MetaReport::default();
+        for _ in 0..self.meta_steps {
+            let (_, inner, outer) = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            let inner = TaskBatch::<B>::from_host(&inner, &device)?;
+            let outer = TaskBatch::<B>::from_host(&outer, &device)?;
+            last = learner.step(&inner, &outer)?;
+            progress(&last);
+        }
+        model.params = learner.params.clone();
+        model.info.train_steps = self.meta_steps as u64;
+
+        let mut mt = crate::baseline::MultiTaskLearner::<B>::new(
+            model.layout.clone(),
+            self.config.clone(),
+            crate::Params::init(&model.layout, self.seed, &device),
+        );
+        for _ in 0..self.multitask_steps {
+            let (_, _, outer) = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            mt.step(&TaskBatch::<B>::from_host(&outer, &device)?);
+        }
+        let mt_model = MacawModel { params: mt.params.clone(), ..model.clone() };
+
+        let (mut adapted, mut unadapted, mut multitask) = (Vec::new(), 0.0, 0.0);
+        let mut meta_actor = Actor::meta(&model);
+        let mut mt_actor = Actor::meta(&mt_model);
+        let test = f.test_tasks();
+        for &t in &test {
+            let batch = buffers[t].gather(&buffers[t].uniform_indices(n_in, &mut rng));
+            let mut actor = Actor::adapted(&model, &batch, &device)?;
+            adapted.push(f.rollout(t, &mut actor)?);
+            unadapted += f.rollout(t, &mut meta_actor)?;
+            multitask += f.rollout(t, &mut mt_actor)?;
+        }
+        let n = test.len() as f32;
+        Ok(QuickStartReport {
+            adapted: adapted.iter().sum::<f32>() / n,
+            unadapted: unadapted / n,
+            multitask: multitask / n,
+            adapted_per_task: adapted,
+            last_step: last,
+        })
+    }
+}
