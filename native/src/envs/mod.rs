@@ -1,0 +1,370 @@
+//! The MACAW task families on MuJoCo: Cheetah-Dir, Cheetah-Vel (and its out-of-distribution
+//! split), Ant-Dir and Walker-Params.
+//!
+//! Every family implements [`Env`]: tasks are numbered `0..num_tasks()`, [`Env::split`]
+//! gives the train/test task ids, [`Env::reset`] starts an episode from a seed,
+//! [`Env::step`] advances one environment step (frame skip physics steps) and reports the
+//! reward and whether the episode ended (`terminated` by the family's rule or `truncated`
+//! after [`EPISODE_LEN`] steps). Stepping after the end is allowed (the physics goes on, as
+//! in a gym environment without wrappers); the caller decides when to reset.
+//!
+//! Observations are f32 (what the networks use); states, rewards and all physics are f64.
+//! `step` does no heap allocation.
+
+pub mod ant;
+pub mod cheetah;
+pub mod walker;
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::mujoco::{self, MujocoError};
+
+pub use ant::AntDir;
+pub use cheetah::Cheetah;
+pub use walker::WalkerParams;
+
+/// Steps per episode in all families.
+pub const EPISODE_LEN: usize = 200;
+
+/// The task families.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnvName {
+    CheetahDir,
+    CheetahVel,
+    /// Cheetah-Vel with the out-of-distribution split of the paper's appendix C.2.
+    CheetahVelOod,
+    AntDir,
+    WalkerParams,
+}
+
+impl EnvName {
+    pub const ALL: [EnvName; 5] = [
+        EnvName::CheetahDir,
+        EnvName::CheetahVel,
+        EnvName::CheetahVelOod,
+        EnvName::AntDir,
+        EnvName::WalkerParams,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::CheetahDir => "cheetah-dir",
+            EnvName::CheetahVel => "cheetah-vel",
+            EnvName::CheetahVelOod => "cheetah-vel-ood",
+            EnvName::AntDir => "ant-dir",
+            EnvName::WalkerParams => "walker-params",
+        }
+    }
+
+    /// The MJCF file in `models/mjcf`.
+    pub fn model_file(self) -> &'static str {
+        match self {
+            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => {
+                "half_cheetah.xml"
+            }
+            EnvName::AntDir => "ant.xml",
+            EnvName::WalkerParams => "walker2d.xml",
+        }
+    }
+
+    pub fn obs_dim(self) -> usize {
+        match self {
+            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => 20,
+            EnvName::AntDir => 27,
+            EnvName::WalkerParams => 17,
+        }
+    }
+
+    pub fn act_dim(self) -> usize {
+        match self {
+            EnvName::AntDir => 8,
+            _ => 6,
+        }
+    }
+
+    pub fn frame_skip(self) -> usize {
+        5
+    }
+
+    pub fn num_tasks(self) -> usize {
+        match self {
+            EnvName::CheetahDir => 2,
+            EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::NUM_VEL_TASKS,
+            EnvName::AntDir => ant::NUM_TASKS,
+            EnvName::WalkerParams => walker::NUM_TASKS,
+        }
+    }
+
+    /// The train/test task ids (see the family modules for where they come from).
+    pub fn split(self) -> TaskSplit {
+        match self {
+            EnvName::CheetahDir => TaskSplit {
+                train: vec![0, 1],
+                test: vec![0, 1],
+            },
+            EnvName::CheetahVel => {
+                TaskSplit::complement(cheetah::NUM_VEL_TASKS, &cheetah::VEL_TEST)
+            }
+            EnvName::CheetahVelOod => TaskSplit {
+                train: cheetah::OOD_TRAIN.collect(),
+                test: cheetah::OOD_TEST.collect(),
+            },
+            EnvName::AntDir => TaskSplit::complement(ant::NUM_TASKS, &ant::TEST_TASKS),
+            EnvName::WalkerParams => TaskSplit::complement(walker::NUM_TASKS, &walker::TEST_TASKS),
+        }
+    }
+
+    /// Checks a task id against this family's task count.
+    pub fn check_task(self, task: usize) -> Result<(), EnvError> {
+        if task < self.num_tasks() {
+            Ok(())
+        } else {
+            Err(EnvError::UnknownTask {
+                env: self,
+                task,
+                count: self.num_tasks(),
+            })
+        }
+    }
+}
+
+impl fmt::Display for EnvName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for EnvName {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        EnvName::ALL
+            .into_iter()
+            .find(|e| e.as_str() == s)
+            .ok_or_else(|| EnvError::UnknownEnv(s.to_string()))
+    }
+}
+
+/// Task ids for meta-training and for evaluation.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TaskSplit {
+    pub train: Vec<usize>,
+    pub test: Vec<usize>,
+}
+
+impl TaskSplit {
+    /// `test` as given, `train` = every other id in `0..n`.
+    fn complement(n: usize, test: &[usize]) -> Self {
+        TaskSplit {
+            train: (0..n).filter(|t| !test.contains(t)).collect(),
+            test: test.to_vec(),
+        }
+    }
+}
+
+/// What distinguishes one task of a family from another.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum TaskParams {
+    /// Cheetah-Dir: reward d * v_x.
+    Direction { direction: f64 },
+    /// Cheetah-Vel: reward -|v_x - goal_velocity|.
+    Velocity { goal_velocity: f64 },
+    /// Ant-Dir: reward v_xy . (cos angle, sin angle).
+    Angle { angle: f64 },
+    /// Walker-Params: element-wise multipliers of the model's parameters.
+    Physics(PhysicsScales),
+}
+
+/// Multipliers applied element-wise to the base model's parameters (Walker-Params).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhysicsScales {
+    /// Per body (incl. the world body): 1.5^U(-3, 3).
+    pub body_mass: Vec<f64>,
+    /// Per body and diagonal element: 1.5^U(-3, 3).
+    pub body_inertia: Vec<[f64; 3]>,
+    /// Per dof: 1.3^U(-3, 3).
+    pub dof_damping: Vec<f64>,
+    /// Per geom (incl. the floor) and element (slide, spin, roll): 1.5^U(-3, 3).
+    pub geom_friction: Vec<[f64; 3]>,
+}
+
+/// Errors from the environments.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error(
+        "unknown environment '{0}' (known: cheetah-dir, cheetah-vel, cheetah-vel-ood, \
+         ant-dir, walker-params)"
+    )]
+    UnknownEnv(String),
+    #[error("{env} has no task {task}: its tasks are 0..{count}")]
+    UnknownTask {
+        env: EnvName,
+        task: usize,
+        count: usize,
+    },
+    #[error("{env} takes actions of length {expected}, got {got}")]
+    ActionLength {
+        env: EnvName,
+        expected: usize,
+        got: usize,
+    },
+    #[error("action entry {index} is {value}; actions must be finite numbers")]
+    NonFiniteAction { index: usize, value: f32 },
+    #[error("{what} has length {got}, {env} needs {expected}")]
+    StateLength {
+        env: EnvName,
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{what} entry {index} is {value}; states must be finite numbers")]
+    NonFiniteState {
+        what: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("{0}")]
+    Batch(String),
+    #[error(transparent)]
+    Mujoco(#[from] MujocoError),
+}
+
+/// Result of one environment step; `obs` is the observation after the step.
+#[derive(Debug)]
+pub struct StepResult<'a> {
+    pub obs: &'a [f32],
+    pub reward: f64,
+    /// The family's termination rule fired (Ant-Dir, Walker-Params).
+    pub terminated: bool,
+    /// The episode reached [`EPISODE_LEN`] steps.
+    pub truncated: bool,
+}
+
+impl StepResult<'_> {
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// One task family on one simulation.
+pub trait Env: Send {
+    fn name(&self) -> EnvName;
+    fn num_tasks(&self) -> usize {
+        self.name().num_tasks()
+    }
+    fn split(&self) -> TaskSplit {
+        self.name().split()
+    }
+    fn obs_dim(&self) -> usize {
+        self.name().obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.name().act_dim()
+    }
+    /// Seconds per environment step (timestep * frame skip).
+    fn dt(&self) -> f64;
+    fn nq(&self) -> usize;
+    fn nv(&self) -> usize;
+    /// The current task id.
+    fn task(&self) -> usize;
+    /// Switches to another task (takes effect at once; reset to start a fresh episode).
+    fn set_task(&mut self, task: usize) -> Result<(), EnvError>;
+    /// The parameters of a task id.
+    fn task_params_of(&self, task: usize) -> Result<TaskParams, EnvError>;
+    /// The parameters of the current task.
+    fn task_params(&self) -> TaskParams {
+        self.task_params_of(self.task())
+            .expect("the current task id is always valid")
+    }
+    /// Starts an episode: the model's initial state plus the family's reset noise, drawn
+    /// from a generator seeded with `seed` (same seed, same start).
+    fn reset(&mut self, seed: u64) -> &[f32];
+    /// Starts an episode from a given state (`mj_resetData`, write, `mj_forward`).
+    fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<&[f32], EnvError>;
+    /// One environment step. Actions outside [-1, 1] are clamped by the actuators' control
+    /// range; the control cost uses the action as given (as gym does).
+    fn step(&mut self, action: &[f32]) -> Result<StepResult<'_>, EnvError>;
+    fn observation(&self) -> &[f32];
+    fn qpos(&self) -> &[f64];
+    fn qvel(&self) -> &[f64];
+    /// Steps since the last reset.
+    fn elapsed_steps(&self) -> usize;
+}
+
+/// Checks an action's length and finiteness, without allocating.
+pub(crate) fn check_action(env: EnvName, action: &[f32]) -> Result<(), EnvError> {
+    if action.len() != env.act_dim() {
+        return Err(EnvError::ActionLength {
+            env,
+            expected: env.act_dim(),
+            got: action.len(),
+        });
+    }
+    if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+        return Err(EnvError::NonFiniteAction { index, value });
+    }
+    Ok(())
+}
+
+/// Checks a state given to `set_state`.
+pub(crate) fn check_state(
+    env: EnvName,
+    qpos: &[f64],
+    qvel: &[f64],
+    nq: usize,
+    nv: usize,
+) -> Result<(), EnvError> {
+    for (what, values, expected) in [("qpos", qpos, nq), ("qvel", qvel, nv)] {
+        if values.len() != expected {
+            return Err(EnvError::StateLength {
+                env,
+                what,
+                expected,
+                got: values.len(),
+            });
+        }
+        if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(EnvError::NonFiniteState { what, index, value });
+        }
+    }
+    Ok(())
+}
+
+/// Sum of squares (control costs).
+pub(crate) fn sum_sq(a: &[f32]) -> f64 {
+    a.iter().map(|&x| f64::from(x) * f64::from(x)).sum()
+}
+
+/// Loads a family's model from `models_dir` and makes an environment on `task`.
+pub fn make(name: EnvName, models_dir: &Path, task: usize) -> Result<Box<dyn Env>, EnvError> {
+    name.check_task(task)?;
+    let model = mujoco::load_model(&models_dir.join(name.model_file()))?;
+    make_from_model(name, model, task)
+}
+
+/// Makes an environment on an already loaded model (e.g. a clone, for batches).
+pub fn make_from_model(
+    name: EnvName,
+    model: mujoco_rs::prelude::MjModel,
+    task: usize,
+) -> Result<Box<dyn Env>, EnvError> {
+    name.check_task(task)?;
+    Ok(match name {
+        EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => {
+            Box::new(Cheetah::new(name, model, task)?)
+        }
+        EnvName::AntDir => Box::new(AntDir::new(model, task)?),
+        EnvName::WalkerParams => Box::new(WalkerParams::new(model, task)?),
+    })
+}
+
+/// Seeded generator used for reset noise and task sampling.
+pub(crate) fn rng(seed: u64) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+}

@@ -1,0 +1,11 @@
+//! `native`: everything of macaw that needs an operating system. So far: the MuJoCo task
+//! families of MACAW (Cheetah-Dir, Cheetah-Vel, Ant-Dir, Walker-Params), batched stepping,
+//! rollout recording and the environment benchmark. See native/README.md.
+
+pub mod batch;
+pub mod bench;
+pub mod envs;
+pub mod mujoco;
+pub mod record;
+
+pub use envs::{Env, EnvError, EnvName, StepResult, TaskParams, TaskSplit, EPISODE_LEN};

@@ -1,0 +1,319 @@
+//! The `native` command line. Run `cargo run -p native -- --help`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use serde_json::json;
+
+use native::bench::{self, BenchRow};
+use native::envs::{self, EnvName};
+use native::mujoco;
+use native::record::{self, Rollout, SimplePolicy};
+
+#[derive(Parser)]
+#[command(
+    name = "native",
+    about = "macaw: MACAW task families on MuJoCo",
+    version
+)]
+struct Cli {
+    /// Folder with half_cheetah.xml, ant.xml, walker2d.xml (default: $MACAW_MJCF_DIR or the
+    /// repository's models/mjcf).
+    #[arg(long, global = true)]
+    models_dir: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print each family's dimensions, timing, tasks and train/test split.
+    EnvInfo {
+        /// Only this family.
+        #[arg(long, value_parser = parse_env)]
+        env: Option<EnvName>,
+        /// Print the task parameters of every task too.
+        #[arg(long)]
+        tasks: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Record one episode (qpos/qvel per step, actions, rewards) to a JSON file.
+    Rollout {
+        #[arg(long, value_parser = parse_env)]
+        env: EnvName,
+        #[arg(long)]
+        task: usize,
+        #[arg(long)]
+        out: PathBuf,
+        /// Reset seed (also seeds the random policy).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, value_enum, default_value_t = PolicyArg::Random)]
+        policy: PolicyArg,
+        /// At most this many steps (the episode also stops when it terminates).
+        #[arg(long, default_value_t = envs::EPISODE_LEN)]
+        steps: usize,
+    },
+    /// Re-simulate a recorded rollout and print the largest deviation from the file.
+    Replay {
+        #[arg(long)]
+        file: PathBuf,
+    },
+    /// Environment steps per second: bare physics, one environment, a batch over all cores.
+    BenchEnvs {
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Worker threads for the batch (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Only this family (default: cheetah-vel, ant-dir, walker-params).
+        #[arg(long, value_parser = parse_env)]
+        env: Option<EnvName>,
+        /// Also time gymnasium's environments through the .venv-check Python
+        /// (scripts/setup-python-check.sh).
+        #[arg(long)]
+        gym: bool,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PolicyArg {
+    Random,
+    Zero,
+}
+
+fn parse_env(s: &str) -> Result<EnvName, String> {
+    s.parse::<EnvName>().map_err(|e| e.to_string())
+}
+
+type AnyError = Box<dyn std::error::Error>;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let models_dir = cli.models_dir.unwrap_or_else(mujoco::default_models_dir);
+    let result = match cli.command {
+        Command::EnvInfo { env, tasks, json } => env_info(&models_dir, env, tasks, json),
+        Command::Rollout {
+            env,
+            task,
+            out,
+            seed,
+            policy,
+            steps,
+        } => rollout(&models_dir, env, task, &out, seed, policy, steps),
+        Command::Replay { file } => replay(&models_dir, &file),
+        Command::BenchEnvs {
+            seconds,
+            threads,
+            env,
+            gym,
+            json,
+        } => bench_envs(&models_dir, seconds, threads, env, gym, json),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn env_info(dir: &Path, only: Option<EnvName>, tasks: bool, json: bool) -> Result<(), AnyError> {
+    let names: Vec<EnvName> = only.map_or(EnvName::ALL.to_vec(), |e| vec![e]);
+    let mut out = Vec::new();
+    for name in names {
+        let env = envs::make(name, dir, 0)?;
+        let split = env.split();
+        let mut info = json!({
+            "env": name.as_str(),
+            "model_file": name.model_file(),
+            "obs_dim": env.obs_dim(),
+            "act_dim": env.act_dim(),
+            "nq": env.nq(),
+            "nv": env.nv(),
+            "frame_skip": name.frame_skip(),
+            "dt": env.dt(),
+            "episode_len": envs::EPISODE_LEN,
+            "num_tasks": env.num_tasks(),
+            "train_tasks": split.train,
+            "test_tasks": split.test,
+        });
+        if tasks {
+            let params = (0..env.num_tasks())
+                .map(|t| env.task_params_of(t))
+                .collect::<Result<Vec<_>, _>>()?;
+            info["task_params"] = serde_json::to_value(params)?;
+        }
+        out.push(info);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!("MuJoCo {}", mujoco::linked_version());
+    for e in &out {
+        println!(
+            "{:<16} obs {:>2}  act {}  nq {:>2}  nv {:>2}  frame skip {}  dt {}  episode {}  tasks {}",
+            e["env"].as_str().unwrap_or(""),
+            e["obs_dim"],
+            e["act_dim"],
+            e["nq"],
+            e["nv"],
+            e["frame_skip"],
+            e["dt"],
+            e["episode_len"],
+            e["num_tasks"],
+        );
+        println!("{:<16} train {}", "", e["train_tasks"]);
+        println!("{:<16} test  {}", "", e["test_tasks"]);
+        if let Some(p) = e.get("task_params").and_then(|p| p.as_array()) {
+            for (t, v) in p.iter().enumerate() {
+                println!("{:<16} task {t}: {v}", "");
+            }
+        }
+    }
+    Ok(())
+}
+
+fn rollout(
+    dir: &Path,
+    name: EnvName,
+    task: usize,
+    out: &Path,
+    seed: u64,
+    policy: PolicyArg,
+    steps: usize,
+) -> Result<(), AnyError> {
+    let mut env = envs::make(name, dir, task)?;
+    let policy = match policy {
+        PolicyArg::Random => SimplePolicy::Random,
+        PolicyArg::Zero => SimplePolicy::Zero,
+    };
+    let r = record::record_episode(env.as_mut(), seed, steps, policy)?;
+    r.save(out)?;
+    println!(
+        "{} task {} seed {}: {} steps, return {:.3} -> {}",
+        name,
+        task,
+        seed,
+        r.steps,
+        r.total_reward,
+        out.display()
+    );
+    Ok(())
+}
+
+fn replay(dir: &Path, file: &Path) -> Result<(), AnyError> {
+    let r = Rollout::load(file)?;
+    let name: EnvName = r.env.parse()?;
+    let mut env = envs::make(name, dir, r.task)?;
+    let err = r.replay_error(env.as_mut())?;
+    println!(
+        "{}: {} task {}, {} steps, largest deviation {:e}",
+        file.display(),
+        name,
+        r.task,
+        r.steps,
+        err
+    );
+    Ok(())
+}
+
+fn bench_envs(
+    dir: &Path,
+    seconds: f64,
+    threads: Option<usize>,
+    only: Option<EnvName>,
+    gym: bool,
+    json: bool,
+) -> Result<(), AnyError> {
+    let names: Vec<EnvName> = only.map_or(bench::FAMILIES.to_vec(), |e| vec![e]);
+    let mut rows: Vec<BenchRow> = Vec::new();
+    for &name in &names {
+        if !json {
+            eprintln!("benchmarking {name} ...");
+        }
+        rows.push(bench::bench_family(name, dir, seconds, threads)?);
+    }
+    let gym_rows = if gym {
+        Some(run_gym_bench(seconds)?)
+    } else {
+        None
+    };
+    let machine = json!({
+        "cores": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "mujoco": mujoco::linked_version(),
+    });
+    if json {
+        let v = json!({ "machine": machine, "native": rows, "gymnasium": gym_rows });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "environment steps per second (frame skip 5, random actions, {} s each, {} cores, MuJoCo {})",
+        seconds,
+        machine["cores"],
+        mujoco::linked_version()
+    );
+    println!(
+        "{:<14} {:>12} {:>12} {:>9} {:>16} {:>9}",
+        "env", "bare physics", "single env", "x bare", "batched", "x single"
+    );
+    for r in &rows {
+        println!(
+            "{:<14} {:>12.0} {:>12.0} {:>9.2} {:>16} {:>9.2}",
+            r.env,
+            r.bare_physics,
+            r.single_env,
+            r.single_vs_bare,
+            format!("{:.0} ({}x{})", r.batched, r.batch_envs, r.threads),
+            r.batched_vs_single
+        );
+    }
+    if let Some(g) = gym_rows {
+        println!("gymnasium (Python, same machine):");
+        for (k, v) in g.as_object().into_iter().flatten() {
+            println!(
+                "{:<14} env {:>8.0}   bare mj_step {:>8.0}",
+                k,
+                v["env"].as_f64().unwrap_or(f64::NAN),
+                v["bare"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Times gymnasium with the check venv's Python (native/tests/python/gym_bench.py).
+fn run_gym_bench(seconds: f64) -> Result<serde_json::Value, AnyError> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = root.join(".venv-check/bin/python");
+    if !python.is_file() {
+        return Err(format!(
+            "{} not found: run scripts/setup-python-check.sh first (or leave out --gym)",
+            python.display()
+        )
+        .into());
+    }
+    let script = root.join("native/tests/python/gym_bench.py");
+    let out = std::process::Command::new(&python)
+        .arg(&script)
+        .arg("--seconds")
+        .arg(seconds.to_string())
+        .output()?;
+    if !out.status.success() {
+        return Err(format!(
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        )
+        .into());
+    }
+    Ok(serde_json::from_slice(&out.stdout)?)
+}

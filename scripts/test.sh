@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The project's test command (README): formatting, lints, every test, the wasm32 build of
+# the core. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
+# environment, the wasm32 target) and reuses what is already there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+step() { printf '\n==> %s\n' "$*"; }
+
+step "toolchain components"
+rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
+rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
+rustup target list --installed | grep -q '^wasm32-unknown-unknown$' || rustup target add wasm32-unknown-unknown
+
+for setup in scripts/setup-mujoco.sh scripts/setup-python-check.sh; do
+    if [ -x "$setup" ]; then
+        step "$setup"
+        "$setup"
+    fi
+done
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy (warnings denied)"
+cargo clippy --workspace --all-targets -- -D warnings
+
+step "cargo test"
+cargo test --workspace
+
+step "macaw-core for wasm32-unknown-unknown"
+cargo build -p macaw-core --target wasm32-unknown-unknown --release
