@@ -31,7 +31,11 @@ pub struct Actor {
 
 impl Actor {
     /// Materialises the policy body of task `task` from per-layer thetas (`[T, P]`).
-    pub fn from_thetas<B: Backend>(layout: &ModelLayout, thetas: &[Tensor<B, 2>], task: usize) -> Self {
+    pub fn from_thetas<B: Backend>(
+        layout: &ModelLayout,
+        thetas: &[Tensor<B, 2>],
+        task: usize,
+    ) -> Self {
         let layers: Vec<Dense> = layout
             .policy
             .layers
@@ -42,11 +46,25 @@ impl Actor {
                 let row = theta.clone().narrow(0, task.min(rows - 1), 1);
                 let v: Vec<f32> = row.into_data().convert::<f32>().to_vec().expect("f32");
                 let nw = spec.d_in * spec.d_out;
-                Dense { d_in: spec.d_in, d_out: spec.d_out, w: v[..nw].to_vec(), b: v[nw..].to_vec() }
+                Dense {
+                    d_in: spec.d_in,
+                    d_out: spec.d_out,
+                    w: v[..nw].to_vec(),
+                    b: v[nw..].to_vec(),
+                }
             })
             .collect();
-        let width = layers.iter().map(|l| l.d_out.max(l.d_in)).max().unwrap_or(0);
-        Self { layers, obs_mean: None, obs_std: None, buf: [vec![0.0; width], vec![0.0; width]] }
+        let width = layers
+            .iter()
+            .map(|l| l.d_out.max(l.d_in))
+            .max()
+            .unwrap_or(0);
+        Self {
+            layers,
+            obs_mean: None,
+            obs_std: None,
+            buf: [vec![0.0; width], vec![0.0; width]],
+        }
     }
 
     /// The unadapted policy of a model.
@@ -57,7 +75,11 @@ impl Actor {
 
     /// Adapts a model on one task's batch (value step(s), then policy step(s)) and returns
     /// the adapted policy.
-    pub fn adapted<B: Backend>(model: &MacawModel<B>, batch: &HostBatch, device: &B::Device) -> Result<Self, MacawError> {
+    pub fn adapted<B: Backend>(
+        model: &MacawModel<B>,
+        batch: &HostBatch,
+        device: &B::Device,
+    ) -> Result<Self, MacawError> {
         if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
             return Err(MacawError::Data(format!(
                 "batch has observation/action sizes {}/{}, the model expects {}/{}",
@@ -66,9 +88,12 @@ impl Actor {
         }
         let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
         let adapted = adapt(&model.layout, model.config(), &model.params, &tb, false);
-        let actor = Self::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0).with_normalization(model);
+        let actor = Self::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0)
+            .with_normalization(model);
         if !actor.is_finite() {
-            return Err(MacawError::NonFinite("adapted policy has NaN or infinite weights".into()));
+            return Err(MacawError::NonFinite(
+                "adapted policy has NaN or infinite weights".into(),
+            ));
         }
         Ok(actor)
     }
@@ -81,7 +106,9 @@ impl Actor {
 
     /// Whether every weight is finite.
     pub fn is_finite(&self) -> bool {
-        self.layers.iter().all(|l| l.w.iter().chain(&l.b).all(|v| v.is_finite()))
+        self.layers
+            .iter()
+            .all(|l| l.w.iter().chain(&l.b).all(|v| v.is_finite()))
     }
 
     /// Observation size.
@@ -106,7 +133,9 @@ impl Actor {
             )));
         }
         if obs.iter().any(|v| !v.is_finite()) {
-            return Err(MacawError::Data("observation contains NaN or infinite values".into()));
+            return Err(MacawError::Data(
+                "observation contains NaN or infinite values".into(),
+            ));
         }
         let act_dim = self.act_dim();
         let [a, b] = &mut self.buf;

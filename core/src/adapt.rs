@@ -36,10 +36,20 @@ pub struct Adapted<B: Backend> {
 }
 
 /// A = R + terminal_discount * V(terminal_obs) - V(obs) with the given value thetas; no gradient.
-pub fn advantages<B: Backend>(layout: &ModelLayout, value: &[Tensor<B, 2>], batch: &TaskBatch<B>) -> Tensor<B, 3> {
+pub fn advantages<B: Backend>(
+    layout: &ModelLayout,
+    value: &[Tensor<B, 2>],
+    batch: &TaskBatch<B>,
+) -> Tensor<B, 3> {
     let value: Vec<_> = value.iter().map(|t| t.clone().detach()).collect();
     let n = batch.obs.dims()[1];
-    let both = Tensor::cat(vec![batch.obs.clone().detach(), batch.terminal_obs.clone().detach()], 1);
+    let both = Tensor::cat(
+        vec![
+            batch.obs.clone().detach(),
+            batch.terminal_obs.clone().detach(),
+        ],
+        1,
+    );
     let v = nets::value(layout, &value, both);
     let (v_s, v_term) = (v.clone().narrow(1, 0, n), v.narrow(1, n, n));
     (batch.mc_return.clone() + batch.terminal_discount.clone() * v_term - v_s).detach()
@@ -86,10 +96,16 @@ pub fn policy_inner_grads<B: Backend>(
     let d_mean = losses::awr_grad(mean.clone(), batch.actions.clone(), weights, cfg);
     let d_pre = d_mean * (mean.powi_scalar(2).neg().add_scalar(1.0));
     let (mut extra, mut head_grads) = (None, None);
-    if let (Some(head_spec), Some(head_state), Some(coef_idx)) = (&layout.head, &state.head, layout.adv_coef) {
+    if let (Some(head_spec), Some(head_state), Some(coef_idx)) =
+        (&layout.head, &state.head, layout.adv_coef)
+    {
         let head = head_state.thetas();
         let input_pre = head_input(layout, &trace, batch.actions.clone());
-        let head_trace = nets::forward(head_spec, &head, burn::tensor::activation::relu(input_pre.clone()));
+        let head_trace = nets::forward(
+            head_spec,
+            &head,
+            burn::tensor::activation::relu(input_pre.clone()),
+        );
         let out = head_trace.output();
         let coef = losses::adv_coef(params.tensors[coef_idx].clone());
         loss = loss + losses::adv_regression(out.clone(), adv.clone(), coef.clone());
@@ -97,7 +113,10 @@ pub fn policy_inner_grads<B: Backend>(
         let (grads, d_input) = nets::backward(head_spec, &head, &head_trace, d_out, None);
         let d_input_pre = nets::relu_backward(d_input, &input_pre);
         let src = head_source_layer(layout);
-        extra = Some((src, d_input_pre.narrow(2, 0, layout.policy.layers[src].d_out)));
+        extra = Some((
+            src,
+            d_input_pre.narrow(2, 0, layout.policy.layers[src].d_out),
+        ));
         head_grads = Some(grads);
     }
     let (body_grads, _) = nets::backward(&layout.policy, &body, &trace, d_pre, extra);
@@ -117,9 +136,12 @@ pub fn adapt_policy<B: Backend>(
     let mut state = start.clone();
     let mut losses = Vec::new();
     for _ in 0..config.inner.steps {
-        let (loss, body_grads, head_grads) = policy_inner_grads(layout, config, params, &state, adv.clone(), batch);
+        let (loss, body_grads, head_grads) =
+            policy_inner_grads(layout, config, params, &state, adv.clone(), batch);
         losses.push(loss.detach());
-        let body = state.body.step(&layout.policy, params, body_grads, first_order);
+        let body = state
+            .body
+            .step(&layout.policy, params, body_grads, first_order);
         let head = match (&state.head, &layout.head, head_grads) {
             (Some(h), Some(spec), Some(g)) => Some(h.step(spec, params, g, first_order)),
             _ => None,
@@ -141,6 +163,14 @@ pub fn adapt<B: Backend>(
     let (value, value_losses) = adapt_value(layout, config, params, &v0, batch, first_order);
     let adv = advantages(layout, &value.thetas(), batch);
     let p0 = PolicyState::initial(layout, params);
-    let (policy, policy_losses) = adapt_policy(layout, config, params, &p0, adv, batch, first_order);
-    Adapted { value, policy, losses: InnerLosses { value: value_losses, policy: policy_losses } }
+    let (policy, policy_losses) =
+        adapt_policy(layout, config, params, &p0, adv, batch, first_order);
+    Adapted {
+        value,
+        policy,
+        losses: InnerLosses {
+            value: value_losses,
+            policy: policy_losses,
+        },
+    }
 }

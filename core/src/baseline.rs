@@ -31,15 +31,24 @@ pub struct MultiTaskLearner<B: Backend> {
 impl<B: Backend> MultiTaskLearner<B> {
     /// A learner for these parameters.
     pub fn new(layout: ModelLayout, config: MacawConfig, params: Params<B>) -> Self {
-        let optimizer = Adam::new(&params, learning_rates(&layout, &config), config.outer.adam.clone());
-        Self { layout, config, params, optimizer }
+        let optimizer = Adam::new(
+            &params,
+            learning_rates(&layout, &config),
+            config.outer.adam.clone(),
+        );
+        Self {
+            layout,
+            config,
+            params,
+            optimizer,
+        }
     }
 
     /// One step on a batch of several tasks: MC value regression plus AWR with advantages from
     /// the current value function, averaged over tasks. Returns the loss.
     pub fn step(&mut self, batch: &TaskBatch<B>) -> f64 {
         let leaves = Params::<Autodiff<B>>::leaves(&self.params);
-        let b = batch.map(|t| Tensor::<Autodiff<B>, 3>::from_inner(t));
+        let b = batch.map(Tensor::<Autodiff<B>, 3>::from_inner);
         let value = MlpState::initial(&self.layout.value, &leaves).thetas();
         let v = crate::nets::value(&self.layout, &value, b.obs.clone());
         let value_loss = losses::mse(v, b.mc_return.clone());
@@ -54,4 +63,3 @@ impl<B: Backend> MultiTaskLearner<B> {
         crate::params::scalar(total)
     }
 }
-

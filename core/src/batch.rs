@@ -51,7 +51,11 @@ pub struct TaskBuffer {
 impl TaskBuffer {
     /// An empty buffer.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Self { obs_dim, act_dim, ..Default::default() }
+        Self {
+            obs_dim,
+            act_dim,
+            ..Default::default()
+        }
     }
 
     /// Number of transitions.
@@ -72,15 +76,32 @@ impl TaskBuffer {
             return bad("empty trajectory".into());
         }
         if traj.obs.len() != l || traj.actions.len() != l {
-            return bad(format!("trajectory has {} observations, {} actions, {} rewards", traj.obs.len(), traj.actions.len(), l));
+            return bad(format!(
+                "trajectory has {} observations, {} actions, {} rewards",
+                traj.obs.len(),
+                traj.actions.len(),
+                l
+            ));
         }
-        if traj.obs.iter().chain([&traj.last_obs]).any(|o| o.len() != self.obs_dim) {
+        if traj
+            .obs
+            .iter()
+            .chain([&traj.last_obs])
+            .any(|o| o.len() != self.obs_dim)
+        {
             return bad(format!("an observation is not of size {}", self.obs_dim));
         }
         if traj.actions.iter().any(|a| a.len() != self.act_dim) {
             return bad(format!("an action is not of size {}", self.act_dim));
         }
-        let finite = traj.obs.iter().chain(&traj.actions).flatten().chain(&traj.rewards).chain(&traj.last_obs).all(|v| v.is_finite());
+        let finite = traj
+            .obs
+            .iter()
+            .chain(&traj.actions)
+            .flatten()
+            .chain(&traj.rewards)
+            .chain(&traj.last_obs)
+            .all(|v| v.is_finite());
         if !finite {
             return bad("trajectory contains NaN or infinite values".into());
         }
@@ -90,15 +111,27 @@ impl TaskBuffer {
             acc = traj.rewards[t] as f64 + gamma * acc;
             ret[t] = acc;
         }
-        for t in 0..l {
+        for (t, ret_t) in ret.iter().enumerate() {
             self.obs.extend(&traj.obs[t]);
             self.actions.extend(&traj.actions[t]);
             self.rewards.push(traj.rewards[t]);
-            self.next_obs.extend(if t + 1 < l { &traj.obs[t + 1] } else { &traj.last_obs });
-            self.terminals.push(if t + 1 == l && traj.terminated { 1.0 } else { 0.0 });
-            self.mc_return.push(ret[t] as f32);
+            self.next_obs.extend(if t + 1 < l {
+                &traj.obs[t + 1]
+            } else {
+                &traj.last_obs
+            });
+            self.terminals.push(if t + 1 == l && traj.terminated {
+                1.0
+            } else {
+                0.0
+            });
+            self.mc_return.push(*ret_t as f32);
             self.terminal_obs.extend(&traj.last_obs);
-            let disc = if traj.terminated { 0.0 } else { gamma.powi((l - t) as i32) };
+            let disc = if traj.terminated {
+                0.0
+            } else {
+                gamma.powi((l - t) as i32)
+            };
             self.terminal_discount.push(disc as f32);
         }
         Ok(())
@@ -117,7 +150,11 @@ impl TaskBuffer {
 
     /// The transitions at `idx`.
     pub fn gather(&self, idx: &[usize]) -> HostBatch {
-        let rows = |v: &[f32], w: usize| idx.iter().flat_map(|&i| v[i * w..(i + 1) * w].iter().copied()).collect::<Vec<_>>();
+        let rows = |v: &[f32], w: usize| {
+            idx.iter()
+                .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
+                .collect::<Vec<_>>()
+        };
         HostBatch {
             obs_dim: self.obs_dim,
             act_dim: self.act_dim,
@@ -165,12 +202,22 @@ impl HostBatch {
         ];
         for (name, got, want) in sizes {
             if got != want {
-                return Err(MacawError::Data(format!("batch field {name} has {got} values, expected {want}")));
+                return Err(MacawError::Data(format!(
+                    "batch field {name} has {got} values, expected {want}"
+                )));
             }
         }
-        let fields = [&self.obs, &self.actions, &self.mc_return, &self.terminal_obs, &self.terminal_discount];
+        let fields = [
+            &self.obs,
+            &self.actions,
+            &self.mc_return,
+            &self.terminal_obs,
+            &self.terminal_discount,
+        ];
         if fields.iter().any(|f| f.iter().any(|v| !v.is_finite())) {
-            return Err(MacawError::Data("batch contains NaN or infinite values".into()));
+            return Err(MacawError::Data(
+                "batch contains NaN or infinite values".into(),
+            ));
         }
         if n == 0 {
             return Err(MacawError::Data("batch is empty".into()));
@@ -197,7 +244,9 @@ pub struct TaskBatch<B: Backend> {
 impl<B: Backend> TaskBatch<B> {
     /// Stacks equally sized host batches (one per task).
     pub fn from_host(batches: &[HostBatch], device: &B::Device) -> Result<Self, MacawError> {
-        let first = batches.first().ok_or_else(|| MacawError::Data("no task in batch".into()))?;
+        let first = batches
+            .first()
+            .ok_or_else(|| MacawError::Data("no task in batch".into()))?;
         for b in batches {
             b.validate()?;
             if (b.len, b.obs_dim, b.act_dim) != (first.len, first.obs_dim, first.act_dim) {
@@ -237,22 +286,46 @@ impl<B: Backend> TaskBatch<B> {
 
 /// Draws a meta-training minibatch: `tasks` distinct buffers, from each an inner batch of
 /// `inner_n` contiguous transitions from a random start and an outer batch of `outer_n`
-/// uniformly drawn transitions. Returns (task indices, inner batches, outer batches).
+/// uniformly drawn transitions.
 pub fn sample_meta_batch(
     buffers: &[TaskBuffer],
     tasks: usize,
     inner_n: usize,
     outer_n: usize,
     rng: &mut impl Rng,
-) -> Result<(Vec<usize>, Vec<HostBatch>, Vec<HostBatch>), MacawError> {
+) -> Result<MetaBatch, MacawError> {
     if tasks > buffers.len() {
-        return Err(MacawError::Config(format!("{tasks} tasks per step but only {} training buffers", buffers.len())));
+        return Err(MacawError::Config(format!(
+            "{tasks} tasks per step but only {} training buffers",
+            buffers.len()
+        )));
     }
     if let Some(i) = buffers.iter().position(TaskBuffer::is_empty) {
         return Err(MacawError::Data(format!("training buffer {i} is empty")));
     }
     let chosen = rand::seq::index::sample(rng, buffers.len(), tasks).into_vec();
-    let inner = chosen.iter().map(|&i| buffers[i].gather(&buffers[i].contiguous_indices(inner_n, rng))).collect();
-    let outer = chosen.iter().map(|&i| buffers[i].gather(&buffers[i].uniform_indices(outer_n, rng))).collect();
-    Ok((chosen, inner, outer))
+    let inner = chosen
+        .iter()
+        .map(|&i| buffers[i].gather(&buffers[i].contiguous_indices(inner_n, rng)))
+        .collect();
+    let outer = chosen
+        .iter()
+        .map(|&i| buffers[i].gather(&buffers[i].uniform_indices(outer_n, rng)))
+        .collect();
+    Ok(MetaBatch {
+        tasks: chosen,
+        inner,
+        outer,
+    })
+}
+
+/// A meta-training minibatch in host memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetaBatch {
+    /// Indices of the chosen buffers.
+    pub tasks: Vec<usize>,
+    /// Inner (adaptation) batch of each chosen task.
+    pub inner: Vec<HostBatch>,
+    /// Outer (meta-objective) batch of each chosen task.
+    pub outer: Vec<HostBatch>,
 }

@@ -110,7 +110,12 @@ pub struct InnerConfig {
 
 impl Default for InnerConfig {
     fn default() -> Self {
-        Self { steps: 1, step_size_init: 1e-3, learn_step_sizes: true, batch_size: 256 }
+        Self {
+            steps: 1,
+            step_size_init: 1e-3,
+            learn_step_sizes: true,
+            batch_size: 256,
+        }
     }
 }
 
@@ -128,7 +133,11 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        Self { beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        Self {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
     }
 }
 
@@ -187,7 +196,13 @@ impl MacawConfig {
         if self.net.hidden.is_empty() {
             return bad("net.hidden must name at least one hidden layer");
         }
-        if self.net.hidden.iter().chain(&self.net.head_hidden).any(|&w| w == 0) {
+        if self
+            .net
+            .hidden
+            .iter()
+            .chain(&self.net.head_hidden)
+            .any(|&w| w == 0)
+        {
             return bad("every hidden width must be positive");
         }
         if self.net.layer_kind == LayerKind::WeightTransform && self.net.latent_dim == 0 {

@@ -22,7 +22,13 @@ use crate::params::Params;
 use crate::tensor_file::TensorFile;
 use crate::MacawError;
 
-const FIELDS: [&str; 5] = ["obs", "actions", "mc_return", "terminal_obs", "terminal_discount"];
+const FIELDS: [&str; 5] = [
+    "obs",
+    "actions",
+    "mc_return",
+    "terminal_obs",
+    "terminal_discount",
+];
 
 fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
     t.into_data().convert::<f32>().to_vec().expect("f32 data")
@@ -32,10 +38,20 @@ fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
 pub fn batch_file<B: Backend>(inner: &TaskBatch<B>, outer: &TaskBatch<B>) -> TensorFile {
     let mut file = TensorFile::default();
     for (prefix, b) in [("inner", inner), ("outer", outer)] {
-        let tensors = [&b.obs, &b.actions, &b.mc_return, &b.terminal_obs, &b.terminal_discount];
+        let tensors = [
+            &b.obs,
+            &b.actions,
+            &b.mc_return,
+            &b.terminal_obs,
+            &b.terminal_discount,
+        ];
         for (field, t) in FIELDS.iter().zip(tensors) {
             let [tk, n, w] = t.dims();
-            let shape = if w == 1 && (*field == "mc_return" || *field == "terminal_discount") { vec![tk, n] } else { vec![tk, n, w] };
+            let shape = if w == 1 && (*field == "mc_return" || *field == "terminal_discount") {
+                vec![tk, n]
+            } else {
+                vec![tk, n, w]
+            };
             file.insert(format!("{prefix}.{field}"), shape, host(t.clone()));
         }
     }
@@ -55,28 +71,51 @@ pub fn read_batch_file<B: Backend>(
         let mut tn: Option<(usize, usize)> = None;
         for (field, width) in FIELDS.iter().zip([obs_dim, act_dim, 1, obs_dim, 1]) {
             let name = format!("{prefix}.{field}");
-            let t = file.tensors.get(&name).ok_or_else(|| MacawError::Data(format!("batch file has no tensor {name}")))?;
+            let t = file
+                .tensors
+                .get(&name)
+                .ok_or_else(|| MacawError::Data(format!("batch file has no tensor {name}")))?;
             let (tk, n) = match t.shape.as_slice() {
                 [tk, n] if width == 1 => (*tk, *n),
                 [tk, n, w] if *w == width => (*tk, *n),
-                s => return Err(MacawError::Data(format!("{name} has shape {s:?}, expected [T, N, {width}]"))),
+                s => {
+                    return Err(MacawError::Data(format!(
+                        "{name} has shape {s:?}, expected [T, N, {width}]"
+                    )))
+                }
             };
             if *tn.get_or_insert((tk, n)) != (tk, n) {
-                return Err(MacawError::Data(format!("{name} has shape {:?}, other {prefix} fields differ", t.shape)));
+                return Err(MacawError::Data(format!(
+                    "{name} has shape {:?}, other {prefix} fields differ",
+                    t.shape
+                )));
             }
             if t.data.iter().any(|v| !v.is_finite()) {
-                return Err(MacawError::Data(format!("{name} contains NaN or infinite values")));
+                return Err(MacawError::Data(format!(
+                    "{name} contains NaN or infinite values"
+                )));
             }
-            ts.push(Tensor::<B, 3>::from_data(TensorData::new(t.data.clone(), [tk, n, width]), device));
+            ts.push(Tensor::<B, 3>::from_data(
+                TensorData::new(t.data.clone(), [tk, n, width]),
+                device,
+            ));
         }
         let mut it = ts.into_iter();
         let mut next = || it.next().expect("five fields");
-        out.push(TaskBatch { obs: next(), actions: next(), mc_return: next(), terminal_obs: next(), terminal_discount: next() });
+        out.push(TaskBatch {
+            obs: next(),
+            actions: next(),
+            mc_return: next(),
+            terminal_obs: next(),
+            terminal_discount: next(),
+        });
     }
     let outer = out.pop().expect("outer");
     let inner = out.pop().expect("inner");
     if inner.tasks() != outer.tasks() {
-        return Err(MacawError::Data("inner and outer batches have different task counts".into()));
+        return Err(MacawError::Data(
+            "inner and outer batches have different task counts".into(),
+        ));
     }
     Ok((inner, outer))
 }
@@ -105,20 +144,44 @@ fn push_adapted<B: Backend>(
 }
 
 /// Runs the conformance computation on file contents and returns the output file's bytes.
-pub fn run<B: Backend>(model_bytes: &[u8], batch_bytes: &[u8], device: &B::Device) -> Result<Vec<u8>, MacawError> {
+pub fn run<B: Backend>(
+    model_bytes: &[u8],
+    batch_bytes: &[u8],
+    device: &B::Device,
+) -> Result<Vec<u8>, MacawError> {
     let model = model_file::from_bytes::<B>(model_bytes, device)?;
-    let batch = TensorFile::from_bytes(batch_bytes).map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
-    let (inner, outer) = read_batch_file::<B>(&batch, model.info.obs_dim, model.info.act_dim, device)?;
+    let batch = TensorFile::from_bytes(batch_bytes)
+        .map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
+    let (inner, outer) =
+        read_batch_file::<B>(&batch, model.info.obs_dim, model.info.act_dim, device)?;
     let (layout, config) = (&model.layout, model.config());
     let (objective, terms, grads) = meta_gradient(layout, config, &model.params, &inner, &outer);
     let mut file = TensorFile::default();
     for (spec, g) in layout.tensors.iter().zip(grads.tensors) {
-        file.insert(format!("grad.{}", spec.name), spec.file_shape.clone(), host(g));
+        file.insert(
+            format!("grad.{}", spec.name),
+            spec.file_shape.clone(),
+            host(g),
+        );
     }
     let tasks = inner.tasks();
     let adapted = adapt(layout, config, &model.params, &inner, false);
-    push_adapted(&mut file, layout, &layout.value, &adapted.value, &model.params, tasks);
-    push_adapted(&mut file, layout, &layout.policy, &adapted.policy.body, &model.params, tasks);
+    push_adapted(
+        &mut file,
+        layout,
+        &layout.value,
+        &adapted.value,
+        &model.params,
+        tasks,
+    );
+    push_adapted(
+        &mut file,
+        layout,
+        &layout.policy,
+        &adapted.policy.body,
+        &model.params,
+        tasks,
+    );
     if let (Some(spec), Some(state)) = (&layout.head, &adapted.policy.head) {
         push_adapted(&mut file, layout, spec, state, &model.params, tasks);
     }

@@ -64,11 +64,21 @@ impl<B: Backend> LayerState<B> {
             LayerKind::WeightTransform => {
                 let z = params.tensors[spec.z.expect("weight-transform layer has z")].clone();
                 let theta = z.clone().matmul(w.transpose()) + b.clone();
-                Self { theta, z: Some(z), b: Some(b), corrections: Vec::new() }
+                Self {
+                    theta,
+                    z: Some(z),
+                    b: Some(b),
+                    corrections: Vec::new(),
+                }
             }
             LayerKind::Plain => {
                 let theta = Tensor::cat(vec![w.reshape([1, spec.d_in * spec.d_out]), b], 1);
-                Self { theta, z: None, b: None, corrections: Vec::new() }
+                Self {
+                    theta,
+                    z: None,
+                    b: None,
+                    corrections: Vec::new(),
+                }
             }
         }
     }
@@ -83,7 +93,12 @@ impl<B: Backend> LayerState<B> {
     }
 
     /// theta = W_eff z + b for these raw parameters.
-    fn assemble(w: &Tensor<B, 2>, z: &Tensor<B, 2>, b: &Tensor<B, 2>, corrections: &[Correction<B>]) -> Tensor<B, 2> {
+    fn assemble(
+        w: &Tensor<B, 2>,
+        z: &Tensor<B, 2>,
+        b: &Tensor<B, 2>,
+        corrections: &[Correction<B>],
+    ) -> Tensor<B, 2> {
         let mut theta = z.clone().matmul(w.clone().transpose()) + b.clone();
         for c in corrections {
             theta = theta - c.g.clone() * (row_dot(c.z.clone(), z.clone()) * c.coef.clone());
@@ -94,7 +109,13 @@ impl<B: Backend> LayerState<B> {
     /// One SGD step with the layer's learned step sizes, given `g = dL/dtheta` (`[T, P]`).
     /// With `first_order`, the inner gradients (of theta and of the raw parameters) are
     /// treated as constants.
-    pub fn step(&self, spec: &LayerSpec, params: &Params<B>, g: Tensor<B, 2>, first_order: bool) -> Self {
+    pub fn step(
+        &self,
+        spec: &LayerSpec,
+        params: &Params<B>,
+        g: Tensor<B, 2>,
+        first_order: bool,
+    ) -> Self {
         let g = if first_order { g.detach() } else { g };
         let steps = step_sizes(spec, params);
         match spec.kind {
@@ -111,16 +132,30 @@ impl<B: Backend> LayerState<B> {
                 let z_new = z - dz * a_z;
                 let b_new = b - g.clone() * a_b;
                 let mut corrections = self.corrections.clone();
-                corrections.push(Correction { g, z: z_old, coef: a_w });
+                corrections.push(Correction {
+                    g,
+                    z: z_old,
+                    coef: a_w,
+                });
                 let theta = Self::assemble(w, &z_new, &b_new, &corrections);
-                Self { theta, z: Some(z_new), b: Some(b_new), corrections }
+                Self {
+                    theta,
+                    z: Some(z_new),
+                    b: Some(b_new),
+                    corrections,
+                }
             }
             LayerKind::Plain => {
                 let nw = spec.d_in * spec.d_out;
                 let g_w = g.clone().narrow(1, 0, nw) * steps[0].clone();
                 let g_b = g.narrow(1, nw, spec.d_out) * steps[1].clone();
                 let theta = self.theta.clone() - Tensor::cat(vec![g_w, g_b], 1);
-                Self { theta, z: None, b: None, corrections: Vec::new() }
+                Self {
+                    theta,
+                    z: None,
+                    b: None,
+                    corrections: Vec::new(),
+                }
             }
         }
     }
@@ -128,7 +163,9 @@ impl<B: Backend> LayerState<B> {
     /// `(1 - tau) self + tau other` in raw parameters, without gradient (the soft update of a
     /// target network; `other` is an adaptation of `self`'s meta-parameters).
     pub fn mix(&self, other: &Self, tau: f64, spec: &LayerSpec, params: &Params<B>) -> Self {
-        let lerp = |a: &Tensor<B, 2>, b: &Tensor<B, 2>| a.clone().detach().mul_scalar(1.0 - tau) + b.clone().detach().mul_scalar(tau);
+        let lerp = |a: &Tensor<B, 2>, b: &Tensor<B, 2>| {
+            a.clone().detach().mul_scalar(1.0 - tau) + b.clone().detach().mul_scalar(tau)
+        };
         match spec.kind {
             LayerKind::WeightTransform => {
                 let w = params.tensors[spec.w].clone().detach();
@@ -136,22 +173,41 @@ impl<B: Backend> LayerState<B> {
                 let b = lerp(self.b.as_ref().expect("b"), other.b.as_ref().expect("b"));
                 let scaled = |cs: &[Correction<B>], s: f64| {
                     cs.iter()
-                        .map(|c| Correction { g: c.g.clone().detach(), z: c.z.clone().detach(), coef: c.coef.clone().detach().mul_scalar(s) })
+                        .map(|c| Correction {
+                            g: c.g.clone().detach(),
+                            z: c.z.clone().detach(),
+                            coef: c.coef.clone().detach().mul_scalar(s),
+                        })
                         .collect::<Vec<_>>()
                 };
                 let mut corrections = scaled(&self.corrections, 1.0 - tau);
                 corrections.extend(scaled(&other.corrections, tau));
                 let theta = Self::assemble(&w, &z, &b, &corrections);
-                Self { theta, z: Some(z), b: Some(b), corrections }
+                Self {
+                    theta,
+                    z: Some(z),
+                    b: Some(b),
+                    corrections,
+                }
             }
-            LayerKind::Plain => Self { theta: lerp(&self.theta, &other.theta), z: None, b: None, corrections: Vec::new() },
+            LayerKind::Plain => Self {
+                theta: lerp(&self.theta, &other.theta),
+                z: None,
+                b: None,
+                corrections: Vec::new(),
+            },
         }
     }
 
     /// The adapted raw parameters in file shapes, one row per task: z `[T, c]`, W^wt
     /// `[T, P, c]` (materialised) and b^wt `[T, P]`; or W `[T, d_in, d_out]` and b `[T, d_out]`.
     /// Used by the conformance output, never on a hot path.
-    pub fn raw(&self, spec: &LayerSpec, params: &Params<B>, tasks: usize) -> Vec<(&'static str, Tensor<B, 3>)> {
+    pub fn raw(
+        &self,
+        spec: &LayerSpec,
+        params: &Params<B>,
+        tasks: usize,
+    ) -> Vec<(&'static str, Tensor<B, 3>)> {
         match spec.kind {
             LayerKind::WeightTransform => {
                 let w = params.tensors[spec.w].clone();
@@ -164,12 +220,19 @@ impl<B: Backend> LayerState<B> {
                 }
                 let z = self.z.clone().expect("z").expand([tasks, c]);
                 let b = self.b.clone().expect("b").expand([tasks, p]);
-                vec![("z", z.unsqueeze_dim(1)), ("w", w_eff), ("b", b.unsqueeze_dim(1))]
+                vec![
+                    ("z", z.unsqueeze_dim(1)),
+                    ("w", w_eff),
+                    ("b", b.unsqueeze_dim(1)),
+                ]
             }
             LayerKind::Plain => {
                 let nw = spec.d_in * spec.d_out;
                 let theta = self.theta.clone().expand([tasks, nw + spec.d_out]);
-                let w = theta.clone().narrow(1, 0, nw).reshape([tasks, spec.d_in, spec.d_out]);
+                let w = theta
+                    .clone()
+                    .narrow(1, 0, nw)
+                    .reshape([tasks, spec.d_in, spec.d_out]);
                 let b = theta.narrow(1, nw, spec.d_out).unsqueeze_dim(1);
                 vec![("w", w), ("b", b)]
             }
@@ -178,10 +241,19 @@ impl<B: Backend> LayerState<B> {
 }
 
 /// W* (`[T, d_in, d_out]`) and b* (`[T, 1, d_out]`) of a theta (`[T, P]`).
-pub fn split_theta<B: Backend>(theta: &Tensor<B, 2>, spec: &LayerSpec) -> (Tensor<B, 3>, Tensor<B, 3>) {
+pub fn split_theta<B: Backend>(
+    theta: &Tensor<B, 2>,
+    spec: &LayerSpec,
+) -> (Tensor<B, 3>, Tensor<B, 3>) {
     let t = theta.dims()[0];
     let nw = spec.d_in * spec.d_out;
-    let w = theta.clone().narrow(1, 0, nw).reshape([t, spec.d_in, spec.d_out]);
-    let b = theta.clone().narrow(1, nw, spec.d_out).reshape([t, 1, spec.d_out]);
+    let w = theta
+        .clone()
+        .narrow(1, 0, nw)
+        .reshape([t, spec.d_in, spec.d_out]);
+    let b = theta
+        .clone()
+        .narrow(1, nw, spec.d_out)
+        .reshape([t, 1, spec.d_out]);
     (w, b)
 }

@@ -115,9 +115,26 @@ struct Builder<'a> {
 }
 
 impl Builder<'_> {
-    fn push(&mut self, name: String, shape: [usize; 2], vector: bool, group: Group, init: Init) -> usize {
-        let file_shape = if vector { vec![shape[1]] } else { shape.to_vec() };
-        self.tensors.push(TensorSpec { name, shape, file_shape, group, init });
+    fn push(
+        &mut self,
+        name: String,
+        shape: [usize; 2],
+        vector: bool,
+        group: Group,
+        init: Init,
+    ) -> usize {
+        let file_shape = if vector {
+            vec![shape[1]]
+        } else {
+            shape.to_vec()
+        };
+        self.tensors.push(TensorSpec {
+            name,
+            shape,
+            file_shape,
+            group,
+            init,
+        });
         self.tensors.len() - 1
     }
 
@@ -137,7 +154,15 @@ impl Builder<'_> {
                     let w = self.push(name("w"), [p, c], false, group, Init::Uniform(r));
                     let b = self.push(name("b"), [1, p], true, group, Init::Uniform(r));
                     let step = self.push(name("step"), [1, 3], true, Group::Adaptation, step_raw);
-                    LayerSpec { kind: LayerKind::WeightTransform, d_in, d_out, z: Some(z), w, b, step }
+                    LayerSpec {
+                        kind: LayerKind::WeightTransform,
+                        d_in,
+                        d_out,
+                        z: Some(z),
+                        w,
+                        b,
+                        step,
+                    }
                 }
                 LayerKind::Plain => {
                     // PyTorch's nn.Linear initialisation: U(-1/sqrt(d_in), 1/sqrt(d_in)).
@@ -145,7 +170,15 @@ impl Builder<'_> {
                     let w = self.push(name("w"), [d_in, d_out], false, group, Init::Uniform(r));
                     let b = self.push(name("b"), [1, d_out], true, group, Init::Uniform(r));
                     let step = self.push(name("step"), [1, 2], true, Group::Adaptation, step_raw);
-                    LayerSpec { kind: LayerKind::Plain, d_in, d_out, z: None, w, b, step }
+                    LayerSpec {
+                        kind: LayerKind::Plain,
+                        d_in,
+                        d_out,
+                        z: None,
+                        w,
+                        b,
+                        step,
+                    }
                 }
             };
             layers.push(layer);
@@ -163,8 +196,18 @@ impl ModelLayout {
     /// The layout for a network configuration and environment sizes. `step_size_init` and
     /// `adv_coef_init` are the initial values of softplus(raw) for the step sizes and for c;
     /// the raw values are initialised as their natural logarithms, as in the reference.
-    pub fn new(net: &NetConfig, obs_dim: usize, act_dim: usize, step_size_init: f64, adv_coef_init: f64) -> Self {
-        let mut b = Builder { net, step_init_raw: step_size_init.ln(), tensors: Vec::new() };
+    pub fn new(
+        net: &NetConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        step_size_init: f64,
+        adv_coef_init: f64,
+    ) -> Self {
+        let mut b = Builder {
+            net,
+            step_init_raw: step_size_init.ln(),
+            tensors: Vec::new(),
+        };
         let mut value_widths = vec![obs_dim];
         value_widths.extend(&net.hidden);
         value_widths.push(1);
@@ -174,22 +217,43 @@ impl ModelLayout {
         policy_widths.push(act_dim);
         let policy = b.mlp("policy.body", Group::Policy, &policy_widths);
         let (head, adv_coef) = if net.advantage_head {
-            let last_hidden = *net.hidden.last().expect("validated: at least one hidden layer");
+            let last_hidden = *net
+                .hidden
+                .last()
+                .expect("validated: at least one hidden layer");
             let mut head_widths = vec![last_hidden + act_dim];
             head_widths.extend(&net.head_hidden);
             head_widths.push(1);
             let head = b.mlp("policy.head", Group::Policy, &head_widths);
-            let c = b.push("adv_coef".into(), [1, 1], true, Group::Adaptation, Init::Constant(adv_coef_init.ln()));
+            let c = b.push(
+                "adv_coef".into(),
+                [1, 1],
+                true,
+                Group::Adaptation,
+                Init::Constant(adv_coef_init.ln()),
+            );
             (Some(head), Some(c))
         } else {
             (None, None)
         };
-        Self { obs_dim, act_dim, tensors: b.tensors, value, policy, head, adv_coef }
+        Self {
+            obs_dim,
+            act_dim,
+            tensors: b.tensors,
+            value,
+            policy,
+            head,
+            adv_coef,
+        }
     }
 
     /// Number of scalars in a group.
     pub fn count(&self, group: Group) -> usize {
-        self.tensors.iter().filter(|t| t.group == group).map(TensorSpec::numel).sum()
+        self.tensors
+            .iter()
+            .filter(|t| t.group == group)
+            .map(TensorSpec::numel)
+            .sum()
     }
 
     /// Number of scalars of the policy (body and head) without step sizes.

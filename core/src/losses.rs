@@ -31,13 +31,25 @@ pub fn awr_weights<B: Backend>(adv: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B,
     let n = adv.dims()[1];
     let mean = adv.clone().mean_dim(1);
     let centred = adv - mean;
-    let var = centred.clone().powi_scalar(2).sum_dim(1).div_scalar((n.max(2) - 1) as f64);
+    let var = centred
+        .clone()
+        .powi_scalar(2)
+        .sum_dim(1)
+        .div_scalar((n.max(2) - 1) as f64);
     let std = var.sqrt().add_scalar(cfg.awr_std_eps);
-    (centred / std).div_scalar(cfg.awr_temperature).clamp_max(cfg.awr_max_weight.ln()).exp()
+    (centred / std)
+        .div_scalar(cfg.awr_temperature)
+        .clamp_max(cfg.awr_max_weight.ln())
+        .exp()
 }
 
 /// AWR loss: mean over the batch of -w * sum_dims log N(a | mean, std^2).
-pub fn awr<B: Backend>(mean: Tensor<B, 3>, act: Tensor<B, 3>, weights: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B, 1> {
+pub fn awr<B: Backend>(
+    mean: Tensor<B, 3>,
+    act: Tensor<B, 3>,
+    weights: Tensor<B, 3>,
+    cfg: &LossConfig,
+) -> Tensor<B, 1> {
     let k = act.dims()[2] as f64;
     let var = cfg.policy_std * cfg.policy_std;
     let log_norm = k * (cfg.policy_std.ln() + 0.5 * (2.0 * std::f64::consts::PI).ln());
@@ -47,7 +59,12 @@ pub fn awr<B: Backend>(mean: Tensor<B, 3>, act: Tensor<B, 3>, weights: Tensor<B,
 }
 
 /// d awr / d mean.
-pub fn awr_grad<B: Backend>(mean: Tensor<B, 3>, act: Tensor<B, 3>, weights: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B, 3> {
+pub fn awr_grad<B: Backend>(
+    mean: Tensor<B, 3>,
+    act: Tensor<B, 3>,
+    weights: Tensor<B, 3>,
+    cfg: &LossConfig,
+) -> Tensor<B, 3> {
     let n = mean.dims()[1] as f64;
     let var = cfg.policy_std * cfg.policy_std;
     (mean - act).mul(weights).div_scalar(n * var)
@@ -59,11 +76,19 @@ pub fn adv_coef<B: Backend>(raw: Tensor<B, 2>) -> Tensor<B, 2> {
 }
 
 /// Advantage regression softplus(c) * mean (head - A)^2, with raw (unnormalised) advantages.
-pub fn adv_regression<B: Backend>(head: Tensor<B, 3>, adv: Tensor<B, 3>, coef: Tensor<B, 2>) -> Tensor<B, 1> {
+pub fn adv_regression<B: Backend>(
+    head: Tensor<B, 3>,
+    adv: Tensor<B, 3>,
+    coef: Tensor<B, 2>,
+) -> Tensor<B, 1> {
     mse(head, adv) * coef.reshape([1])
 }
 
 /// d adv_regression / d head.
-pub fn adv_regression_grad<B: Backend>(head: Tensor<B, 3>, adv: Tensor<B, 3>, coef: Tensor<B, 2>) -> Tensor<B, 3> {
+pub fn adv_regression_grad<B: Backend>(
+    head: Tensor<B, 3>,
+    adv: Tensor<B, 3>,
+    coef: Tensor<B, 2>,
+) -> Tensor<B, 3> {
     mse_grad(head, adv) * coef.unsqueeze::<3>()
 }

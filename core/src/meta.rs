@@ -80,7 +80,9 @@ pub fn meta_objective_with<B: Backend>(
     let v_target_term = nets::value(layout, &target.detach(), outer.terminal_obs.clone()).detach();
     let y = match fixed {
         Some(f) => f.value_target.clone(),
-        None => (outer.mc_return.clone() + outer.terminal_discount.clone() * v_target_term).detach(),
+        None => {
+            (outer.mc_return.clone() + outer.terminal_discount.clone() * v_target_term).detach()
+        }
     };
     let value_outer = losses::mse(v_outer.clone(), y.clone());
 
@@ -89,11 +91,21 @@ pub fn meta_objective_with<B: Backend>(
         None => advantages(layout, &v1_thetas, inner),
     };
     let p0 = PolicyState::initial(layout, params);
-    let (p1, policy_inner) = adapt_policy(layout, config, params, &p0, adv_inner.clone(), inner, first_order);
+    let (p1, policy_inner) = adapt_policy(
+        layout,
+        config,
+        params,
+        &p0,
+        adv_inner.clone(),
+        inner,
+        first_order,
+    );
     let v1_term = nets::value(layout, &v1.detach(), outer.terminal_obs.clone());
     let adv_outer = match fixed {
         Some(f) => f.adv_outer.clone(),
-        None => (outer.mc_return.clone() + outer.terminal_discount.clone() * v1_term - v_outer.clone().detach()).detach(),
+        None => (outer.mc_return.clone() + outer.terminal_discount.clone() * v1_term
+            - v_outer.clone().detach())
+        .detach(),
     };
     let weights = losses::awr_weights(adv_outer.clone(), &config.loss);
     let (mean, _) = policy_mean(layout, &p1.body.thetas(), outer.obs.clone());
@@ -106,7 +118,15 @@ pub fn meta_objective_with<B: Backend>(
         value_outer: value_outer.detach(),
         policy_outer: policy_outer.detach(),
     };
-    (total, terms, StopGradients { value_target: y, adv_inner, adv_outer })
+    (
+        total,
+        terms,
+        StopGradients {
+            value_target: y,
+            adv_inner,
+            adv_outer,
+        },
+    )
 }
 
 /// Mean over tasks of each term of one meta-step.
@@ -166,17 +186,31 @@ pub struct MetaLearner<B: Backend> {
 
 impl<B: Backend> MetaLearner<B> {
     /// A learner for fresh parameters.
-    pub fn new(layout: ModelLayout, config: MacawConfig, params: Params<B>) -> Result<Self, MacawError> {
+    pub fn new(
+        layout: ModelLayout,
+        config: MacawConfig,
+        params: Params<B>,
+    ) -> Result<Self, MacawError> {
         config.validate()?;
         let lrs = learning_rates(&layout, &config);
         let optimizer = Adam::new(&params, lrs, config.outer.adam.clone());
-        Ok(Self { layout, config, params, optimizer })
+        Ok(Self {
+            layout,
+            config,
+            params,
+            optimizer,
+        })
     }
 
     /// One meta-step on a task minibatch (inner batches and outer batches, `[T, N, ...]`).
     /// Stops with an error, leaving the parameters untouched, when a loss or gradient is not finite.
-    pub fn step(&mut self, inner: &TaskBatch<B>, outer: &TaskBatch<B>) -> Result<MetaReport, MacawError> {
-        let (total, terms, grads) = meta_gradient(&self.layout, &self.config, &self.params, inner, outer);
+    pub fn step(
+        &mut self,
+        inner: &TaskBatch<B>,
+        outer: &TaskBatch<B>,
+    ) -> Result<MetaReport, MacawError> {
+        let (total, terms, grads) =
+            meta_gradient(&self.layout, &self.config, &self.params, inner, outer);
         if !total.is_finite() || !grads.all_finite() {
             return Err(MacawError::NonFinite(format!(
                 "meta-step {}: objective {total} or its gradient is not finite",

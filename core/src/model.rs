@@ -45,7 +45,13 @@ pub struct MacawModel<B: Backend> {
 
 /// The layout of a configuration for given sizes.
 pub fn layout_for(config: &MacawConfig, obs_dim: usize, act_dim: usize) -> ModelLayout {
-    ModelLayout::new(&config.net, obs_dim, act_dim, config.inner.step_size_init, config.loss.adv_coef_init)
+    ModelLayout::new(
+        &config.net,
+        obs_dim,
+        act_dim,
+        config.inner.step_size_init,
+        config.loss.adv_coef_init,
+    )
 }
 
 impl<B: Backend> MacawModel<B> {
@@ -60,12 +66,26 @@ impl<B: Backend> MacawModel<B> {
     ) -> Result<Self, MacawError> {
         config.validate()?;
         if obs_dim == 0 || act_dim == 0 {
-            return Err(MacawError::Config("observation and action sizes must be positive".into()));
+            return Err(MacawError::Config(
+                "observation and action sizes must be positive".into(),
+            ));
         }
         let layout = layout_for(&config, obs_dim, act_dim);
         let params = Params::init(&layout, seed, device);
-        let info = ModelInfo { env_id: env_id.into(), obs_dim, act_dim, obs_mean: None, obs_std: None, train_steps: 0, config };
-        Ok(Self { info, layout, params })
+        let info = ModelInfo {
+            env_id: env_id.into(),
+            obs_dim,
+            act_dim,
+            obs_mean: None,
+            obs_std: None,
+            train_steps: 0,
+            config,
+        };
+        Ok(Self {
+            info,
+            layout,
+            params,
+        })
     }
 
     /// The configuration.

@@ -74,28 +74,52 @@ pub fn to_bytes<B: Backend>(model: &MacawModel<B>) -> Vec<u8> {
     for (spec, values) in model.layout.tensors.iter().zip(model.params.to_host()) {
         file.insert(spec.name.clone(), spec.file_shape.clone(), values);
     }
-    let header = Header { format: FORMAT.into(), format_version: FORMAT_VERSION, info: model.info.clone() };
-    file.metadata = HashMap::from([(METADATA_KEY.to_string(), serde_json::to_string(&header).expect("serialisable"))]);
+    let header = Header {
+        format: FORMAT.into(),
+        format_version: FORMAT_VERSION,
+        info: model.info.clone(),
+    };
+    file.metadata = HashMap::from([(
+        METADATA_KEY.to_string(),
+        serde_json::to_string(&header).expect("serialisable"),
+    )]);
     file.to_bytes()
 }
 
 /// Loads a model from bytes, checking format, configuration, names, shapes and values.
-pub fn from_bytes<B: Backend>(bytes: &[u8], device: &B::Device) -> Result<MacawModel<B>, ModelFileError> {
+pub fn from_bytes<B: Backend>(
+    bytes: &[u8],
+    device: &B::Device,
+) -> Result<MacawModel<B>, ModelFileError> {
     let file = TensorFile::from_bytes(bytes)?;
-    let json = file.metadata.get(METADATA_KEY).ok_or(ModelFileError::MissingMetadata)?;
-    let header: Header = serde_json::from_str(json).map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
+    let json = file
+        .metadata
+        .get(METADATA_KEY)
+        .ok_or(ModelFileError::MissingMetadata)?;
+    let header: Header =
+        serde_json::from_str(json).map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
     if header.format != FORMAT || header.format_version != FORMAT_VERSION {
-        return Err(ModelFileError::Unsupported { format: header.format, version: header.format_version });
+        return Err(ModelFileError::Unsupported {
+            format: header.format,
+            version: header.format_version,
+        });
     }
     let info = header.info;
-    info.config.validate().map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
+    info.config
+        .validate()
+        .map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
     if info.obs_dim == 0 || info.act_dim == 0 {
-        return Err(ModelFileError::BadMetadata("observation and action sizes must be positive".into()));
+        return Err(ModelFileError::BadMetadata(
+            "observation and action sizes must be positive".into(),
+        ));
     }
     for (name, v) in [("obs_mean", &info.obs_mean), ("obs_std", &info.obs_std)] {
         if let Some(v) = v {
             if v.len() != info.obs_dim || v.iter().any(|x| !x.is_finite()) {
-                return Err(ModelFileError::BadMetadata(format!("{name} must hold {} finite values", info.obs_dim)));
+                return Err(ModelFileError::BadMetadata(format!(
+                    "{name} must hold {} finite values",
+                    info.obs_dim
+                )));
             }
         }
     }
@@ -105,14 +129,28 @@ pub fn from_bytes<B: Backend>(bytes: &[u8], device: &B::Device) -> Result<MacawM
     }
     let mut tensors = Vec::with_capacity(layout.tensors.len());
     for spec in &layout.tensors {
-        let t = file.tensors.get(&spec.name).ok_or_else(|| ModelFileError::MissingTensor(spec.name.clone()))?;
+        let t = file
+            .tensors
+            .get(&spec.name)
+            .ok_or_else(|| ModelFileError::MissingTensor(spec.name.clone()))?;
         if t.shape != spec.file_shape {
-            return Err(ModelFileError::Shape { name: spec.name.clone(), expected: spec.file_shape.clone(), found: t.shape.clone() });
+            return Err(ModelFileError::Shape {
+                name: spec.name.clone(),
+                expected: spec.file_shape.clone(),
+                found: t.shape.clone(),
+            });
         }
         if t.data.iter().any(|v| !v.is_finite()) {
             return Err(ModelFileError::NonFinite(spec.name.clone()));
         }
-        tensors.push(Tensor::from_data(TensorData::new(t.data.clone(), spec.shape), device));
+        tensors.push(Tensor::from_data(
+            TensorData::new(t.data.clone(), spec.shape),
+            device,
+        ));
     }
-    Ok(MacawModel { info, layout, params: Params { tensors } })
+    Ok(MacawModel {
+        info,
+        layout,
+        params: Params { tensors },
+    })
 }

@@ -21,11 +21,23 @@ pub struct MlpState<B: Backend> {
 impl<B: Backend> MlpState<B> {
     /// The meta-parameters' state.
     pub fn initial(spec: &MlpSpec, params: &Params<B>) -> Self {
-        Self { layers: spec.layers.iter().map(|l| LayerState::initial(l, params)).collect() }
+        Self {
+            layers: spec
+                .layers
+                .iter()
+                .map(|l| LayerState::initial(l, params))
+                .collect(),
+        }
     }
 
     /// One SGD step of every layer given dL/dtheta per layer.
-    pub fn step(&self, spec: &MlpSpec, params: &Params<B>, grads: Vec<Tensor<B, 2>>, first_order: bool) -> Self {
+    pub fn step(
+        &self,
+        spec: &MlpSpec,
+        params: &Params<B>,
+        grads: Vec<Tensor<B, 2>>,
+        first_order: bool,
+    ) -> Self {
         let layers = self
             .layers
             .iter()
@@ -50,7 +62,10 @@ impl<B: Backend> MlpState<B> {
 
     /// The effective parameters without gradient.
     pub fn detach(&self) -> Vec<Tensor<B, 2>> {
-        self.layers.iter().map(|l| l.theta.clone().detach()).collect()
+        self.layers
+            .iter()
+            .map(|l| l.theta.clone().detach())
+            .collect()
     }
 
     /// The effective parameters.
@@ -123,10 +138,16 @@ pub fn backward<B: Backend>(
             }
         }
         let t = d_pre.dims()[0];
-        let d_w = trace.inputs[i].clone().swap_dims(1, 2).matmul(d_pre.clone());
+        let d_w = trace.inputs[i]
+            .clone()
+            .swap_dims(1, 2)
+            .matmul(d_pre.clone());
         let d_b = d_pre.clone().sum_dim(1);
         grads[i] = Some(Tensor::cat(
-            vec![d_w.reshape([t, layer.d_in * layer.d_out]), d_b.reshape([t, layer.d_out])],
+            vec![
+                d_w.reshape([t, layer.d_in * layer.d_out]),
+                d_b.reshape([t, layer.d_out]),
+            ],
             1,
         ));
         let (w, _) = split_theta(&thetas[i], layer);
@@ -137,7 +158,13 @@ pub fn backward<B: Backend>(
         }
         d_pre = relu_backward(d_h, &trace.pre[i - 1]);
     }
-    (grads.into_iter().map(|g| g.expect("every layer visited")).collect(), d_in.expect("first layer visited"))
+    (
+        grads
+            .into_iter()
+            .map(|g| g.expect("every layer visited"))
+            .collect(),
+        d_in.expect("first layer visited"),
+    )
 }
 
 /// The states of a policy: body and optional advantage head.
@@ -160,7 +187,11 @@ impl<B: Backend> PolicyState<B> {
 }
 
 /// Policy mean tanh(body(obs)) and the body's trace.
-pub fn policy_mean<B: Backend>(layout: &ModelLayout, body: &[Tensor<B, 2>], obs: Tensor<B, 3>) -> (Tensor<B, 3>, Trace<B>) {
+pub fn policy_mean<B: Backend>(
+    layout: &ModelLayout,
+    body: &[Tensor<B, 2>],
+    obs: Tensor<B, 3>,
+) -> (Tensor<B, 3>, Trace<B>) {
     let trace = forward(&layout.policy, body, obs);
     (trace.output().tanh(), trace)
 }
@@ -171,11 +202,19 @@ pub fn head_source_layer(layout: &ModelLayout) -> usize {
 }
 
 /// Input of the advantage head before its ReLU: last hidden pre-activation ++ action.
-pub fn head_input<B: Backend>(layout: &ModelLayout, trace: &Trace<B>, act: Tensor<B, 3>) -> Tensor<B, 3> {
+pub fn head_input<B: Backend>(
+    layout: &ModelLayout,
+    trace: &Trace<B>,
+    act: Tensor<B, 3>,
+) -> Tensor<B, 3> {
     Tensor::cat(vec![trace.pre[head_source_layer(layout)].clone(), act], 2)
 }
 
 /// Value V(obs): `[T, N, 1]`.
-pub fn value<B: Backend>(layout: &ModelLayout, thetas: &[Tensor<B, 2>], obs: Tensor<B, 3>) -> Tensor<B, 3> {
+pub fn value<B: Backend>(
+    layout: &ModelLayout,
+    thetas: &[Tensor<B, 2>],
+    obs: Tensor<B, 3>,
+) -> Tensor<B, 3> {
     forward(&layout.value, thetas, obs).output()
 }

@@ -26,8 +26,16 @@ pub struct Adam<B: Backend> {
 impl<B: Backend> Adam<B> {
     /// Zero moments for these parameters.
     pub fn new(params: &Params<B>, lrs: Vec<f64>, config: AdamConfig) -> Self {
-        let zeros = Params { tensors: params.tensors.iter().map(|t| t.zeros_like()).collect() };
-        Self { lrs, config, step: 0, m: zeros.clone(), v: zeros }
+        let zeros = Params {
+            tensors: params.tensors.iter().map(|t| t.zeros_like()).collect(),
+        };
+        Self {
+            lrs,
+            config,
+            step: 0,
+            m: zeros.clone(),
+            v: zeros,
+        }
     }
 
     /// One update: returns the new parameters and advances the moments.
@@ -40,7 +48,8 @@ impl<B: Backend> Adam<B> {
         for i in 0..params.tensors.len() {
             let g = grads.tensors[i].clone();
             let m = self.m.tensors[i].clone().mul_scalar(b1) + g.clone().mul_scalar(1.0 - b1);
-            let v = self.v.tensors[i].clone().mul_scalar(b2) + g.powi_scalar(2).mul_scalar(1.0 - b2);
+            let v =
+                self.v.tensors[i].clone().mul_scalar(b2) + g.powi_scalar(2).mul_scalar(1.0 - b2);
             let p = params.tensors[i].clone();
             let lr = self.lrs[i];
             let new: Tensor<B, 2> = if lr == 0.0 {

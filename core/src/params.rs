@@ -40,12 +40,21 @@ impl<B: Backend> Params<B> {
 
     /// The same values on another backend (through host memory).
     pub fn to_backend<B2: Backend>(&self, device: &B2::Device) -> Params<B2> {
-        Params { tensors: self.tensors.iter().map(|t| Tensor::from_data(t.to_data(), device)).collect() }
+        Params {
+            tensors: self
+                .tensors
+                .iter()
+                .map(|t| Tensor::from_data(t.to_data(), device))
+                .collect(),
+        }
     }
 
     /// Every value as f32, tensor by tensor.
     pub fn to_host(&self) -> Vec<Vec<f32>> {
-        self.tensors.iter().map(|t| t.to_data().convert::<f32>().to_vec().expect("f32 data")).collect()
+        self.tensors
+            .iter()
+            .map(|t| t.to_data().convert::<f32>().to_vec().expect("f32 data"))
+            .collect()
     }
 
     /// Number of scalars.
@@ -55,8 +64,12 @@ impl<B: Backend> Params<B> {
 
     /// Builds `self + scale * direction`, tensor by tensor.
     pub fn add_scaled(&self, direction: &Params<B>, scale: f64) -> Self {
-        let tensors =
-            self.tensors.iter().zip(&direction.tensors).map(|(p, d)| p.clone() + d.clone().mul_scalar(scale)).collect();
+        let tensors = self
+            .tensors
+            .iter()
+            .zip(&direction.tensors)
+            .map(|(p, d)| p.clone() + d.clone().mul_scalar(scale))
+            .collect();
         Self { tensors }
     }
 
@@ -71,19 +84,35 @@ impl<B: Backend> Params<B> {
 
     /// Whether every value is finite.
     pub fn all_finite(&self) -> bool {
-        self.tensors.iter().all(|t| t.clone().is_finite().all().into_data().iter::<bool>().next().unwrap_or(false))
+        self.tensors.iter().all(|t| {
+            t.clone()
+                .is_finite()
+                .all()
+                .into_data()
+                .iter::<bool>()
+                .next()
+                .unwrap_or(false)
+        })
     }
 }
 
 impl<B: AutodiffBackend> Params<B> {
     /// Leaves of a new graph for the values of `inner`.
     pub fn leaves(inner: &Params<B::InnerBackend>) -> Self {
-        Params { tensors: inner.tensors.iter().map(|t| Tensor::from_inner(t.clone()).require_grad()).collect() }
+        Params {
+            tensors: inner
+                .tensors
+                .iter()
+                .map(|t| Tensor::from_inner(t.clone()).require_grad())
+                .collect(),
+        }
     }
 
     /// The values without their graph.
     pub fn inner(&self) -> Params<B::InnerBackend> {
-        Params { tensors: self.tensors.iter().map(|t| t.clone().inner()).collect() }
+        Params {
+            tensors: self.tensors.iter().map(|t| t.clone().inner()).collect(),
+        }
     }
 
     /// Gradient of every tensor (zeros where the loss does not depend on it).
@@ -91,15 +120,20 @@ impl<B: AutodiffBackend> Params<B> {
         let tensors = self
             .tensors
             .iter()
-            .map(|t| t.grad(grads).unwrap_or_else(|| t.clone().inner().zeros_like()))
+            .map(|t| {
+                t.grad(grads)
+                    .unwrap_or_else(|| t.clone().inner().zeros_like())
+            })
             .collect();
         Params { tensors }
     }
 }
 
-
 /// The single value of a tensor as f64, at the tensor's own precision (`into_scalar` would
 /// round through the backend's default element type, f32 on flex).
 pub fn scalar<B: Backend, const D: usize>(t: Tensor<B, D>) -> f64 {
-    t.into_data().iter::<f64>().next().expect("tensor has one value")
+    t.into_data()
+        .iter::<f64>()
+        .next()
+        .expect("tensor has one value")
 }

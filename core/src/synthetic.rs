@@ -26,7 +26,12 @@ pub struct PointGoal {
 
 impl Default for PointGoal {
     fn default() -> Self {
-        Self { tasks: 40, radius: 1.0, speed: 0.1, horizon: 20 }
+        Self {
+            tasks: 40,
+            radius: 1.0,
+            speed: 0.1,
+            horizon: 20,
+        }
     }
 }
 
@@ -78,13 +83,24 @@ impl PointGoal {
     /// Offline data of one task: `trajectories` episodes of a scripted controller that heads
     /// for the goal with a probability, and otherwise in a random direction, that rises from
     /// 0 to 1 over the episodes, plus Gaussian action noise of standard deviation 0.3.
-    pub fn behaviour_buffer(&self, task: usize, trajectories: usize, gamma: f64, seed: u64) -> TaskBuffer {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    pub fn behaviour_buffer(
+        &self,
+        task: usize,
+        trajectories: usize,
+        gamma: f64,
+        seed: u64,
+    ) -> TaskBuffer {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(
+            seed ^ (task as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
         let mut buf = TaskBuffer::new(OBS_DIM, ACT_DIM);
         let g = self.goal(task);
         for j in 0..trajectories {
             let skill = j as f32 / (trajectories.max(2) - 1) as f32;
-            let mut pos = [0.05 * rng.sample::<f32, _>(StandardNormal), 0.05 * rng.sample::<f32, _>(StandardNormal)];
+            let mut pos = [
+                0.05 * rng.sample::<f32, _>(StandardNormal),
+                0.05 * rng.sample::<f32, _>(StandardNormal),
+            ];
             let wander: f32 = rng.random_range(0.0..std::f32::consts::TAU);
             let mut traj = Trajectory::default();
             for _ in 0..self.horizon {
@@ -96,8 +112,14 @@ impl PointGoal {
                 } else {
                     [wander.cos(), wander.sin()]
                 };
-                let noise: [f32; 2] = [StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng)];
-                let a = [(dir[0] + 0.3 * noise[0]).clamp(-1.0, 1.0), (dir[1] + 0.3 * noise[1]).clamp(-1.0, 1.0)];
+                let noise: [f32; 2] = [
+                    StandardNormal.sample(&mut rng),
+                    StandardNormal.sample(&mut rng),
+                ];
+                let a = [
+                    (dir[0] + 0.3 * noise[0]).clamp(-1.0, 1.0),
+                    (dir[1] + 0.3 * noise[1]).clamp(-1.0, 1.0),
+                ];
                 let (p, r) = self.step(task, pos, &a);
                 traj.obs.push(pos.to_vec());
                 traj.actions.push(a.to_vec());
@@ -105,7 +127,8 @@ impl PointGoal {
                 pos = p;
             }
             traj.last_obs = pos.to_vec();
-            buf.push(&traj, gamma).expect("well-formed synthetic trajectory");
+            buf.push(&traj, gamma)
+                .expect("well-formed synthetic trajectory");
         }
         buf
     }
@@ -141,7 +164,14 @@ impl Default for QuickStart {
         config.outer.value_lr = 1e-3;
         config.outer.policy_lr = 1e-3;
         config.outer.adaptation_lr = 1e-3;
-        Self { family: PointGoal::default(), config, meta_steps: 600, multitask_steps: 600, trajectories_per_task: 50, seed: 0 }
+        Self {
+            family: PointGoal::default(),
+            config,
+            meta_steps: 600,
+            multitask_steps: 600,
+            trajectories_per_task: 50,
+            seed: 0,
+        }
     }
 }
 
@@ -163,23 +193,47 @@ pub struct QuickStartReport {
 impl QuickStart {
     /// Runs data generation, meta-training, the baseline and the evaluation; calls `progress`
     /// after every meta-step.
-    pub fn run(&self, mut progress: impl FnMut(&crate::MetaReport)) -> Result<QuickStartReport, MacawError> {
-        use crate::batch::{sample_meta_batch, TaskBatch};
+    pub fn run(
+        &self,
+        mut progress: impl FnMut(&crate::MetaReport),
+    ) -> Result<QuickStartReport, MacawError> {
+        use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch};
         use crate::model::MacawModel;
         type B = crate::Cpu;
         let device = Default::default();
         let gamma = self.config.loss.gamma;
         let f = &self.family;
-        let buffers: Vec<TaskBuffer> =
-            (0..f.tasks).map(|t| f.behaviour_buffer(t, self.trajectories_per_task, gamma, self.seed)).collect();
-        let train: Vec<TaskBuffer> = f.train_tasks().iter().map(|&t| buffers[t].clone()).collect();
-        let mut model = MacawModel::<B>::init("point-goal", OBS_DIM, ACT_DIM, self.config.clone(), self.seed, &device)?;
-        let mut learner = crate::MetaLearner::new(model.layout.clone(), self.config.clone(), model.params.clone())?;
+        let buffers: Vec<TaskBuffer> = (0..f.tasks)
+            .map(|t| f.behaviour_buffer(t, self.trajectories_per_task, gamma, self.seed))
+            .collect();
+        let train: Vec<TaskBuffer> = f
+            .train_tasks()
+            .iter()
+            .map(|&t| buffers[t].clone())
+            .collect();
+        let mut model = MacawModel::<B>::init(
+            "point-goal",
+            OBS_DIM,
+            ACT_DIM,
+            self.config.clone(),
+            self.seed,
+            &device,
+        )?;
+        let mut learner = crate::MetaLearner::new(
+            model.layout.clone(),
+            self.config.clone(),
+            model.params.clone(),
+        )?;
         let mut rng = rand::rngs::StdRng::seed_from_u64(self.seed.wrapping_add(1));
-        let (tasks, n_in, n_out) = (self.config.outer.tasks_per_step, self.config.inner.batch_size, self.config.outer.batch_size);
+        let (tasks, n_in, n_out) = (
+            self.config.outer.tasks_per_step,
+            self.config.inner.batch_size,
+            self.config.outer.batch_size,
+        );
         let mut last = crate::MetaReport::default();
         for _ in 0..self.meta_steps {
-            let (_, inner, outer) = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            let MetaBatch { inner, outer, .. } =
+                sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
             let inner = TaskBatch::<B>::from_host(&inner, &device)?;
             let outer = TaskBatch::<B>::from_host(&outer, &device)?;
             last = learner.step(&inner, &outer)?;
@@ -194,10 +248,13 @@ impl QuickStart {
             crate::Params::init(&model.layout, self.seed, &device),
         );
         for _ in 0..self.multitask_steps {
-            let (_, _, outer) = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            let MetaBatch { outer, .. } = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
             mt.step(&TaskBatch::<B>::from_host(&outer, &device)?);
         }
-        let mt_model = MacawModel { params: mt.params.clone(), ..model.clone() };
+        let mt_model = MacawModel {
+            params: mt.params.clone(),
+            ..model.clone()
+        };
 
         let (mut adapted, mut unadapted, mut multitask) = (Vec::new(), 0.0, 0.0);
         let mut meta_actor = Actor::meta(&model);

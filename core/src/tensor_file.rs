@@ -52,27 +52,56 @@ impl TensorFile {
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = self
             .tensors
             .iter()
-            .map(|(name, t)| (name.clone(), t.shape.clone(), t.data.iter().flat_map(|v| v.to_le_bytes()).collect()))
+            .map(|(name, t)| {
+                (
+                    name.clone(),
+                    t.shape.clone(),
+                    t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                )
+            })
             .collect();
         let views = bytes.iter().map(|(name, shape, data)| {
-            (name.as_str(), TensorView::new(Dtype::F32, shape.clone(), data).expect("size matches shape"))
+            (
+                name.as_str(),
+                TensorView::new(Dtype::F32, shape.clone(), data).expect("size matches shape"),
+            )
         });
-        let meta = if self.metadata.is_empty() { None } else { Some(self.metadata.clone()) };
-        safetensors::tensor::serialize(views, meta).expect("f32 tensors with consistent shapes serialise")
+        let meta = if self.metadata.is_empty() {
+            None
+        } else {
+            Some(self.metadata.clone())
+        };
+        safetensors::tensor::serialize(views, meta)
+            .expect("f32 tensors with consistent shapes serialise")
     }
 
     /// Parses bytes.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, TensorFileError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
+        let st =
+            SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(bytes)
+            .map_err(|e| TensorFileError::Format(e.to_string()))?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
             if view.dtype() != Dtype::F32 {
-                return Err(TensorFileError::Dtype { name, dtype: format!("{:?}", view.dtype()) });
+                return Err(TensorFileError::Dtype {
+                    name,
+                    dtype: format!("{:?}", view.dtype()),
+                });
             }
-            let data = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-            tensors.insert(name, HostTensor { shape: view.shape().to_vec(), data });
+            let data = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            tensors.insert(
+                name,
+                HostTensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
         }
         Ok(Self { tensors, metadata })
     }

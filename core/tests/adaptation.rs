@@ -16,7 +16,15 @@ fn setup(config: MacawConfig) -> (MacawModel<Cpu>, TaskBatch<Cpu>) {
     let buf = family.behaviour_buffer(3, 30, config.loss.gamma, 5);
     let mut rng = rand::rngs::StdRng::seed_from_u64(9);
     let batch = buf.gather(&buf.uniform_indices(256, &mut rng));
-    let model = MacawModel::<Cpu>::init("point-goal", OBS_DIM, ACT_DIM, config, 11, &Default::default()).unwrap();
+    let model = MacawModel::<Cpu>::init(
+        "point-goal",
+        OBS_DIM,
+        ACT_DIM,
+        config,
+        11,
+        &Default::default(),
+    )
+    .unwrap();
     let tb = TaskBatch::from_host(&[batch], &Default::default()).unwrap();
     (model, tb)
 }
@@ -27,11 +35,15 @@ fn adaptation_lowers_inner_losses() {
     let (layout, config) = (&model.layout, model.config());
     let adapted = adapt(layout, config, &model.params, &batch, false);
     let v_before = scalar(adapted.losses.value[0].clone());
-    let v_after = scalar(losses::mse(nets::value(layout, &adapted.value.thetas(), batch.obs.clone()), batch.mc_return.clone()));
+    let v_after = scalar(losses::mse(
+        nets::value(layout, &adapted.value.thetas(), batch.obs.clone()),
+        batch.mc_return.clone(),
+    ));
     assert!(v_after < v_before, "value loss {v_before} -> {v_after}");
     let adv = advantages(layout, &adapted.value.thetas(), &batch);
     let p_before = scalar(adapted.losses.policy[0].clone());
-    let (p_after, _, _) = policy_inner_grads(layout, config, &model.params, &adapted.policy, adv, &batch);
+    let (p_after, _, _) =
+        policy_inner_grads(layout, config, &model.params, &adapted.policy, adv, &batch);
     let p_after = scalar(p_after);
     assert!(p_after < p_before, "policy loss {p_before} -> {p_after}");
 }
@@ -42,7 +54,12 @@ fn more_inner_steps_lower_the_value_loss_further() {
     config.inner.steps = 3;
     let (model, batch) = setup(config);
     let adapted = adapt(&model.layout, model.config(), &model.params, &batch, false);
-    let l: Vec<f64> = adapted.losses.value.iter().map(|t| scalar(t.clone())).collect();
+    let l: Vec<f64> = adapted
+        .losses
+        .value
+        .iter()
+        .map(|t| scalar(t.clone()))
+        .collect();
     assert!(l[0] > l[1] && l[1] > l[2], "value losses per step {l:?}");
 }
 
@@ -51,10 +68,17 @@ fn actor_matches_tensor_forward_and_meta_params_are_untouched() {
     let (model, batch) = setup(MacawConfig::default());
     let before = model.params.to_host();
     let adapted = adapt(&model.layout, model.config(), &model.params, &batch, false);
-    assert_eq!(before, model.params.to_host(), "adaptation must not mutate the model");
+    assert_eq!(
+        before,
+        model.params.to_host(),
+        "adaptation must not mutate the model"
+    );
     let mut actor = Actor::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0);
     let obs = [0.3f32, -0.7];
-    let x = Tensor::<Cpu, 3>::from_data(TensorData::new(obs.to_vec(), [1, 1, 2]), &Default::default());
+    let x = Tensor::<Cpu, 3>::from_data(
+        TensorData::new(obs.to_vec(), [1, 1, 2]),
+        &Default::default(),
+    );
     let (mean, _) = nets::policy_mean(&model.layout, &adapted.policy.body.thetas(), x);
     let expected: Vec<f32> = mean.into_data().to_vec().unwrap();
     let got = actor.act(&obs).unwrap();
@@ -64,7 +88,10 @@ fn actor_matches_tensor_forward_and_meta_params_are_untouched() {
     let meta = Actor::meta(&model).act(&obs).unwrap();
     assert_ne!(meta, got, "adaptation changed the policy");
     let state = PolicyState::initial(&model.layout, &model.params);
-    assert_eq!(Actor::from_thetas(&model.layout, &state.body.thetas(), 0), Actor::meta(&model));
+    assert_eq!(
+        Actor::from_thetas(&model.layout, &state.body.thetas(), 0),
+        Actor::meta(&model)
+    );
 }
 
 #[test]
@@ -72,5 +99,9 @@ fn actor_rejects_bad_observations() {
     let (model, _) = setup(MacawConfig::default());
     let mut actor = Actor::meta(&model);
     assert!(actor.act(&[0.1]).unwrap_err().to_string().contains("size"));
-    assert!(actor.act(&[f32::NAN, 0.0]).unwrap_err().to_string().contains("NaN"));
+    assert!(actor
+        .act(&[f32::NAN, 0.0])
+        .unwrap_err()
+        .to_string()
+        .contains("NaN"));
 }

@@ -29,7 +29,12 @@ fn awr_gradient_does_not_identify_labels() {
     let mean = t3(vec![0.0; k], [1, 1, k]);
     let g = |a: f32, adv: f32| {
         let w = t3(vec![(adv / t).exp()], [1, 1, 1]);
-        host(losses::awr_grad(mean.clone(), t3(vec![a; k], [1, 1, k]), w, &cfg))
+        host(losses::awr_grad(
+            mean.clone(),
+            t3(vec![a; k], [1, 1, k]),
+            w,
+            &cfg,
+        ))
     };
     let (g1, g2) = (g(1.0, t), g(0.1, (1.0 + 10f32.ln()) * t));
     for (a, b) in g1.iter().zip(&g2) {
@@ -47,19 +52,37 @@ fn macaw_gradient_identifies_labels() {
     let sigma2 = cfg.policy_std * cfg.policy_std;
     let mean_v = vec![0.1f32, -0.2, 0.3, 0.0, 0.5, -0.4];
     let head_pred = 0.7f32;
-    let coef = Tensor::<Cpu, 2>::from_data(TensorData::new(vec![lambda as f32], [1, 1]), &Default::default());
+    let coef = Tensor::<Cpu, 2>::from_data(
+        TensorData::new(vec![lambda as f32], [1, 1]),
+        &Default::default(),
+    );
     for (a, adv) in [(1.0f32, t as f32), (0.1, (1.0 + 10f32.ln()) * t as f32)] {
         let act = t3(vec![a; k], [1, 1, k]);
         let adv_t = t3(vec![adv], [1, 1, 1]);
         let w = ((adv as f64) / t).exp();
-        let g_awr = host(losses::awr_grad(t3(mean_v.clone(), [1, 1, k]), act, t3(vec![w as f32], [1, 1, 1]), &cfg));
-        let g_adv = host(losses::adv_regression_grad(t3(vec![head_pred], [1, 1, 1]), adv_t, coef.clone()))[0];
+        let g_awr = host(losses::awr_grad(
+            t3(mean_v.clone(), [1, 1, k]),
+            act,
+            t3(vec![w as f32], [1, 1, 1]),
+            &cfg,
+        ));
+        let g_adv = host(losses::adv_regression_grad(
+            t3(vec![head_pred], [1, 1, 1]),
+            adv_t,
+            coef.clone(),
+        ))[0];
         let adv_rec = (g_adv - 2.0 * lambda * head_pred as f64) / (-2.0 * lambda);
-        assert!((adv_rec - adv as f64).abs() < 1e-4, "advantage {adv} recovered as {adv_rec}");
+        assert!(
+            (adv_rec - adv as f64).abs() < 1e-4,
+            "advantage {adv} recovered as {adv_rec}"
+        );
         let w_rec = (adv_rec / t).exp();
         for (g, m) in g_awr.iter().zip(&mean_v) {
             let a_rec = (g - w_rec / sigma2 * *m as f64) / (-w_rec / sigma2);
-            assert!((a_rec - a as f64).abs() < 1e-3, "action {a} recovered as {a_rec}");
+            assert!(
+                (a_rec - a as f64).abs() < 1e-3,
+                "action {a} recovered as {a_rec}"
+            );
         }
     }
 }
@@ -67,7 +90,15 @@ fn macaw_gradient_identifies_labels() {
 /// Numerical rank of a row-major matrix (Gram-Schmidt with a relative tolerance).
 fn rank(m: &[f64], rows: usize, cols: usize) -> usize {
     let mut basis: Vec<Vec<f64>> = Vec::new();
-    let max = (0..rows).map(|r| m[r * cols..(r + 1) * cols].iter().map(|v| v * v).sum::<f64>().sqrt()).fold(0.0, f64::max);
+    let max = (0..rows)
+        .map(|r| {
+            m[r * cols..(r + 1) * cols]
+                .iter()
+                .map(|v| v * v)
+                .sum::<f64>()
+                .sqrt()
+        })
+        .fold(0.0, f64::max);
     for r in 0..rows {
         let mut v = m[r * cols..(r + 1) * cols].to_vec();
         for b in &basis {

@@ -3,7 +3,6 @@
 
 mod common;
 
-
 use common::{direction, random_batch, small_config, use_f64};
 use macaw_core::config::{LayerKind, MetaGradient};
 use macaw_core::layout::Group;
@@ -30,10 +29,17 @@ fn check(config: &MacawConfig, cases: &[(Group, Option<&str>)]) {
         let d = direction(&layout, 100 + i as u64, *group, *filter);
         let analytic = grads.dot(&d);
         let h = 1e-5;
-        let fd = (objective(&params.add_scaled(&d, h)) - objective(&params.add_scaled(&d, -h))) / (2.0 * h);
+        let fd = (objective(&params.add_scaled(&d, h)) - objective(&params.add_scaled(&d, -h)))
+            / (2.0 * h);
         let rel = (analytic - fd).abs() / fd.abs().max(1e-8);
-        assert!(analytic.abs() > 1e-6, "{group:?} {filter:?}: gradient along the direction is zero ({analytic})");
-        assert!(rel < 1e-5, "{group:?} {filter:?}: analytic {analytic} vs finite differences {fd} (rel {rel:e})");
+        assert!(
+            analytic.abs() > 1e-6,
+            "{group:?} {filter:?}: gradient along the direction is zero ({analytic})"
+        );
+        assert!(
+            rel < 1e-5,
+            "{group:?} {filter:?}: analytic {analytic} vs finite differences {fd} (rel {rel:e})"
+        );
     }
 }
 
@@ -77,7 +83,10 @@ fn first_order_variant_differs_and_ignores_head() {
     let outer = random_batch(2, 2, 8, OBS, ACT);
     let (j2, _, g2) = meta_gradient(&layout, &config, &params, &inner, &outer);
     let (j1, _, g1) = meta_gradient(&layout, &fo, &params, &inner, &outer);
-    assert!((j1 - j2).abs() < 1e-9 * j2.abs().max(1.0), "same objective value");
+    assert!(
+        (j1 - j2).abs() < 1e-9 * j2.abs().max(1.0),
+        "same objective value"
+    );
     let norm = |p: &Params<Cpu>, names: &dyn Fn(&str) -> bool| {
         layout
             .tensors
@@ -89,10 +98,20 @@ fn first_order_variant_differs_and_ignores_head() {
             .sqrt()
     };
     let head = |n: &str| n.starts_with("policy.head") && !n.ends_with(".step") || n == "adv_coef";
-    assert_eq!(norm(&g1, &head), 0.0, "first order: no gradient reaches the advantage head and c");
-    assert!(norm(&g2, &head) > 1e-6, "second order: the advantage head and c get a gradient");
+    assert_eq!(
+        norm(&g1, &head),
+        0.0,
+        "first order: no gradient reaches the advantage head and c"
+    );
+    assert!(
+        norm(&g2, &head) > 1e-6,
+        "second order: the advantage head and c get a gradient"
+    );
     let diff = g1.add_scaled(&g2, -1.0);
     let all = |_: &str| true;
     let rel = norm(&diff, &all) / norm(&g2, &all);
-    assert!(rel > 1e-2, "first- and second-order meta-gradients differ visibly (relative {rel})");
+    assert!(
+        rel > 1e-2,
+        "first- and second-order meta-gradients differ visibly (relative {rel})"
+    );
 }

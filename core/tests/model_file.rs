@@ -8,7 +8,15 @@ use macaw_core::tensor_file::TensorFile;
 use macaw_core::{Cpu, MacawModel};
 
 fn model() -> MacawModel<Cpu> {
-    MacawModel::<Cpu>::init("test-env", 3, 2, common::small_config(), 5, &Default::default()).unwrap()
+    MacawModel::<Cpu>::init(
+        "test-env",
+        3,
+        2,
+        common::small_config(),
+        5,
+        &Default::default(),
+    )
+    .unwrap()
 }
 
 fn load(bytes: &[u8]) -> Result<MacawModel<Cpu>, ModelFileError> {
@@ -40,8 +48,14 @@ fn truncated_and_corrupt_files_are_reported() {
     let err = load(&bytes[..bytes.len() / 2]).unwrap_err();
     assert!(matches!(err, ModelFileError::Container(_)), "{err}");
     assert!(err.to_string().contains("truncated or corrupt"));
-    assert!(matches!(load(b"not a model").unwrap_err(), ModelFileError::Container(_)));
-    assert!(matches!(load(&[]).unwrap_err(), ModelFileError::Container(_)));
+    assert!(matches!(
+        load(b"not a model").unwrap_err(),
+        ModelFileError::Container(_)
+    ));
+    assert!(matches!(
+        load(&[]).unwrap_err(),
+        ModelFileError::Container(_)
+    ));
 }
 
 fn edited(f: impl FnOnce(&mut TensorFile)) -> Result<MacawModel<Cpu>, ModelFileError> {
@@ -70,12 +84,18 @@ fn mismatched_files_are_reported_by_name() {
         let m = f.metadata["macaw"].replace("\"format_version\":1", "\"format_version\":99");
         f.metadata.insert("macaw".into(), m);
     });
-    assert!(matches!(e, Err(ModelFileError::Unsupported { version: 99, .. })));
+    assert!(matches!(
+        e,
+        Err(ModelFileError::Unsupported { version: 99, .. })
+    ));
     let e = edited(|f| {
         let m = f.metadata["macaw"].replace("\"latent_dim\":3", "\"latent_dim\":4");
         f.metadata.insert("macaw".into(), m);
     });
-    assert!(matches!(e, Err(ModelFileError::Shape { .. })), "config says latent 4, tensors have 3");
+    assert!(
+        matches!(e, Err(ModelFileError::Shape { .. })),
+        "config says latent 4, tensors have 3"
+    );
     let e = edited(|f| {
         f.metadata.insert("macaw".into(), "{".into());
     });
@@ -88,7 +108,8 @@ fn conformance_writes_adapted_parameters_and_gradients() {
     let inner = common::random_batch(1, 2, 9, 3, 2);
     let outer = common::random_batch(2, 2, 8, 3, 2);
     let batch = conformance::batch_file(&inner, &outer).to_bytes();
-    let out = conformance::run::<Cpu>(&model_file::to_bytes(&m), &batch, &Default::default()).unwrap();
+    let out =
+        conformance::run::<Cpu>(&model_file::to_bytes(&m), &batch, &Default::default()).unwrap();
     let file = TensorFile::from_bytes(&out).unwrap();
     for spec in &m.layout.tensors {
         let g = &file.tensors[&format!("grad.{}", spec.name)];
@@ -96,7 +117,12 @@ fn conformance_writes_adapted_parameters_and_gradients() {
         // With one inner step the adapted head is never used again, so its step sizes get
         // no gradient; every other tensor does.
         let head_step = spec.name.starts_with("policy.head") && spec.name.ends_with(".step");
-        assert_eq!(g.data.iter().any(|v| *v != 0.0), !head_step, "gradient of {}", spec.name);
+        assert_eq!(
+            g.data.iter().any(|v| *v != 0.0),
+            !head_step,
+            "gradient of {}",
+            spec.name
+        );
         if !spec.name.ends_with(".step") && spec.name != "adv_coef" {
             let a = &file.tensors[&format!("adapted.{}", spec.name)];
             let mut shape = vec![2];
@@ -113,6 +139,11 @@ fn conformance_writes_adapted_parameters_and_gradients() {
     assert_eq!(file.tensors["loss.policy_outer"].shape, vec![2]);
     let mut bad = TensorFile::from_bytes(&batch).unwrap();
     bad.tensors.remove("outer.obs");
-    let err = conformance::run::<Cpu>(&model_file::to_bytes(&m), &bad.to_bytes(), &Default::default()).unwrap_err();
+    let err = conformance::run::<Cpu>(
+        &model_file::to_bytes(&m),
+        &bad.to_bytes(),
+        &Default::default(),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("outer.obs"), "{err}");
 }

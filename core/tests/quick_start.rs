@@ -11,5 +11,8 @@ fn adapted_policy_beats_unadapted_and_multitask() {
     let margin = 5.0;
     assert!(report.adapted > report.unadapted + margin, "{report:?}");
     assert!(report.adapted > report.multitask + margin, "{report:?}");
-    assert!(report.adapted_per_task.iter().all(|r| *r > -16.0), "every held-out goal is approached: {report:?}");
+    assert!(
+        report.adapted_per_task.iter().all(|r| *r > -16.0),
+        "every held-out goal is approached: {report:?}"
+    );
 }

@@ -11,8 +11,12 @@ use rand::{Rng, SeedableRng};
 pub fn use_f64() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        burn::tensor::backend::set_default_dtypes::<Cpu>(&Default::default(), burn::tensor::DType::F64, burn::tensor::DType::I64)
-            .expect("set f64 before any tensor exists");
+        burn::tensor::backend::set_default_dtypes::<Cpu>(
+            &Default::default(),
+            burn::tensor::DType::F64,
+            burn::tensor::DType::I64,
+        )
+        .expect("set f64 before any tensor exists");
     });
 }
 
@@ -48,14 +52,21 @@ pub fn random_batch(seed: u64, t: usize, n: usize, obs: usize, act: usize) -> Ta
 
 /// A random direction that is non-zero only on the tensors of `group` (and, if given, only on
 /// tensors whose name contains `filter`).
-pub fn direction(layout: &ModelLayout, seed: u64, group: Group, filter: Option<&str>) -> Params<Cpu> {
+pub fn direction(
+    layout: &ModelLayout,
+    seed: u64,
+    group: Group,
+    filter: Option<&str>,
+) -> Params<Cpu> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let tensors = layout
         .tensors
         .iter()
         .map(|spec| {
             let on = spec.group == group && filter.is_none_or(|f| spec.name.contains(f));
-            let v: Vec<f32> = (0..spec.numel()).map(|_| if on { rng.random_range(-1.0..1.0) } else { 0.0 }).collect();
+            let v: Vec<f32> = (0..spec.numel())
+                .map(|_| if on { rng.random_range(-1.0..1.0) } else { 0.0 })
+                .collect();
             Tensor::from_data(TensorData::new(v, spec.shape), &Default::default())
         })
         .collect();
