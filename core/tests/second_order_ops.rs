@@ -124,7 +124,7 @@ fn nested_autodiff_second_derivatives_match_finite_differences() {
             assert!(
                 (hvp[i] - fd).abs() < 1e-6 * fd.abs().max(1.0),
                 "{}: entry {i}: {} vs {fd}",
-                OPS[op],
+                name,
                 hvp[i]
             );
         }
