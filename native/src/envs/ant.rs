@@ -30,7 +30,7 @@ use crate::mujoco::Sim;
 pub const NUM_TASKS: usize = 50;
 pub const TEST_TASKS: [usize; 5] = [6, 17, 23, 30, 41];
 /// Seed of the generator that draws the 50 directions.
-pub const TASK_SEED: u64 = 0x_a17_d1e;
+pub const TASK_SEED: u64 = 0x00a1_7d1e;
 pub const CTRL_COST: f64 = 0.5;
 pub const CONTACT_COST: f64 = 0.5 * 1e-3;
 pub const SURVIVE_REWARD: f64 = 1.0;

@@ -25,7 +25,7 @@ use crate::mujoco::Sim;
 pub const NUM_TASKS: usize = 50;
 pub const TEST_TASKS: [usize; 5] = [2, 12, 15, 39, 43];
 /// Seed of the generator that draws the 50 parameter sets.
-pub const TASK_SEED: u64 = 0x_3a1_4e12;
+pub const TASK_SEED: u64 = 0x03a1_4e12;
 /// log-scale limit: multipliers are base^U(-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT).
 pub const LOG_SCALE_LIMIT: f64 = 3.0;
 pub const MASS_BASE: f64 = 1.5;
