@@ -25,21 +25,25 @@ pub struct MultiTaskLearner<B: Backend> {
     pub config: MacawConfig,
     /// Parameters.
     pub params: Params<B>,
-    optimizer: Adam<B>,
+    host: Vec<Vec<f32>>,
+    optimizer: Adam,
 }
 
 impl<B: Backend> MultiTaskLearner<B> {
     /// A learner for these parameters.
     pub fn new(layout: ModelLayout, config: MacawConfig, params: Params<B>) -> Self {
+        let sizes: Vec<usize> = layout.tensors.iter().map(|t| t.numel()).collect();
         let optimizer = Adam::new(
-            &params,
+            &sizes,
             learning_rates(&layout, &config),
             config.outer.adam.clone(),
         );
+        let host = params.to_host();
         Self {
             layout,
             config,
             params,
+            host,
             optimizer,
         }
     }
@@ -59,7 +63,8 @@ impl<B: Backend> MultiTaskLearner<B> {
         let policy_loss = losses::awr(mean, b.actions.clone(), weights, &self.config.loss);
         let total = (value_loss.sum() + policy_loss.sum()).div_scalar(batch.tasks() as f64);
         let grads = leaves.grads(&total.backward());
-        self.params = self.optimizer.update(&self.params, &grads);
+        self.optimizer.update(&mut self.host, &grads.to_host());
+        self.params = Params::from_host(&self.layout, &self.host, &batch.obs.device());
         crate::params::scalar(total)
     }
 }

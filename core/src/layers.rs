@@ -31,6 +31,13 @@ struct Correction<B: Backend> {
     coef: Tensor<B, 2>,
 }
 
+/// `W z_t` for every row z_t of `z` (`[T, c]` -> `[T, P]`), computed as `(W z^T)^T` so that
+/// the gradient with respect to W is produced contiguous, like the one of `g W` (a transposed
+/// W-sized gradient would make their accumulation take a slow strided path).
+fn w_times_rows<B: Backend>(w: &Tensor<B, 2>, z: &Tensor<B, 2>) -> Tensor<B, 2> {
+    w.clone().matmul(z.clone().transpose()).transpose()
+}
+
 /// Row-wise dot product of `[T, n]` tensors (broadcasting a leading 1): `[T, 1]`.
 fn row_dot<B: Backend>(a: Tensor<B, 2>, b: Tensor<B, 2>) -> Tensor<B, 2> {
     (a * b).sum_dim(1)
@@ -63,7 +70,7 @@ impl<B: Backend> LayerState<B> {
         match spec.kind {
             LayerKind::WeightTransform => {
                 let z = params.tensors[spec.z.expect("weight-transform layer has z")].clone();
-                let theta = z.clone().matmul(w.transpose()) + b.clone();
+                let theta = w_times_rows(&w, &z) + b.clone();
                 Self {
                     theta,
                     z: Some(z),
@@ -99,7 +106,7 @@ impl<B: Backend> LayerState<B> {
         b: &Tensor<B, 2>,
         corrections: &[Correction<B>],
     ) -> Tensor<B, 2> {
-        let mut theta = z.clone().matmul(w.clone().transpose()) + b.clone();
+        let mut theta = w_times_rows(w, z) + b.clone();
         for c in corrections {
             theta = theta - c.g.clone() * (row_dot(c.z.clone(), z.clone()) * c.coef.clone());
         }

@@ -180,8 +180,11 @@ pub struct MetaLearner<B: Backend> {
     pub config: MacawConfig,
     /// Current meta-parameters.
     pub params: Params<B>,
+    /// The same values in host memory (the optimiser's master copy).
+    host: Vec<Vec<f32>>,
     /// Adam state.
-    pub optimizer: Adam<B>,
+    pub optimizer: Adam,
+    device: B::Device,
 }
 
 impl<B: Backend> MetaLearner<B> {
@@ -193,12 +196,17 @@ impl<B: Backend> MetaLearner<B> {
     ) -> Result<Self, MacawError> {
         config.validate()?;
         let lrs = learning_rates(&layout, &config);
-        let optimizer = Adam::new(&params, lrs, config.outer.adam.clone());
+        let sizes: Vec<usize> = layout.tensors.iter().map(|t| t.numel()).collect();
+        let optimizer = Adam::new(&sizes, lrs, config.outer.adam.clone());
+        let host = params.to_host();
+        let device = params.tensors[0].device();
         Ok(Self {
             layout,
             config,
             params,
+            host,
             optimizer,
+            device,
         })
     }
 
@@ -211,13 +219,15 @@ impl<B: Backend> MetaLearner<B> {
     ) -> Result<MetaReport, MacawError> {
         let (total, terms, grads) =
             meta_gradient(&self.layout, &self.config, &self.params, inner, outer);
-        if !total.is_finite() || !grads.all_finite() {
+        let grads = grads.to_host();
+        if !total.is_finite() || grads.iter().any(|g| g.iter().any(|v| !v.is_finite())) {
             return Err(MacawError::NonFinite(format!(
                 "meta-step {}: objective {total} or its gradient is not finite",
                 self.optimizer.step + 1
             )));
         }
-        self.params = self.optimizer.update(&self.params, &grads);
+        self.optimizer.update(&mut self.host, &grads);
+        self.params = Params::from_host(&self.layout, &self.host, &self.device);
         Ok(MetaReport {
             step: self.optimizer.step,
             value_inner: mean_of(terms.value_inner),

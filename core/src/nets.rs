@@ -7,8 +7,8 @@ use burn::tensor::activation::relu;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
-use crate::layers::{split_theta, LayerState};
-use crate::layout::{MlpSpec, ModelLayout};
+use crate::layers::LayerState;
+use crate::layout::{LayerSpec, MlpSpec, ModelLayout};
 use crate::params::Params;
 
 /// The per-layer states of one MLP.
@@ -77,7 +77,7 @@ impl<B: Backend> MlpState<B> {
 /// What the backward pass needs from the forward pass.
 #[derive(Clone, Debug)]
 pub struct Trace<B: Backend> {
-    /// Input of each layer: `[T, N, d_in]`.
+    /// Input of each layer with a trailing column of ones: `[T, N, d_in + 1]`.
     pub inputs: Vec<Tensor<B, 3>>,
     /// Pre-activation (output before ReLU) of each layer: `[T, N, d_out]`.
     pub pre: Vec<Tensor<B, 3>>,
@@ -90,21 +90,44 @@ impl<B: Backend> Trace<B> {
     }
 }
 
+/// theta (`[T, P]`) as the matrix `[W*; b*]` (`[T, d_in + 1, d_out]`): theta stores W*
+/// row-major followed by b*, which is exactly this matrix, so `[x, 1] [W*; b*] = x W* + b*`
+/// is one matmul, and its gradient with respect to theta is one matmul too.
+pub fn theta_matrix<B: Backend>(theta: &Tensor<B, 2>, spec: &LayerSpec) -> Tensor<B, 3> {
+    let t = theta.dims()[0];
+    theta.clone().reshape([t, spec.d_in + 1, spec.d_out])
+}
+
+/// Appends a column of ones: `[T, N, d]` -> `[T, N, d + 1]`.
+pub fn with_ones<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 3> {
+    let [t, n, _] = x.dims();
+    let ones = Tensor::ones([t, n, 1], &x.device());
+    Tensor::cat(vec![x, ones], 2)
+}
+
+/// `x [T, N, K] @ w [T or 1, K, M]`; a shared `w` multiplies all rows at once.
+pub fn batched_matmul<B: Backend>(x: Tensor<B, 3>, w: Tensor<B, 3>) -> Tensor<B, 3> {
+    let [t, n, k] = x.dims();
+    if w.dims()[0] == 1 && t > 1 {
+        let m = w.dims()[2];
+        x.reshape([1, t * n, k]).matmul(w).reshape([t, n, m])
+    } else {
+        x.matmul(w)
+    }
+}
+
 /// Forward pass of an MLP (ReLU between layers) for inputs `[T, N, d_in]` and thetas
 /// `[T or 1, P]` per layer.
 pub fn forward<B: Backend>(spec: &MlpSpec, thetas: &[Tensor<B, 2>], x: Tensor<B, 3>) -> Trace<B> {
     let n = spec.layers.len();
     let mut inputs = Vec::with_capacity(n);
     let mut pre = Vec::with_capacity(n);
-    let mut h = x;
+    let mut h = with_ones(x);
     for (i, (layer, theta)) in spec.layers.iter().zip(thetas).enumerate() {
-        let (w, b) = split_theta(theta, layer);
-        let p = h.clone().matmul(w) + b;
-        inputs.push(h);
+        let p = batched_matmul(h.clone(), theta_matrix(theta, layer));
+        inputs.push(h.clone());
         if i + 1 < n {
-            h = relu(p.clone());
-        } else {
-            h = p.clone();
+            h = with_ones(relu(p.clone()));
         }
         pre.push(p);
     }
@@ -138,33 +161,24 @@ pub fn backward<B: Backend>(
             }
         }
         let t = d_pre.dims()[0];
-        let d_w = trace.inputs[i]
+        let d_theta = trace.inputs[i]
             .clone()
             .swap_dims(1, 2)
             .matmul(d_pre.clone());
-        let d_b = d_pre.clone().sum_dim(1);
-        grads[i] = Some(Tensor::cat(
-            vec![
-                d_w.reshape([t, layer.d_in * layer.d_out]),
-                d_b.reshape([t, layer.d_out]),
-            ],
-            1,
-        ));
-        let (w, _) = split_theta(&thetas[i], layer);
-        let d_h = d_pre.matmul(w.swap_dims(1, 2));
+        grads[i] = Some(d_theta.reshape([t, layer.theta_len()]));
+        let w = theta_matrix(&thetas[i], layer).narrow(1, 0, layer.d_in);
+        let d_h = batched_matmul(d_pre, w.swap_dims(1, 2));
         if i == 0 {
             d_in = Some(d_h);
             break;
         }
         d_pre = relu_backward(d_h, &trace.pre[i - 1]);
     }
-    (
-        grads
-            .into_iter()
-            .map(|g| g.expect("every layer visited"))
-            .collect(),
-        d_in.expect("first layer visited"),
-    )
+    let grads = grads
+        .into_iter()
+        .map(|g| g.expect("every layer visited"))
+        .collect();
+    (grads, d_in.expect("first layer visited"))
 }
 
 /// The states of a policy: body and optional advantage head.

@@ -1,34 +1,62 @@
-//! Adam with one learning rate per tensor (MACAW uses three groups). burn's optimisers work on
-//! `Module`s with one learning rate per call; ours are a flat parameter list, so the update is
-//! written here, with PyTorch's formula and defaults.
-
-use burn::tensor::backend::Backend;
-use burn::tensor::Tensor;
+//! Adam with one learning rate per tensor (MACAW uses three groups), PyTorch's formula and
+//! defaults. burn's optimisers work on `Module`s with one learning rate per call; ours is a
+//! flat parameter list, and the update is one fused pass over host memory per tensor (the
+//! step is memory-bound: read p, g, m, v once, write p, m, v once), split over the cores on
+//! native targets.
 
 use crate::config::AdamConfig;
-use crate::params::Params;
 
-/// Adam's moments and step count.
-#[derive(Clone, Debug)]
-pub struct Adam<B: Backend> {
+/// Adam's moments and step count, in host memory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adam {
     /// Learning rate of each tensor.
     pub lrs: Vec<f64>,
     /// Constants.
     pub config: AdamConfig,
     /// Steps taken.
     pub step: u64,
-    /// First moments.
-    pub m: Params<B>,
-    /// Second moments.
-    pub v: Params<B>,
+    /// First moments, one vector per tensor.
+    pub m: Vec<Vec<f32>>,
+    /// Second moments, one vector per tensor.
+    pub v: Vec<Vec<f32>>,
 }
 
-impl<B: Backend> Adam<B> {
-    /// Zero moments for these parameters.
-    pub fn new(params: &Params<B>, lrs: Vec<f64>, config: AdamConfig) -> Self {
-        let zeros = Params {
-            tensors: params.tensors.iter().map(|t| t.zeros_like()).collect(),
-        };
+/// Runs `f` on matching chunks of the slices, on several threads where there are threads.
+fn for_chunks(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    f: impl Fn(&mut [f32], &[f32], &mut [f32], &mut [f32]) + Sync,
+) {
+    #[cfg(not(target_family = "wasm"))]
+    {
+        let threads = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .min(8);
+        if threads > 1 && p.len() >= 1 << 16 {
+            let chunk = p.len().div_ceil(threads);
+            std::thread::scope(|s| {
+                for (((p, g), m), v) in p
+                    .chunks_mut(chunk)
+                    .zip(g.chunks(chunk))
+                    .zip(m.chunks_mut(chunk))
+                    .zip(v.chunks_mut(chunk))
+                {
+                    let f = &f;
+                    s.spawn(move || f(p, g, m, v));
+                }
+            });
+            return;
+        }
+    }
+    f(p, g, m, v)
+}
+
+impl Adam {
+    /// Zero moments for tensors of these sizes.
+    pub fn new(sizes: &[usize], lrs: Vec<f64>, config: AdamConfig) -> Self {
+        let zeros: Vec<Vec<f32>> = sizes.iter().map(|&n| vec![0.0; n]).collect();
         Self {
             lrs,
             config,
@@ -38,30 +66,36 @@ impl<B: Backend> Adam<B> {
         }
     }
 
-    /// One update: returns the new parameters and advances the moments.
-    pub fn update(&mut self, params: &Params<B>, grads: &Params<B>) -> Params<B> {
+    /// One update of `params` in place with `grads` (same sizes).
+    pub fn update(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
         self.step += 1;
-        let (b1, b2, eps) = (self.config.beta1, self.config.beta2, self.config.eps);
-        let bias1 = 1.0 - b1.powi(self.step as i32);
-        let bias2_sqrt = (1.0 - b2.powi(self.step as i32)).sqrt();
-        let mut out = Vec::with_capacity(params.tensors.len());
-        for i in 0..params.tensors.len() {
-            let g = grads.tensors[i].clone();
-            let m = self.m.tensors[i].clone().mul_scalar(b1) + g.clone().mul_scalar(1.0 - b1);
-            let v =
-                self.v.tensors[i].clone().mul_scalar(b2) + g.powi_scalar(2).mul_scalar(1.0 - b2);
-            let p = params.tensors[i].clone();
+        let (b1, b2, eps) = (
+            self.config.beta1 as f32,
+            self.config.beta2 as f32,
+            self.config.eps as f32,
+        );
+        let bias1 = 1.0 - self.config.beta1.powi(self.step as i32);
+        let bias2_sqrt = ((1.0 - self.config.beta2.powi(self.step as i32)).sqrt()) as f32;
+        for (i, p) in params.iter_mut().enumerate() {
             let lr = self.lrs[i];
-            let new: Tensor<B, 2> = if lr == 0.0 {
-                p
-            } else {
-                let denom = v.clone().sqrt().div_scalar(bias2_sqrt).add_scalar(eps);
-                p - (m.clone() / denom).mul_scalar(lr / bias1)
-            };
-            self.m.tensors[i] = m;
-            self.v.tensors[i] = v;
-            out.push(new);
+            let step = (lr / bias1) as f32;
+            let frozen = lr == 0.0;
+            for_chunks(
+                p,
+                &grads[i],
+                &mut self.m[i],
+                &mut self.v[i],
+                |p, g, m, v| {
+                    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
+                    {
+                        *m = b1 * *m + (1.0 - b1) * g;
+                        *v = b2 * *v + (1.0 - b2) * g * g;
+                        if !frozen {
+                            *p -= step * *m / (v.sqrt() / bias2_sqrt + eps);
+                        }
+                    }
+                },
+            );
         }
-        Params { tensors: out }
     }
 }

@@ -38,6 +38,17 @@ impl<B: Backend> Params<B> {
         Self { tensors }
     }
 
+    /// Tensors from host values in layout order.
+    pub fn from_host(layout: &ModelLayout, values: &[Vec<f32>], device: &B::Device) -> Self {
+        let tensors = layout
+            .tensors
+            .iter()
+            .zip(values)
+            .map(|(spec, v)| Tensor::from_data(TensorData::new(v.clone(), spec.shape), device))
+            .collect();
+        Self { tensors }
+    }
+
     /// The same values on another backend (through host memory).
     pub fn to_backend<B2: Backend>(&self, device: &B2::Device) -> Params<B2> {
         Params {
