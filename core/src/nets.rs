@@ -127,7 +127,9 @@ pub fn forward<B: Backend>(spec: &MlpSpec, thetas: &[Tensor<B, 2>], x: Tensor<B,
         let p = batched_matmul(h.clone(), theta_matrix(theta, layer));
         inputs.push(h.clone());
         if i + 1 < n {
-            h = with_ones(relu(p.clone()));
+            // relu([p, 1]) = [relu(p), 1]; appending before the ReLU keeps the ReLU's
+            // backward on contiguous tensors.
+            h = relu(with_ones(p.clone()));
         }
         pre.push(p);
     }
