@@ -5,6 +5,7 @@ use macaw_core::{Cpu, MacawConfig, MacawModel, MetaLearner};
 use rand::{Rng, SeedableRng};
 
 fn main() {
+    macaw_core::keep_freed_memory();
     let steps: usize = std::env::args()
         .nth(1)
         .map_or(20, |s| s.parse().expect("steps"));

@@ -37,6 +37,21 @@ pub use meta::{MetaLearner, MetaReport};
 pub use model::MacawModel;
 pub use params::Params;
 
+/// Makes glibc keep freed memory for reuse instead of returning every large block to the
+/// operating system. A meta-step allocates and frees hundreds of megabytes of tensors; with
+/// glibc's defaults each large tensor is a fresh `mmap` whose pages fault in on first touch,
+/// which costs more than the arithmetic on them. Programs that train (the benchmark, the
+/// command line) call this once at start; elsewhere it does nothing.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator tuning parameters.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
 /// The default CPU backend.
 pub type Cpu = burn_flex::Flex;
 /// The default CPU backend with first-order autodiff.
