@@ -63,7 +63,7 @@ impl<B: Backend> MultiTaskLearner<B> {
         let policy_loss = losses::awr(mean, b.actions.clone(), weights, &self.config.loss);
         let total = (value_loss.sum() + policy_loss.sum()).div_scalar(batch.tasks() as f64);
         let grads = leaves.grads(&total.backward());
-        self.optimizer.update(&mut self.host, &grads.to_host());
+        self.optimizer.update(&mut self.host, &grads.into_host());
         self.params = Params::from_host(&self.layout, &self.host, &batch.obs.device());
         crate::params::scalar(total)
     }

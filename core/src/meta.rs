@@ -219,7 +219,7 @@ impl<B: Backend> MetaLearner<B> {
     ) -> Result<MetaReport, MacawError> {
         let (total, terms, grads) =
             meta_gradient(&self.layout, &self.config, &self.params, inner, outer);
-        let grads = grads.to_host();
+        let grads = grads.into_host();
         if !total.is_finite() || grads.iter().any(|g| g.iter().any(|v| !v.is_finite())) {
             return Err(MacawError::NonFinite(format!(
                 "meta-step {}: objective {total} or its gradient is not finite",

@@ -64,7 +64,16 @@ impl<B: Backend> Params<B> {
     pub fn to_host(&self) -> Vec<Vec<f32>> {
         self.tensors
             .iter()
-            .map(|t| t.to_data().convert::<f32>().to_vec().expect("f32 data"))
+            .map(|t| t.to_data().convert::<f32>().into_vec().expect("f32 data"))
+            .collect()
+    }
+
+    /// Every value as f32, tensor by tensor, consuming the tensors (no copy where a tensor
+    /// is not shared).
+    pub fn into_host(self) -> Vec<Vec<f32>> {
+        self.tensors
+            .into_iter()
+            .map(|t| t.into_data().convert::<f32>().into_vec().expect("f32 data"))
             .collect()
     }
 
