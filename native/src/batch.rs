@@ -5,6 +5,8 @@
 //! environment i's action, `obs[i * obs_dim..][..obs_dim]` its observation. Environments
 //! are independent, so the results equal stepping them one by one (tested).
 
+use std::sync::Mutex;
+
 use rayon::prelude::*;
 
 use crate::envs::{Env, EnvError, EnvName};
@@ -127,28 +129,67 @@ impl BatchEnv {
             crate::envs::check_action(self.name, a)?;
         }
         self.prepare(out);
-        let envs = &mut self.envs;
         let BatchStep {
             obs,
             rewards,
             terminated,
             truncated,
         } = out;
-        self.pool.install(|| {
-            envs.par_iter_mut()
-                .zip(actions.par_chunks(act_dim))
-                .zip(obs.par_chunks_mut(obs_dim))
-                .zip(rewards.par_iter_mut())
-                .zip(terminated.par_iter_mut())
-                .zip(truncated.par_iter_mut())
-                .try_for_each(|(((((env, a), o), r), te), tr)| {
-                    let s = env.step(a)?;
-                    o.copy_from_slice(s.obs);
-                    *r = s.reward;
-                    *te = s.terminated;
-                    *tr = s.truncated;
-                    Ok::<(), EnvError>(())
-                })
-        })
+        // Static partition: worker thread i always steps the same contiguous chunk, so each
+        // environment's data stays in one core's cache (rayon's work stealing would move
+        // environments between cores every step, which measured ~40 % slower here).
+        let chunk = self.envs.len().div_ceil(self.threads);
+        let parts: Vec<Mutex<Part<'_>>> = self
+            .envs
+            .chunks_mut(chunk)
+            .zip(actions.chunks(chunk * act_dim))
+            .zip(obs.chunks_mut(chunk * obs_dim))
+            .zip(rewards.chunks_mut(chunk))
+            .zip(terminated.chunks_mut(chunk))
+            .zip(truncated.chunks_mut(chunk))
+            .map(
+                |(((((envs, actions), obs), rewards), terminated), truncated)| {
+                    Mutex::new(Part {
+                        envs,
+                        actions,
+                        obs,
+                        rewards,
+                        terminated,
+                        truncated,
+                    })
+                },
+            )
+            .collect();
+        let results = self.pool.broadcast(|ctx| match parts.get(ctx.index()) {
+            Some(part) => part
+                .lock()
+                .expect("a worker panicked")
+                .step(act_dim, obs_dim),
+            None => Ok(()),
+        });
+        results.into_iter().collect()
+    }
+}
+
+/// The environments and output rows one worker steps.
+struct Part<'a> {
+    envs: &'a mut [Box<dyn Env>],
+    actions: &'a [f32],
+    obs: &'a mut [f32],
+    rewards: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+}
+
+impl Part<'_> {
+    fn step(&mut self, act_dim: usize, obs_dim: usize) -> Result<(), EnvError> {
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            let s = env.step(&self.actions[i * act_dim..(i + 1) * act_dim])?;
+            self.obs[i * obs_dim..(i + 1) * obs_dim].copy_from_slice(s.obs);
+            self.rewards[i] = s.reward;
+            self.terminated[i] = s.terminated;
+            self.truncated[i] = s.truncated;
+        }
+        Ok(())
     }
 }

@@ -279,6 +279,9 @@ fn bench_envs(
     if let Some(g) = gym_rows {
         println!("gymnasium (Python, same machine):");
         for (k, v) in g.as_object().into_iter().flatten() {
+            if !v.is_object() {
+                continue;
+            }
             println!(
                 "{:<14} env {:>8.0}   bare mj_step {:>8.0}",
                 k,

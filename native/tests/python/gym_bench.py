@@ -1,0 +1,83 @@
+"""gymnasium's speed on this machine, for `native bench-envs --gym`.
+
+Per model (frame skip 5, the same as macaw's families), environment steps per second of
+gymnasium's own `step` (unwrapped env, uniform random actions, reset every 200 steps) and of
+bare `mujoco.mj_step(m, d, nstep=5)` from Python with the action written to `ctrl`.
+Prints one JSON object keyed by the macaw family that uses the model.
+"""
+
+import argparse
+import json
+import os
+import time
+import warnings
+
+import numpy as np
+
+warnings.filterwarnings("ignore")
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+
+FRAME_SKIP = 5
+EPISODE = 200
+
+
+def make(kind):
+    if kind == "walker2d":
+        assets = os.path.join(os.path.dirname(gym.__file__), "envs", "mujoco", "assets")
+        env = gym.make("Walker2d-v5", xml_file=os.path.join(assets, "walker2d.xml"), frame_skip=FRAME_SKIP)
+    elif kind == "ant":
+        env = gym.make("Ant-v5", frame_skip=FRAME_SKIP)
+    else:
+        env = gym.make("HalfCheetah-v5", frame_skip=FRAME_SKIP)
+    return env.unwrapped
+
+
+def timed(seconds, episode):
+    start = time.perf_counter()
+    steps = 0
+    rounds = 0
+    while time.perf_counter() - start < seconds or rounds == 0:
+        episode(rounds)
+        steps += EPISODE
+        rounds += 1
+    return steps / (time.perf_counter() - start)
+
+
+def bench(kind, seconds):
+    u = make(kind)
+    u.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (4096, u.model.nu))
+
+    def env_episode(r):
+        u.reset(seed=r)
+        for t in range(EPISODE):
+            u.step(actions[(r * EPISODE + t) % 4096])
+
+    m, d = u.model, mujoco.MjData(u.model)
+
+    def bare_episode(r):
+        mujoco.mj_resetData(m, d)
+        for t in range(EPISODE):
+            d.ctrl[:] = actions[(r * EPISODE + t) % 4096]
+            mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+
+    return {"env": timed(seconds, env_episode), "bare": timed(seconds, bare_episode)}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=2.0)
+    args = ap.parse_args()
+    out = {
+        "gymnasium_version": gym.__version__,
+        "cheetah-vel": bench("half_cheetah", args.seconds),
+        "ant-dir": bench("ant", args.seconds),
+        "walker-params": bench("walker2d", args.seconds),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
