@@ -8,10 +8,9 @@
 use std::time::Instant;
 
 use burn::tensor::backend::Backend;
-use macaw_core::adapt::adapt;
 use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
 use macaw_core::config::MetaGradient;
-use macaw_core::{Actor, MacawConfig, MacawModel, MetaLearner};
+use macaw_core::{Adapter, MacawConfig, MacawModel, MetaLearner};
 use rand::{Rng, SeedableRng};
 
 const OBS: usize = 20;
@@ -80,17 +79,14 @@ fn bench<B: Backend>(name: &str, reps: usize) -> serde_json::Value {
     let model =
         MacawModel::<B>::init("bench", OBS, ACT, MacawConfig::default(), 0, &device).unwrap();
     let one = bufs[0].gather(&bufs[0].uniform_indices(256, &mut rng));
-    let one_t = TaskBatch::<B>::from_host(std::slice::from_ref(&one), &device).unwrap();
+    // Adaptation as the browser and evaluation run it: the model is loaded once (its initial
+    // thetas computed then), each adaptation uploads the batch, adapts, materialises the actor.
+    let adapter = Adapter::new(&model);
     let t = time(reps * 4, || {
-        let a = adapt(&model.layout, model.config(), &model.params, &one_t, false);
-        std::hint::black_box(Actor::from_thetas(
-            &model.layout,
-            &a.policy.body.thetas(),
-            0,
-        ));
+        std::hint::black_box(adapter.adapt(&one, &device).unwrap());
     });
     out.insert("adaptation".into(), serde_json::json!(t));
-    let mut actor = Actor::adapted(&model, &one, &device).unwrap();
+    let mut actor = adapter.adapt(&one, &device).unwrap();
     let obs = vec![0.1f32; OBS];
     let mut act = vec![0.0f32; ACT];
     let per_call = 1000;

@@ -4,7 +4,7 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
-use crate::adapt::adapt;
+use crate::adapt::{adapt_from, InitialStates};
 use crate::batch::{HostBatch, TaskBatch};
 use crate::layout::ModelLayout;
 use crate::model::MacawModel;
@@ -74,28 +74,13 @@ impl Actor {
     }
 
     /// Adapts a model on one task's batch (value step(s), then policy step(s)) and returns
-    /// the adapted policy.
+    /// the adapted policy. To adapt one model repeatedly, keep an [`Adapter`].
     pub fn adapted<B: Backend>(
         model: &MacawModel<B>,
         batch: &HostBatch,
         device: &B::Device,
     ) -> Result<Self, MacawError> {
-        if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
-            return Err(MacawError::Data(format!(
-                "batch has observation/action sizes {}/{}, the model expects {}/{}",
-                batch.obs_dim, batch.act_dim, model.info.obs_dim, model.info.act_dim
-            )));
-        }
-        let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
-        let adapted = adapt(&model.layout, model.config(), &model.params, &tb, false);
-        let actor = Self::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0)
-            .with_normalization(model);
-        if !actor.is_finite() {
-            return Err(MacawError::NonFinite(
-                "adapted policy has NaN or infinite weights".into(),
-            ));
-        }
-        Ok(actor)
+        Adapter::new(model).adapt(batch, device)
     }
 
     fn with_normalization<B: Backend>(mut self, model: &MacawModel<B>) -> Self {
@@ -174,5 +159,58 @@ impl Actor {
         let mut out = vec![0.0; self.act_dim()];
         self.act_into(obs, &mut out)?;
         Ok(out)
+    }
+}
+
+/// A model ready to be adapted again and again: the initial thetas of every layer are
+/// computed once, here, instead of at every adaptation.
+#[derive(Clone, Debug)]
+pub struct Adapter<'m, B: Backend> {
+    model: &'m MacawModel<B>,
+    initial: InitialStates<B>,
+}
+
+impl<'m, B: Backend> Adapter<'m, B> {
+    /// Prepares a model.
+    pub fn new(model: &'m MacawModel<B>) -> Self {
+        Self {
+            model,
+            initial: InitialStates::new(&model.layout, &model.params),
+        }
+    }
+
+    /// The unadapted policy.
+    pub fn meta_actor(&self) -> Actor {
+        Actor::from_thetas(&self.model.layout, &self.initial.policy.body.thetas(), 0)
+            .with_normalization(self.model)
+    }
+
+    /// Adapts on one task's batch and returns the adapted policy.
+    pub fn adapt(&self, batch: &HostBatch, device: &B::Device) -> Result<Actor, MacawError> {
+        let model = self.model;
+        if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
+            return Err(MacawError::Data(format!(
+                "batch has observation/action sizes {}/{}, the model expects {}/{}",
+                batch.obs_dim, batch.act_dim, model.info.obs_dim, model.info.act_dim
+            )));
+        }
+        let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
+        let adapted = adapt_from(
+            &model.layout,
+            model.config(),
+            &model.params,
+            &self.initial,
+            &tb,
+            false,
+            false,
+        );
+        let actor = Actor::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0)
+            .with_normalization(model);
+        if !actor.is_finite() {
+            return Err(MacawError::NonFinite(
+                "adapted policy has NaN or infinite weights".into(),
+            ));
+        }
+        Ok(actor)
     }
 }

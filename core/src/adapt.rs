@@ -67,7 +67,12 @@ pub fn adapt_value<B: Backend>(
     let mut state = start.clone();
     let mut losses = Vec::new();
     for _ in 0..config.inner.steps {
-        let thetas = state.thetas();
+        // First order: the inner gradient is a constant, so compute it outside the graph.
+        let thetas = if first_order {
+            state.detach()
+        } else {
+            state.thetas()
+        };
         let trace = nets::forward(&layout.value, &thetas, batch.obs.clone());
         let v = trace.output();
         losses.push(losses::mse(v.clone(), batch.mc_return.clone()).detach());
@@ -79,6 +84,7 @@ pub fn adapt_value<B: Backend>(
 }
 
 /// Inner policy loss per task and its gradients: dL/dtheta of the body and of the head.
+/// With `first_order` they are computed outside the autodiff graph.
 #[allow(clippy::type_complexity)]
 pub fn policy_inner_grads<B: Backend>(
     layout: &ModelLayout,
@@ -87,9 +93,11 @@ pub fn policy_inner_grads<B: Backend>(
     state: &PolicyState<B>,
     adv: Tensor<B, 3>,
     batch: &TaskBatch<B>,
+    first_order: bool,
 ) -> (Tensor<B, 1>, Vec<Tensor<B, 2>>, Option<Vec<Tensor<B, 2>>>) {
     let cfg = &config.loss;
-    let body = state.body.thetas();
+    let thetas = |s: &MlpState<B>| if first_order { s.detach() } else { s.thetas() };
+    let body = thetas(&state.body);
     let (mean, trace) = policy_mean(layout, &body, batch.obs.clone());
     let weights = losses::awr_weights(adv.clone(), cfg);
     let mut loss = losses::awr(mean.clone(), batch.actions.clone(), weights.clone(), cfg);
@@ -99,7 +107,7 @@ pub fn policy_inner_grads<B: Backend>(
     if let (Some(head_spec), Some(head_state), Some(coef_idx)) =
         (&layout.head, &state.head, layout.adv_coef)
     {
-        let head = head_state.thetas();
+        let head = thetas(head_state);
         let input_pre = head_input(layout, &trace, batch.actions.clone());
         let head_trace = nets::forward(
             head_spec,
@@ -107,7 +115,10 @@ pub fn policy_inner_grads<B: Backend>(
             burn::tensor::activation::relu(input_pre.clone()),
         );
         let out = head_trace.output();
-        let coef = losses::adv_coef(params.tensors[coef_idx].clone());
+        let mut coef = losses::adv_coef(params.tensors[coef_idx].clone());
+        if first_order {
+            coef = coef.detach();
+        }
         loss = loss + losses::adv_regression(out.clone(), adv.clone(), coef.clone());
         let d_out = losses::adv_regression_grad(out, adv, coef);
         let (grads, d_input) = nets::backward(head_spec, &head, &head_trace, d_out, None);
@@ -124,6 +135,9 @@ pub fn policy_inner_grads<B: Backend>(
 }
 
 /// `steps` SGD steps of the policy on AWR + advantage regression with fixed advantages.
+/// The last step of the advantage head is taken only with `adapt_head` (nothing after the
+/// inner loop reads the head; without it the returned state has no head).
+#[allow(clippy::too_many_arguments)]
 pub fn adapt_policy<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -132,18 +146,29 @@ pub fn adapt_policy<B: Backend>(
     adv: Tensor<B, 3>,
     batch: &TaskBatch<B>,
     first_order: bool,
+    adapt_head: bool,
 ) -> (PolicyState<B>, Vec<Tensor<B, 1>>) {
     let mut state = start.clone();
     let mut losses = Vec::new();
-    for _ in 0..config.inner.steps {
-        let (loss, body_grads, head_grads) =
-            policy_inner_grads(layout, config, params, &state, adv.clone(), batch);
+    for k in 0..config.inner.steps {
+        let last = k + 1 == config.inner.steps;
+        let (loss, body_grads, head_grads) = policy_inner_grads(
+            layout,
+            config,
+            params,
+            &state,
+            adv.clone(),
+            batch,
+            first_order,
+        );
         losses.push(loss.detach());
         let body = state
             .body
             .step(&layout.policy, params, body_grads, first_order);
         let head = match (&state.head, &layout.head, head_grads) {
-            (Some(h), Some(spec), Some(g)) => Some(h.step(spec, params, g, first_order)),
+            (Some(h), Some(spec), Some(g)) if !last || adapt_head => {
+                Some(h.step(spec, params, g, first_order))
+            }
             _ => None,
         };
         state = PolicyState { body, head };
@@ -151,20 +176,72 @@ pub fn adapt_policy<B: Backend>(
     (state, losses)
 }
 
-/// Full adaptation of value function and policy on one batch per task.
+/// The meta-parameters' layer states (theta = W^wt z + b^wt of every layer), the start of
+/// every adaptation. Computing them is a pass over every W^wt; a program that adapts the
+/// same model many times computes them once.
+#[derive(Clone, Debug)]
+pub struct InitialStates<B: Backend> {
+    /// Value function.
+    pub value: MlpState<B>,
+    /// Policy.
+    pub policy: PolicyState<B>,
+}
+
+impl<B: Backend> InitialStates<B> {
+    /// The states of these meta-parameters.
+    pub fn new(layout: &ModelLayout, params: &Params<B>) -> Self {
+        Self {
+            value: MlpState::initial(&layout.value, params),
+            policy: PolicyState::initial(layout, params),
+        }
+    }
+}
+
+/// Full adaptation of value function and policy on one batch per task (the advantage head
+/// too with `adapt_head`).
 pub fn adapt<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
     params: &Params<B>,
     batch: &TaskBatch<B>,
     first_order: bool,
+    adapt_head: bool,
 ) -> Adapted<B> {
-    let v0 = MlpState::initial(&layout.value, params);
-    let (value, value_losses) = adapt_value(layout, config, params, &v0, batch, first_order);
+    let initial = InitialStates::new(layout, params);
+    adapt_from(
+        layout,
+        config,
+        params,
+        &initial,
+        batch,
+        first_order,
+        adapt_head,
+    )
+}
+
+/// [`adapt`] from precomputed initial states.
+pub fn adapt_from<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    initial: &InitialStates<B>,
+    batch: &TaskBatch<B>,
+    first_order: bool,
+    adapt_head: bool,
+) -> Adapted<B> {
+    let (value, value_losses) =
+        adapt_value(layout, config, params, &initial.value, batch, first_order);
     let adv = advantages(layout, &value.thetas(), batch);
-    let p0 = PolicyState::initial(layout, params);
-    let (policy, policy_losses) =
-        adapt_policy(layout, config, params, &p0, adv, batch, first_order);
+    let (policy, policy_losses) = adapt_policy(
+        layout,
+        config,
+        params,
+        &initial.policy,
+        adv,
+        batch,
+        first_order,
+        adapt_head,
+    );
     Adapted {
         value,
         policy,

@@ -165,7 +165,7 @@ pub fn run<B: Backend>(
         );
     }
     let tasks = inner.tasks();
-    let adapted = adapt(layout, config, &model.params, &inner, false);
+    let adapted = adapt(layout, config, &model.params, &inner, false, true);
     push_adapted(
         &mut file,
         layout,

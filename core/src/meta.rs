@@ -99,6 +99,7 @@ pub fn meta_objective_with<B: Backend>(
         adv_inner.clone(),
         inner,
         first_order,
+        false,
     );
     let v1_term = nets::value(layout, &v1.detach(), outer.terminal_obs.clone());
     let adv_outer = match fixed {

@@ -33,7 +33,7 @@ fn setup(config: MacawConfig) -> (MacawModel<Cpu>, TaskBatch<Cpu>) {
 fn adaptation_lowers_inner_losses() {
     let (model, batch) = setup(MacawConfig::default());
     let (layout, config) = (&model.layout, model.config());
-    let adapted = adapt(layout, config, &model.params, &batch, false);
+    let adapted = adapt(layout, config, &model.params, &batch, false, true);
     let v_before = scalar(adapted.losses.value[0].clone());
     let v_after = scalar(losses::mse(
         nets::value(layout, &adapted.value.thetas(), batch.obs.clone()),
@@ -42,8 +42,15 @@ fn adaptation_lowers_inner_losses() {
     assert!(v_after < v_before, "value loss {v_before} -> {v_after}");
     let adv = advantages(layout, &adapted.value.thetas(), &batch);
     let p_before = scalar(adapted.losses.policy[0].clone());
-    let (p_after, _, _) =
-        policy_inner_grads(layout, config, &model.params, &adapted.policy, adv, &batch);
+    let (p_after, _, _) = policy_inner_grads(
+        layout,
+        config,
+        &model.params,
+        &adapted.policy,
+        adv,
+        &batch,
+        false,
+    );
     let p_after = scalar(p_after);
     assert!(p_after < p_before, "policy loss {p_before} -> {p_after}");
 }
@@ -53,7 +60,14 @@ fn more_inner_steps_lower_the_value_loss_further() {
     let mut config = MacawConfig::default();
     config.inner.steps = 3;
     let (model, batch) = setup(config);
-    let adapted = adapt(&model.layout, model.config(), &model.params, &batch, false);
+    let adapted = adapt(
+        &model.layout,
+        model.config(),
+        &model.params,
+        &batch,
+        false,
+        true,
+    );
     let l: Vec<f64> = adapted
         .losses
         .value
@@ -67,7 +81,14 @@ fn more_inner_steps_lower_the_value_loss_further() {
 fn actor_matches_tensor_forward_and_meta_params_are_untouched() {
     let (model, batch) = setup(MacawConfig::default());
     let before = model.params.to_host();
-    let adapted = adapt(&model.layout, model.config(), &model.params, &batch, false);
+    let adapted = adapt(
+        &model.layout,
+        model.config(),
+        &model.params,
+        &batch,
+        false,
+        true,
+    );
     assert_eq!(
         before,
         model.params.to_host(),
