@@ -81,7 +81,7 @@ fn bench<B: Backend>(name: &str, reps: usize) -> serde_json::Value {
     let one = bufs[0].gather(&bufs[0].uniform_indices(256, &mut rng));
     // Adaptation as the browser and evaluation run it: the model is loaded once (its initial
     // thetas computed then), each adaptation uploads the batch, adapts, materialises the actor.
-    let adapter = Adapter::new(&model);
+    let adapter = Adapter::new(model.clone());
     let t = time(reps * 4, || {
         std::hint::black_box(adapter.adapt(&one, &device).unwrap());
     });

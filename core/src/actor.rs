@@ -80,7 +80,7 @@ impl Actor {
         batch: &HostBatch,
         device: &B::Device,
     ) -> Result<Self, MacawError> {
-        Adapter::new(model).adapt(batch, device)
+        Adapter::new(model.clone()).adapt(batch, device)
     }
 
     fn with_normalization<B: Backend>(mut self, model: &MacawModel<B>) -> Self {
@@ -163,31 +163,34 @@ impl Actor {
 }
 
 /// A model ready to be adapted again and again: the initial thetas of every layer are
-/// computed once, here, instead of at every adaptation.
+/// computed once, here, instead of at every adaptation. Cloning is cheap.
 #[derive(Clone, Debug)]
-pub struct Adapter<'m, B: Backend> {
-    model: &'m MacawModel<B>,
+pub struct Adapter<B: Backend> {
+    model: MacawModel<B>,
     initial: InitialStates<B>,
 }
 
-impl<'m, B: Backend> Adapter<'m, B> {
+impl<B: Backend> Adapter<B> {
     /// Prepares a model.
-    pub fn new(model: &'m MacawModel<B>) -> Self {
-        Self {
-            model,
-            initial: InitialStates::new(&model.layout, &model.params),
-        }
+    pub fn new(model: MacawModel<B>) -> Self {
+        let initial = InitialStates::new(&model.layout, &model.params);
+        Self { model, initial }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &MacawModel<B> {
+        &self.model
     }
 
     /// The unadapted policy.
     pub fn meta_actor(&self) -> Actor {
         Actor::from_thetas(&self.model.layout, &self.initial.policy.body.thetas(), 0)
-            .with_normalization(self.model)
+            .with_normalization(&self.model)
     }
 
     /// Adapts on one task's batch and returns the adapted policy.
     pub fn adapt(&self, batch: &HostBatch, device: &B::Device) -> Result<Actor, MacawError> {
-        let model = self.model;
+        let model = &self.model;
         if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
             return Err(MacawError::Data(format!(
                 "batch has observation/action sizes {}/{}, the model expects {}/{}",
