@@ -60,6 +60,102 @@ pub fn meta_objective<B: Backend>(
     (total, terms)
 }
 
+/// The value half of the objective up to the point where the policy half can start: the
+/// adapted value function, its outer predictions and the advantages (no gradient).
+struct ValueAdaptation<B: Backend> {
+    v0: MlpState<B>,
+    v1: MlpState<B>,
+    value_inner: Tensor<B, 1>,
+    v_outer: Tensor<B, 3>,
+    adv_inner: Tensor<B, 3>,
+    adv_outer: Tensor<B, 3>,
+}
+
+fn value_adaptation<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    inner: &TaskBatch<B>,
+    outer: &TaskBatch<B>,
+    fixed: Option<&StopGradients<B>>,
+) -> ValueAdaptation<B> {
+    let first_order = config.outer.meta_gradient == MetaGradient::FirstOrder;
+    let v0 = MlpState::initial(&layout.value, params);
+    let (v1, value_inner) = adapt_value(layout, config, params, &v0, inner, first_order);
+    let v_outer = nets::value(layout, &v1.thetas(), outer.obs.clone());
+    let (adv_inner, adv_outer) = match fixed {
+        Some(f) => (f.adv_inner.clone(), f.adv_outer.clone()),
+        None => {
+            let v1_term = nets::value(layout, &v1.detach(), outer.terminal_obs.clone());
+            let adv_outer = outer.mc_return.clone() + outer.terminal_discount.clone() * v1_term
+                - v_outer.clone().detach();
+            (advantages(layout, &v1.thetas(), inner), adv_outer.detach())
+        }
+    };
+    ValueAdaptation {
+        v0,
+        v1,
+        value_inner: value_inner[0].clone(),
+        v_outer,
+        adv_inner,
+        adv_outer,
+    }
+}
+
+/// Outer value loss per task against the bootstrapped target of the soft-updated target
+/// network; returns it with the target.
+fn value_outer_loss<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    va: &ValueAdaptation<B>,
+    outer: &TaskBatch<B>,
+    fixed: Option<&StopGradients<B>>,
+) -> (Tensor<B, 1>, Tensor<B, 3>) {
+    let y = match fixed {
+        Some(f) => f.value_target.clone(),
+        None => {
+            let target = va
+                .v0
+                .mix(&va.v1, config.loss.target_tau, &layout.value, params);
+            let v_term = nets::value(layout, &target.detach(), outer.terminal_obs.clone());
+            (outer.mc_return.clone() + outer.terminal_discount.clone() * v_term).detach()
+        }
+    };
+    (losses::mse(va.v_outer.clone(), y.clone()), y)
+}
+
+/// The policy half: adaptation with the given advantages, then the outer AWR loss of the
+/// adapted policy. Returns (outer loss, inner loss before the first step), each `[T]`.
+fn policy_half<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    inner: &TaskBatch<B>,
+    outer: &TaskBatch<B>,
+    adv_inner: Tensor<B, 3>,
+    adv_outer: Tensor<B, 3>,
+) -> (Tensor<B, 1>, Tensor<B, 1>) {
+    let first_order = config.outer.meta_gradient == MetaGradient::FirstOrder;
+    let p0 = PolicyState::initial(layout, params);
+    let (p1, policy_inner) = adapt_policy(
+        layout,
+        config,
+        params,
+        &p0,
+        adv_inner,
+        inner,
+        first_order,
+        false,
+    );
+    let weights = losses::awr_weights(adv_outer, &config.loss);
+    let (mean, _) = policy_mean(layout, &p1.body.thetas(), outer.obs.clone());
+    (
+        losses::awr(mean, outer.actions.clone(), weights, &config.loss),
+        policy_inner[0].clone(),
+    )
+}
+
 /// [`meta_objective`] that also returns its stop-gradient quantities, or uses given ones.
 pub fn meta_objective_with<B: Backend>(
     layout: &ModelLayout,
@@ -69,53 +165,22 @@ pub fn meta_objective_with<B: Backend>(
     outer: &TaskBatch<B>,
     fixed: Option<&StopGradients<B>>,
 ) -> (Tensor<B, 1>, MetaTerms<B>, StopGradients<B>) {
-    let first_order = config.outer.meta_gradient == MetaGradient::FirstOrder;
     let tasks = inner.tasks() as f64;
-    let v0 = MlpState::initial(&layout.value, params);
-    let (v1, value_inner) = adapt_value(layout, config, params, &v0, inner, first_order);
-    let target = v0.mix(&v1, config.loss.target_tau, &layout.value, params);
-
-    let v1_thetas = v1.thetas();
-    let v_outer = nets::value(layout, &v1_thetas, outer.obs.clone());
-    let v_target_term = nets::value(layout, &target.detach(), outer.terminal_obs.clone()).detach();
-    let y = match fixed {
-        Some(f) => f.value_target.clone(),
-        None => {
-            (outer.mc_return.clone() + outer.terminal_discount.clone() * v_target_term).detach()
-        }
-    };
-    let value_outer = losses::mse(v_outer.clone(), y.clone());
-
-    let adv_inner = match fixed {
-        Some(f) => f.adv_inner.clone(),
-        None => advantages(layout, &v1_thetas, inner),
-    };
-    let p0 = PolicyState::initial(layout, params);
-    let (p1, policy_inner) = adapt_policy(
+    let va = value_adaptation(layout, config, params, inner, outer, fixed);
+    let (value_outer, value_target) = value_outer_loss(layout, config, params, &va, outer, fixed);
+    let (policy_outer, policy_inner) = policy_half(
         layout,
         config,
         params,
-        &p0,
-        adv_inner.clone(),
         inner,
-        first_order,
-        false,
+        outer,
+        va.adv_inner.clone(),
+        va.adv_outer.clone(),
     );
-    let v1_term = nets::value(layout, &v1.detach(), outer.terminal_obs.clone());
-    let adv_outer = match fixed {
-        Some(f) => f.adv_outer.clone(),
-        None => (outer.mc_return.clone() + outer.terminal_discount.clone() * v1_term
-            - v_outer.clone().detach())
-        .detach(),
-    };
-    let weights = losses::awr_weights(adv_outer.clone(), &config.loss);
-    let (mean, _) = policy_mean(layout, &p1.body.thetas(), outer.obs.clone());
-    let policy_outer = losses::awr(mean, outer.actions.clone(), weights, &config.loss);
-
     let total = (value_outer.clone().sum() + policy_outer.clone().sum()).div_scalar(tasks);
     let terms = MetaTerms {
-        value_inner: value_inner[0].clone(),
-        policy_inner: policy_inner[0].clone(),
+        value_inner: va.value_inner,
+        policy_inner,
         value_outer: value_outer.detach(),
         policy_outer: policy_outer.detach(),
     };
@@ -123,9 +188,9 @@ pub fn meta_objective_with<B: Backend>(
         total,
         terms,
         StopGradients {
-            value_target: y,
-            adv_inner,
-            adv_outer,
+            value_target,
+            adv_inner: va.adv_inner,
+            adv_outer: va.adv_outer,
         },
     )
 }
@@ -149,7 +214,72 @@ fn mean_of<B: Backend>(t: Tensor<B, 1>) -> f64 {
     scalar(t.mean())
 }
 
+fn lift<B: Backend>(batch: &TaskBatch<B>) -> TaskBatch<Autodiff<B>> {
+    batch.map(Tensor::<Autodiff<B>, 3>::from_inner)
+}
+
+/// The value half's gradient: (value outer loss sum / T, its per-task terms, gradients of
+/// every tensor (zero outside the value function)); `advantages` receives the advantages as
+/// soon as they exist, so the policy half can start.
+fn value_gradient<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    inner: &TaskBatch<B>,
+    outer: &TaskBatch<B>,
+    advantages: impl FnOnce(Tensor<B, 3>, Tensor<B, 3>),
+) -> (Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>, Params<B>) {
+    let leaves = Params::<Autodiff<B>>::leaves(params);
+    let (inner_a, outer_a) = (lift(inner), lift(outer));
+    let va = value_adaptation(layout, config, &leaves, &inner_a, &outer_a, None);
+    advantages(va.adv_inner.clone().inner(), va.adv_outer.clone().inner());
+    let (value_outer, _) = value_outer_loss(layout, config, &leaves, &va, &outer_a, None);
+    let total = value_outer.clone().sum().div_scalar(inner.tasks() as f64);
+    let grads = leaves.grads(&total.backward());
+    (
+        total.inner(),
+        va.value_inner.inner(),
+        value_outer.inner(),
+        grads,
+    )
+}
+
+/// The policy half's gradient given the advantages: (policy outer loss sum / T, its terms,
+/// gradients of every tensor (zero outside the policy and its adaptation parameters)).
+fn policy_gradient<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    inner: &TaskBatch<B>,
+    outer: &TaskBatch<B>,
+    adv_inner: Tensor<B, 3>,
+    adv_outer: Tensor<B, 3>,
+) -> (Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>, Params<B>) {
+    let leaves = Params::<Autodiff<B>>::leaves(params);
+    let (inner_a, outer_a) = (lift(inner), lift(outer));
+    let (policy_outer, policy_inner) = policy_half(
+        layout,
+        config,
+        &leaves,
+        &inner_a,
+        &outer_a,
+        Tensor::from_inner(adv_inner),
+        Tensor::from_inner(adv_outer),
+    );
+    let total = policy_outer.clone().sum().div_scalar(inner.tasks() as f64);
+    let grads = leaves.grads(&total.backward());
+    (
+        total.inner(),
+        policy_inner.inner(),
+        policy_outer.inner(),
+        grads,
+    )
+}
+
 /// Meta-parameters with their gradient at a task minibatch: `(objective, terms, gradients)`.
+/// The value and the policy halves are separate graphs (the policy half reads only the
+/// advantages of the value half, which carry no gradient); on native targets they run on
+/// two threads.
 pub fn meta_gradient<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -157,19 +287,58 @@ pub fn meta_gradient<B: Backend>(
     inner: &TaskBatch<B>,
     outer: &TaskBatch<B>,
 ) -> (f64, MetaTerms<B>, Params<B>) {
-    let leaves = Params::<Autodiff<B>>::leaves(params);
-    let lift = |t: Tensor<B, 3>| Tensor::<Autodiff<B>, 3>::from_inner(t);
-    let (inner_a, outer_a) = (inner.map(lift), outer.map(lift));
-    let (total, terms) = meta_objective(layout, config, &leaves, &inner_a, &outer_a);
-    let grads = total.backward();
-    let g = leaves.grads(&grads);
-    let terms = MetaTerms {
-        value_inner: terms.value_inner.inner(),
-        policy_inner: terms.policy_inner.inner(),
-        value_outer: terms.value_outer.inner(),
-        policy_outer: terms.policy_outer.inner(),
+    #[cfg(not(target_family = "wasm"))]
+    let (value, policy) = std::thread::scope(|s| {
+        let (send, recv) = std::sync::mpsc::channel();
+        let value = s.spawn(move || {
+            value_gradient(layout, config, params, inner, outer, |a, b| {
+                let _ = send.send((a, b));
+            })
+        });
+        let policy = recv
+            .recv()
+            .map(|(a, b)| policy_gradient(layout, config, params, inner, outer, a, b));
+        let value = value
+            .join()
+            .unwrap_or_else(|e| std::panic::resume_unwind(e));
+        (
+            value,
+            policy.expect("the value half sends the advantages before it can fail"),
+        )
+    });
+    #[cfg(target_family = "wasm")]
+    let (value, policy) = {
+        let mut adv = None;
+        let value = value_gradient(layout, config, params, inner, outer, |a, b| {
+            adv = Some((a, b))
+        });
+        let (a, b) = adv.expect("advantages computed");
+        (
+            value,
+            policy_gradient(layout, config, params, inner, outer, a, b),
+        )
     };
-    (scalar(total), terms, g)
+    let (v_total, value_inner, value_outer, v_grads) = value;
+    let (p_total, policy_inner, policy_outer, p_grads) = policy;
+    let tensors = layout
+        .tensors
+        .iter()
+        .zip(v_grads.tensors.into_iter().zip(p_grads.tensors))
+        .map(|(spec, (v, p))| {
+            if spec.name.starts_with("value.") {
+                v
+            } else {
+                p
+            }
+        })
+        .collect();
+    let terms = MetaTerms {
+        value_inner,
+        policy_inner,
+        value_outer,
+        policy_outer,
+    };
+    (scalar(v_total) + scalar(p_total), terms, Params { tensors })
 }
 
 /// Meta-training state: parameters and optimiser.
