@@ -52,6 +52,9 @@ pub struct LayerState<B: Backend> {
     z: Option<Tensor<B, 2>>,
     /// b^wt (weight-transform layers): `[T or 1, P]`.
     b: Option<Tensor<B, 2>>,
+    /// W^wt z with the meta-parameters' W^wt (weight-transform layers): `[T or 1, P]`.
+    /// Linear in z, so the soft update of a target network mixes it without a pass over W^wt.
+    wz: Option<Tensor<B, 2>>,
     corrections: Vec<Correction<B>>,
 }
 
@@ -70,11 +73,13 @@ impl<B: Backend> LayerState<B> {
         match spec.kind {
             LayerKind::WeightTransform => {
                 let z = params.tensors[spec.z.expect("weight-transform layer has z")].clone();
-                let theta = w_times_rows(&w, &z) + b.clone();
+                let wz = w_times_rows(&w, &z);
+                let theta = wz.clone() + b.clone();
                 Self {
                     theta,
                     z: Some(z),
                     b: Some(b),
+                    wz: Some(wz),
                     corrections: Vec::new(),
                 }
             }
@@ -84,6 +89,7 @@ impl<B: Backend> LayerState<B> {
                     theta,
                     z: None,
                     b: None,
+                    wz: None,
                     corrections: Vec::new(),
                 }
             }
@@ -99,14 +105,14 @@ impl<B: Backend> LayerState<B> {
         m
     }
 
-    /// theta = W_eff z + b for these raw parameters.
+    /// theta = W_eff z + b for these raw parameters, given `wz` = W^wt z.
     fn assemble(
-        w: &Tensor<B, 2>,
+        wz: &Tensor<B, 2>,
         z: &Tensor<B, 2>,
         b: &Tensor<B, 2>,
         corrections: &[Correction<B>],
     ) -> Tensor<B, 2> {
-        let mut theta = w_times_rows(w, z) + b.clone();
+        let mut theta = wz.clone() + b.clone();
         for c in corrections {
             theta = theta - c.g.clone() * (row_dot(c.z.clone(), z.clone()) * c.coef.clone());
         }
@@ -144,11 +150,13 @@ impl<B: Backend> LayerState<B> {
                     z: z_old,
                     coef: a_w,
                 });
-                let theta = Self::assemble(w, &z_new, &b_new, &corrections);
+                let wz = w_times_rows(w, &z_new);
+                let theta = Self::assemble(&wz, &z_new, &b_new, &corrections);
                 Self {
                     theta,
                     z: Some(z_new),
                     b: Some(b_new),
+                    wz: Some(wz),
                     corrections,
                 }
             }
@@ -161,6 +169,7 @@ impl<B: Backend> LayerState<B> {
                     theta,
                     z: None,
                     b: None,
+                    wz: None,
                     corrections: Vec::new(),
                 }
             }
@@ -169,14 +178,17 @@ impl<B: Backend> LayerState<B> {
 
     /// `(1 - tau) self + tau other` in raw parameters, without gradient (the soft update of a
     /// target network; `other` is an adaptation of `self`'s meta-parameters).
-    pub fn mix(&self, other: &Self, tau: f64, spec: &LayerSpec, params: &Params<B>) -> Self {
+    pub fn mix(&self, other: &Self, tau: f64, spec: &LayerSpec) -> Self {
         let lerp = |a: &Tensor<B, 2>, b: &Tensor<B, 2>| {
             a.clone().detach().mul_scalar(1.0 - tau) + b.clone().detach().mul_scalar(tau)
         };
         match spec.kind {
             LayerKind::WeightTransform => {
-                let w = params.tensors[spec.w].clone().detach();
                 let z = lerp(self.z.as_ref().expect("z"), other.z.as_ref().expect("z"));
+                let wz = lerp(
+                    self.wz.as_ref().expect("wz"),
+                    other.wz.as_ref().expect("wz"),
+                );
                 let b = lerp(self.b.as_ref().expect("b"), other.b.as_ref().expect("b"));
                 let scaled = |cs: &[Correction<B>], s: f64| {
                     cs.iter()
@@ -189,11 +201,12 @@ impl<B: Backend> LayerState<B> {
                 };
                 let mut corrections = scaled(&self.corrections, 1.0 - tau);
                 corrections.extend(scaled(&other.corrections, tau));
-                let theta = Self::assemble(&w, &z, &b, &corrections);
+                let theta = Self::assemble(&wz, &z, &b, &corrections);
                 Self {
                     theta,
                     z: Some(z),
                     b: Some(b),
+                    wz: Some(wz),
                     corrections,
                 }
             }
@@ -201,6 +214,7 @@ impl<B: Backend> LayerState<B> {
                 theta: lerp(&self.theta, &other.theta),
                 z: None,
                 b: None,
+                wz: None,
                 corrections: Vec::new(),
             },
         }

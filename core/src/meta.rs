@@ -107,7 +107,6 @@ fn value_adaptation<B: Backend>(
 fn value_outer_loss<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
-    params: &Params<B>,
     va: &ValueAdaptation<B>,
     outer: &TaskBatch<B>,
     fixed: Option<&StopGradients<B>>,
@@ -115,9 +114,7 @@ fn value_outer_loss<B: Backend>(
     let y = match fixed {
         Some(f) => f.value_target.clone(),
         None => {
-            let target = va
-                .v0
-                .mix(&va.v1, config.loss.target_tau, &layout.value, params);
+            let target = va.v0.mix(&va.v1, config.loss.target_tau, &layout.value);
             let v_term = nets::value(layout, &target.detach(), outer.terminal_obs.clone());
             (outer.mc_return.clone() + outer.terminal_discount.clone() * v_term).detach()
         }
@@ -167,7 +164,7 @@ pub fn meta_objective_with<B: Backend>(
 ) -> (Tensor<B, 1>, MetaTerms<B>, StopGradients<B>) {
     let tasks = inner.tasks() as f64;
     let va = value_adaptation(layout, config, params, inner, outer, fixed);
-    let (value_outer, value_target) = value_outer_loss(layout, config, params, &va, outer, fixed);
+    let (value_outer, value_target) = value_outer_loss(layout, config, &va, outer, fixed);
     let (policy_outer, policy_inner) = policy_half(
         layout,
         config,
@@ -233,7 +230,7 @@ fn value_gradient<B: Backend>(
     let (inner_a, outer_a) = (lift(inner), lift(outer));
     let va = value_adaptation(layout, config, &leaves, &inner_a, &outer_a, None);
     advantages(va.adv_inner.clone().inner(), va.adv_outer.clone().inner());
-    let (value_outer, _) = value_outer_loss(layout, config, &leaves, &va, &outer_a, None);
+    let (value_outer, _) = value_outer_loss(layout, config, &va, &outer_a, None);
     let total = value_outer.clone().sum().div_scalar(inner.tasks() as f64);
     let grads = leaves.grads(&total.backward());
     (

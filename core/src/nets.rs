@@ -49,13 +49,13 @@ impl<B: Backend> MlpState<B> {
     }
 
     /// Soft update `(1 - tau) self + tau other`, without gradient.
-    pub fn mix(&self, other: &Self, tau: f64, spec: &MlpSpec, params: &Params<B>) -> Self {
+    pub fn mix(&self, other: &Self, tau: f64, spec: &MlpSpec) -> Self {
         let layers = self
             .layers
             .iter()
             .zip(&other.layers)
             .zip(&spec.layers)
-            .map(|((a, b), l)| a.mix(b, tau, l, params))
+            .map(|((a, b), l)| a.mix(b, tau, l))
             .collect();
         Self { layers }
     }

@@ -126,3 +126,69 @@ fn actor_rejects_bad_observations() {
         .to_string()
         .contains("NaN"));
 }
+
+/// The soft update of the target network mixes raw parameters (z, W^wt, b^wt); its theta
+/// must equal W_t z_t + b_t built from materialised raw parameters.
+#[test]
+fn target_mix_equals_materialised_raw_parameters() {
+    use macaw_core::nets::MlpState;
+    // Large steps, so that mixing theta instead of the raw parameters would be visibly wrong.
+    let mut config = MacawConfig::default();
+    config.inner.step_size_init = 1.0;
+    let (model, batch) = setup(config);
+    let (layout, params) = (&model.layout, &model.params);
+    let adapted = adapt(layout, model.config(), params, &batch, false, false);
+    let v0 = MlpState::initial(&layout.value, params);
+    let tau = 0.1;
+    let target = v0.mix(&adapted.value, tau, &layout.value);
+    for (i, spec) in layout.value.layers.iter().enumerate() {
+        let raw0 = v0.layers[i].raw(spec, params, 1);
+        let raw1 = adapted.value.layers[i].raw(spec, params, 1);
+        let mixed: Vec<Tensor<Cpu, 3>> = raw0
+            .iter()
+            .zip(&raw1)
+            .map(|((_, a), (_, b))| a.clone().mul_scalar(1.0 - tau) + b.clone().mul_scalar(tau))
+            .collect();
+        // z [1, 1, c], W [1, P, c], b [1, 1, P]: theta = z W^T + b.
+        let theta = mixed[0].clone().matmul(mixed[1].clone().swap_dims(1, 2)) + mixed[2].clone();
+        let expected: Vec<f32> = theta.into_data().to_vec().unwrap();
+        let got: Vec<f32> = target.layers[i].theta.clone().into_data().to_vec().unwrap();
+        let err = expected
+            .iter()
+            .zip(&got)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max);
+        assert!(err < 1e-4, "layer {i}: max difference {err}");
+        let theta0: Vec<f32> = v0.layers[i].theta.clone().into_data().to_vec().unwrap();
+        let theta1: Vec<f32> = adapted.value.layers[i]
+            .theta
+            .clone()
+            .into_data()
+            .to_vec()
+            .unwrap();
+        let naive_err = expected
+            .iter()
+            .zip(theta0.iter().zip(&theta1))
+            .map(|(e, (a, b))| (e - ((1.0 - tau as f32) * a + tau as f32 * b)).abs())
+            .fold(0.0, f32::max);
+        assert!(
+            naive_err > 100.0 * err.max(1e-6),
+            "layer {i}: the check tells a theta lerp apart ({naive_err} vs {err})"
+        );
+        let moved = got
+            .iter()
+            .zip(
+                &v0.layers[i]
+                    .theta
+                    .clone()
+                    .into_data()
+                    .to_vec::<f32>()
+                    .unwrap(),
+            )
+            .any(|(a, b)| a != b);
+        assert!(
+            moved,
+            "layer {i}: the target moved towards the adapted network"
+        );
+    }
+}
