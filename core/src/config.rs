@@ -78,6 +78,19 @@ pub struct LossConfig {
     /// Soft update of the target value function after the inner step:
     /// target = (1 - tau) target + tau adapted.
     pub target_tau: f64,
+    /// Policy loss of both loops: advantage-weighted (MACAW) or plain maximum likelihood
+    /// (the meta-behaviour-cloning baseline; use it without the advantage head).
+    pub policy_loss: PolicyLoss,
+}
+
+/// The policy loss of both loops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyLoss {
+    /// AWR: log-likelihood weighted by exponentiated normalised advantages.
+    AdvantageWeighted,
+    /// Unweighted log-likelihood (behaviour cloning).
+    MaximumLikelihood,
 }
 
 impl Default for LossConfig {
@@ -90,6 +103,7 @@ impl Default for LossConfig {
             awr_std_eps: 1e-6,
             adv_coef_init: 0.01,
             target_tau: 0.1,
+            policy_loss: PolicyLoss::AdvantageWeighted,
         }
     }
 }
@@ -190,6 +204,15 @@ pub struct MacawConfig {
 }
 
 impl MacawConfig {
+    /// The meta-behaviour-cloning baseline: the same meta-learner with maximum-likelihood
+    /// policy losses in both loops and no advantage head.
+    pub fn meta_bc() -> Self {
+        let mut c = Self::default();
+        c.loss.policy_loss = PolicyLoss::MaximumLikelihood;
+        c.net.advantage_head = false;
+        c
+    }
+
     /// Checks the values that would otherwise fail deep inside a computation.
     pub fn validate(&self) -> Result<(), crate::MacawError> {
         let bad = |what: &str| Err(crate::MacawError::Config(what.to_string()));
@@ -230,6 +253,9 @@ impl MacawConfig {
         }
         if self.inner.steps == 0 || self.inner.batch_size == 0 || self.outer.batch_size == 0 {
             return bad("inner.steps, inner.batch_size and outer.batch_size must be positive");
+        }
+        if self.loss.policy_loss == PolicyLoss::MaximumLikelihood && self.net.advantage_head {
+            return bad("loss.policy_loss = maximum_likelihood has no advantages to regress: set net.advantage_head = false");
         }
         if self.outer.tasks_per_step == 0 {
             return bad("outer.tasks_per_step must be positive");

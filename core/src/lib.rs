@@ -15,6 +15,7 @@ pub mod actor;
 pub mod adapt;
 pub mod baseline;
 pub mod batch;
+pub mod checkpoint;
 pub mod config;
 pub mod conformance;
 pub mod layers;

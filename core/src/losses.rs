@@ -6,7 +6,7 @@ use burn::tensor::activation::softplus;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
-use crate::config::LossConfig;
+use crate::config::{LossConfig, PolicyLoss};
 
 fn per_task<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 1> {
     let t = x.dims()[0];
@@ -25,9 +25,13 @@ pub fn mse_grad<B: Backend>(pred: Tensor<B, 3>, target: Tensor<B, 3>) -> Tensor<
 }
 
 /// AWR weights exp(min((A - mean A) / (std A + eps) / T, ln max_weight)) with the batch mean
-/// and unbiased standard deviation of each task; no gradient.
+/// and unbiased standard deviation of each task; no gradient. All ones for the
+/// maximum-likelihood policy loss.
 pub fn awr_weights<B: Backend>(adv: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B, 3> {
     let adv = adv.detach();
+    if cfg.policy_loss == PolicyLoss::MaximumLikelihood {
+        return adv.ones_like();
+    }
     let n = adv.dims()[1];
     let mean = adv.clone().mean_dim(1);
     let centred = adv - mean;

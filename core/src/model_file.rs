@@ -70,6 +70,11 @@ struct Header {
 
 /// Serialises a model to bytes.
 pub fn to_bytes<B: Backend>(model: &MacawModel<B>) -> Vec<u8> {
+    to_tensor_file(model).to_bytes()
+}
+
+/// The model as named tensors with its metadata.
+pub fn to_tensor_file<B: Backend>(model: &MacawModel<B>) -> TensorFile {
     let mut file = TensorFile::default();
     for (spec, values) in model.layout.tensors.iter().zip(model.params.to_host()) {
         file.insert(spec.name.clone(), spec.file_shape.clone(), values);
@@ -83,7 +88,7 @@ pub fn to_bytes<B: Backend>(model: &MacawModel<B>) -> Vec<u8> {
         METADATA_KEY.to_string(),
         serde_json::to_string(&header).expect("serialisable"),
     )]);
-    file.to_bytes()
+    file
 }
 
 /// Loads a model from bytes, checking format, configuration, names, shapes and values.
@@ -91,7 +96,14 @@ pub fn from_bytes<B: Backend>(
     bytes: &[u8],
     device: &B::Device,
 ) -> Result<MacawModel<B>, ModelFileError> {
-    let file = TensorFile::from_bytes(bytes)?;
+    from_tensor_file(&TensorFile::from_bytes(bytes)?, device)
+}
+
+/// A model from named tensors with metadata, with the checks of [`from_bytes`].
+pub fn from_tensor_file<B: Backend>(
+    file: &TensorFile,
+    device: &B::Device,
+) -> Result<MacawModel<B>, ModelFileError> {
     let json = file
         .metadata
         .get(METADATA_KEY)
