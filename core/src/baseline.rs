@@ -1,6 +1,8 @@
-//! The multi-task baseline: one value function and one policy trained with the same losses on
-//! the data of all training tasks at once, without meta-learning (no inner loop). At test time
-//! it acts without knowing the task.
+//! The multi-task baseline (MT+FT in the paper): one value function and one policy trained
+//! with the same losses on the data of all training tasks at once, without meta-learning (no
+//! inner loop), the task appended to the observation as a one-hot index. At test time the
+//! task part is zero (the test task is unknown) and the networks are fine-tuned on the test
+//! task's offline transitions.
 
 use burn::backend::Autodiff;
 use burn::tensor::backend::Backend;
@@ -29,15 +31,87 @@ pub struct MultiTaskLearner<B: Backend> {
     optimizer: Adam,
 }
 
+/// Fine-tuning of the multi-task baseline on a test task (the paper's Table 4).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FineTuneConfig {
+    /// Gradient steps on the test task's batch.
+    pub steps: usize,
+    /// Adam learning rate of the value function.
+    pub value_lr: f64,
+    /// Adam learning rate of the policy.
+    pub policy_lr: f64,
+}
+
+impl Default for FineTuneConfig {
+    fn default() -> Self {
+        Self {
+            steps: 20,
+            value_lr: 1e-4,
+            policy_lr: 1e-3,
+        }
+    }
+}
+
+/// The observations of a batch with a one-hot task index of `n_tasks` entries appended
+/// (`task = None` appends zeros: the unknown test task).
+pub fn with_task_one_hot(
+    batch: &crate::batch::HostBatch,
+    task: Option<usize>,
+    n_tasks: usize,
+) -> crate::batch::HostBatch {
+    let pad = |obs: &[f32]| {
+        obs.chunks(batch.obs_dim)
+            .flat_map(|o| {
+                let mut row = o.to_vec();
+                row.extend((0..n_tasks).map(|i| if Some(i) == task { 1.0 } else { 0.0 }));
+                row
+            })
+            .collect::<Vec<f32>>()
+    };
+    crate::batch::HostBatch {
+        obs_dim: batch.obs_dim + n_tasks,
+        obs: pad(&batch.obs),
+        terminal_obs: pad(&batch.terminal_obs),
+        ..batch.clone()
+    }
+}
+
 impl<B: Backend> MultiTaskLearner<B> {
     /// A learner for these parameters.
     pub fn new(layout: ModelLayout, config: MacawConfig, params: Params<B>) -> Self {
+        let lrs = learning_rates(&layout, &config);
+        Self::with_learning_rates(layout, config, params, lrs)
+    }
+
+    /// Fine-tuning of trained parameters with the [`FineTuneConfig`] learning rates (fresh
+    /// optimiser state).
+    pub fn for_fine_tuning(
+        layout: ModelLayout,
+        config: MacawConfig,
+        params: Params<B>,
+        ft: &FineTuneConfig,
+    ) -> Self {
+        let lrs = layout
+            .tensors
+            .iter()
+            .map(|t| match t.group {
+                crate::layout::Group::Value => ft.value_lr,
+                crate::layout::Group::Policy => ft.policy_lr,
+                crate::layout::Group::Adaptation => 0.0,
+            })
+            .collect();
+        Self::with_learning_rates(layout, config, params, lrs)
+    }
+
+    fn with_learning_rates(
+        layout: ModelLayout,
+        config: MacawConfig,
+        params: Params<B>,
+        lrs: Vec<f64>,
+    ) -> Self {
         let sizes: Vec<usize> = layout.tensors.iter().map(|t| t.numel()).collect();
-        let optimizer = Adam::new(
-            &sizes,
-            learning_rates(&layout, &config),
-            config.outer.adam.clone(),
-        );
+        let optimizer = Adam::new(&sizes, lrs, config.outer.adam.clone());
         let host = params.to_host();
         Self {
             layout,
