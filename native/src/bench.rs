@@ -83,10 +83,22 @@ pub fn bench_family(
         &actions[k * act_dim..(k + 1) * act_dim]
     };
 
+    // Every measurement cycles through the tasks, one per episode, so that Walker-Params
+    // (whose tasks change the physics) is timed on the same mix of models everywhere.
+    let tasks = name.num_tasks();
+    let task_models = (0..tasks)
+        .map(|t| {
+            Ok(envs::make_from_model(name, model.clone(), t)?
+                .model()
+                .clone())
+        })
+        .collect::<Result<Vec<_>, EnvError>>()?;
+
     // Bare physics.
     let bare = {
-        let mut data = MjData::new(&model);
+        let mut datas: Vec<_> = task_models.iter().map(MjData::new).collect();
         timed(seconds, |round| {
+            let data = &mut datas[round % tasks];
             data.reset();
             for t in 0..EPISODE_LEN {
                 let a = pick(round * EPISODE_LEN + t);
@@ -105,6 +117,9 @@ pub fn bench_family(
         let mut env = envs::make_from_model(name, model.clone(), 0)?;
         let mut failure = None;
         let rate = timed(seconds, |round| {
+            if let Err(e) = env.set_task(round % tasks) {
+                failure.get_or_insert(e);
+            }
             env.reset(round as u64);
             for t in 0..EPISODE_LEN {
                 if let Err(e) = env.step(pick(round * EPISODE_LEN + t)) {

@@ -157,7 +157,7 @@ impl Recorder {
             task_params: env.task_params(),
             model_file: env.name().model_file().to_string(),
             mujoco_version: MUJOCO_VERSION.to_string(),
-            timestep: env.dt() / env.name().frame_skip() as f64,
+            timestep: env.timestep(),
             frame_skip: env.name().frame_skip(),
             dt: env.dt(),
             nq: self.nq,

@@ -408,11 +408,18 @@ fn library_is_the_expected_version() {
 
 #[test]
 fn batch_equals_stepping_one_by_one() {
-    for name in [EnvName::CheetahVel, EnvName::AntDir, EnvName::WalkerParams] {
-        let tasks: Vec<usize> = (0..7).collect();
+    let cases = [
+        (EnvName::CheetahVel, 2),
+        (EnvName::AntDir, 3),
+        (EnvName::WalkerParams, 1),
+        (EnvName::CheetahDir, 8), // more threads than environments
+    ];
+    for (name, threads) in cases {
+        let tasks: Vec<usize> = (0..7).map(|t| t % name.num_tasks()).collect();
         let seeds: Vec<u64> = tasks.iter().map(|&t| 100 + t as u64).collect();
         let batch_envs = tasks.iter().map(|&t| make(name, t)).collect();
-        let mut batch = BatchEnv::new(batch_envs, Some(2)).unwrap();
+        let mut batch = BatchEnv::new(batch_envs, Some(threads)).unwrap();
+        assert_eq!(batch.threads(), threads.min(7));
         let mut singles: Vec<Box<dyn Env>> = tasks.iter().map(|&t| make(name, t)).collect();
         let mut out = BatchStep::default();
         batch.reset(&seeds, &mut out).unwrap();
@@ -432,7 +439,9 @@ fn batch_equals_stepping_one_by_one() {
             }
         }
         // A bad action anywhere rejects the whole step and steps nobody.
-        let before: Vec<Vec<f64>> = batch.envs().iter().map(|e| e.qpos().to_vec()).collect();
+        let before: Vec<Vec<f64>> = (0..batch.len())
+            .map(|i| batch.with_env(i, |e| e.qpos().to_vec()))
+            .collect();
         let mut bad = acts[0].clone();
         bad[ad * 3 + 1] = f32::NAN;
         assert!(matches!(
@@ -443,7 +452,13 @@ fn batch_equals_stepping_one_by_one() {
             batch.step(&bad[1..], &mut out),
             Err(EnvError::ActionLength { .. })
         ));
-        let after: Vec<Vec<f64>> = batch.envs().iter().map(|e| e.qpos().to_vec()).collect();
+        let after: Vec<Vec<f64>> = (0..batch.len())
+            .map(|i| batch.with_env(i, |e| e.qpos().to_vec()))
+            .collect();
+        // with_env reaches every environment, the workers' too.
+        for (i, env) in singles.iter().enumerate() {
+            assert_eq!(batch.with_env(i, |e| e.task()), env.task());
+        }
         assert_eq!(before, after);
     }
     // One family per batch, at least one env.

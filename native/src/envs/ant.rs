@@ -118,6 +118,12 @@ impl Env for AntDir {
     fn dt(&self) -> f64 {
         self.sim.dt()
     }
+    fn timestep(&self) -> f64 {
+        self.sim.timestep()
+    }
+    fn model(&self) -> &MjModel {
+        self.sim.model()
+    }
     fn nq(&self) -> usize {
         self.sim.nq()
     }

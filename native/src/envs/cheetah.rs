@@ -126,6 +126,12 @@ impl Env for Cheetah {
     fn dt(&self) -> f64 {
         self.sim.dt()
     }
+    fn timestep(&self) -> f64 {
+        self.sim.timestep()
+    }
+    fn model(&self) -> &MjModel {
+        self.sim.model()
+    }
     fn nq(&self) -> usize {
         self.sim.nq()
     }

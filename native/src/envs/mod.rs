@@ -268,6 +268,10 @@ pub trait Env: Send {
     }
     /// Seconds per environment step (timestep * frame skip).
     fn dt(&self) -> f64;
+    /// The model's physics timestep.
+    fn timestep(&self) -> f64;
+    /// The MuJoCo model as the current task has it.
+    fn model(&self) -> &mujoco_rs::prelude::MjModel;
     fn nq(&self) -> usize;
     fn nv(&self) -> usize;
     /// The current task id.

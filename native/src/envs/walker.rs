@@ -167,11 +167,6 @@ impl WalkerParams {
         }
     }
 
-    /// The model as the current task has it (for tests and inspection).
-    pub fn model(&self) -> &MjModel {
-        self.sim.model()
-    }
-
     fn write_obs(&mut self) {
         let qpos = &self.sim.qpos()[1..];
         let qvel = self.sim.qvel();
@@ -191,6 +186,12 @@ impl Env for WalkerParams {
     }
     fn dt(&self) -> f64 {
         self.sim.dt()
+    }
+    fn timestep(&self) -> f64 {
+        self.sim.timestep()
+    }
+    fn model(&self) -> &MjModel {
+        self.sim.model()
     }
     fn nq(&self) -> usize {
         self.sim.nq()
