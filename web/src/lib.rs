@@ -1,0 +1,350 @@
+//! # macaw-web
+//!
+//! The browser binding of `macaw-core`: load an exported model (the model file of
+//! [`macaw_core::model_file`]), adapt it on one task's batch, act. A thin layer in the manner
+//! of burn's `mnist-inference-web`: one class, [`MacawPolicy`], whose methods check their
+//! inputs, call the core and turn every error into a JavaScript exception with a message.
+//! It owns no model logic: adaptation is [`macaw_core::Adapter`], acting is
+//! [`macaw_core::Actor`].
+//!
+//! The same file builds natively (`cargo test -p macaw-web`) and for
+//! `wasm32-unknown-unknown` (`wasm-pack build web`); `wasm_bindgen` attributes apply on wasm
+//! only.
+
+use std::fmt;
+
+use macaw_core::{model_file, Actor, Adapter, Cpu, HostBatch, MacawConfig, MacawError, MacawModel};
+
+#[cfg(target_family = "wasm")]
+use wasm_bindgen::prelude::*;
+
+pub mod batch_file;
+mod clock;
+
+/// An error for JavaScript: on wasm it becomes a thrown `Error` whose `message` is the text.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct WebError(String);
+
+impl WebError {
+    /// An error with this message.
+    pub fn new(message: impl Into<String>) -> Self {
+        Self(message.into())
+    }
+
+    /// The message.
+    pub fn message(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for WebError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for WebError {}
+
+impl From<MacawError> for WebError {
+    fn from(e: MacawError) -> Self {
+        Self(e.to_string())
+    }
+}
+
+#[cfg(target_family = "wasm")]
+impl From<WebError> for JsValue {
+    fn from(e: WebError) -> Self {
+        JsError::new(&e.0).into()
+    }
+}
+
+/// Result of every method.
+pub type WebResult<T> = Result<T, WebError>;
+
+/// Installs the panic hook that prints Rust panics to the browser console, once.
+fn init() {
+    #[cfg(target_family = "wasm")]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| std::panic::set_hook(Box::new(console_error_panic_hook::hook)));
+    }
+}
+
+fn check_finite(what: &str, values: &[f32]) -> WebResult<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(WebError(format!(
+            "{what} contains NaN or infinite values (first at index {i})"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// A MACAW model ready to adapt and act. Holds the model (with the initial layer states
+/// computed once at load) and the current policy: the meta-policy after loading or
+/// [`MacawPolicy::reset`], the adapted policy after [`MacawPolicy::adapt`].
+#[cfg_attr(target_family = "wasm", wasm_bindgen)]
+pub struct MacawPolicy {
+    adapter: Adapter<Cpu>,
+    actor: Actor,
+    adapted: bool,
+    load_ms: f64,
+    adapt_ms: f64,
+    act_us: f64,
+}
+
+impl MacawPolicy {
+    fn from_model(model: MacawModel<Cpu>, start_ms: f64) -> Self {
+        let adapter = Adapter::new(model);
+        let actor = adapter.meta_actor();
+        Self {
+            adapter,
+            actor,
+            adapted: false,
+            load_ms: clock::now_ms() - start_ms,
+            adapt_ms: f64::NAN,
+            act_us: f64::NAN,
+        }
+    }
+
+    fn info(&self) -> &macaw_core::model::ModelInfo {
+        &self.adapter.model().info
+    }
+
+    /// Adapts on a host batch (checked first) and makes the adapted policy current.
+    pub fn adapt_host(&mut self, batch: &HostBatch) -> WebResult<f64> {
+        let (o, a) = (self.info().obs_dim, self.info().act_dim);
+        if batch.obs_dim != o || batch.act_dim != a {
+            return Err(WebError(format!(
+                "batch has observation/action sizes {}/{}, the model expects {o}/{a}",
+                batch.obs_dim, batch.act_dim
+            )));
+        }
+        batch.validate()?;
+        let start = clock::now_ms();
+        let actor = self.adapter.adapt(batch, &Default::default())?;
+        self.adapt_ms = clock::now_ms() - start;
+        self.actor = actor;
+        self.adapted = true;
+        Ok(self.adapt_ms)
+    }
+
+    fn check_obs(&self, obs: &[f32]) -> WebResult<()> {
+        let want = self.info().obs_dim;
+        if obs.len() != want {
+            return Err(WebError(format!(
+                "observation has {} values, the model expects {want}",
+                obs.len()
+            )));
+        }
+        check_finite("observation", obs)
+    }
+}
+
+#[cfg_attr(target_family = "wasm", wasm_bindgen)]
+impl MacawPolicy {
+    /// Loads a model file (bytes of a `.safetensors` model as written by
+    /// `macaw_core::model_file::to_bytes`). Throws if the bytes are not a valid model.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(constructor))]
+    pub fn new(model_bytes: &[u8]) -> WebResult<MacawPolicy> {
+        init();
+        let start = clock::now_ms();
+        let model = model_file::from_bytes::<Cpu>(model_bytes, &Default::default())
+            .map_err(|e| WebError(format!("cannot load model: {e}")))?;
+        Ok(Self::from_model(model, start))
+    }
+
+    /// A freshly initialised (untrained) model of the given sizes, for benchmarks and demos
+    /// without a trained model. `config_json` is a `MacawConfig` as JSON (missing fields take
+    /// their defaults); `undefined` or empty means the standard configuration.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = randomInit))]
+    pub fn random_init(
+        env_id: &str,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u32,
+        config_json: Option<String>,
+    ) -> WebResult<MacawPolicy> {
+        init();
+        let start = clock::now_ms();
+        let config = match config_json.as_deref().map(str::trim) {
+            None | Some("") => MacawConfig::default(),
+            Some(json) => serde_json::from_str(json)
+                .map_err(|e| WebError(format!("configuration is not valid: {e}")))?,
+        };
+        let model = MacawModel::init(
+            env_id,
+            obs_dim,
+            act_dim,
+            config,
+            seed as u64,
+            &Default::default(),
+        )?;
+        Ok(Self::from_model(model, start))
+    }
+
+    /// The model as a model file (bytes).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = toBytes))]
+    pub fn to_bytes(&self) -> Vec<u8> {
+        model_file::to_bytes(self.adapter.model())
+    }
+
+    /// Observation size.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = obsDim))]
+    pub fn obs_dim(&self) -> usize {
+        self.info().obs_dim
+    }
+
+    /// Action size.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = actDim))]
+    pub fn act_dim(&self) -> usize {
+        self.info().act_dim
+    }
+
+    /// Environment (task family) id the model was trained for.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = envId))]
+    pub fn env_id(&self) -> String {
+        self.info().env_id.clone()
+    }
+
+    /// Value and policy steps of one adaptation (`inner.steps` of the configuration unless
+    /// overridden with [`MacawPolicy::set_inner_steps`]).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = innerSteps))]
+    pub fn inner_steps(&self) -> usize {
+        self.adapter.model().config().inner.steps
+    }
+
+    /// Adaptation batch size the model was meta-trained with (`inner.batch_size`).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = batchSize))]
+    pub fn batch_size(&self) -> usize {
+        self.adapter.model().config().inner.batch_size
+    }
+
+    /// Meta-training steps the model has had.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = trainSteps))]
+    pub fn train_steps(&self) -> f64 {
+        self.info().train_steps as f64
+    }
+
+    /// Whether the current policy is adapted (false after loading and after `reset`).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter))]
+    pub fn adapted(&self) -> bool {
+        self.adapted
+    }
+
+    /// Milliseconds the model took to load (parse, check, initial layer states).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = loadMs))]
+    pub fn load_ms(&self) -> f64 {
+        self.load_ms
+    }
+
+    /// Milliseconds of the last adaptation (NaN before the first).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = adaptMs))]
+    pub fn adapt_ms(&self) -> f64 {
+        self.adapt_ms
+    }
+
+    /// Mean microseconds per action of the last [`MacawPolicy::bench_act`] (NaN before).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(getter = actUs))]
+    pub fn act_us(&self) -> f64 {
+        self.act_us
+    }
+
+    /// Everything about the model except its tensors (environment, sizes, normalisation,
+    /// training steps, the whole configuration) as JSON.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = infoJson))]
+    pub fn info_json(&self) -> String {
+        serde_json::to_string(self.info()).expect("model info serialises")
+    }
+
+    /// Overrides the number of value and policy steps of later adaptations (k >= 1).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = setInnerSteps))]
+    pub fn set_inner_steps(&mut self, steps: usize) -> WebResult<()> {
+        if steps == 0 {
+            return Err(WebError::new("inner steps must be at least 1"));
+        }
+        if steps != self.inner_steps() {
+            let mut model = self.adapter.model().clone();
+            model.info.config.inner.steps = steps;
+            self.adapter = Adapter::new(model);
+        }
+        Ok(())
+    }
+
+    /// Adapts the model on one task's transitions and makes the adapted policy current;
+    /// returns the milliseconds it took. Row-major typed arrays of `n` transitions:
+    /// `obs` `[n, obs_dim]`, `actions` `[n, act_dim]`, `mc_return` `[n]`,
+    /// `terminal_obs` `[n, obs_dim]`, `terminal_discount` `[n]`.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen)]
+    pub fn adapt(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        mc_return: &[f32],
+        terminal_obs: &[f32],
+        terminal_discount: &[f32],
+    ) -> WebResult<f64> {
+        let batch = HostBatch {
+            obs_dim: self.obs_dim(),
+            act_dim: self.act_dim(),
+            len: mc_return.len(),
+            obs: obs.to_vec(),
+            actions: actions.to_vec(),
+            mc_return: mc_return.to_vec(),
+            terminal_obs: terminal_obs.to_vec(),
+            terminal_discount: terminal_discount.to_vec(),
+        };
+        self.adapt_host(&batch)
+    }
+
+    /// Adapts on a batch file (see [`batch_file`]): task `task` of its transitions.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = adaptBatchFile))]
+    pub fn adapt_batch_file(&mut self, bytes: &[u8], task: usize) -> WebResult<f64> {
+        let batch = batch_file::read(bytes, task, self.obs_dim(), self.act_dim())?;
+        self.adapt_host(&batch)
+    }
+
+    /// Goes back to the unadapted meta-policy.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen)]
+    pub fn reset(&mut self) {
+        self.actor = self.adapter.meta_actor();
+        self.adapted = false;
+    }
+
+    /// The action (tanh of the policy mean) for one observation.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen)]
+    pub fn act(&mut self, obs: &[f32]) -> WebResult<Vec<f32>> {
+        let mut out = vec![0.0; self.act_dim()];
+        self.act_into(obs, &mut out)?;
+        Ok(out)
+    }
+
+    /// Writes the action for one observation into `out` (a Float32Array of the action size).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = actInto))]
+    pub fn act_into(&mut self, obs: &[f32], out: &mut [f32]) -> WebResult<()> {
+        self.check_obs(obs)?;
+        if out.len() != self.act_dim() {
+            return Err(WebError(format!(
+                "action buffer has {} values, the model gives {}",
+                out.len(),
+                self.act_dim()
+            )));
+        }
+        self.actor.act_into(obs, out)?;
+        Ok(())
+    }
+
+    /// Acts `iterations` times on `obs` and returns the mean microseconds per action (also
+    /// kept in `actUs`). Timer resolution in browsers is coarse, hence the loop.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = benchAct))]
+    pub fn bench_act(&mut self, obs: &[f32], iterations: usize) -> WebResult<f64> {
+        self.check_obs(obs)?;
+        let n = iterations.max(1);
+        let mut out = vec![0.0; self.act_dim()];
+        let start = clock::now_ms();
+        for _ in 0..n {
+            self.actor.act_into(obs, &mut out)?;
+        }
+        self.act_us = (clock::now_ms() - start) * 1e3 / n as f64;
+        Ok(self.act_us)
+    }
+}

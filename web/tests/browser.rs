@@ -1,0 +1,19 @@
+//! The shared tests in wasm in a real browser: `wasm-pack test --headless --chrome web`
+//! (Debian's chromium + chromium-driver, `CHROMEDRIVER=/usr/bin/chromedriver`).
+#![cfg(target_family = "wasm")]
+
+mod common;
+
+use wasm_bindgen_test::{wasm_bindgen_test, wasm_bindgen_test_configure};
+
+wasm_bindgen_test_configure!(run_in_browser);
+
+shared_tests!(wasm_bindgen_test);
+
+#[wasm_bindgen_test]
+fn cheetah_default_config() {
+    let (load_ms, adapt_ms, act_us) = common::cheetah_default_config();
+    wasm_bindgen_test::console_log!(
+        "browser wasm: load {load_ms:.1} ms, adapt {adapt_ms:.2} ms, act {act_us:.2} us"
+    );
+}

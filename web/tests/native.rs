@@ -1,0 +1,99 @@
+//! The shared tests natively, plus native-only checks: the fixture still matches what the
+//! core computes, and the conformance batch layout reads.
+#![cfg(not(target_family = "wasm"))]
+
+mod common;
+
+use macaw_core::conformance::batch_file as conformance_batch_file;
+use macaw_core::{Cpu, TaskBatch};
+use macaw_web::{batch_file, MacawPolicy};
+
+shared_tests!(test);
+
+#[test]
+fn fixture_is_current() {
+    // The stored expectations are native results; recomputing them must give the same
+    // numbers (if not, the core changed: rerun `cargo run -p macaw-web --example make_fixture`).
+    let e = common::expected();
+    let mut p = common::load();
+    common::assert_close(&common::actions(&mut p, &e.obs), &e.meta, 1e-6, "meta");
+    p.adapt_batch_file(common::BATCH, 0).unwrap();
+    common::assert_close(
+        &common::actions(&mut p, &e.obs),
+        &e.adapted,
+        1e-6,
+        "adapted",
+    );
+    p.set_inner_steps(2).unwrap();
+    p.adapt_batch_file(common::BATCH, 0).unwrap();
+    common::assert_close(&common::actions(&mut p, &e.obs), &e.adapted_k2, 1e-6, "k2");
+}
+
+#[test]
+fn fixture_is_small() {
+    let total = common::MODEL.len() + common::BATCH.len() + common::EXPECTED.len();
+    assert!(total < 1 << 20, "fixtures take {total} bytes");
+}
+
+#[test]
+fn conformance_batch_layout_reads() {
+    let b = batch_file::read(common::BATCH, 0, 2, 2).unwrap();
+    let other = macaw_core::HostBatch {
+        mc_return: b.mc_return.iter().map(|r| r + 1.0).collect(),
+        ..b.clone()
+    };
+    let device = Default::default();
+    let inner = TaskBatch::<Cpu>::from_host(&[other.clone(), b.clone()], &device).unwrap();
+    let bytes = conformance_batch_file(&inner, &inner).to_bytes();
+    assert_eq!(batch_file::read(&bytes, 1, 2, 2).unwrap(), b);
+    assert_eq!(batch_file::read(&bytes, 0, 2, 2).unwrap(), other);
+    let e = common::expected();
+    let mut p = common::load();
+    p.adapt_batch_file(&bytes, 1).unwrap();
+    common::assert_close(
+        &common::actions(&mut p, &e.obs),
+        &e.adapted,
+        1e-6,
+        "adapted",
+    );
+    assert!(p.adapt_batch_file(&bytes, 2).is_err());
+}
+
+#[test]
+fn single_transition_batch_is_an_error_or_finite() {
+    // One transition: the batch standard deviation of the advantages is degenerate; the
+    // result must be an error or a finite policy, never a panic.
+    let b = batch_file::read(common::BATCH, 0, 2, 2).unwrap();
+    let mut p = common::load();
+    match p.adapt(
+        &b.obs[..2],
+        &b.actions[..2],
+        &b.mc_return[..1],
+        &b.terminal_obs[..2],
+        &b.terminal_discount[..1],
+    ) {
+        Ok(_) => assert!(p.act(&[0.1, 0.2]).unwrap().iter().all(|v| v.is_finite())),
+        Err(e) => assert!(!e.message().is_empty()),
+    }
+}
+
+#[test]
+fn cheetah_default_config() {
+    let (load_ms, adapt_ms, act_us) = common::cheetah_default_config();
+    println!("native: load {load_ms:.1} ms, adapt {adapt_ms:.2} ms, act {act_us:.2} us");
+}
+
+#[test]
+fn random_init_takes_a_config() {
+    let cfg =
+        r#"{"net": {"hidden": [8], "head_hidden": [4], "latent_dim": 4}, "inner": {"steps": 3}}"#;
+    let p = MacawPolicy::random_init("tiny", 3, 1, 1, Some(cfg.into())).unwrap();
+    assert_eq!(p.inner_steps(), 3);
+    assert_eq!((p.obs_dim(), p.act_dim()), (3, 1));
+    assert_eq!(
+        MacawPolicy::random_init("tiny", 3, 1, 1, Some(" ".into()))
+            .unwrap()
+            .inner_steps(),
+        1
+    );
+}
