@@ -7,6 +7,7 @@
 //! - `batched`: one environment per task in a [`BatchEnv`] over `threads` workers, counted
 //!   as environment steps per second over all environments.
 //!
+//! Each measurement is repeated (`--repeat`, default 3) and the best rate kept.
 //! All three use the same pool of pre-drawn uniform random actions in [-1, 1] and reset every
 //! 200 steps, ignoring termination, so they simulate the same kind of motion and the ratios
 //! compare like with like.
@@ -67,8 +68,35 @@ fn timed(seconds: f64, mut episode: impl FnMut(usize)) -> f64 {
     steps as f64 / start.elapsed().as_secs_f64()
 }
 
-/// Benchmarks one family.
+/// Benchmarks one family: `repeat` rounds of the three measurements, keeping the best
+/// rate of each (the machine is shared; the best of a few rounds is the least disturbed).
 pub fn bench_family(
+    name: EnvName,
+    models_dir: &Path,
+    seconds: f64,
+    threads: Option<usize>,
+    repeat: usize,
+) -> Result<BenchRow, EnvError> {
+    let mut best: Option<BenchRow> = None;
+    for _ in 0..repeat.max(1) {
+        let r = bench_once(name, models_dir, seconds, threads)?;
+        best = Some(match best {
+            None => r,
+            Some(b) => BenchRow {
+                bare_physics: b.bare_physics.max(r.bare_physics),
+                single_env: b.single_env.max(r.single_env),
+                batched: b.batched.max(r.batched),
+                ..b
+            },
+        });
+    }
+    let mut b = best.expect("at least one round");
+    b.single_vs_bare = b.single_env / b.bare_physics;
+    b.batched_vs_single = b.batched / b.single_env;
+    Ok(b)
+}
+
+fn bench_once(
     name: EnvName,
     models_dir: &Path,
     seconds: f64,

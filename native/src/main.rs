@@ -66,9 +66,12 @@ enum Command {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
-        /// Worker threads for the batch (default: one per core).
+        /// Threads for the batch (default: one per core).
         #[arg(long)]
         threads: Option<usize>,
+        /// Rounds of each measurement; the best is reported.
+        #[arg(long, default_value_t = 3)]
+        repeat: usize,
         /// Only this family (default: cheetah-vel, ant-dir, walker-params).
         #[arg(long, value_parser = parse_env)]
         env: Option<EnvName>,
@@ -110,10 +113,11 @@ fn main() -> ExitCode {
         Command::BenchEnvs {
             seconds,
             threads,
+            repeat,
             env,
             gym,
             json,
-        } => bench_envs(&models_dir, seconds, threads, env, gym, json),
+        } => bench_envs(&models_dir, seconds, threads, repeat, env, gym, json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -229,6 +233,7 @@ fn bench_envs(
     dir: &Path,
     seconds: f64,
     threads: Option<usize>,
+    repeat: usize,
     only: Option<EnvName>,
     gym: bool,
     json: bool,
@@ -239,10 +244,10 @@ fn bench_envs(
         if !json {
             eprintln!("benchmarking {name} ...");
         }
-        rows.push(bench::bench_family(name, dir, seconds, threads)?);
+        rows.push(bench::bench_family(name, dir, seconds, threads, repeat)?);
     }
     let gym_rows = if gym {
-        Some(run_gym_bench(seconds)?)
+        Some(run_gym_bench(seconds, repeat)?)
     } else {
         None
     };
@@ -256,7 +261,8 @@ fn bench_envs(
         return Ok(());
     }
     println!(
-        "environment steps per second (frame skip 5, random actions, {} s each, {} cores, MuJoCo {})",
+        "environment steps per second (frame skip 5, random actions, best of {} x {} s, {} cores, MuJoCo {})",
+        repeat,
         seconds,
         machine["cores"],
         mujoco::linked_version()
@@ -294,7 +300,7 @@ fn bench_envs(
 }
 
 /// Times gymnasium with the check venv's Python (native/tests/python/gym_bench.py).
-fn run_gym_bench(seconds: f64) -> Result<serde_json::Value, AnyError> {
+fn run_gym_bench(seconds: f64, repeat: usize) -> Result<serde_json::Value, AnyError> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let python = root.join(".venv-check/bin/python");
     if !python.is_file() {
@@ -309,6 +315,8 @@ fn run_gym_bench(seconds: f64) -> Result<serde_json::Value, AnyError> {
         .arg(&script)
         .arg("--seconds")
         .arg(seconds.to_string())
+        .arg("--repeat")
+        .arg(repeat.to_string())
         .output()?;
     if !out.status.success() {
         return Err(format!(

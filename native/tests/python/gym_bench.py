@@ -2,7 +2,8 @@
 
 Per model (frame skip 5, the same as macaw's families), environment steps per second of
 gymnasium's own `step` (unwrapped env, uniform random actions, reset every 200 steps) and of
-bare `mujoco.mj_step(m, d, nstep=5)` from Python with the action written to `ctrl`.
+bare `mujoco.mj_step(m, d, nstep=5)` from Python with the action written to `ctrl`; the
+best of --repeat rounds.
 Prints one JSON object keyed by the macaw family that uses the model.
 """
 
@@ -44,7 +45,7 @@ def timed(seconds, episode):
     return steps / (time.perf_counter() - start)
 
 
-def bench(kind, seconds):
+def bench(kind, seconds, repeat):
     u = make(kind)
     u.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -63,18 +64,23 @@ def bench(kind, seconds):
             d.ctrl[:] = actions[(r * EPISODE + t) % 4096]
             mujoco.mj_step(m, d, nstep=FRAME_SKIP)
 
-    return {"env": timed(seconds, env_episode), "bare": timed(seconds, bare_episode)}
+    env_rate = bare_rate = 0.0
+    for _ in range(max(1, repeat)):
+        env_rate = max(env_rate, timed(seconds, env_episode))
+        bare_rate = max(bare_rate, timed(seconds, bare_episode))
+    return {"env": env_rate, "bare": bare_rate}
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     out = {
         "gymnasium_version": gym.__version__,
-        "cheetah-vel": bench("half_cheetah", args.seconds),
-        "ant-dir": bench("ant", args.seconds),
-        "walker-params": bench("walker2d", args.seconds),
+        "cheetah-vel": bench("half_cheetah", args.seconds, args.repeat),
+        "ant-dir": bench("ant", args.seconds, args.repeat),
+        "walker-params": bench("walker2d", args.seconds, args.repeat),
     }
     print(json.dumps(out))
 
