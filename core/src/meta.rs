@@ -215,68 +215,12 @@ fn lift<B: Backend>(batch: &TaskBatch<B>) -> TaskBatch<Autodiff<B>> {
     batch.map(Tensor::<Autodiff<B>, 3>::from_inner)
 }
 
-/// The value half's gradient: (value outer loss sum / T, its per-task terms, gradients of
-/// every tensor (zero outside the value function)); `advantages` receives the advantages as
-/// soon as they exist, so the policy half can start.
-fn value_gradient<B: Backend>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &Params<B>,
-    inner: &TaskBatch<B>,
-    outer: &TaskBatch<B>,
-    advantages: impl FnOnce(Tensor<B, 3>, Tensor<B, 3>),
-) -> (Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>, Params<B>) {
-    let leaves = Params::<Autodiff<B>>::leaves(params);
-    let (inner_a, outer_a) = (lift(inner), lift(outer));
-    let va = value_adaptation(layout, config, &leaves, &inner_a, &outer_a, None);
-    advantages(va.adv_inner.clone().inner(), va.adv_outer.clone().inner());
-    let (value_outer, _) = value_outer_loss(layout, config, &va, &outer_a, None);
-    let total = value_outer.clone().sum().div_scalar(inner.tasks() as f64);
-    let grads = leaves.grads(&total.backward());
-    (
-        total.inner(),
-        va.value_inner.inner(),
-        value_outer.inner(),
-        grads,
-    )
-}
-
-/// The policy half's gradient given the advantages: (policy outer loss sum / T, its terms,
-/// gradients of every tensor (zero outside the policy and its adaptation parameters)).
-fn policy_gradient<B: Backend>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &Params<B>,
-    inner: &TaskBatch<B>,
-    outer: &TaskBatch<B>,
-    adv_inner: Tensor<B, 3>,
-    adv_outer: Tensor<B, 3>,
-) -> (Tensor<B, 1>, Tensor<B, 1>, Tensor<B, 1>, Params<B>) {
-    let leaves = Params::<Autodiff<B>>::leaves(params);
-    let (inner_a, outer_a) = (lift(inner), lift(outer));
-    let (policy_outer, policy_inner) = policy_half(
-        layout,
-        config,
-        &leaves,
-        &inner_a,
-        &outer_a,
-        Tensor::from_inner(adv_inner),
-        Tensor::from_inner(adv_outer),
-    );
-    let total = policy_outer.clone().sum().div_scalar(inner.tasks() as f64);
-    let grads = leaves.grads(&total.backward());
-    (
-        total.inner(),
-        policy_inner.inner(),
-        policy_outer.inner(),
-        grads,
-    )
-}
-
 /// Meta-parameters with their gradient at a task minibatch: `(objective, terms, gradients)`.
-/// The value and the policy halves are separate graphs (the policy half reads only the
-/// advantages of the value half, which carry no gradient); on native targets they run on
-/// two threads.
+///
+/// One graph on one thread: the value and policy halves are independent graphs in
+/// principle, but burn 0.21's autodiff takes a process-wide lock for every operation and
+/// during each backward pass, so two threads measured no faster than one (flex already runs
+/// the large matmuls on both cores).
 pub fn meta_gradient<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -284,58 +228,16 @@ pub fn meta_gradient<B: Backend>(
     inner: &TaskBatch<B>,
     outer: &TaskBatch<B>,
 ) -> (f64, MetaTerms<B>, Params<B>) {
-    #[cfg(not(target_family = "wasm"))]
-    let (value, policy) = std::thread::scope(|s| {
-        let (send, recv) = std::sync::mpsc::channel();
-        let value = s.spawn(move || {
-            value_gradient(layout, config, params, inner, outer, |a, b| {
-                let _ = send.send((a, b));
-            })
-        });
-        let policy = recv
-            .recv()
-            .map(|(a, b)| policy_gradient(layout, config, params, inner, outer, a, b));
-        let value = value
-            .join()
-            .unwrap_or_else(|e| std::panic::resume_unwind(e));
-        (
-            value,
-            policy.expect("the value half sends the advantages before it can fail"),
-        )
-    });
-    #[cfg(target_family = "wasm")]
-    let (value, policy) = {
-        let mut adv = None;
-        let value = value_gradient(layout, config, params, inner, outer, |a, b| {
-            adv = Some((a, b))
-        });
-        let (a, b) = adv.expect("advantages computed");
-        (
-            value,
-            policy_gradient(layout, config, params, inner, outer, a, b),
-        )
-    };
-    let (v_total, value_inner, value_outer, v_grads) = value;
-    let (p_total, policy_inner, policy_outer, p_grads) = policy;
-    let tensors = layout
-        .tensors
-        .iter()
-        .zip(v_grads.tensors.into_iter().zip(p_grads.tensors))
-        .map(|(spec, (v, p))| {
-            if spec.name.starts_with("value.") {
-                v
-            } else {
-                p
-            }
-        })
-        .collect();
+    let leaves = Params::<Autodiff<B>>::leaves(params);
+    let (total, terms) = meta_objective(layout, config, &leaves, &lift(inner), &lift(outer));
+    let grads = leaves.grads(&total.backward());
     let terms = MetaTerms {
-        value_inner,
-        policy_inner,
-        value_outer,
-        policy_outer,
+        value_inner: terms.value_inner.inner(),
+        policy_inner: terms.policy_inner.inner(),
+        value_outer: terms.value_outer.inner(),
+        policy_outer: terms.policy_outer.inner(),
     };
-    (scalar(v_total) + scalar(p_total), terms, Params { tensors })
+    (scalar(total), terms, grads)
 }
 
 /// Meta-training state: parameters and optimiser.
