@@ -161,9 +161,10 @@ pub fn act_into_and_bench() {
 
 pub fn model_bytes_round_trip() {
     let e = expected();
-    let p = load();
+    let mut p = load();
     let mut q = MacawPolicy::new(&p.to_bytes()).unwrap();
-    assert_close(&actions(&mut q, &e.obs), &e.meta, 0.0, "round trip");
+    let want = actions(&mut p, &e.obs);
+    assert_close(&actions(&mut q, &e.obs), &want, 0.0, "round trip");
 }
 
 pub fn corrupt_models_are_errors() {
