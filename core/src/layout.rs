@@ -272,6 +272,24 @@ impl ModelLayout {
     }
 }
 
+/// One stand-alone MLP (e.g. a few-shot classifier): its tensors (names `{prefix}.{i}.*`,
+/// group `Policy` for the weights, `Adaptation` for the step sizes, whose raw values start
+/// at `step_raw_init`) and its layers.
+pub fn single_mlp(
+    net: &NetConfig,
+    prefix: &str,
+    widths: &[usize],
+    step_raw_init: f64,
+) -> (Vec<TensorSpec>, MlpSpec) {
+    let mut b = Builder {
+        net,
+        step_init_raw: step_raw_init,
+        tensors: Vec::new(),
+    };
+    let mlp = b.mlp(prefix, Group::Policy, widths);
+    (b.tensors, mlp)
+}
+
 /// Number of parameters of a plain MLP with the given widths (weights and biases).
 pub fn plain_mlp_params(widths: &[usize]) -> usize {
     widths.windows(2).map(|p| p[0] * p[1] + p[1]).sum()

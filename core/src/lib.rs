@@ -18,6 +18,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod conformance;
+pub mod fewshot;
 pub mod layers;
 pub mod layout;
 pub mod losses;

@@ -18,9 +18,13 @@ impl<B: Backend> Params<B> {
     /// Draws a fresh parameter set from the layout's initialisers with a seeded generator
     /// (the same numbers on every backend and platform).
     pub fn init(layout: &ModelLayout, seed: u64, device: &B::Device) -> Self {
+        Self::init_specs(&layout.tensors, seed, device)
+    }
+
+    /// [`Params::init`] for any list of tensor specifications.
+    pub fn init_specs(specs: &[crate::layout::TensorSpec], seed: u64, device: &B::Device) -> Self {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let tensors = layout
-            .tensors
+        let tensors = specs
             .iter()
             .map(|spec| {
                 let n = spec.numel();

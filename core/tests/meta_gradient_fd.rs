@@ -115,3 +115,54 @@ fn first_order_variant_differs_and_ignores_head() {
         "first- and second-order meta-gradients differ visibly (relative {rel})"
     );
 }
+
+#[test]
+fn few_shot_meta_gradient_matches_finite_differences() {
+    use macaw_core::fewshot::{episode_loss, Episodes, FewShotConfig, FewShotModel, GlyphSet};
+    use rand::SeedableRng;
+    use_f64();
+    for model in [FewShotModel::Wt, FewShotModel::Plain] {
+        let mut cfg = FewShotConfig::for_model(model);
+        cfg.ways = 3;
+        cfg.queries = 2;
+        cfg.net.hidden = vec![5];
+        cfg.net.latent_dim = 3;
+        cfg.inner_steps = 2;
+        cfg.inner_lr = 0.3;
+        let (specs, mlp) = cfg.layout();
+        let params = Params::<Cpu>::init_specs(&specs, 1, &Default::default());
+        let set = GlyphSet::generated(6, 4, 2);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+        let ep = Episodes::<Cpu>::sample(&set, &cfg, 2, &mut rng, &Default::default()).unwrap();
+        type A = burn::backend::Autodiff<Cpu>;
+        let leaves = Params::<A>::leaves(&params);
+        let lift =
+            |t: &burn::tensor::Tensor<Cpu, 3>| burn::tensor::Tensor::<A, 3>::from_inner(t.clone());
+        let ep_a = Episodes {
+            support_x: lift(&ep.support_x),
+            support_y: lift(&ep.support_y),
+            query_x: lift(&ep.query_x),
+            query_y: lift(&ep.query_y),
+        };
+        let (loss, _) = episode_loss(&mlp, &cfg, &leaves, &ep_a);
+        let grads = leaves.grads(&loss.backward());
+        let objective =
+            |p: &Params<Cpu>| macaw_core::params::scalar(episode_loss(&mlp, &cfg, p, &ep).0);
+        let layout = macaw_core::layout::ModelLayout {
+            tensors: specs.clone(),
+            ..layout_for(&small_config(), OBS, ACT)
+        };
+        for (i, group) in [Group::Policy, Group::Adaptation].into_iter().enumerate() {
+            let d = direction(&layout, 50 + i as u64, group, None);
+            let analytic = grads.dot(&d);
+            let h = 1e-5;
+            let fd = (objective(&params.add_scaled(&d, h)) - objective(&params.add_scaled(&d, -h)))
+                / (2.0 * h);
+            let rel = (analytic - fd).abs() / fd.abs().max(1e-8);
+            assert!(
+                analytic.abs() > 1e-6 && rel < 1e-5,
+                "{model:?} {group:?}: {analytic} vs {fd}"
+            );
+        }
+    }
+}
