@@ -24,7 +24,14 @@ export async function runPage(query, { screenshot, timeoutMs = 120_000 } = {}) {
   const browser = await chromium.launch({
     executablePath: CHROMIUM,
     headless: true,
-    args: ['--no-sandbox', '--disable-gpu', '--disable-background-networking'],
+    // No GPU here: WebGL (three.js) runs on SwiftShader.
+    args: [
+      '--no-sandbox',
+      '--disable-gpu',
+      '--disable-background-networking',
+      '--use-angle=swiftshader',
+      '--enable-unsafe-swiftshader',
+    ],
   });
   try {
     const page = await browser.newPage({ viewport: { width: 1100, height: 900 } });
@@ -39,7 +46,7 @@ export async function runPage(query, { screenshot, timeoutMs = 120_000 } = {}) {
     results.pageMs = Date.now() - t0;
     results.browserVersion = browser.version();
     results.console = console_;
-    results.log = await page.textContent('#log');
+    results.log = (await page.textContent('#log')) + (await page.textContent('#cheetah-log'));
     if (screenshot) await page.screenshot({ path: screenshot, fullPage: true });
     return results;
   } finally {

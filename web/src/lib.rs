@@ -13,7 +13,10 @@
 
 use std::fmt;
 
-use macaw_core::{model_file, Actor, Adapter, Cpu, HostBatch, MacawConfig, MacawError, MacawModel};
+use macaw_core::{
+    model_file, Actor, Adapter, Cpu, HostBatch, MacawConfig, MacawError, MacawModel, TaskBuffer,
+    Trajectory,
+};
 
 #[cfg(target_family = "wasm")]
 use wasm_bindgen::prelude::*;
@@ -301,6 +304,74 @@ impl MacawPolicy {
     pub fn adapt_batch_file(&mut self, bytes: &[u8], task: usize) -> WebResult<f64> {
         let batch = batch_file::read(bytes, task, self.obs_dim(), self.act_dim())?;
         self.adapt_host(&batch)
+    }
+
+    /// Adapts on whole episodes, as an environment in the page records them; the core
+    /// computes the Monte-Carlo returns, terminal observations and discounts (with the
+    /// model's `loss.gamma`) and every transition is used. Row-major, episodes one after the
+    /// other: `obs` `[n, obs_dim]`, `actions` `[n, act_dim]`, `rewards` `[n]`; per episode
+    /// `last_obs` `[k, obs_dim]` (the observation after its last step), `lengths` `[k]` and
+    /// `terminated` `[k]` (1 where it ended by termination, 0 where the time limit cut it).
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = adaptEpisodes))]
+    pub fn adapt_episodes(
+        &mut self,
+        obs: &[f32],
+        actions: &[f32],
+        rewards: &[f32],
+        last_obs: &[f32],
+        lengths: &[u32],
+        terminated: &[u8],
+    ) -> WebResult<f64> {
+        let (o, a) = (self.obs_dim(), self.act_dim());
+        let n: usize = lengths.iter().map(|&l| l as usize).sum();
+        let k = lengths.len();
+        if k == 0 || lengths.contains(&0) {
+            return Err(WebError::new("every episode needs at least one step"));
+        }
+        for (what, got, want) in [
+            ("obs", obs.len(), n * o),
+            ("actions", actions.len(), n * a),
+            ("rewards", rewards.len(), n),
+            ("last_obs", last_obs.len(), k * o),
+            ("terminated", terminated.len(), k),
+        ] {
+            if got != want {
+                return Err(WebError(format!(
+                    "episodes: {what} has {got} values, expected {want} ({k} episodes, {n} steps)"
+                )));
+            }
+        }
+        for (what, v) in [
+            ("obs", obs),
+            ("actions", actions),
+            ("rewards", rewards),
+            ("last_obs", last_obs),
+        ] {
+            check_finite(what, v)?;
+        }
+        let gamma = self.adapter.model().config().loss.gamma;
+        let mut buffer = TaskBuffer::new(o, a);
+        let mut start = 0;
+        for (e, &len) in lengths.iter().enumerate() {
+            let steps = start..start + len as usize;
+            let traj = Trajectory {
+                obs: steps
+                    .clone()
+                    .map(|t| obs[t * o..(t + 1) * o].to_vec())
+                    .collect(),
+                actions: steps
+                    .clone()
+                    .map(|t| actions[t * a..(t + 1) * a].to_vec())
+                    .collect(),
+                rewards: rewards[steps.clone()].to_vec(),
+                last_obs: last_obs[e * o..(e + 1) * o].to_vec(),
+                terminated: terminated[e] != 0,
+            };
+            buffer.push(&traj, gamma)?;
+            start = steps.end;
+        }
+        let all: Vec<usize> = (0..buffer.len()).collect();
+        self.adapt_host(&buffer.gather(&all))
     }
 
     /// Goes back to the unadapted meta-policy.

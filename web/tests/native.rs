@@ -97,3 +97,31 @@ fn random_init_takes_a_config() {
         1
     );
 }
+
+#[test]
+fn episodes_match_core_task_buffer() {
+    // adapt_episodes must equal adapting on the core's TaskBuffer of the same trajectories.
+    use macaw_core::synthetic::PointGoal;
+    let family = PointGoal::default();
+    let buf = family.behaviour_buffer(2, 3, 0.99, 11);
+    let h = family.horizon;
+    let trajs = buf.len() / h;
+    let lasts: Vec<f32> = (0..trajs)
+        .flat_map(|e| buf.terminal_obs[e * h * 2..e * h * 2 + 2].to_vec())
+        .collect();
+    let e = common::expected();
+    let mut p = common::load();
+    p.adapt_episodes(
+        &buf.obs,
+        &buf.actions,
+        &buf.rewards,
+        &lasts,
+        &vec![h as u32; trajs],
+        &vec![0; trajs],
+    )
+    .unwrap();
+    let got = common::actions(&mut p, &e.obs);
+    let all: Vec<usize> = (0..buf.len()).collect();
+    p.adapt_host(&buf.gather(&all)).unwrap();
+    common::assert_close(&got, &common::actions(&mut p, &e.obs), 0.0, "episodes");
+}

@@ -1,7 +1,9 @@
 // The demo page: loads the macaw-web wasm package, a model file and a batch file (URLs
 // relative to the repository root, by default under models/), adapts, acts and rolls out.
 // Query parameters: model=, batch=, task=, steps=, auto=1 (load, adapt, roll out and
-// benchmark without clicks), bench=1 (with auto: also the Cheetah-size benchmark).
+// benchmark without clicks), bench=1 (with auto: also the Cheetah-size benchmark),
+// mujoco=1 (with auto: also the Cheetah-Vel part), cheetah= (its model URL),
+// cheetahTask= (its goal, 0-39), goal= (the point-goal task of the fallback model).
 // Results are collected in `window.macaw` for the end-to-end test.
 import init, { MacawPolicy } from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
@@ -151,6 +153,115 @@ async function bench() {
     `  act median ${r.actMedianUs.toFixed(2)} us`);
 }
 
+// --- Cheetah-Vel in MuJoCo (mujoco-js, three.js), loaded only when asked for ---
+const CHEETAH = {
+  model: 'models/cheetah-vel.model.safetensors',
+  xml: 'models/mjcf/half_cheetah.xml',
+  seed: 1,
+  noise: 0.3, // exploration noise of the recorded episodes
+};
+let cheetah = null;
+
+function clog(line) {
+  $('cheetah-log').textContent += line + '\n';
+}
+
+async function setupCheetah() {
+  if (cheetah) return cheetah;
+  const t0 = performance.now();
+  const [{ default: loadMujoco }, env, render, plots] = await Promise.all([
+    import('mujoco-js'),
+    import('./cheetah.js'),
+    import('./render.js'),
+    import('./plot.js'),
+  ]);
+  const mujoco = await loadMujoco();
+  const xml = await (await fetch(new URL(CHEETAH.xml, ROOT))).text();
+  const sim = new env.CheetahVel(mujoco, xml);
+  const mujocoMs = performance.now() - t0;
+  const url = params.get('cheetah') ?? CHEETAH.model;
+  let bytes;
+  let trained = false;
+  if (await exists(url)) {
+    bytes = await fetchBytes(url);
+    trained = true;
+  } else {
+    const p = MacawPolicy.randomInit('cheetah-vel', env.OBS_DIM, env.ACT_DIM, 0, undefined);
+    bytes = p.toBytes();
+    p.free();
+  }
+  const policy = new MacawPolicy(bytes);
+  const metaPolicy = new MacawPolicy(bytes);
+  if (policy.obsDim !== env.OBS_DIM || policy.actDim !== env.ACT_DIM) {
+    throw new Error(`${url} has sizes ${policy.obsDim}/${policy.actDim}, Cheetah-Vel needs 20/6`);
+  }
+  const view = render.createView($('cheetah-view'), sim.model, sim.torso);
+  clog(`${mujoco.mj_versionString ? 'MuJoCo ' + mujoco.mj_versionString() : 'MuJoCo'} ` +
+    `ready in ${mujocoMs.toFixed(0)} ms; model: ${trained ? url : 'random initialisation (untrained)'}` +
+    (view ? '' : '; no WebGL here, plots only'));
+  cheetah = { env, sim, view, plots, policy, metaPolicy, trained, mujocoMs };
+  results.cheetahSetup = { mujocoMs, trained, webgl: Boolean(view) };
+  return cheetah;
+}
+
+async function runCheetah(realtime) {
+  const c = await setupCheetah();
+  const task = Number($('cheetah-task').value);
+  const goal = c.env.goalVelocity(task);
+  c.sim.task = task;
+  const steps = Math.max(1, Math.round(c.policy.batchSize / 2));
+  const rec = c.env.collect(c.sim, c.metaPolicy, {
+    episodes: 2, steps, noise: CHEETAH.noise, random: c.env.rng(CHEETAH.seed),
+  });
+  const ms = c.policy.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated);
+  const record = (policy) => {
+    const qpos = [];
+    const r = c.env.rollout(c.sim, policy, {
+      random: c.env.rng(CHEETAH.seed + 1),
+      onStep: (sim) => qpos.push(Float64Array.from(sim.data.qpos)),
+    });
+    return { ...r, qpos };
+  };
+  const t0 = performance.now();
+  const meta = record(c.metaPolicy);
+  const adapted = record(c.policy);
+  const rolloutMs = (performance.now() - t0) / 2;
+  const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
+  clog(`goal ${goal.toFixed(3)} m/s: adapted on ${2 * steps} recorded steps in ${ms.toFixed(2)} ms; ` +
+    `return ${adapted.ret.toFixed(1)} adapted, ${meta.ret.toFixed(1)} meta-policy ` +
+    `(mean v_x ${mean(adapted.vx).toFixed(2)} / ${mean(meta.vx).toFixed(2)}); ` +
+    `one ${c.env.EPISODE_LEN}-step rollout took ${rolloutMs.toFixed(0)} ms`);
+  results.cheetah = {
+    task, goal, adaptMs: ms, transitions: 2 * steps, ret: adapted.ret, metaRet: meta.ret,
+    meanVx: mean(adapted.vx), metaMeanVx: mean(meta.vx), rolloutMs,
+  };
+  // Replay the adapted episode in the view, with the velocity plot growing along.
+  const n = adapted.qpos.length;
+  const frame = (t) => {
+    c.sim.data.qpos.set(adapted.qpos[t]);
+    c.sim.mj.mj_forward(c.sim.model, c.sim.data);
+    c.view?.draw(c.sim.data);
+    c.plots.plot($('cheetah-plot'), {
+      series: [
+        { y: meta.vx.slice(0, t + 1), color: '#999', label: 'v_x meta-policy' },
+        { y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'v_x adapted' },
+      ],
+      hlines: [{ y: goal, color: '#c62828' }],
+      yLabel: 'forward velocity (m/s) per step; dashed: goal',
+      xMax: n,
+    });
+  };
+  if (realtime) {
+    const dt = c.sim.dt * 1000;
+    for (let t = 0; t < n; t++) {
+      frame(t);
+      await new Promise((ok) => setTimeout(ok, dt));
+    }
+  } else {
+    frame(n - 1);
+  }
+}
+
 function guard(f) {
   return async () => {
     try {
@@ -178,12 +289,20 @@ async function main() {
   });
   $('rollout').onclick = guard(rollout);
   $('bench').onclick = guard(bench);
+  const showGoal = () => {
+    $('cheetah-goal').textContent = `goal ${(0.075 * (Number($('cheetah-task').value) + 1)).toFixed(3)} m/s`;
+  };
+  if (params.has('cheetahTask')) $('cheetah-task').value = params.get('cheetahTask');
+  $('cheetah-task').oninput = showGoal;
+  showGoal();
+  $('cheetah-run').onclick = guard(() => runCheetah($('cheetah-realtime').checked));
   if (params.get('auto') === '1') {
     await guard(async () => {
       await loadModel();
       await adapt();
       await rollout();
       if (params.get('bench') === '1') await bench();
+      if (params.get('mujoco') === '1') await runCheetah(false);
     })();
   }
   results.done = true;

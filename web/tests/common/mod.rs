@@ -256,6 +256,41 @@ pub fn bad_inputs_are_errors() {
     );
 }
 
+pub fn episodes_bad_inputs_are_errors() {
+    let mut p = load();
+    let (o, a, r) = (noise(10, 1), noise(10, 2), noise(5, 3));
+    let last = noise(4, 4);
+    p.adapt_episodes(&o, &a, &r, &last, &[3, 2], &[0, 1])
+        .unwrap();
+    assert!(p.adapted());
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last, &[3, 3], &[0, 1]),
+        "obs has 10 values, expected 12",
+    );
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last, &[5, 0], &[0, 1]),
+        "at least one step",
+    );
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last, &[], &[]),
+        "at least one step",
+    );
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last[..2], &[3, 2], &[0, 1]),
+        "last_obs has 2",
+    );
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last, &[3, 2], &[0]),
+        "terminated has 1",
+    );
+    let mut bad = r.clone();
+    bad[0] = f32::NAN;
+    expect_err(
+        p.adapt_episodes(&o, &a, &bad, &last, &[3, 2], &[0, 1]),
+        "rewards contains NaN",
+    );
+}
+
 /// A deterministic pseudo-random sequence in [-1, 1) (no RNG crate needed in wasm tests).
 pub fn noise(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed
@@ -338,6 +373,10 @@ macro_rules! shared_tests {
         #[$attr]
         fn bad_inputs_are_errors() {
             common::bad_inputs_are_errors()
+        }
+        #[$attr]
+        fn episodes_bad_inputs_are_errors() {
+            common::episodes_bad_inputs_are_errors()
         }
     };
 }
