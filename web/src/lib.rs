@@ -82,6 +82,40 @@ fn check_finite(what: &str, values: &[f32]) -> WebResult<()> {
     }
 }
 
+/// Largest model `random_init` makes, in f32 values (1 GiB): a larger request would exhaust
+/// the wasm memory and abort the module instead of failing with an error.
+const MAX_RANDOM_PARAMS: u128 = 1 << 28;
+
+/// A coarse upper bound of the parameter count of a configuration, computed without overflow
+/// before the core derives its layout (whose sizes are `usize`, 32 bits on wasm).
+fn check_model_size(config: &MacawConfig, obs_dim: usize, act_dim: usize) -> WebResult<()> {
+    let net = &config.net;
+    let c = net.latent_dim as u128;
+    // Every layer as a weight-transform layer: W^wt [P, c], b^wt [P], z [c], 3 step sizes.
+    let chain = |d_in: usize, hidden: &[usize], d_out: usize| -> u128 {
+        let widths: Vec<u128> = std::iter::once(d_in)
+            .chain(hidden.iter().copied())
+            .chain(std::iter::once(d_out))
+            .map(|w| w as u128)
+            .collect();
+        widths
+            .windows(2)
+            .map(|w| (w[0] * w[1] + w[1]) * (c + 1) + c + 3)
+            .sum()
+    };
+    let head_in = net.hidden.last().copied().unwrap_or(0) + act_dim;
+    let total = chain(obs_dim, &net.hidden, act_dim)
+        + chain(obs_dim, &net.hidden, 1)
+        + chain(head_in, &net.head_hidden, 1);
+    if total > MAX_RANDOM_PARAMS {
+        return Err(WebError(format!(
+            "a model of observation size {obs_dim}, action size {act_dim} and this configuration \
+             would hold about {total} values, more than the {MAX_RANDOM_PARAMS} allowed"
+        )));
+    }
+    Ok(())
+}
+
 /// A MACAW model ready to adapt and act. Holds the model (with the initial layer states
 /// computed once at load) and the current policy: the meta-policy after loading or
 /// [`MacawPolicy::reset`], the adapted policy after [`MacawPolicy::adapt`].
@@ -174,6 +208,7 @@ impl MacawPolicy {
             Some(json) => serde_json::from_str(json)
                 .map_err(|e| WebError(format!("configuration is not valid: {e}")))?,
         };
+        check_model_size(&config, obs_dim, act_dim)?;
         let model = MacawModel::init(
             env_id,
             obs_dim,

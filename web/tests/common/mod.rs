@@ -189,6 +189,10 @@ pub fn corrupt_models_are_errors() {
         "configuration is not valid",
     );
     expect_err(MacawPolicy::random_init("x", 0, 2, 0, None), "positive");
+    expect_err(
+        MacawPolicy::random_init("x", 1 << 30, 2, 0, None),
+        "more than the",
+    );
 }
 
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
