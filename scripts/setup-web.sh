@@ -20,19 +20,19 @@ if ! rustup target list --installed | grep -q '^wasm32-unknown-unknown$'; then
     rustup target add wasm32-unknown-unknown
 fi
 
-# `cargo install` with its own build folder, so it never touches a shared target dir.
-install_dir="${CARGO_TARGET_DIR_INSTALL:-${TMPDIR:-/tmp}/macaw-web-install}"
+# `cargo install` builds in a temporary folder of its own (removed afterwards) unless
+# CARGO_TARGET_DIR is set, so it is unset for the installs.
 
 if [ "$(wasm-bindgen --version 2>/dev/null | awk '{print $2}')" != "$WASM_BINDGEN_VERSION" ]; then
     step "cargo install wasm-bindgen-cli $WASM_BINDGEN_VERSION"
     # Without --locked: its lock file names a webpki-roots version the registry lacks.
-    CARGO_TARGET_DIR="$install_dir" nice -n 19 cargo install wasm-bindgen-cli \
+    env -u CARGO_TARGET_DIR nice -n 19 cargo install wasm-bindgen-cli \
         --version "$WASM_BINDGEN_VERSION" --force
 fi
 
 if [ "$(wasm-pack --version 2>/dev/null | awk '{print $2}')" != "$WASM_PACK_VERSION" ]; then
     step "cargo install wasm-pack $WASM_PACK_VERSION"
-    CARGO_TARGET_DIR="$install_dir" nice -n 19 cargo install wasm-pack \
+    env -u CARGO_TARGET_DIR nice -n 19 cargo install wasm-pack \
         --version "$WASM_PACK_VERSION" --locked --force
 fi
 
