@@ -169,6 +169,12 @@ impl GlyphSet {
     /// `characters` random characters of 2-4 quadratic strokes, `instances` drawings each with
     /// per-instance jitter of the control points and a small random affine transform, seeded.
     pub fn generated(characters: usize, instances: usize, seed: u64) -> Self {
+        Self::generated_at(characters, instances, seed, IMAGE_SIDE)
+    }
+
+    /// [`GlyphSet::generated`] drawn at `side` x `side` pixels (105 writes the same glyphs
+    /// at Omniglot's file resolution).
+    pub fn generated_at(characters: usize, instances: usize, seed: u64, side: usize) -> Self {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let classes = (0..characters)
             .map(|_| {
@@ -180,7 +186,7 @@ impl GlyphSet {
                     })
                     .collect();
                 (0..instances)
-                    .map(|_| draw_instance(&strokes, &mut rng))
+                    .map(|_| draw_instance(&strokes, side, &mut rng))
                     .collect()
             })
             .collect();
@@ -207,8 +213,8 @@ impl GlyphSet {
 }
 
 /// Rasterises one jittered drawing of a character.
-fn draw_instance(strokes: &[[[f32; 2]; 3]], rng: &mut impl Rng) -> Vec<f32> {
-    let mut img = vec![0.0f32; IMAGE_LEN];
+fn draw_instance(strokes: &[[[f32; 2]; 3]], side: usize, rng: &mut impl Rng) -> Vec<f32> {
+    let mut img = vec![0.0f32; side * side];
     let angle: f32 = rng.random_range(-0.15..0.15);
     let scale: f32 = rng.random_range(0.9..1.1);
     let shift = [
@@ -216,7 +222,7 @@ fn draw_instance(strokes: &[[[f32; 2]; 3]], rng: &mut impl Rng) -> Vec<f32> {
         rng.random_range(-0.05..0.05f32),
     ];
     let (sin, cos) = angle.sin_cos();
-    let radius = 1.1f32;
+    let radius = 1.1f32 * side as f32 / IMAGE_SIDE as f32;
     for stroke in strokes {
         let p: Vec<[f32; 2]> = stroke
             .iter()
@@ -235,21 +241,21 @@ fn draw_instance(strokes: &[[[f32; 2]; 3]], rng: &mut impl Rng) -> Vec<f32> {
         for k in 0..=24 {
             let t = k as f32 / 24.0;
             let u = 1.0 - t;
-            let x = (u * u * p[0][0] + 2.0 * u * t * p[1][0] + t * t * p[2][0]) * IMAGE_SIDE as f32;
-            let y = (u * u * p[0][1] + 2.0 * u * t * p[1][1] + t * t * p[2][1]) * IMAGE_SIDE as f32;
+            let x = (u * u * p[0][0] + 2.0 * u * t * p[1][0] + t * t * p[2][0]) * side as f32;
+            let y = (u * u * p[0][1] + 2.0 * u * t * p[1][1] + t * t * p[2][1]) * side as f32;
             let (x0, x1) = (
                 (x - radius).floor().max(0.0) as usize,
-                ((x + radius).ceil() as usize).min(IMAGE_SIDE - 1),
+                ((x + radius).ceil() as usize).min(side - 1),
             );
             let (y0, y1) = (
                 (y - radius).floor().max(0.0) as usize,
-                ((y + radius).ceil() as usize).min(IMAGE_SIDE - 1),
+                ((y + radius).ceil() as usize).min(side - 1),
             );
             for py in y0..=y1 {
                 for px in x0..=x1 {
                     let d = ((px as f32 + 0.5 - x).powi(2) + (py as f32 + 0.5 - y).powi(2)).sqrt();
                     if d <= radius {
-                        img[py * IMAGE_SIDE + px] = 1.0;
+                        img[py * side + px] = 1.0;
                     }
                 }
             }

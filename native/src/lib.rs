@@ -5,7 +5,9 @@
 pub mod batch;
 pub mod bench;
 pub mod envs;
+pub mod fewshot;
 pub mod mujoco;
+pub mod plot;
 pub mod record;
 
 pub use envs::{Env, EnvError, EnvName, StepResult, TaskParams, TaskSplit, EPISODE_LEN};

@@ -82,6 +82,22 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Few-shot classification with MAML (appendix C.1): weight-transform vs plain layers.
+    Fewshot(native::fewshot::FewShotArgs),
+    /// Write the generated glyph set in Omniglot's folder layout (a substitute, not Omniglot).
+    FewshotGenerate {
+        /// Output folder (gets images_background/ and images_evaluation/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Characters (1,623 like Omniglot).
+        #[arg(long, default_value_t = 1623)]
+        characters: usize,
+        /// Drawings per character.
+        #[arg(long, default_value_t = 20)]
+        drawings: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -118,6 +134,23 @@ fn main() -> ExitCode {
             gym,
             json,
         } => bench_envs(&models_dir, seconds, threads, repeat, env, gym, json),
+        Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
+        Command::FewshotGenerate {
+            out,
+            characters,
+            drawings,
+            seed,
+        } => {
+            let set = macaw_core::fewshot::GlyphSet::generated_at(
+                characters,
+                drawings,
+                seed,
+                native::fewshot::OMNIGLOT_SIDE,
+            );
+            let background = characters * 964 / 1623;
+            native::fewshot::write_omniglot_layout(&set, native::fewshot::OMNIGLOT_SIDE, &out, background)
+                .map_err(Into::into)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
