@@ -30,3 +30,17 @@ cargo test --workspace
 
 step "macaw-core for wasm32-unknown-unknown"
 cargo build -p macaw-core --target wasm32-unknown-unknown --release
+
+export PATH="$HOME/.cargo/bin:$PATH"
+step "web: tools (wasm-bindgen-cli, wasm-pack, chromium, npm ci)"
+scripts/setup-web.sh
+
+step "wasm-pack test --node web"
+wasm-pack test --node web
+
+step "wasm-pack test --headless --chrome web"
+CHROMEDRIVER=/usr/bin/chromedriver wasm-pack test --headless --chrome web
+
+step "web page end to end (release package, headless Chromium)"
+scripts/web-build.sh
+(cd web && node --test e2e/)

@@ -43,6 +43,59 @@ pub struct MacawModel<B: Backend> {
     pub params: Params<B>,
 }
 
+/// Largest model the crate builds: 2^28 scalars (1 GiB of f32).
+pub const MAX_SCALARS: u64 = 1 << 28;
+
+/// Number of scalars a configuration implies for these sizes, computed in u64 with checked
+/// arithmetic (so absurd sizes from a file cannot overflow `usize` on 32-bit targets), or an
+/// error when it exceeds [`MAX_SCALARS`].
+pub fn checked_size(
+    config: &MacawConfig,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<u64, MacawError> {
+    let too_big = || {
+        MacawError::Config(format!(
+            "a model of these sizes would exceed {MAX_SCALARS} scalars"
+        ))
+    };
+    let c = config.net.latent_dim as u64;
+    let layer = |d_in: u64, d_out: u64| -> Option<u64> {
+        let p = d_in.checked_mul(d_out)?.checked_add(d_out)?;
+        match config.net.layer_kind {
+            crate::LayerKind::WeightTransform => p.checked_mul(c + 1)?.checked_add(c + 3),
+            crate::LayerKind::Plain => p.checked_add(2),
+        }
+    };
+    let mlp = |widths: &[u64]| {
+        widths
+            .windows(2)
+            .try_fold(0u64, |acc, w| acc.checked_add(layer(w[0], w[1])?))
+    };
+    let hidden: Vec<u64> = config.net.hidden.iter().map(|&h| h as u64).collect();
+    let (o, a) = (obs_dim as u64, act_dim as u64);
+    let with = |first: u64, last: u64| [vec![first], hidden.clone(), vec![last]].concat();
+    let mut total = mlp(&with(o, 1))
+        .and_then(|v| v.checked_add(mlp(&with(o, a))?))
+        .ok_or_else(too_big)?;
+    if config.net.advantage_head {
+        let last = *hidden.last().unwrap_or(&0);
+        let head: Vec<u64> = [
+            vec![last.checked_add(a).ok_or_else(too_big)?],
+            config.net.head_hidden.iter().map(|&h| h as u64).collect(),
+            vec![1],
+        ]
+        .concat();
+        total = total
+            .checked_add(mlp(&head).ok_or_else(too_big)?)
+            .ok_or_else(too_big)?;
+    }
+    if total > MAX_SCALARS {
+        return Err(too_big());
+    }
+    Ok(total)
+}
+
 /// The layout of a configuration for given sizes.
 pub fn layout_for(config: &MacawConfig, obs_dim: usize, act_dim: usize) -> ModelLayout {
     ModelLayout::new(

@@ -135,6 +135,8 @@ pub fn from_tensor_file<B: Backend>(
             }
         }
     }
+    crate::model::checked_size(&info.config, info.obs_dim, info.act_dim)
+        .map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
     let layout = layout_for(&info.config, info.obs_dim, info.act_dim);
     if let Some(name) = file.tensors.keys().find(|n| layout.index_of(n).is_none()) {
         return Err(ModelFileError::UnexpectedTensor(name.clone()));

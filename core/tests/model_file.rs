@@ -147,3 +147,32 @@ fn conformance_writes_adapted_parameters_and_gradients() {
     .unwrap_err();
     assert!(err.to_string().contains("outer.obs"), "{err}");
 }
+
+#[test]
+fn absurd_sizes_in_metadata_are_rejected_not_overflowed() {
+    let e = edited(|f| {
+        let m = f.metadata["macaw"].replace("\"obs_dim\":3", "\"obs_dim\":4000000000000");
+        f.metadata.insert("macaw".into(), m);
+    });
+    assert!(
+        matches!(e, Err(ModelFileError::BadMetadata(ref m)) if m.contains("exceed")),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn checked_size_counts_every_scalar() {
+    let m = model();
+    let n = macaw_core::model::checked_size(m.config(), 3, 2).unwrap();
+    assert_eq!(
+        n as usize,
+        m.layout.tensors.iter().map(|t| t.numel()).sum::<usize>()
+    );
+    let mut plain = m.config().clone();
+    plain.net.layer_kind = macaw_core::LayerKind::Plain;
+    let l = macaw_core::model::layout_for(&plain, 3, 2);
+    assert_eq!(
+        macaw_core::model::checked_size(&plain, 3, 2).unwrap() as usize,
+        l.tensors.iter().map(|t| t.numel()).sum::<usize>()
+    );
+}
