@@ -87,7 +87,7 @@ pub fn checked_size(
         ]
         .concat();
         total = total
-            .checked_add(mlp(&head).ok_or_else(too_big)?)
+            .checked_add(mlp(&head).ok_or_else(too_big)? + 1) // the head and the coefficient c
             .ok_or_else(too_big)?;
     }
     if total > MAX_SCALARS {
