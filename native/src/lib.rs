@@ -4,6 +4,7 @@
 
 pub mod batch;
 pub mod bench;
+pub mod data;
 pub mod envs;
 pub mod fewshot;
 pub mod mujoco;

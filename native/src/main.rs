@@ -82,6 +82,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Offline data: train SAC/TD3 agents and save their whole replay history per task.
+    Collect(native::data::cli::CollectArgs),
+    /// Inspect offline data files.
+    #[command(subcommand)]
+    Data(native::data::cli::DataCommand),
     /// Few-shot classification with MAML (appendix C.1): weight-transform vs plain layers.
     Fewshot(native::fewshot::FewShotArgs),
     /// Write the generated glyph set in Omniglot's folder layout (a substitute, not Omniglot).
@@ -134,6 +139,10 @@ fn main() -> ExitCode {
             gym,
             json,
         } => bench_envs(&models_dir, seconds, threads, repeat, env, gym, json),
+        Command::Collect(args) => {
+            native::data::cli::collect_command(&models_dir, &args).map_err(Into::into)
+        }
+        Command::Data(cmd) => native::data::cli::data_command(&cmd).map_err(Into::into),
         Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
         Command::FewshotGenerate {
             out,

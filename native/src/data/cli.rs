@@ -1,0 +1,459 @@
+//! The `collect` and `data info` subcommands (called from main.rs).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::Duration;
+
+use clap::{Args, Subcommand, ValueEnum};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+
+use super::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions};
+use super::format::{read_task_data, TaskData};
+use super::DataError;
+use crate::envs::EnvName;
+
+/// Cheetah-Vel task whose goal is 1.5 (v = 0.075 (i + 1)).
+pub const CHECK_TASK: usize = 19;
+/// Return a learned single-task policy must reach in the learning check.
+pub const CHECK_RETURN: f64 = -60.0;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Preset {
+    /// This repository's budget: finishes on a 2-core machine (see native/README.md).
+    Default,
+    /// The paper's sizes: per-task agents, 2.5M steps (Cheetah), 2M (Ant), 1M (Walker).
+    Paper,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct CollectArgs {
+    #[arg(long, value_parser = parse_env)]
+    pub env: EnvName,
+    /// Comma-separated task ids (default: all tasks of the family).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Option<Vec<usize>>,
+    /// Environment steps per task (default: from the preset).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Default: from the preset.
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// Default: the paper's choice (TD3 for Cheetah-Vel, SAC otherwise).
+    #[arg(long, value_enum)]
+    pub algo: Option<AlgoArg>,
+    #[arg(long, default_value = "data")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Per-task mode: run this many tasks at once, each in its own process.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Continue interrupted runs from their checkpoints.
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long, value_enum, default_value_t = Preset::Default)]
+    pub preset: Preset,
+    /// Uniform random actions for this many first steps of each agent.
+    #[arg(long)]
+    pub random_steps: Option<u64>,
+    /// Gradient updates per environment step.
+    #[arg(long)]
+    pub updates_per_step: Option<u32>,
+    /// Checkpoint every this many episodes.
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// The learning check: one agent on Cheetah-Vel goal 1.5 (task 19), 100k steps unless
+    /// --steps says otherwise, deterministic evaluations every 5k steps; fails unless the
+    /// final 200-step return is at least -60.
+    #[arg(long)]
+    pub single_task_check: bool,
+    /// Evaluate the deterministic policy every this many steps (first task of the run).
+    #[arg(long, default_value_t = 0)]
+    pub eval_every: u64,
+    /// No progress bar (write progress lines to this file instead); used by --jobs.
+    #[arg(long, hide = true)]
+    pub progress_file: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    PerTask,
+    Conditioned,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum AlgoArg {
+    Sac,
+    Td3,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DataCommand {
+    /// Summary of a task file or of a folder of them: sizes, return per trajectory over time.
+    Info { path: PathBuf },
+}
+
+fn parse_env(s: &str) -> Result<EnvName, String> {
+    s.parse::<EnvName>().map_err(|e| e.to_string())
+}
+
+/// Default steps per task of each preset and mode.
+pub fn preset_steps(preset: Preset, env: EnvName, mode: Mode) -> u64 {
+    match (preset, mode) {
+        (Preset::Paper, _) => match env {
+            EnvName::AntDir => 2_000_000,
+            EnvName::WalkerParams => 1_000_000,
+            _ => 2_500_000,
+        },
+        (Preset::Default, Mode::Conditioned) => 4_000,
+        (Preset::Default, Mode::PerTask) => 20_000,
+    }
+}
+
+/// The run configurations a `collect` command stands for.
+pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
+    let env = a.env;
+    let mut tasks = a
+        .tasks
+        .clone()
+        .unwrap_or_else(|| (0..env.num_tasks()).collect());
+    let mut mode = match (a.mode, a.preset) {
+        (Some(ModeArg::PerTask), _) | (None, Preset::Paper) => Mode::PerTask,
+        (Some(ModeArg::Conditioned), _) | (None, Preset::Default) => Mode::Conditioned,
+    };
+    let mut steps = a.steps;
+    if a.single_task_check {
+        if env != EnvName::CheetahVel {
+            return Err(DataError::Config(
+                "--single-task-check runs on cheetah-vel".into(),
+            ));
+        }
+        tasks = vec![CHECK_TASK];
+        mode = Mode::PerTask;
+        steps = Some(steps.unwrap_or(100_000));
+    }
+    let algo = match a.algo {
+        Some(AlgoArg::Sac) => Algo::Sac,
+        Some(AlgoArg::Td3) => Algo::Td3,
+        None => Algo::paper(env),
+    };
+    let steps = steps.unwrap_or_else(|| preset_steps(a.preset, env, mode));
+    let make = |tasks: Vec<usize>| {
+        let mut c = RunConfig::new(env, tasks, mode, algo, a.seed);
+        c.steps_per_task = steps;
+        if a.preset == Preset::Paper {
+            c.random_steps = 10_000;
+            c.checkpoint_every = 100;
+        }
+        if let Some(r) = a.random_steps {
+            c.random_steps = r;
+        }
+        if let Some(u) = a.updates_per_step {
+            c.updates_per_step = u;
+        }
+        if let Some(e) = a.checkpoint_every {
+            c.checkpoint_every = e;
+        }
+        c
+    };
+    Ok(match mode {
+        Mode::PerTask => tasks.into_iter().map(|t| make(vec![t])).collect(),
+        Mode::Conditioned => vec![make(tasks)],
+    })
+}
+
+fn style() -> ProgressStyle {
+    ProgressStyle::with_template(
+        "{prefix:>14} [{elapsed_precise}] {wide_bar} {pos}/{len} steps {per_sec} eta {eta} {msg}",
+    )
+    .expect("valid template")
+}
+
+/// `native collect`.
+pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataError> {
+    let configs = run_configs(a)?;
+    if a.jobs > 1 && configs.len() > 1 {
+        return collect_parallel(a, &configs);
+    }
+    let eval_every = if a.single_task_check && a.eval_every == 0 {
+        5_000
+    } else {
+        a.eval_every
+    };
+    let multi = MultiProgress::new();
+    for config in configs {
+        let name = config.name();
+        let total = config.steps_per_task * config.tasks.len() as u64;
+        let on_episode: Box<dyn FnMut(&collect::Progress)> = match &a.progress_file {
+            Some(file) => {
+                let file = file.clone();
+                Box::new(move |p| {
+                    let _ = std::fs::write(&file, format!("{} {}\n", p.env_steps, p.total_steps));
+                })
+            }
+            None => {
+                let bar = multi.add(ProgressBar::new(total));
+                bar.set_style(style());
+                bar.set_prefix(name.clone());
+                Box::new(move |p| {
+                    bar.set_position(p.env_steps.min(total));
+                    bar.set_message(format!(
+                        "updates {} | task {} return {:.1}",
+                        p.updates, p.task, p.episode_return
+                    ));
+                    if p.env_steps >= total {
+                        bar.finish();
+                    }
+                })
+            }
+        };
+        let out = collect::run::<DefaultBackend>(
+            config.clone(),
+            models_dir,
+            &a.out,
+            RunOptions {
+                resume: a.resume,
+                on_episode: Some(on_episode),
+                eval_every,
+                on_eval: Some(Box::new(|step, ret| {
+                    eprintln!("eval at {step} env steps: deterministic return {ret:.1}")
+                })),
+            },
+        )?;
+        let s = &out.stats;
+        println!(
+            "{name}: {} env steps, {} updates in {:.1} s ({:.0} env steps/s, {:.0} updates/s); wrote {} file(s) under {}",
+            s.env_steps,
+            s.updates,
+            s.seconds,
+            s.env_steps_per_s,
+            s.updates_per_s,
+            out.files.len(),
+            a.out.join(config.env.as_str()).display()
+        );
+        for (step, ret) in &out.evals {
+            println!("  eval at {step:>8} steps: return {ret:.1}");
+        }
+        let stats = serde_json::json!({"config": config, "stats": s, "evals": out.evals, "final_eval": out.final_eval});
+        let stats_path = a
+            .out
+            .join(config.env.as_str())
+            .join(format!("collect-{name}.json"));
+        super::format::write_atomic(&stats_path, stats.to_string().as_bytes())?;
+        if let Some(ret) = out.final_eval {
+            println!("  final deterministic return (mean of 5 episodes): {ret:.1}");
+            if a.single_task_check {
+                if ret >= CHECK_RETURN {
+                    println!("single-task check PASSED: {ret:.1} >= {CHECK_RETURN}");
+                } else {
+                    return Err(DataError::Config(format!(
+                        "single-task check FAILED: return {ret:.1} < {CHECK_RETURN}"
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Per-task runs in child processes, at most `jobs` at a time, one bar each.
+fn collect_parallel(a: &CollectArgs, configs: &[RunConfig]) -> Result<(), DataError> {
+    let exe = std::env::current_exe().map_err(|e| DataError::Config(e.to_string()))?;
+    let logs = a.out.join(a.env.as_str()).join("logs");
+    std::fs::create_dir_all(&logs).map_err(|source| DataError::Io {
+        path: logs.clone(),
+        source,
+    })?;
+    let multi = MultiProgress::new();
+    let total_bar = multi.add(ProgressBar::new(
+        configs.iter().map(|c| c.steps_per_task).sum(),
+    ));
+    total_bar.set_style(style());
+    total_bar.set_prefix("all tasks");
+    let mut queue: Vec<&RunConfig> = configs.iter().rev().collect();
+    let mut running: Vec<(Child, ProgressBar, PathBuf, u64)> = Vec::new();
+    let mut done_steps = 0u64;
+    let mut failures = Vec::new();
+    while !queue.is_empty() || !running.is_empty() {
+        while running.len() < a.jobs {
+            let Some(c) = queue.pop() else { break };
+            let task = c.tasks[0];
+            let progress = logs.join(format!("task-{task}.progress"));
+            let log =
+                std::fs::File::create(logs.join(format!("task-{task}.log"))).map_err(|source| {
+                    DataError::Io {
+                        path: logs.clone(),
+                        source,
+                    }
+                })?;
+            let mut cmd = Command::new(&exe);
+            cmd.arg("collect")
+                .args(["--env", a.env.as_str(), "--mode", "per-task"])
+                .args(["--tasks", &task.to_string()])
+                .args(["--steps", &c.steps_per_task.to_string()])
+                .args(["--algo", c.algo.as_str()])
+                .args(["--seed", &c.seed.to_string()])
+                .args(["--random-steps", &c.random_steps.to_string()])
+                .args(["--updates-per-step", &c.updates_per_step.to_string()])
+                .args(["--checkpoint-every", &c.checkpoint_every.to_string()])
+                .args(["--eval-every", &a.eval_every.to_string()])
+                .arg("--out")
+                .arg(&a.out)
+                .arg("--progress-file")
+                .arg(&progress)
+                .stdout(log.try_clone().map_err(|source| DataError::Io {
+                    path: logs.clone(),
+                    source,
+                })?)
+                .stderr(log);
+            if a.resume {
+                cmd.arg("--resume");
+            }
+            let child = cmd
+                .spawn()
+                .map_err(|e| DataError::Config(format!("starting {exe:?}: {e}")))?;
+            let bar = multi.insert_before(&total_bar, ProgressBar::new(c.steps_per_task));
+            bar.set_style(style());
+            bar.set_prefix(format!("task-{task}"));
+            running.push((child, bar, progress, c.steps_per_task));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let mut live = 0u64;
+        let mut k = 0;
+        while k < running.len() {
+            let (child, bar, progress, steps) = &mut running[k];
+            let pos = std::fs::read_to_string(&*progress)
+                .ok()
+                .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+                .unwrap_or(0);
+            bar.set_position(pos.min(*steps));
+            match child.try_wait() {
+                Ok(Some(status)) => {
+                    if status.success() {
+                        bar.finish();
+                    } else {
+                        bar.abandon_with_message(format!("failed ({status}), see logs/"));
+                        failures.push(bar.prefix());
+                    }
+                    done_steps += *steps;
+                    running.remove(k);
+                }
+                _ => {
+                    live += pos.min(*steps);
+                    k += 1;
+                }
+            }
+        }
+        total_bar.set_position(done_steps + live);
+    }
+    total_bar.finish();
+    if failures.is_empty() {
+        println!(
+            "all {} tasks written under {}",
+            configs.len(),
+            a.out.join(a.env.as_str()).display()
+        );
+        Ok(())
+    } else {
+        Err(DataError::Config(format!(
+            "{} run(s) failed: {} (logs in {})",
+            failures.len(),
+            failures.join(", "),
+            logs.display()
+        )))
+    }
+}
+
+/// `native data info PATH`.
+pub fn data_command(cmd: &DataCommand) -> Result<(), DataError> {
+    match cmd {
+        DataCommand::Info { path } => info(path),
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// One line per task file: transitions, trajectories, updates, mean return of the first,
+/// middle and last tenth of the trajectories.
+pub fn info_lines(files: &[(PathBuf, TaskData)]) -> Vec<String> {
+    let mut lines = vec![format!(
+        "{:<10} {:>5} {:>9} {:>6} {:>9}  {:>9} {:>9} {:>9}  {:>8} {:>8}",
+        "env", "task", "steps", "trajs", "updates", "first10%", "mid10%", "last10%", "min", "max"
+    )];
+    for (_, d) in files {
+        let r = d.trajectory_returns();
+        let k = (r.len() / 10).max(1).min(r.len());
+        let mid = r.len().saturating_sub(k) / 2;
+        let (lo, hi) = r
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        lines.push(format!(
+            "{:<10} {:>5} {:>9} {:>6} {:>9}  {:>9.1} {:>9.1} {:>9.1}  {:>8.1} {:>8.1}",
+            d.meta.env,
+            d.meta.task,
+            d.len(),
+            r.len(),
+            d.train_step.last().copied().unwrap_or(0),
+            mean(&r[..k]),
+            mean(&r[mid..mid + k]),
+            mean(&r[r.len() - k..]),
+            lo,
+            hi
+        ));
+    }
+    lines
+}
+
+fn info(path: &Path) -> Result<(), DataError> {
+    let mut paths = Vec::new();
+    if path.is_dir() {
+        let rd = std::fs::read_dir(path).map_err(|source| DataError::Io {
+            path: path.into(),
+            source,
+        })?;
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "safetensors") {
+                paths.push(p);
+            }
+        }
+        let num = |p: &PathBuf| {
+            p.file_stem()
+                .and_then(|s| s.to_str()?.strip_prefix("task-")?.parse::<usize>().ok())
+                .unwrap_or(usize::MAX)
+        };
+        paths.sort_by_key(num);
+    } else {
+        paths.push(path.to_path_buf());
+    }
+    if paths.is_empty() {
+        return Err(DataError::Config(format!(
+            "no .safetensors files in {}",
+            path.display()
+        )));
+    }
+    let mut files = Vec::new();
+    for p in paths {
+        let d = read_task_data(&p)?;
+        files.push((p, d));
+    }
+    let m = &files[0].1.meta;
+    println!(
+        "{} task file(s), {} transitions; algo {}, mode {}, seed {}, gamma {}",
+        files.len(),
+        files.iter().map(|(_, d)| d.len()).sum::<usize>(),
+        m.algo,
+        m.mode,
+        m.seed,
+        m.gamma
+    );
+    println!("return per trajectory (sum of rewards), mean over the first / middle / last tenth:");
+    for l in info_lines(&files) {
+        println!("{l}");
+    }
+    Ok(())
+}

@@ -1,0 +1,752 @@
+//! The collector: trains an RL agent from scratch and keeps its whole replay history, in
+//! order, as the offline data of each task (MACAW appendix D.2).
+//!
+//! Two modes:
+//! - **per-task** (the paper): one agent per task, trained on that task alone; its replay
+//!   history is the task's buffer. Tasks are independent runs and can go in parallel
+//!   processes (`--jobs`).
+//! - **conditioned** (cheaper): one agent for all tasks, its observation extended by the
+//!   task parameters ([`task_features`]), episodes round-robin over the tasks; each
+//!   transition goes to its task's buffer without the conditioning. The agent shares what
+//!   it learns about running between tasks, so the same quality costs far fewer
+//!   environment steps and updates per task, but each buffer holds fewer early (poor)
+//!   trajectories of its own task and the policy changes between a task's episodes.
+//!
+//! A run is a function of its configuration and seed: network initialisation, exploration
+//! noise, random actions, minibatch indices all come from one ChaCha8 generator; every
+//! episode resets from a seed derived from (seed, task, episode). Checkpoints (agent,
+//! optimisers, replay, generator state, counters) are written between episodes to a
+//! temporary file and renamed, so `--resume` after a kill continues exactly where the last
+//! checkpoint was, without losing or duplicating transitions (episodes after it are
+//! collected again, identically).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::tensor::backend::AutodiffBackend;
+use macaw_core::batch::Trajectory;
+use macaw_core::tensor_file::TensorFile;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::agent::{pack, unpack, Agent, Minibatch};
+use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
+use super::sac::{Sac, SacConfig};
+use super::td3::{Td3, Td3Config};
+use super::DataError;
+use crate::envs::{self, Env, EnvName, TaskParams, EPISODE_LEN};
+
+/// The default backend of the collectors.
+pub type DefaultBackend = burn::backend::Autodiff<burn_flex::Flex>;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    Sac,
+    Td3,
+}
+
+impl Algo {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algo::Sac => "sac",
+            Algo::Td3 => "td3",
+        }
+    }
+    /// The paper's choice: TD3 for Cheetah-Vel, SAC for the others.
+    pub fn paper(env: EnvName) -> Self {
+        match env {
+            EnvName::CheetahVel | EnvName::CheetahVelOod => Algo::Td3,
+            _ => Algo::Sac,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    PerTask,
+    Conditioned,
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::PerTask => "per-task",
+            Mode::Conditioned => "conditioned",
+        }
+    }
+}
+
+/// Everything that determines a run (one agent).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub env: EnvName,
+    /// Per-task mode: one task; conditioned: all tasks of the run.
+    pub tasks: Vec<usize>,
+    pub mode: Mode,
+    pub algo: Algo,
+    pub seed: u64,
+    /// Environment steps per task (the last episode is completed).
+    pub steps_per_task: u64,
+    /// Uniform random actions for the first this many environment steps of the agent.
+    pub random_steps: u64,
+    /// No updates before this many environment steps.
+    pub update_after: u64,
+    /// Gradient updates per environment step (1 in the papers).
+    pub updates_per_step: u32,
+    pub batch_size: usize,
+    pub replay_capacity: usize,
+    /// Checkpoint every this many episodes (0: never).
+    pub checkpoint_every: u64,
+    pub gamma: f64,
+    pub sac: SacConfig,
+    pub td3: Td3Config,
+}
+
+impl RunConfig {
+    /// Standard settings for a run.
+    pub fn new(env: EnvName, tasks: Vec<usize>, mode: Mode, algo: Algo, seed: u64) -> Self {
+        Self {
+            env,
+            tasks,
+            mode,
+            algo,
+            seed,
+            steps_per_task: 10_000,
+            random_steps: 5_000,
+            update_after: 1_000,
+            updates_per_step: 1,
+            batch_size: 256,
+            replay_capacity: 1_000_000,
+            checkpoint_every: 25,
+            gamma: 0.99,
+            sac: SacConfig::default(),
+            td3: Td3Config::default(),
+        }
+    }
+
+    /// The run's name: `task-<k>` (per-task) or `conditioned`.
+    pub fn name(&self) -> String {
+        match self.mode {
+            Mode::PerTask => format!("task-{}", self.tasks[0]),
+            Mode::Conditioned => "conditioned".into(),
+        }
+    }
+
+    fn total_steps(&self) -> u64 {
+        self.steps_per_task * self.tasks.len() as u64
+    }
+
+    fn check(&self) -> Result<(), DataError> {
+        if self.tasks.is_empty() {
+            return Err(DataError::Config("no tasks".into()));
+        }
+        if self.mode == Mode::PerTask && self.tasks.len() != 1 {
+            return Err(DataError::Config("a per-task run has one task".into()));
+        }
+        for &t in &self.tasks {
+            self.env.check_task(t)?;
+        }
+        if self.batch_size == 0 || self.replay_capacity < self.batch_size {
+            return Err(DataError::Config(
+                "batch size 0 or above the replay capacity".into(),
+            ));
+        }
+        if self.total_steps() * u64::from(self.updates_per_step) >= MAX_EXACT {
+            return Err(DataError::Config(format!(
+                "more than {MAX_EXACT} updates: train_step would not be exact in f32"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// What the conditioned agent sees of a task (appended to its observation): Cheetah-Vel the
+/// goal velocity, Cheetah-Dir the direction, Ant-Dir (cos, sin) of the angle, Walker-Params
+/// the log of every multiplier.
+pub fn task_features(params: &TaskParams) -> Vec<f32> {
+    match params {
+        TaskParams::Velocity { goal_velocity } => vec![*goal_velocity as f32],
+        TaskParams::Direction { direction } => vec![*direction as f32],
+        TaskParams::Angle { angle } => vec![angle.cos() as f32, angle.sin() as f32],
+        TaskParams::Physics(s) => s
+            .body_mass
+            .iter()
+            .copied()
+            .chain(s.body_inertia.iter().flatten().copied())
+            .chain(s.dof_damping.iter().copied())
+            .chain(s.geom_friction.iter().flatten().copied())
+            .map(|m| m.ln() as f32)
+            .collect(),
+    }
+}
+
+/// The reset seed of episode `episode` of task `task`.
+pub fn reset_seed(seed: u64, task: usize, episode: u64) -> u64 {
+    // SplitMix64 finaliser over the three numbers.
+    let mut z = seed
+        ^ (task as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        ^ episode.wrapping_mul(0xbf58_476d_1ce4_e5b9).rotate_left(17);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The agent's generator seed of a run.
+fn agent_seed(c: &RunConfig) -> u64 {
+    reset_seed(
+        c.seed ^ 0x5eed_a9e7,
+        c.tasks[0],
+        u64::MAX - c.tasks.len() as u64,
+    )
+}
+
+/// The whole history: one row per environment step, in collection order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Replay {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    /// 1 where the step terminated the episode.
+    pub terminals: Vec<f32>,
+    /// Index into the run's task list.
+    pub slot: Vec<u32>,
+    /// The run's episode counter.
+    pub episode: Vec<u32>,
+    pub train_step: Vec<u64>,
+}
+
+impl Replay {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    fn to_file(&self) -> TensorFile {
+        let n = self.len();
+        let mut f = TensorFile::default();
+        let ints = |v: &[u32]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+        f.insert("obs", vec![n, self.obs_dim], self.obs.clone());
+        f.insert("actions", vec![n, self.act_dim], self.actions.clone());
+        f.insert("rewards", vec![n], self.rewards.clone());
+        f.insert("next_obs", vec![n, self.obs_dim], self.next_obs.clone());
+        f.insert("terminals", vec![n], self.terminals.clone());
+        f.insert("slot", vec![n], ints(&self.slot));
+        f.insert("episode", vec![n], ints(&self.episode));
+        f.insert(
+            "train_step",
+            vec![n],
+            self.train_step.iter().map(|&x| x as f32).collect(),
+        );
+        f
+    }
+
+    fn from_file(mut f: TensorFile, obs_dim: usize, act_dim: usize) -> Result<Self, DataError> {
+        let mut take = |name: &str, width: usize| -> Result<Vec<f32>, DataError> {
+            let t = f
+                .tensors
+                .remove(name)
+                .ok_or_else(|| DataError::Checkpoint(format!("replay lacks '{name}'")))?;
+            if t.data.len() != t.shape.first().copied().unwrap_or(0) * width {
+                return Err(DataError::Checkpoint(format!(
+                    "replay '{name}' has a bad shape"
+                )));
+            }
+            Ok(t.data)
+        };
+        let r = Replay {
+            obs_dim,
+            act_dim,
+            obs: take("obs", obs_dim)?,
+            actions: take("actions", act_dim)?,
+            rewards: take("rewards", 1)?,
+            next_obs: take("next_obs", obs_dim)?,
+            terminals: take("terminals", 1)?,
+            slot: take("slot", 1)?.into_iter().map(|x| x as u32).collect(),
+            episode: take("episode", 1)?.into_iter().map(|x| x as u32).collect(),
+            train_step: take("train_step", 1)?
+                .into_iter()
+                .map(|x| x as u64)
+                .collect(),
+        };
+        let n = r.len();
+        if [
+            r.obs.len() / obs_dim.max(1),
+            r.slot.len(),
+            r.episode.len(),
+            r.train_step.len(),
+        ]
+        .iter()
+        .any(|&l| l != n)
+        {
+            return Err(DataError::Checkpoint(
+                "replay fields differ in length".into(),
+            ));
+        }
+        Ok(r)
+    }
+
+    /// The trajectories of slot `slot`, in order, each with its train steps.
+    pub fn trajectories(&self, slot: u32) -> Vec<(Trajectory, Vec<u64>)> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let mut out: Vec<(Trajectory, Vec<u64>)> = Vec::new();
+        let mut current: Option<u32> = None;
+        for i in 0..self.len() {
+            if self.slot[i] != slot {
+                continue;
+            }
+            if current != Some(self.episode[i]) {
+                current = Some(self.episode[i]);
+                out.push((Trajectory::default(), Vec::new()));
+            }
+            let (t, steps) = out.last_mut().expect("pushed above");
+            t.obs.push(self.obs[i * o..(i + 1) * o].to_vec());
+            t.actions.push(self.actions[i * a..(i + 1) * a].to_vec());
+            t.rewards.push(self.rewards[i]);
+            t.last_obs = self.next_obs[i * o..(i + 1) * o].to_vec();
+            t.terminated = self.terminals[i] == 1.0;
+            steps.push(self.train_step[i]);
+        }
+        out
+    }
+}
+
+/// Counters and generator state saved in a checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct CheckpointHeader {
+    format: String,
+    config: RunConfig,
+    episodes_done: u64,
+    env_steps: u64,
+    /// Per slot.
+    task_steps: Vec<u64>,
+    rng_seed: Vec<u8>,
+    rng_stream: u64,
+    rng_word_pos: String,
+}
+
+/// Where a run is.
+pub struct RunState<B: AutodiffBackend> {
+    pub config: RunConfig,
+    pub agent: Box<dyn Agent>,
+    pub replay: Replay,
+    rng: ChaCha8Rng,
+    pub episodes_done: u64,
+    pub env_steps: u64,
+    pub task_steps: Vec<u64>,
+    features: Vec<Vec<f32>>,
+    task_params: Vec<TaskParams>,
+    _backend: std::marker::PhantomData<B>,
+}
+
+/// Progress reported after each episode.
+#[derive(Clone, Debug)]
+pub struct Progress {
+    pub env_steps: u64,
+    pub total_steps: u64,
+    pub updates: u64,
+    pub episode: u64,
+    pub episode_return: f64,
+    pub task: usize,
+}
+
+/// Speed of a finished run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunStats {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub seconds: f64,
+    pub env_steps_per_s: f64,
+    pub updates_per_s: f64,
+}
+
+impl<B: AutodiffBackend> RunState<B> {
+    /// A fresh run.
+    pub fn new(config: RunConfig, env: &dyn Env) -> Result<Self, DataError> {
+        config.check()?;
+        let task_params: Vec<TaskParams> = config
+            .tasks
+            .iter()
+            .map(|&t| env.task_params_of(t))
+            .collect::<Result<_, _>>()?;
+        let features: Vec<Vec<f32>> = match config.mode {
+            Mode::PerTask => vec![Vec::new()],
+            Mode::Conditioned => task_params.iter().map(task_features).collect(),
+        };
+        let (o, a) = (config.env.obs_dim(), config.env.act_dim());
+        let agent_obs = o + features[0].len();
+        let mut rng = ChaCha8Rng::seed_from_u64(agent_seed(&config));
+        let device = Default::default();
+        let agent: Box<dyn Agent> = match config.algo {
+            Algo::Sac => Box::new(Sac::<B>::new(
+                agent_obs,
+                a,
+                config.sac.clone(),
+                &mut rng,
+                &device,
+            )),
+            Algo::Td3 => Box::new(Td3::<B>::new(
+                agent_obs,
+                a,
+                config.td3.clone(),
+                &mut rng,
+                &device,
+            )),
+        };
+        Ok(Self {
+            replay: Replay {
+                obs_dim: o,
+                act_dim: a,
+                ..Default::default()
+            },
+            task_steps: vec![0; config.tasks.len()],
+            config,
+            agent,
+            rng,
+            episodes_done: 0,
+            env_steps: 0,
+            features,
+            task_params,
+            _backend: std::marker::PhantomData,
+        })
+    }
+
+    pub fn finished(&self) -> bool {
+        self.task_steps
+            .iter()
+            .all(|&s| s >= self.config.steps_per_task)
+    }
+
+    /// The slot of the next episode: per task always 0; conditioned round-robin over the
+    /// tasks that still need steps.
+    fn next_slot(&self) -> usize {
+        let n = self.config.tasks.len();
+        (0..n)
+            .map(|k| (self.episodes_done as usize + k) % n)
+            .find(|&s| self.task_steps[s] < self.config.steps_per_task)
+            .unwrap_or(0)
+    }
+
+    fn agent_obs(&self, obs: &[f32], slot: usize) -> Vec<f32> {
+        let f = if self.config.mode == Mode::Conditioned {
+            &self.features[slot][..]
+        } else {
+            &[]
+        };
+        obs.iter().chain(f).copied().collect()
+    }
+
+    fn minibatch(&mut self) -> Minibatch {
+        let n = self.replay.len();
+        let lo = n.saturating_sub(self.config.replay_capacity);
+        let (o, a) = (self.replay.obs_dim, self.replay.act_dim);
+        let mut b = Minibatch {
+            len: self.config.batch_size,
+            ..Default::default()
+        };
+        for _ in 0..self.config.batch_size {
+            let i = self.rng.random_range(lo..n);
+            let slot = self.replay.slot[i] as usize;
+            let obs = self.agent_obs(&self.replay.obs[i * o..(i + 1) * o], slot);
+            let next = self.agent_obs(&self.replay.next_obs[i * o..(i + 1) * o], slot);
+            b.obs.extend(obs);
+            b.next_obs.extend(next);
+            b.actions.extend(&self.replay.actions[i * a..(i + 1) * a]);
+            b.rewards.push(self.replay.rewards[i]);
+            b.terminals.push(self.replay.terminals[i]);
+        }
+        b
+    }
+
+    /// Collects one episode (with the updates that go with its steps).
+    pub fn run_episode(&mut self, env: &mut dyn Env) -> Result<Progress, DataError> {
+        let slot = self.next_slot();
+        let task = self.config.tasks[slot];
+        env.set_task(task)?;
+        let mut obs = env
+            .reset(reset_seed(self.config.seed, task, self.episodes_done))
+            .to_vec();
+        let (o, a) = (self.replay.obs_dim, self.replay.act_dim);
+        let mut ret = 0.0;
+        let episode = self.episodes_done as u32;
+        for _ in 0..EPISODE_LEN {
+            let action: Vec<f32> = if self.env_steps < self.config.random_steps {
+                (0..a)
+                    .map(|_| self.rng.random_range(-1.0f32..1.0))
+                    .collect()
+            } else {
+                let x = self.agent_obs(&obs, slot);
+                self.agent.act(&x, true, &mut self.rng)
+            };
+            let train_step = self.agent.updates();
+            let s = env.step(&action)?;
+            ret += s.reward;
+            let r = &mut self.replay;
+            r.obs.extend(&obs);
+            r.actions.extend(&action);
+            r.rewards.push(s.reward as f32);
+            r.next_obs.extend(s.obs);
+            r.terminals.push(if s.terminated { 1.0 } else { 0.0 });
+            r.slot.push(slot as u32);
+            r.episode.push(episode);
+            r.train_step.push(train_step);
+            let done = s.done();
+            obs.clear();
+            obs.extend_from_slice(&r.next_obs[r.next_obs.len() - o..]);
+            self.env_steps += 1;
+            self.task_steps[slot] += 1;
+            if self.env_steps >= self.config.update_after
+                && self.replay.len() >= self.config.batch_size
+            {
+                for _ in 0..self.config.updates_per_step {
+                    let b = self.minibatch();
+                    self.agent.update(&b, &mut self.rng);
+                }
+            }
+            if done {
+                break;
+            }
+        }
+        self.episodes_done += 1;
+        Ok(Progress {
+            env_steps: self.env_steps,
+            total_steps: self.config.total_steps(),
+            updates: self.agent.updates(),
+            episode: self.episodes_done,
+            episode_return: ret,
+            task,
+        })
+    }
+
+    /// Mean return of the deterministic policy over `episodes` episodes of `task` (reset
+    /// seeds apart from the collection's; the run's generator is not touched).
+    pub fn evaluate(
+        &self,
+        env: &mut dyn Env,
+        slot: usize,
+        episodes: u64,
+    ) -> Result<f64, DataError> {
+        let task = self.config.tasks[slot];
+        env.set_task(task)?;
+        let mut dummy = ChaCha8Rng::seed_from_u64(0);
+        let mut total = 0.0;
+        for e in 0..episodes {
+            let mut obs = env.reset(reset_seed(!self.config.seed, task, e)).to_vec();
+            for _ in 0..EPISODE_LEN {
+                let x = self.agent_obs(&obs, slot);
+                let action = self.agent.act(&x, false, &mut dummy);
+                let s = env.step(&action)?;
+                total += s.reward;
+                obs.clear();
+                obs.extend_from_slice(s.obs);
+                if s.done() {
+                    break;
+                }
+            }
+        }
+        Ok(total / episodes as f64)
+    }
+
+    /// The data of every task of the run.
+    pub fn task_data(&self) -> Result<Vec<TaskData>, DataError> {
+        let c = &self.config;
+        let mut out = Vec::new();
+        for (slot, &task) in c.tasks.iter().enumerate() {
+            let mut meta = DataMeta::new(
+                c.env,
+                task,
+                c.gamma,
+                c.algo.as_str(),
+                c.mode.as_str(),
+                c.seed,
+            );
+            meta.task_params = Some(self.task_params[slot].clone());
+            let mut data = TaskData::new(meta);
+            for (traj, steps) in self.replay.trajectories(slot as u32) {
+                data.push(&traj, &steps)?;
+            }
+            out.push(data);
+        }
+        Ok(out)
+    }
+
+    /// Writes the checkpoint (temporary file, then rename).
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), DataError> {
+        let header = CheckpointHeader {
+            format: "macaw-collect-checkpoint-1".into(),
+            config: self.config.clone(),
+            episodes_done: self.episodes_done,
+            env_steps: self.env_steps,
+            task_steps: self.task_steps.clone(),
+            rng_seed: self.rng.get_seed().to_vec(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos().to_string(),
+        };
+        let header =
+            serde_json::to_vec(&header).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        let agent = self.agent.save()?;
+        let replay = self.replay.to_file().to_bytes();
+        write_atomic(path, &pack(&[&header, &agent, &replay]))
+    }
+
+    /// Restores a checkpoint of a run with this configuration.
+    pub fn load_checkpoint(&mut self, path: &Path) -> Result<(), DataError> {
+        let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let s = unpack(&bytes)?;
+        if s.len() != 3 {
+            return Err(DataError::Checkpoint(format!(
+                "{}: not a collector checkpoint",
+                path.display()
+            )));
+        }
+        let h: CheckpointHeader =
+            serde_json::from_slice(s[0]).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        if h.config != self.config {
+            return Err(DataError::Checkpoint(format!(
+                "{} was written by a run with other settings; delete it or run with the same \
+                 arguments",
+                path.display()
+            )));
+        }
+        self.agent.load(s[1])?;
+        let f = TensorFile::from_bytes(s[2]).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        self.replay = Replay::from_file(f, self.replay.obs_dim, self.replay.act_dim)?;
+        let seed: [u8; 32] = h
+            .rng_seed
+            .as_slice()
+            .try_into()
+            .map_err(|_| DataError::Checkpoint("bad generator seed".into()))?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(h.rng_stream);
+        rng.set_word_pos(
+            h.rng_word_pos
+                .parse()
+                .map_err(|_| DataError::Checkpoint("bad generator position".into()))?,
+        );
+        self.rng = rng;
+        self.episodes_done = h.episodes_done;
+        self.env_steps = h.env_steps;
+        self.task_steps = h.task_steps;
+        if self.replay.len() as u64 != self.env_steps {
+            return Err(DataError::Checkpoint(
+                "replay length differs from the step count".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Where a run keeps its checkpoint and progress.
+pub fn checkpoint_path(out: &Path, config: &RunConfig) -> PathBuf {
+    out.join(config.env.as_str())
+        .join("checkpoints")
+        .join(format!("{}.ckpt", config.name()))
+}
+
+/// Called after each episode.
+pub type EpisodeHook = Box<dyn FnMut(&Progress)>;
+/// Called after each evaluation with (env steps, mean return).
+pub type EvalHook = Box<dyn FnMut(u64, f64)>;
+
+/// Options of [`run`] that do not change the data.
+#[derive(Default)]
+pub struct RunOptions {
+    pub resume: bool,
+    /// Called after each episode.
+    pub on_episode: Option<EpisodeHook>,
+    /// Evaluate the deterministic policy of slot 0 every this many env steps (0: never).
+    pub eval_every: u64,
+    /// Called after each evaluation with (env steps, mean return).
+    pub on_eval: Option<EvalHook>,
+}
+
+/// Result of [`run`].
+pub struct RunOutput {
+    pub files: Vec<PathBuf>,
+    pub stats: RunStats,
+    /// (env steps, mean deterministic return) pairs.
+    pub evals: Vec<(u64, f64)>,
+    pub final_eval: Option<f64>,
+}
+
+/// A whole run: (resume,) collect with checkpoints, write the task files, remove the
+/// checkpoint.
+pub fn run<B: AutodiffBackend>(
+    config: RunConfig,
+    models_dir: &Path,
+    out: &Path,
+    mut opts: RunOptions,
+) -> Result<RunOutput, DataError> {
+    let mut env = envs::make(config.env, models_dir, config.tasks[0])?;
+    let mut eval_env = envs::make(config.env, models_dir, config.tasks[0])?;
+    let ckpt = checkpoint_path(out, &config);
+    let mut state = RunState::<B>::new(config, env.as_ref())?;
+    if ckpt.exists() {
+        if !opts.resume {
+            return Err(DataError::Checkpoint(format!(
+                "{} exists (an interrupted run): pass --resume to continue it, or delete it",
+                ckpt.display()
+            )));
+        }
+        state.load_checkpoint(&ckpt)?;
+    }
+    let start = Instant::now();
+    let (steps0, updates0) = (state.env_steps, state.agent.updates());
+    let mut evals = Vec::new();
+    let every = state.config.checkpoint_every;
+    while !state.finished() {
+        let before = state.env_steps;
+        let p = state.run_episode(env.as_mut())?;
+        if let Some(f) = opts.on_episode.as_mut() {
+            f(&p);
+        }
+        if opts.eval_every > 0 && before / opts.eval_every != state.env_steps / opts.eval_every {
+            let ret = state.evaluate(eval_env.as_mut(), 0, 1)?;
+            evals.push((state.env_steps, ret));
+            if let Some(f) = opts.on_eval.as_mut() {
+                f(state.env_steps, ret);
+            }
+        }
+        if every > 0 && state.episodes_done.is_multiple_of(every) && !state.finished() {
+            state.save_checkpoint(&ckpt)?;
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let (steps, updates) = (state.env_steps - steps0, state.agent.updates() - updates0);
+    let final_eval = if opts.eval_every > 0 {
+        Some(state.evaluate(eval_env.as_mut(), 0, 5)?)
+    } else {
+        None
+    };
+    let mut files = Vec::new();
+    for data in state.task_data()? {
+        let path = format::task_path(out, data.meta.env.parse()?, data.meta.task);
+        format::write_task_data(&path, &data)?;
+        files.push(path);
+    }
+    if ckpt.exists() {
+        std::fs::remove_file(&ckpt).map_err(|source| DataError::Io { path: ckpt, source })?;
+    }
+    Ok(RunOutput {
+        files,
+        stats: RunStats {
+            env_steps: steps,
+            updates,
+            seconds,
+            env_steps_per_s: steps as f64 / seconds.max(1e-9),
+            updates_per_s: updates as f64 / seconds.max(1e-9),
+        },
+        evals,
+        final_eval,
+    })
+}

@@ -1,0 +1,71 @@
+//! Offline data for MACAW: the RL agents that gather it (SAC, TD3), the collector, and the
+//! per-task dataset file.
+//!
+//! See native/README.md, section "Offline data", for the commands, budgets and measurements.
+
+pub mod agent;
+pub mod cli;
+pub mod collect;
+pub mod format;
+pub mod nets;
+pub mod sac;
+pub mod td3;
+
+use std::path::PathBuf;
+
+pub use collect::{Algo, Mode, RunConfig};
+pub use format::{read_task_data, read_task_data_for, write_task_data, DataMeta, TaskData, Window};
+
+use crate::envs::{EnvError, EnvName};
+
+/// Everything that can go wrong reading, writing or collecting data.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Format {
+        path: PathBuf,
+        source: macaw_core::tensor_file::TensorFileError,
+    },
+    #[error("{path}: tensor '{name}' is missing")]
+    MissingTensor { path: PathBuf, name: String },
+    #[error("{path}: tensor '{name}' has shape {got:?}, expected {expected:?}")]
+    Shape {
+        path: PathBuf,
+        name: String,
+        expected: Vec<usize>,
+        got: Vec<usize>,
+    },
+    #[error("{path}: tensor '{name}' has a NaN or infinite value at flat index {index}")]
+    NonFinite {
+        path: PathBuf,
+        name: String,
+        index: usize,
+    },
+    #[error("{path}: bad metadata: {message}")]
+    Metadata { path: PathBuf, message: String },
+    #[error("{path}: format version {found}, this build reads version {expected}")]
+    Version {
+        path: PathBuf,
+        found: u32,
+        expected: u32,
+    },
+    #[error("{path}: data of environment '{found}', expected '{expected}'")]
+    EnvMismatch {
+        path: PathBuf,
+        expected: EnvName,
+        found: String,
+    },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+}
