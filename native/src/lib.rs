@@ -10,5 +10,6 @@ pub mod fewshot;
 pub mod mujoco;
 pub mod plot;
 pub mod record;
+pub mod train;
 
 pub use envs::{Env, EnvError, EnvName, StepResult, TaskParams, TaskSplit, EPISODE_LEN};

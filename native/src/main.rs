@@ -87,6 +87,8 @@ enum Command {
     /// Inspect offline data files.
     #[command(subcommand)]
     Data(native::data::cli::DataCommand),
+    /// Meta-train MACAW (or a baseline/ablation) on offline data, evaluate in MuJoCo, export.
+    MetaTrain(native::train::MetaTrainArgs),
     /// Few-shot classification with MAML (appendix C.1): weight-transform vs plain layers.
     Fewshot(native::fewshot::FewShotArgs),
     /// Write the generated glyph set in Omniglot's folder layout (a substitute, not Omniglot).
@@ -143,6 +145,7 @@ fn main() -> ExitCode {
             native::data::cli::collect_command(&models_dir, &args).map_err(Into::into)
         }
         Command::Data(cmd) => native::data::cli::data_command(&cmd).map_err(Into::into),
+        Command::MetaTrain(args) => native::train::command(&models_dir, &args).map_err(Into::into),
         Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
         Command::FewshotGenerate {
             out,
@@ -157,8 +160,13 @@ fn main() -> ExitCode {
                 native::fewshot::OMNIGLOT_SIDE,
             );
             let background = characters * 964 / 1623;
-            native::fewshot::write_omniglot_layout(&set, native::fewshot::OMNIGLOT_SIDE, &out, background)
-                .map_err(Into::into)
+            native::fewshot::write_omniglot_layout(
+                &set,
+                native::fewshot::OMNIGLOT_SIDE,
+                &out,
+                background,
+            )
+            .map_err(Into::into)
         }
     };
     match result {

@@ -1,0 +1,567 @@
+//! `native meta-train`: MACAW meta-training on a task family's offline buffers, with periodic
+//! evaluation in MuJoCo, atomic checkpoints and `--resume`, a run folder (resolved config,
+//! metrics CSV, PNG learning curves) and the export of the final model with one adaptation
+//! batch per test task for the demos.
+//!
+//! A run folder holds `config.json`, `steps.csv` (losses per logged step), `eval.csv`
+//! (returns per evaluation), `checkpoint.safetensors` (model + Adam state),
+//! `losses.png` and `returns.png`. Every meta-step draws its task minibatch from a generator
+//! seeded by (seed, step), so a resumed run repeats exactly what the uninterrupted run does.
+
+pub mod eval;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer};
+use macaw_core::tensor_file::TensorFile;
+use macaw_core::{checkpoint, model_file, Adapter, Cpu, MacawConfig, MacawModel, MetaLearner};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::data::format::{read_task_data_for, task_path, write_atomic};
+use crate::envs::EnvName;
+use crate::plot::{line_chart, Series};
+
+/// Scale of a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// Fits this 2-core machine: standard configuration, fewer steps.
+    Default,
+    /// The paper's scale: 1,000,000 steps, checkpoints every 10,000.
+    Paper,
+    /// A few steps, to check that everything runs.
+    Smoke,
+}
+
+/// Which learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// MACAW as in the paper.
+    Macaw,
+    /// Meta-behaviour cloning: maximum likelihood in both loops.
+    MetaBc,
+    /// MACAW with plain layers instead of weight transforms.
+    NoWt,
+    /// MACAW without the advantage head.
+    NoAdvHead,
+    /// MACAW with the first-order meta-gradient.
+    FirstOrder,
+}
+
+/// Everything a run needs; written to the run folder as `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Task family.
+    pub env: String,
+    /// Learner variant.
+    pub variant: Variant,
+    /// MACAW configuration.
+    pub macaw: MacawConfig,
+    /// Meta-training steps.
+    pub steps: u64,
+    /// Evaluate every this many steps.
+    pub eval_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+    /// Log losses every this many steps.
+    pub log_every: u64,
+    /// Folder with the offline data (`<data>/<env>/task-<k>.safetensors`).
+    pub data_dir: PathBuf,
+    /// Training tasks (default: the family's training split).
+    pub train_tasks: Vec<usize>,
+    /// Test tasks (default: the family's test split).
+    pub test_tasks: Vec<usize>,
+    /// Seed of initialisation, sampling and evaluation.
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// The configuration of a preset and variant.
+    pub fn new(
+        env: EnvName,
+        preset: Preset,
+        variant: Variant,
+        data_dir: PathBuf,
+        seed: u64,
+    ) -> Self {
+        let mut macaw = match variant {
+            Variant::MetaBc => MacawConfig::meta_bc(),
+            _ => MacawConfig::default(),
+        };
+        match variant {
+            Variant::NoWt => macaw.net.layer_kind = macaw_core::LayerKind::Plain,
+            Variant::NoAdvHead => macaw.net.advantage_head = false,
+            Variant::FirstOrder => macaw.outer.meta_gradient = macaw_core::MetaGradient::FirstOrder,
+            Variant::Macaw | Variant::MetaBc => {}
+        }
+        let (steps, eval_every, checkpoint_every, log_every) = match preset {
+            Preset::Default => (10_000, 1_000, 1_000, 50),
+            Preset::Paper => (1_000_000, 10_000, 10_000, 100),
+            Preset::Smoke => (4, 2, 2, 1),
+        };
+        let split = env.split();
+        Self {
+            env: env.as_str().into(),
+            variant,
+            macaw,
+            steps,
+            eval_every,
+            checkpoint_every,
+            log_every,
+            data_dir,
+            train_tasks: split.train.clone(),
+            test_tasks: split.test.clone(),
+            seed,
+        }
+    }
+
+    /// The family.
+    pub fn env_name(&self) -> Result<EnvName> {
+        self.env
+            .parse::<EnvName>()
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    /// Checks what would otherwise fail later.
+    pub fn validate(&self) -> Result<()> {
+        self.macaw.validate()?;
+        let env = self.env_name()?;
+        if self.eval_every == 0 || self.checkpoint_every == 0 || self.log_every == 0 {
+            bail!("eval_every, checkpoint_every and log_every must be positive");
+        }
+        for &t in self.train_tasks.iter().chain(&self.test_tasks) {
+            env.check_task(t)?;
+        }
+        if self.train_tasks.len() < self.macaw.outer.tasks_per_step {
+            bail!(
+                "{} training tasks but {} tasks per meta-step",
+                self.train_tasks.len(),
+                self.macaw.outer.tasks_per_step
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Arguments of `native meta-train`.
+#[derive(Args, Debug, Clone)]
+pub struct MetaTrainArgs {
+    /// Task family.
+    #[arg(long, default_value = "cheetah-vel")]
+    pub env: String,
+    /// Scale.
+    #[arg(long, value_enum, default_value = "default")]
+    pub preset: Preset,
+    /// Learner variant (baselines and ablations).
+    #[arg(long, value_enum, default_value = "macaw")]
+    pub variant: Variant,
+    /// Override the number of meta-steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Override the evaluation interval.
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Only these training tasks (comma separated; the task-sparsity ablation).
+    #[arg(long, value_delimiter = ',')]
+    pub train_tasks: Option<Vec<usize>>,
+    /// A JSON file with a whole TrainConfig (replaces the preset).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Offline data folder.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Run folder (default: runs/<env>-<variant>-seed<seed>).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Continue the run in the run folder from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Where to export the final model (default: models/<env>).
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// Stop with an error instead of collecting missing offline data first.
+    #[arg(long)]
+    pub no_collect: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// One logged meta-step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRow {
+    /// Meta-step.
+    pub step: u64,
+    /// Inner value loss before adaptation.
+    pub value_inner: f64,
+    /// Inner policy loss before adaptation.
+    pub policy_inner: f64,
+    /// Outer value loss.
+    pub value_outer: f64,
+    /// Outer policy loss.
+    pub policy_outer: f64,
+    /// Seconds since the run (or its resumption) started.
+    pub seconds: f64,
+}
+
+/// One evaluation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRow {
+    /// Meta-step.
+    pub step: u64,
+    /// Mean adapted return over test tasks.
+    pub adapted: f64,
+    /// Mean unadapted return over test tasks.
+    pub unadapted: f64,
+}
+
+fn read_rows<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    r.deserialize()
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("parsing {}", path.display()))
+}
+
+fn write_rows<T: Serialize>(path: &Path, rows: &[T]) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.serialize(r)?;
+    }
+    write_atomic(path, &w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?)?;
+    Ok(())
+}
+
+/// Loads the buffers of `tasks`, with a message that says how to make missing data.
+pub fn load_buffers(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<Vec<TaskBuffer>> {
+    tasks
+        .iter()
+        .map(|&t| {
+            let path = task_path(data_dir, env, t);
+            if !path.exists() {
+                bail!(
+                    "no offline data for {env} task {t} at {}: collect it with `cargo run -p native --release -- collect --env {env}`",
+                    path.display()
+                );
+            }
+            Ok(read_task_data_for(&path, env)?.buffer)
+        })
+        .collect()
+}
+
+/// A finished (or resumed and finished) run.
+#[derive(Clone, Debug)]
+pub struct RunOutcome {
+    /// The trained model.
+    pub model: MacawModel<Cpu>,
+    /// Every evaluation.
+    pub evals: Vec<EvalRow>,
+}
+
+/// Runs (or resumes) meta-training in `run_dir`.
+pub fn run(
+    config: &TrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<RunOutcome> {
+    config.validate()?;
+    let env = config.env_name()?;
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let config_path = run_dir.join("config.json");
+    let ckpt_path = run_dir.join("checkpoint.safetensors");
+    if resume {
+        let saved: TrainConfig =
+            serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
+                format!(
+                    "--resume needs {} from an earlier run",
+                    config_path.display()
+                )
+            })?)?;
+        if &saved != config {
+            bail!(
+                "the run folder {} holds a run with another configuration",
+                run_dir.display()
+            );
+        }
+    } else if ckpt_path.exists() {
+        bail!(
+            "{} already holds a run: pass --resume to continue it or choose another --run",
+            run_dir.display()
+        );
+    }
+    write_atomic(
+        &config_path,
+        serde_json::to_string_pretty(config)?.as_bytes(),
+    )?;
+
+    let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
+    let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
+    let device = Default::default();
+    let (info, mut learner) = if resume && ckpt_path.exists() {
+        checkpoint::from_bytes::<Cpu>(&std::fs::read(&ckpt_path)?, &device)?
+    } else {
+        let model = MacawModel::<Cpu>::init(
+            env.as_str(),
+            env.obs_dim(),
+            env.act_dim(),
+            config.macaw.clone(),
+            config.seed,
+            &device,
+        )?;
+        let learner = MetaLearner::new(
+            model.layout.clone(),
+            config.macaw.clone(),
+            model.params.clone(),
+        )?;
+        (model.info, learner)
+    };
+    let start = learner.optimizer.step;
+    let steps_csv = run_dir.join("steps.csv");
+    let eval_csv = run_dir.join("eval.csv");
+    let mut step_rows: Vec<StepRow> = read_rows::<StepRow>(&steps_csv)?
+        .into_iter()
+        .filter(|r| r.step <= start)
+        .collect();
+    let mut eval_rows: Vec<EvalRow> = read_rows::<EvalRow>(&eval_csv)?
+        .into_iter()
+        .filter(|r| r.step <= start)
+        .collect();
+
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(config.steps)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len}  {per_sec}  eta {eta}  {msg}")
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    );
+    bar.set_position(start);
+    let t0 = Instant::now();
+    let (tasks, n_in, n_out) = (
+        config.macaw.outer.tasks_per_step,
+        config.macaw.inner.batch_size,
+        config.macaw.outer.batch_size,
+    );
+    let model_of = |learner: &MetaLearner<Cpu>| MacawModel {
+        info: macaw_core::model::ModelInfo {
+            train_steps: learner.optimizer.step,
+            ..info.clone()
+        },
+        layout: learner.layout.clone(),
+        params: learner.params.clone(),
+    };
+    let evaluate = |learner: &MetaLearner<Cpu>| -> Result<EvalRow> {
+        let adapter = Adapter::new(model_of(learner));
+        let r = eval::evaluate(
+            env,
+            models_dir,
+            &adapter,
+            &config.test_tasks,
+            &test,
+            n_in,
+            config.seed ^ 0xe7a1,
+        )?;
+        Ok(EvalRow {
+            step: learner.optimizer.step,
+            adapted: r.adapted,
+            unadapted: r.unadapted,
+        })
+    };
+    if start == 0 && eval_rows.is_empty() {
+        eval_rows.push(evaluate(&learner)?);
+    }
+    for step in start..config.steps {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(
+            config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step,
+        );
+        let MetaBatch { inner, outer, .. } =
+            sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+        let inner = TaskBatch::<Cpu>::from_host(&inner, &device)?;
+        let outer = TaskBatch::<Cpu>::from_host(&outer, &device)?;
+        let report = learner
+            .step(&inner, &outer)
+            .with_context(|| format!("meta-step {}", step + 1))?;
+        let done = report.step;
+        if done % config.log_every == 0 {
+            step_rows.push(StepRow {
+                step: done,
+                value_inner: report.value_inner,
+                policy_inner: report.policy_inner,
+                value_outer: report.value_outer,
+                policy_outer: report.policy_outer,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+        }
+        if done % config.eval_every == 0 || done == config.steps {
+            eval_rows.push(evaluate(&learner)?);
+        }
+        let last = eval_rows.last().expect("evaluated at start");
+        bar.set_message(format!(
+            "value {:.3} policy {:.3} | return adapted {:.1} unadapted {:.1} (step {})",
+            report.value_outer, report.policy_outer, last.adapted, last.unadapted, last.step
+        ));
+        bar.inc(1);
+        if done % config.checkpoint_every == 0 || done == config.steps {
+            write_atomic(&ckpt_path, &checkpoint::to_bytes(&info, &learner))?;
+            write_rows(&steps_csv, &step_rows)?;
+            write_rows(&eval_csv, &eval_rows)?;
+            plots(run_dir, &step_rows, &eval_rows)?;
+        }
+    }
+    bar.finish();
+    Ok(RunOutcome {
+        model: model_of(&learner),
+        evals: eval_rows,
+    })
+}
+
+fn plots(run_dir: &Path, steps: &[StepRow], evals: &[EvalRow]) -> Result<()> {
+    let s = |name: &str, f: fn(&StepRow) -> f64| Series {
+        name: name.into(),
+        points: steps.iter().map(|r| (r.step as f64, f(r))).collect(),
+    };
+    if !steps.is_empty() {
+        line_chart(
+            &run_dir.join("losses.png"),
+            "outer losses",
+            "meta-step",
+            "loss",
+            &[
+                s("value (outer)", |r| r.value_outer),
+                s("policy AWR (outer)", |r| r.policy_outer),
+            ],
+        )?;
+    }
+    let e = |name: &str, f: fn(&EvalRow) -> f64| Series {
+        name: name.into(),
+        points: evals.iter().map(|r| (r.step as f64, f(r))).collect(),
+    };
+    line_chart(
+        &run_dir.join("returns.png"),
+        "mean return on the test tasks",
+        "meta-step",
+        "return",
+        &[e("adapted", |r| r.adapted), e("unadapted", |r| r.unadapted)],
+    )
+}
+
+/// Writes the model and one adaptation batch per test task (256 transitions drawn
+/// uniformly, as the evaluation protocol does) to `dir`.
+pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u64) -> Result<()> {
+    let env = config.env_name()?;
+    std::fs::create_dir_all(dir.join("batches"))?;
+    write_atomic(&dir.join("model.safetensors"), &model_file::to_bytes(model))?;
+    let buffers = load_buffers(&config.data_dir, env, &config.test_tasks)?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    for (&task, buf) in config.test_tasks.iter().zip(&buffers) {
+        let b = buf.gather(&buf.uniform_indices(config.macaw.inner.batch_size, &mut rng));
+        let mut f = TensorFile::default();
+        let n = b.len;
+        f.insert("obs", vec![n, b.obs_dim], b.obs.clone());
+        f.insert("actions", vec![n, b.act_dim], b.actions.clone());
+        f.insert("mc_return", vec![n], b.mc_return.clone());
+        f.insert("terminal_obs", vec![n, b.obs_dim], b.terminal_obs.clone());
+        f.insert("terminal_discount", vec![n], b.terminal_discount.clone());
+        f.metadata.insert("env".into(), env.as_str().into());
+        f.metadata.insert("task".into(), task.to_string());
+        write_atomic(
+            &dir.join("batches").join(format!("task-{task}.safetensors")),
+            &f.to_bytes(),
+        )?;
+    }
+    Ok(())
+}
+
+/// `native meta-train`.
+pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
+    macaw_core::keep_freed_memory();
+    let env: EnvName = args.env.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut config = match &args.config {
+        Some(path) => serde_json::from_slice(
+            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("{} is not a TrainConfig", path.display()))?,
+        None => TrainConfig::new(env, args.preset, args.variant, args.data.clone(), args.seed),
+    };
+    if let Some(s) = args.steps {
+        config.steps = s;
+    }
+    if let Some(e) = args.eval_every {
+        config.eval_every = e;
+    }
+    if let Some(t) = &args.train_tasks {
+        config.train_tasks = t.clone();
+    }
+    let missing: Vec<usize> = config
+        .train_tasks
+        .iter()
+        .chain(&config.test_tasks)
+        .copied()
+        .filter(|&t| !task_path(&config.data_dir, env, t).exists())
+        .collect();
+    if !missing.is_empty() && !args.no_collect {
+        eprintln!(
+            "no offline data for {} of the tasks in {}: collecting it first (the default budget)",
+            missing.len(),
+            config.data_dir.display()
+        );
+        let mut collect_args = vec![
+            "collect".to_string(),
+            "--env".into(),
+            env.as_str().into(),
+            "--out".into(),
+        ];
+        collect_args.push(config.data_dir.display().to_string());
+        collect_args.extend([
+            "--seed".to_string(),
+            config.seed.to_string(),
+            "--resume".to_string(),
+        ]);
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(flatten)]
+            collect: crate::data::cli::CollectArgs,
+        }
+        let parsed = <Wrapper as clap::Parser>::try_parse_from(collect_args)?;
+        crate::data::cli::collect_command(models_dir, &parsed.collect)?;
+    }
+    let run_dir = args.run.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!(
+            "{}-{}-seed{}",
+            config.env,
+            serde_json::to_value(config.variant)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            config.seed
+        ))
+    });
+    let outcome = run(&config, &run_dir, models_dir, args.resume, false)?;
+    let export_dir = args
+        .export
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("models").join(&config.env));
+    export(&outcome.model, &config, &export_dir, config.seed)?;
+    if let Some(last) = outcome.evals.last() {
+        println!(
+            "step {}: mean test return adapted {:.1}, unadapted {:.1}; run folder {}, model in {}",
+            last.step,
+            last.adapted,
+            last.unadapted,
+            run_dir.display(),
+            export_dir.display()
+        );
+    }
+    Ok(())
+}
