@@ -173,7 +173,7 @@ fn style() -> ProgressStyle {
 pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataError> {
     let configs = run_configs(a)?;
     if a.jobs > 1 && configs.len() > 1 {
-        return collect_parallel(a, &configs);
+        return collect_parallel(models_dir, a, &configs);
     }
     let eval_every = if a.single_task_check && a.eval_every == 0 {
         5_000
@@ -257,7 +257,11 @@ pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataErr
 }
 
 /// Per-task runs in child processes, at most `jobs` at a time, one bar each.
-fn collect_parallel(a: &CollectArgs, configs: &[RunConfig]) -> Result<(), DataError> {
+fn collect_parallel(
+    models_dir: &Path,
+    a: &CollectArgs,
+    configs: &[RunConfig],
+) -> Result<(), DataError> {
     let exe = std::env::current_exe().map_err(|e| DataError::Config(e.to_string()))?;
     let logs = a.out.join(a.env.as_str()).join("logs");
     std::fs::create_dir_all(&logs).map_err(|source| DataError::Io {
@@ -287,7 +291,9 @@ fn collect_parallel(a: &CollectArgs, configs: &[RunConfig]) -> Result<(), DataEr
                     }
                 })?;
             let mut cmd = Command::new(&exe);
-            cmd.arg("collect")
+            cmd.arg("--models-dir")
+                .arg(models_dir)
+                .arg("collect")
                 .args(["--env", a.env.as_str(), "--mode", "per-task"])
                 .args(["--tasks", &task.to_string()])
                 .args(["--steps", &c.steps_per_task.to_string()])
