@@ -189,7 +189,41 @@ pub struct HostBatch {
     pub terminal_discount: Vec<f32>,
 }
 
+/// The fields of a batch that the losses read, in file order.
+pub const BATCH_FIELDS: [&str; 5] = [
+    "obs",
+    "actions",
+    "mc_return",
+    "terminal_obs",
+    "terminal_discount",
+];
+
 impl HostBatch {
+    /// The batch as a one-task batch file: `obs` `[n, obs]`, `actions` `[n, act]`,
+    /// `mc_return` `[n]`, `terminal_obs` `[n, obs]`, `terminal_discount` `[n]` (f32).
+    pub fn to_tensor_file(&self) -> crate::tensor_file::TensorFile {
+        let mut f = crate::tensor_file::TensorFile::default();
+        let n = self.len;
+        let shapes = [
+            vec![n, self.obs_dim],
+            vec![n, self.act_dim],
+            vec![n],
+            vec![n, self.obs_dim],
+            vec![n],
+        ];
+        let data = [
+            &self.obs,
+            &self.actions,
+            &self.mc_return,
+            &self.terminal_obs,
+            &self.terminal_discount,
+        ];
+        for ((name, shape), values) in BATCH_FIELDS.iter().zip(shapes).zip(data) {
+            f.insert(*name, shape, values.clone());
+        }
+        f
+    }
+
     /// Checks sizes and values.
     pub fn validate(&self) -> Result<(), MacawError> {
         let (n, o, a) = (self.len, self.obs_dim, self.act_dim);

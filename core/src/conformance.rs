@@ -22,13 +22,7 @@ use crate::params::Params;
 use crate::tensor_file::TensorFile;
 use crate::MacawError;
 
-const FIELDS: [&str; 5] = [
-    "obs",
-    "actions",
-    "mc_return",
-    "terminal_obs",
-    "terminal_discount",
-];
+use crate::batch::BATCH_FIELDS as FIELDS;
 
 fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
     t.into_data().convert::<f32>().to_vec().expect("f32 data")

@@ -13,13 +13,7 @@ use macaw_core::HostBatch;
 
 use crate::{WebError, WebResult};
 
-const FIELDS: [&str; 5] = [
-    "obs",
-    "actions",
-    "mc_return",
-    "terminal_obs",
-    "terminal_discount",
-];
+use macaw_core::batch::BATCH_FIELDS as FIELDS;
 
 /// Writes one task's batch as a single-task batch file.
 pub fn write(batch: &HostBatch) -> Vec<u8> {
@@ -28,26 +22,7 @@ pub fn write(batch: &HostBatch) -> Vec<u8> {
 
 /// One task's batch as a [`TensorFile`] (single-task layout), to add more tensors to.
 pub fn file(batch: &HostBatch) -> TensorFile {
-    let mut f = TensorFile::default();
-    let n = batch.len;
-    let shapes = [
-        vec![n, batch.obs_dim],
-        vec![n, batch.act_dim],
-        vec![n],
-        vec![n, batch.obs_dim],
-        vec![n],
-    ];
-    let data = [
-        &batch.obs,
-        &batch.actions,
-        &batch.mc_return,
-        &batch.terminal_obs,
-        &batch.terminal_discount,
-    ];
-    for ((name, shape), values) in FIELDS.iter().zip(shapes).zip(data) {
-        f.insert(*name, shape, values.clone());
-    }
-    f
+    batch.to_tensor_file()
 }
 
 /// Reads task `task` of a batch file for a model of the given sizes, checking names, shapes

@@ -17,7 +17,6 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer};
-use macaw_core::tensor_file::TensorFile;
 use macaw_core::{checkpoint, model_file, Adapter, Cpu, MacawConfig, MacawModel, MetaLearner};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -466,13 +465,7 @@ pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     for (&task, buf) in config.test_tasks.iter().zip(&buffers) {
         let b = buf.gather(&buf.uniform_indices(config.macaw.inner.batch_size, &mut rng));
-        let mut f = TensorFile::default();
-        let n = b.len;
-        f.insert("obs", vec![n, b.obs_dim], b.obs.clone());
-        f.insert("actions", vec![n, b.act_dim], b.actions.clone());
-        f.insert("mc_return", vec![n], b.mc_return.clone());
-        f.insert("terminal_obs", vec![n, b.obs_dim], b.terminal_obs.clone());
-        f.insert("terminal_discount", vec![n], b.terminal_discount.clone());
+        let mut f = b.to_tensor_file();
         f.metadata.insert("env".into(), env.as_str().into());
         f.metadata.insert("task".into(), task.to_string());
         write_atomic(
