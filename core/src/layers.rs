@@ -66,6 +66,17 @@ fn step_sizes<B: Backend>(spec: &LayerSpec, params: &Params<B>) -> Vec<Tensor<B,
 }
 
 impl<B: Backend> LayerState<B> {
+    /// The state of a plain layer: its effective parameters are all there is.
+    fn plain(theta: Tensor<B, 2>) -> Self {
+        Self {
+            theta,
+            z: None,
+            b: None,
+            wz: None,
+            corrections: Vec::new(),
+        }
+    }
+
     /// The state of the meta-parameters (task dimension 1).
     pub fn initial(spec: &LayerSpec, params: &Params<B>) -> Self {
         let w = params.tensors[spec.w].clone();
@@ -85,13 +96,7 @@ impl<B: Backend> LayerState<B> {
             }
             LayerKind::Plain => {
                 let theta = Tensor::cat(vec![w.reshape([1, spec.d_in * spec.d_out]), b], 1);
-                Self {
-                    theta,
-                    z: None,
-                    b: None,
-                    wz: None,
-                    corrections: Vec::new(),
-                }
+                Self::plain(theta)
             }
         }
     }
@@ -165,13 +170,7 @@ impl<B: Backend> LayerState<B> {
                 let g_w = g.clone().narrow(1, 0, nw) * steps[0].clone();
                 let g_b = g.narrow(1, nw, spec.d_out) * steps[1].clone();
                 let theta = self.theta.clone() - Tensor::cat(vec![g_w, g_b], 1);
-                Self {
-                    theta,
-                    z: None,
-                    b: None,
-                    wz: None,
-                    corrections: Vec::new(),
-                }
+                Self::plain(theta)
             }
         }
     }
@@ -210,13 +209,7 @@ impl<B: Backend> LayerState<B> {
                     corrections,
                 }
             }
-            LayerKind::Plain => Self {
-                theta: lerp(&self.theta, &other.theta),
-                z: None,
-                b: None,
-                wz: None,
-                corrections: Vec::new(),
-            },
+            LayerKind::Plain => Self::plain(lerp(&self.theta, &other.theta)),
         }
     }
 
