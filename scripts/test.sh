@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The project's test command (README): formatting, lints, every test, the wasm32 build of
-# the core. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
-# environment, the wasm32 target) and reuses what is already there.
+# The project's test command (README): formatting, lints, every test of the workspace, the
+# wasm32 build of the core, and the browser package's wasm tests (Node and headless
+# Chromium) and page test. Installs what it needs on a fresh machine (MuJoCo library, the
+# gymnasium check environment, the wasm32 target, wasm-bindgen-cli, wasm-pack, Chromium,
+# npm packages) and reuses what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
