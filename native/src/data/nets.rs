@@ -145,3 +145,17 @@ pub fn load_record<B: Backend, R: burn::record::Record<B>>(
         .load(bytes.to_vec(), device)
         .map_err(|e| DataError::Checkpoint(format!("loading optimiser state: {e}")))
 }
+
+/// Layer widths `input -> hidden... -> output` of an MLP.
+pub fn widths(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    [input]
+        .into_iter()
+        .chain(hidden.iter().copied())
+        .chain([output])
+        .collect()
+}
+
+/// Adam as both agents use it: burn's defaults with PyTorch's epsilon 1e-8.
+pub fn adam() -> burn::optim::AdamConfig {
+    burn::optim::AdamConfig::new().with_epsilon(1e-8)
+}

@@ -10,7 +10,7 @@
 use burn::module::AutodiffModule;
 use burn::module::Module;
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::activation::softplus;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::Tensor;
@@ -61,11 +61,7 @@ impl<B: Backend> Critics<B> {
         rng: &mut ChaCha8Rng,
         device: &B::Device,
     ) -> Self {
-        let widths: Vec<usize> = [obs_dim + act_dim]
-            .into_iter()
-            .chain(hidden.iter().copied())
-            .chain([1])
-            .collect();
+        let widths = nets::widths(obs_dim + act_dim, hidden, 1);
         Self {
             q1: Mlp::new(&widths, rng, device),
             q2: Mlp::new(&widths, rng, device),
@@ -123,10 +119,6 @@ pub struct Sac<B: AutodiffBackend> {
     updates: u64,
 }
 
-fn adam() -> AdamConfig {
-    AdamConfig::new().with_epsilon(1e-8)
-}
-
 impl<B: AutodiffBackend> Sac<B> {
     pub fn new(
         obs_dim: usize,
@@ -135,11 +127,7 @@ impl<B: AutodiffBackend> Sac<B> {
         rng: &mut ChaCha8Rng,
         device: &B::Device,
     ) -> Self {
-        let widths: Vec<usize> = [obs_dim]
-            .into_iter()
-            .chain(config.hidden.iter().copied())
-            .chain([2 * act_dim])
-            .collect();
+        let widths = nets::widths(obs_dim, &config.hidden, 2 * act_dim);
         let actor = Mlp::new(&widths, rng, device);
         let critics = Critics::new(obs_dim, act_dim, &config.hidden, rng, device);
         let target = critics.valid();
@@ -153,8 +141,8 @@ impl<B: AutodiffBackend> Sac<B> {
             actor,
             critics,
             target,
-            actor_opt: adam().init(),
-            critic_opt: adam().init(),
+            actor_opt: nets::adam().init(),
+            critic_opt: nets::adam().init(),
             alpha_opt,
             updates: 0,
         }
@@ -276,10 +264,10 @@ impl<B: AutodiffBackend> Agent for Sac<B> {
         self.actor = nets::load_module(self.actor.clone(), s[1], &dev)?;
         self.critics = nets::load_module(self.critics.clone(), s[2], &dev)?;
         self.target = nets::load_module(self.target.clone(), s[3], &dev)?;
-        self.actor_opt = adam()
+        self.actor_opt = nets::adam()
             .init()
             .load_record(nets::load_record::<B, _>(s[4], &dev)?);
-        self.critic_opt = adam()
+        self.critic_opt = nets::adam()
             .init()
             .load_record(nets::load_record::<B, _>(s[5], &dev)?);
         self.updates = sc.updates;

@@ -7,7 +7,7 @@
 
 use burn::module::AutodiffModule;
 use burn::optim::adaptor::OptimizerAdaptor;
-use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::backend::AutodiffBackend;
 use burn::tensor::Tensor;
 use rand_chacha::ChaCha8Rng;
@@ -61,10 +61,6 @@ pub struct Td3<B: AutodiffBackend> {
     updates: u64,
 }
 
-fn adam() -> AdamConfig {
-    AdamConfig::new().with_epsilon(1e-8)
-}
-
 impl<B: AutodiffBackend> Td3<B> {
     pub fn new(
         obs_dim: usize,
@@ -73,11 +69,7 @@ impl<B: AutodiffBackend> Td3<B> {
         rng: &mut ChaCha8Rng,
         device: &B::Device,
     ) -> Self {
-        let widths: Vec<usize> = [obs_dim]
-            .into_iter()
-            .chain(config.hidden.iter().copied())
-            .chain([act_dim])
-            .collect();
+        let widths = nets::widths(obs_dim, &config.hidden, act_dim);
         let actor = Mlp::new(&widths, rng, device);
         let critics = Critics::new(obs_dim, act_dim, &config.hidden, rng, device);
         Self {
@@ -89,8 +81,8 @@ impl<B: AutodiffBackend> Td3<B> {
             device: device.clone(),
             actor,
             critics,
-            actor_opt: adam().init(),
-            critic_opt: adam().init(),
+            actor_opt: nets::adam().init(),
+            critic_opt: nets::adam().init(),
             updates: 0,
         }
     }
@@ -194,10 +186,10 @@ impl<B: AutodiffBackend> Agent for Td3<B> {
         self.critics = nets::load_module(self.critics.clone(), s[2], &dev)?;
         self.target_actor = nets::load_module(self.target_actor.clone(), s[3], &dev)?;
         self.target_critics = nets::load_module(self.target_critics.clone(), s[4], &dev)?;
-        self.actor_opt = adam()
+        self.actor_opt = nets::adam()
             .init()
             .load_record(nets::load_record::<B, _>(s[5], &dev)?);
-        self.critic_opt = adam()
+        self.critic_opt = nets::adam()
             .init()
             .load_record(nets::load_record::<B, _>(s[6], &dev)?);
         Ok(())
