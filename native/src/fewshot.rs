@@ -428,15 +428,7 @@ pub fn run(args: &FewShotArgs) -> Result<()> {
 }
 
 fn write_outputs(out: &Path, rows: &[EvalRow], args: &FewShotArgs) -> Result<()> {
-    let tmp = out.join("fewshot.csv.tmp");
-    {
-        let mut w = csv::Writer::from_path(&tmp)?;
-        for r in rows {
-            w.serialize(r)?;
-        }
-        w.flush()?;
-    }
-    std::fs::rename(&tmp, out.join("fewshot.csv"))?;
+    crate::train::write_rows(&out.join("fewshot.csv"), rows)?;
     let mut by_model: BTreeMap<&str, Vec<(f64, f64)>> = BTreeMap::new();
     for r in rows {
         by_model
