@@ -80,3 +80,31 @@ def test_view_refuses_another_models_rollout(server, fixtures: Path, models_dir:
 def test_missing_model_file(tmp_path: Path) -> None:
     with pytest.raises(RolloutError, match="half_cheetah.xml not found in .*MACAW_MJCF_DIR"):
         load_model(tmp_path, "half_cheetah.xml")
+
+
+def test_task_markers(server, fixtures: Path, models_dir: Path) -> None:
+    # Cheetah-Vel: a post moving at the goal velocity from the torso's start.
+    r = load_rollout(fixtures / "cheetah-vel-task3-adapted.json")
+    model, path = load_model(models_dir, r.model_file)
+    view = RolloutView(server.scene, model, path, r, "task-vel", np.zeros(3))
+    view.show(10)
+    x0 = view.xpos[0, 1, 0]
+    assert view.pace is not None and view.arrow is None
+    assert view.pace.position[0] == pytest.approx(x0 + 0.3 * r.dt * 10)
+    view.remove()
+    # Ant-Dir: an arrow above the torso, turned to the goal angle.
+    r = load_rollout(fixtures / "ant-dir-task6-adapted.json")
+    model, path = load_model(models_dir, r.model_file)
+    view = RolloutView(server.scene, model, path, r, "task-dir", np.zeros(3))
+    view.show(5)
+    angle = r.task_params["angle"]
+    assert view.arrow is not None
+    np.testing.assert_allclose(view.arrow.wxyz, [np.cos(angle / 2), 0, 0, np.sin(angle / 2)])
+    np.testing.assert_allclose(view.arrow.position, view.xpos[5, 1] + [0, 0, 0.35])
+    view.remove()
+    # Cheetah-Dir task 1 runs backwards: the arrow points along -x.
+    r = load_rollout(fixtures / "cheetah-dir-task1-adapted.json")
+    model, path = load_model(models_dir, r.model_file)
+    view = RolloutView(server.scene, model, path, r, "task-back", np.zeros(3))
+    assert view.arrow_yaw == pytest.approx(np.pi)
+    view.remove()
