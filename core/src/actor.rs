@@ -89,6 +89,31 @@ impl Actor {
         self
     }
 
+    /// The same policy for observations that lack the last `n` inputs of the first layer,
+    /// as if they were zero (the multi-task baseline's task one-hot at test time, when the
+    /// task is unknown).
+    pub fn without_trailing_inputs(mut self, n: usize) -> Result<Self, MacawError> {
+        let first = self
+            .layers
+            .first_mut()
+            .ok_or_else(|| MacawError::Config("policy has no layers".into()))?;
+        if n >= first.d_in {
+            return Err(MacawError::Config(format!(
+                "cannot drop {n} of the policy's {} inputs",
+                first.d_in
+            )));
+        }
+        if self.obs_mean.is_some() {
+            return Err(MacawError::Config(
+                "dropping inputs of a policy with observation normalisation is not supported"
+                    .into(),
+            ));
+        }
+        first.d_in -= n;
+        first.w.truncate(first.d_in * first.d_out);
+        Ok(self)
+    }
+
     /// Whether every weight is finite.
     pub fn is_finite(&self) -> bool {
         self.layers
@@ -188,8 +213,11 @@ impl<B: Backend> Adapter<B> {
             .with_normalization(&self.model)
     }
 
-    /// Adapts on one task's batch and returns the adapted policy.
-    pub fn adapt(&self, batch: &HostBatch, device: &B::Device) -> Result<Actor, MacawError> {
+    fn adapted(
+        &self,
+        batch: &HostBatch,
+        device: &B::Device,
+    ) -> Result<crate::adapt::Adapted<B>, MacawError> {
         let model = &self.model;
         if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
             return Err(MacawError::Data(format!(
@@ -198,7 +226,7 @@ impl<B: Backend> Adapter<B> {
             )));
         }
         let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
-        let adapted = adapt_from(
+        Ok(adapt_from(
             &model.layout,
             model.config(),
             &model.params,
@@ -206,7 +234,58 @@ impl<B: Backend> Adapter<B> {
             &tb,
             false,
             false,
-        );
+        ))
+    }
+
+    /// Adapts on one task's batch and returns the adapted value function and policy as a
+    /// model of plain layers (each layer's adapted W* and b*; no weight transform, no
+    /// advantage head), for further gradient steps such as online fine-tuning.
+    pub fn adapt_to_plain_model(
+        &self,
+        batch: &HostBatch,
+        device: &B::Device,
+    ) -> Result<MacawModel<B>, MacawError> {
+        let adapted = self.adapted(batch, device)?;
+        let info = &self.model.info;
+        let mut config = info.config.clone();
+        config.net.layer_kind = crate::LayerKind::Plain;
+        config.net.advantage_head = false;
+        let layout = crate::model::layout_for(&config, info.obs_dim, info.act_dim);
+        let mut params = crate::Params::init(&layout, 0, device);
+        let pairs = layout
+            .value
+            .layers
+            .iter()
+            .zip(adapted.value.thetas())
+            .chain(
+                layout
+                    .policy
+                    .layers
+                    .iter()
+                    .zip(adapted.policy.body.thetas()),
+            );
+        for (spec, theta) in pairs {
+            let nw = spec.d_in * spec.d_out;
+            params.tensors[spec.w] = theta
+                .clone()
+                .narrow(1, 0, nw)
+                .reshape([spec.d_in, spec.d_out]);
+            params.tensors[spec.b] = theta.narrow(1, nw, spec.d_out);
+        }
+        Ok(MacawModel {
+            info: crate::model::ModelInfo {
+                config,
+                ..info.clone()
+            },
+            layout,
+            params,
+        })
+    }
+
+    /// Adapts on one task's batch and returns the adapted policy.
+    pub fn adapt(&self, batch: &HostBatch, device: &B::Device) -> Result<Actor, MacawError> {
+        let model = &self.model;
+        let adapted = self.adapted(batch, device)?;
         let actor = Actor::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0)
             .with_normalization(model);
         if !actor.is_finite() {

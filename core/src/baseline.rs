@@ -28,7 +28,8 @@ pub struct MultiTaskLearner<B: Backend> {
     /// Parameters.
     pub params: Params<B>,
     host: Vec<Vec<f32>>,
-    optimizer: Adam,
+    /// Adam state (checkpointed with the parameters).
+    pub optimizer: Adam,
 }
 
 /// Fine-tuning of the multi-task baseline on a test task (the paper's Table 4).
@@ -104,6 +105,23 @@ impl<B: Backend> MultiTaskLearner<B> {
         Self::with_learning_rates(layout, config, params, lrs)
     }
 
+    /// Continues training from a checkpoint's parameters and optimiser moments (the
+    /// learning rates are this learner's own).
+    pub fn resume(
+        layout: ModelLayout,
+        config: MacawConfig,
+        params: Params<B>,
+        moments: Adam,
+    ) -> Self {
+        let mut learner = Self::new(layout, config, params);
+        learner.optimizer = Adam {
+            lrs: learner.optimizer.lrs.clone(),
+            config: learner.optimizer.config.clone(),
+            ..moments
+        };
+        learner
+    }
+
     fn with_learning_rates(
         layout: ModelLayout,
         config: MacawConfig,
@@ -125,6 +143,12 @@ impl<B: Backend> MultiTaskLearner<B> {
     /// One step on a batch of several tasks: MC value regression plus AWR with advantages from
     /// the current value function, averaged over tasks. Returns the loss.
     pub fn step(&mut self, batch: &TaskBatch<B>) -> f64 {
+        let (value, policy) = self.step_losses(batch);
+        value + policy
+    }
+
+    /// [`Self::step`], returning the value and policy losses (means over tasks) separately.
+    pub fn step_losses(&mut self, batch: &TaskBatch<B>) -> (f64, f64) {
         let leaves = Params::<Autodiff<B>>::leaves(&self.params);
         let b = batch.map(Tensor::<Autodiff<B>, 3>::from_inner);
         let value = MlpState::initial(&self.layout.value, &leaves).thetas();
@@ -135,10 +159,42 @@ impl<B: Backend> MultiTaskLearner<B> {
         let body = PolicyState::initial(&self.layout, &leaves).body.thetas();
         let (mean, _) = policy_mean(&self.layout, &body, b.obs.clone());
         let policy_loss = losses::awr(mean, b.actions.clone(), weights, &self.config.loss);
-        let total = (value_loss.sum() + policy_loss.sum()).div_scalar(batch.tasks() as f64);
+        let n = batch.tasks() as f64;
+        let (value_sum, policy_sum) = (value_loss.sum(), policy_loss.sum());
+        let report = (
+            crate::params::scalar(value_sum.clone().inner()) / n,
+            crate::params::scalar(policy_sum.clone().inner()) / n,
+        );
+        let total = (value_sum + policy_sum).div_scalar(n);
         let grads = leaves.grads(&total.backward());
         self.optimizer.update(&mut self.host, &grads.into_host());
         self.params = Params::from_host(&self.layout, &self.host, &batch.obs.device());
-        crate::params::scalar(total)
+        report
     }
+}
+
+/// Fine-tunes trained multi-task parameters on one test task's batch (its observations
+/// already padded with the zero task part), `ft.steps` full-batch Adam steps from a fresh
+/// optimiser, and returns the fine-tuned parameters.
+pub fn fine_tune<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    batch: &crate::batch::HostBatch,
+    ft: &FineTuneConfig,
+    device: &B::Device,
+) -> Result<Params<B>, crate::MacawError> {
+    let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
+    let mut learner =
+        MultiTaskLearner::for_fine_tuning(layout.clone(), config.clone(), params.clone(), ft);
+    for step in 0..ft.steps {
+        let loss = learner.step(&tb);
+        if !loss.is_finite() {
+            return Err(crate::MacawError::NonFinite(format!(
+                "fine-tuning loss is not finite at step {}",
+                step + 1
+            )));
+        }
+    }
+    Ok(learner.params)
 }

@@ -224,6 +224,43 @@ impl HostBatch {
         f
     }
 
+    /// The transitions at `idx`, in that order.
+    pub fn select(&self, idx: &[usize]) -> HostBatch {
+        let rows = |v: &[f32], w: usize| {
+            idx.iter()
+                .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
+                .collect::<Vec<_>>()
+        };
+        HostBatch {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            len: idx.len(),
+            obs: rows(&self.obs, self.obs_dim),
+            actions: rows(&self.actions, self.act_dim),
+            mc_return: rows(&self.mc_return, 1),
+            terminal_obs: rows(&self.terminal_obs, self.obs_dim),
+            terminal_discount: rows(&self.terminal_discount, 1),
+        }
+    }
+
+    /// Appends the transitions of `other` (same sizes).
+    pub fn extend(&mut self, other: &HostBatch) -> Result<(), MacawError> {
+        if (other.obs_dim, other.act_dim) != (self.obs_dim, self.act_dim) {
+            return Err(MacawError::Data(format!(
+                "cannot append a batch of sizes {}/{} to one of sizes {}/{}",
+                other.obs_dim, other.act_dim, self.obs_dim, self.act_dim
+            )));
+        }
+        self.len += other.len;
+        self.obs.extend_from_slice(&other.obs);
+        self.actions.extend_from_slice(&other.actions);
+        self.mc_return.extend_from_slice(&other.mc_return);
+        self.terminal_obs.extend_from_slice(&other.terminal_obs);
+        self.terminal_discount
+            .extend_from_slice(&other.terminal_discount);
+        Ok(())
+    }
+
     /// Checks sizes and values.
     pub fn validate(&self) -> Result<(), MacawError> {
         let (n, o, a) = (self.len, self.obs_dim, self.act_dim);
@@ -328,23 +365,48 @@ pub fn sample_meta_batch(
     outer_n: usize,
     rng: &mut impl Rng,
 ) -> Result<MetaBatch, MacawError> {
-    if tasks > buffers.len() {
+    sample_meta_batch_split(buffers, buffers, tasks, inner_n, outer_n, rng)
+}
+
+/// [`sample_meta_batch`] with the inner (adaptation) batches drawn from other buffers than
+/// the outer ones, one of each per task (the data-quality ablation adapts on a window of
+/// each buffer and meta-trains on the whole buffer).
+pub fn sample_meta_batch_split(
+    inner_buffers: &[TaskBuffer],
+    outer_buffers: &[TaskBuffer],
+    tasks: usize,
+    inner_n: usize,
+    outer_n: usize,
+    rng: &mut impl Rng,
+) -> Result<MetaBatch, MacawError> {
+    if inner_buffers.len() != outer_buffers.len() {
         return Err(MacawError::Config(format!(
-            "{tasks} tasks per step but only {} training buffers",
-            buffers.len()
+            "{} inner buffers but {} outer buffers",
+            inner_buffers.len(),
+            outer_buffers.len()
         )));
     }
-    if let Some(i) = buffers.iter().position(TaskBuffer::is_empty) {
-        return Err(MacawError::Data(format!("training buffer {i} is empty")));
+    if tasks > outer_buffers.len() {
+        return Err(MacawError::Config(format!(
+            "{tasks} tasks per step but only {} training buffers",
+            outer_buffers.len()
+        )));
     }
-    let chosen = rand::seq::index::sample(rng, buffers.len(), tasks).into_vec();
+    for (kind, buffers) in [("inner", inner_buffers), ("outer", outer_buffers)] {
+        if let Some(i) = buffers.iter().position(TaskBuffer::is_empty) {
+            return Err(MacawError::Data(format!(
+                "training buffer {i} ({kind}) is empty"
+            )));
+        }
+    }
+    let chosen = rand::seq::index::sample(rng, outer_buffers.len(), tasks).into_vec();
     let inner = chosen
         .iter()
-        .map(|&i| buffers[i].gather(&buffers[i].contiguous_indices(inner_n, rng)))
+        .map(|&i| inner_buffers[i].gather(&inner_buffers[i].contiguous_indices(inner_n, rng)))
         .collect();
     let outer = chosen
         .iter()
-        .map(|&i| buffers[i].gather(&buffers[i].uniform_indices(outer_n, rng)))
+        .map(|&i| outer_buffers[i].gather(&outer_buffers[i].uniform_indices(outer_n, rng)))
         .collect();
     Ok(MetaBatch {
         tasks: chosen,
@@ -362,4 +424,77 @@ pub struct MetaBatch {
     pub inner: Vec<HostBatch>,
     /// Outer (meta-objective) batch of each chosen task.
     pub outer: Vec<HostBatch>,
+}
+
+/// Reads task `task` of a batch file (the one-task layout of [`HostBatch::to_tensor_file`],
+/// or the inner batches of a conformance batch file, `inner.obs` `[T, n, obs]`, ...) for a
+/// model of the given sizes, checking names, shapes and values. Other tensors are ignored.
+pub fn read_batch_file(
+    f: &crate::tensor_file::TensorFile,
+    task: usize,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<HostBatch, MacawError> {
+    let prefix = if f.tensors.contains_key("obs") {
+        ""
+    } else if f.tensors.contains_key("inner.obs") {
+        "inner."
+    } else {
+        return Err(MacawError::Data(
+            "batch file has neither `obs` nor `inner.obs`: not a batch file".into(),
+        ));
+    };
+    let widths = [obs_dim, act_dim, 1, obs_dim, 1];
+    let mut fields: Vec<Vec<f32>> = Vec::with_capacity(5);
+    let mut len = None;
+    for (field, width) in BATCH_FIELDS.iter().zip(widths) {
+        let name = format!("{prefix}{field}");
+        let t: &crate::tensor_file::HostTensor = f
+            .tensors
+            .get(&name)
+            .ok_or_else(|| MacawError::Data(format!("batch file has no tensor {name}")))?;
+        // Leading task axis for the conformance layout; the last axis is dropped for width 1.
+        let (tasks, n, w) = match (prefix, t.shape.as_slice()) {
+            ("", [n]) if width == 1 => (1, *n, 1),
+            ("", [n, w]) => (1, *n, *w),
+            (_, [tk, n]) if width == 1 && !prefix.is_empty() => (*tk, *n, 1),
+            (_, [tk, n, w]) if !prefix.is_empty() => (*tk, *n, *w),
+            (_, s) => {
+                return Err(MacawError::Data(format!(
+                    "batch file tensor {name} has shape {s:?}, which is not a batch field"
+                )))
+            }
+        };
+        if w != width {
+            return Err(MacawError::Data(format!(
+                "batch file tensor {name} has rows of {w} values, the model expects {width}"
+            )));
+        }
+        if task >= tasks {
+            return Err(MacawError::Data(format!(
+                "batch file holds {tasks} task(s), task {task} was asked for"
+            )));
+        }
+        if *len.get_or_insert(n) != n {
+            return Err(MacawError::Data(format!(
+                "batch file tensor {name} has {n} transitions, other fields differ"
+            )));
+        }
+        let per_task = n * w;
+        fields.push(t.data[task * per_task..(task + 1) * per_task].to_vec());
+    }
+    let mut it = fields.into_iter();
+    let mut next = || it.next().expect("five fields");
+    let batch = HostBatch {
+        obs_dim,
+        act_dim,
+        len: len.unwrap_or(0),
+        obs: next(),
+        actions: next(),
+        mc_return: next(),
+        terminal_obs: next(),
+        terminal_discount: next(),
+    };
+    batch.validate()?;
+    Ok(batch)
 }

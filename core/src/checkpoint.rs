@@ -24,13 +24,20 @@ struct OptimizerHeader {
 /// Serialises a learner and its model metadata.
 pub fn to_bytes<B: Backend>(info: &ModelInfo, learner: &MetaLearner<B>) -> Vec<u8> {
     let mut info = info.clone();
-    info.train_steps = learner.optimizer.step;
     info.config = learner.config.clone();
     let model = MacawModel {
         info,
         layout: learner.layout.clone(),
         params: learner.params.clone(),
     };
+    model_to_bytes(&model, &learner.optimizer)
+}
+
+/// Serialises any model with the Adam state that trains it (meta-learner or multi-task
+/// baseline); `train_steps` is taken from the optimiser.
+pub fn model_to_bytes<B: Backend>(model: &MacawModel<B>, opt: &Adam) -> Vec<u8> {
+    let mut model = model.clone();
+    model.info.train_steps = opt.step;
     let inner = model_file::to_tensor_file(&model);
     let mut file = TensorFile {
         metadata: inner.metadata,
@@ -39,8 +46,7 @@ pub fn to_bytes<B: Backend>(info: &ModelInfo, learner: &MetaLearner<B>) -> Vec<u
     for (name, t) in inner.tensors {
         file.tensors.insert(format!("model.{name}"), t);
     }
-    let opt = &learner.optimizer;
-    for ((spec, m), v) in learner.layout.tensors.iter().zip(&opt.m).zip(&opt.v) {
+    for ((spec, m), v) in model.layout.tensors.iter().zip(&opt.m).zip(&opt.v) {
         file.insert(
             format!("adam.m.{}", spec.name),
             spec.file_shape.clone(),
@@ -66,6 +72,26 @@ pub fn from_bytes<B: Backend>(
     bytes: &[u8],
     device: &B::Device,
 ) -> Result<(ModelInfo, MetaLearner<B>), MacawError> {
+    let (model, adam) = model_from_bytes::<B>(bytes, device)?;
+    let mut learner = MetaLearner::new(
+        model.layout.clone(),
+        model.info.config.clone(),
+        model.params.clone(),
+    )?;
+    learner.optimizer = Adam {
+        lrs: learner.optimizer.lrs.clone(),
+        config: learner.optimizer.config.clone(),
+        ..adam
+    };
+    Ok((model.info, learner))
+}
+
+/// Restores a model and the moments and step count of its optimiser (the learning rates of
+/// the returned `Adam` are empty: the caller's learner sets them).
+pub fn model_from_bytes<B: Backend>(
+    bytes: &[u8],
+    device: &B::Device,
+) -> Result<(MacawModel<B>, Adam), MacawError> {
     let file = TensorFile::from_bytes(bytes).map_err(ModelFileError::from)?;
     let header: OptimizerHeader = serde_json::from_str(
         file.metadata
@@ -96,11 +122,6 @@ pub fn from_bytes<B: Backend>(
         }
     }
     let model = model_file::from_tensor_file::<B>(&model_part, device)?;
-    let mut learner = MetaLearner::new(
-        model.layout.clone(),
-        model.info.config.clone(),
-        model.params.clone(),
-    )?;
     let mut take = |kind: &str, name: &str, n: usize| {
         let key = format!("adam.{kind}.{name}");
         match moments.remove(&key) {
@@ -112,16 +133,11 @@ pub fn from_bytes<B: Backend>(
             None => Err(MacawError::Data(format!("checkpoint has no tensor {key}"))),
         }
     };
-    let mut adam = Adam::new(
-        &[],
-        learner.optimizer.lrs.clone(),
-        learner.optimizer.config.clone(),
-    );
+    let mut adam = Adam::new(&[], Vec::new(), model.info.config.outer.adam.clone());
     for spec in &model.layout.tensors {
         adam.m.push(take("m", &spec.name, spec.numel())?);
         adam.v.push(take("v", &spec.name, spec.numel())?);
     }
     adam.step = header.step;
-    learner.optimizer = adam;
-    Ok((model.info, learner))
+    Ok((model, adam))
 }

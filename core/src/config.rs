@@ -213,6 +213,18 @@ impl MacawConfig {
         c
     }
 
+    /// The multi-task baseline's networks and learning rates (the paper's Table 4): plain
+    /// 3 x 100 MLPs (no weight transform, no advantage head), Adam with value and policy
+    /// learning rates 1e-4, 5 tasks of 256 transitions per step.
+    pub fn multitask() -> Self {
+        let mut c = Self::default();
+        c.net.layer_kind = LayerKind::Plain;
+        c.net.advantage_head = false;
+        c.outer.value_lr = 1e-4;
+        c.outer.policy_lr = 1e-4;
+        c
+    }
+
     /// Checks the values that would otherwise fail deep inside a computation.
     pub fn validate(&self) -> Result<(), crate::MacawError> {
         let bad = |what: &str| Err(crate::MacawError::Config(what.to_string()));

@@ -28,6 +28,10 @@ pub struct ModelInfo {
     /// Meta-training steps taken.
     #[serde(default)]
     pub train_steps: u64,
+    /// Size of the one-hot task index appended to the environment's observation (the
+    /// multi-task baseline; 0 for MACAW). `obs_dim` includes it; at test time it is zero.
+    #[serde(default)]
+    pub task_one_hot: usize,
     /// Configuration.
     pub config: MacawConfig,
 }
@@ -132,6 +136,7 @@ impl<B: Backend> MacawModel<B> {
             obs_mean: None,
             obs_std: None,
             train_steps: 0,
+            task_one_hot: 0,
             config,
         };
         Ok(Self {

@@ -125,6 +125,12 @@ pub fn from_tensor_file<B: Backend>(
             "observation and action sizes must be positive".into(),
         ));
     }
+    if info.task_one_hot >= info.obs_dim {
+        return Err(ModelFileError::BadMetadata(format!(
+            "task_one_hot ({}) must be smaller than obs_dim ({})",
+            info.task_one_hot, info.obs_dim
+        )));
+    }
     for (name, v) in [("obs_mean", &info.obs_mean), ("obs_std", &info.obs_std)] {
         if let Some(v) = v {
             if v.len() != info.obs_dim || v.iter().any(|x| !x.is_finite()) {

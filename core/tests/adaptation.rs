@@ -192,3 +192,44 @@ fn target_mix_equals_materialised_raw_parameters() {
         );
     }
 }
+
+#[test]
+fn adapted_plain_model_is_the_adapted_networks() {
+    let (model, _) = setup(MacawConfig::default());
+    let family = PointGoal::default();
+    let buf = family.behaviour_buffer(3, 30, model.config().loss.gamma, 5);
+    let batch = buf.gather(&buf.uniform_indices(64, &mut rand::rngs::StdRng::seed_from_u64(2)));
+    let adapter = macaw_core::Adapter::new(model.clone());
+    let plain = adapter
+        .adapt_to_plain_model(&batch, &Default::default())
+        .unwrap();
+    assert_eq!(plain.config().net.layer_kind, macaw_core::LayerKind::Plain);
+    assert!(plain.layout.head.is_none());
+    // The plain model's policy acts like the adapted policy.
+    let mut adapted = adapter.adapt(&batch, &Default::default()).unwrap();
+    let mut from_plain = Actor::meta(&plain);
+    for obs in [[0.1f32, -0.3, 0.5, 0.2], [1.0, 1.0, -1.0, 0.0]] {
+        let (a, b) = (
+            adapted.act(&obs[..OBS_DIM]).unwrap(),
+            from_plain.act(&obs[..OBS_DIM]).unwrap(),
+        );
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+    }
+    // And its value function is the adapted one.
+    let tb = TaskBatch::<Cpu>::from_host(&[batch], &Default::default()).unwrap();
+    let full = adapt(
+        &model.layout,
+        model.config(),
+        &model.params,
+        &tb,
+        false,
+        false,
+    );
+    let v_adapted = nets::value(&model.layout, &full.value.thetas(), tb.obs.clone());
+    let plain_value = macaw_core::nets::MlpState::initial(&plain.layout.value, &plain.params);
+    let v_plain = nets::value(&plain.layout, &plain_value.thetas(), tb.obs.clone());
+    let diff = scalar((v_adapted - v_plain).abs().max());
+    assert!(diff < 1e-4, "value differs by {diff}");
+}

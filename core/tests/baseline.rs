@@ -52,3 +52,30 @@ fn fine_tuning_lowers_the_test_task_loss() {
     let losses: Vec<f64> = (0..ft.steps).map(|_| learner.step(&tb)).collect();
     assert!(losses[ft.steps - 1] < losses[0], "losses {losses:?}");
 }
+
+#[test]
+fn dropping_the_task_inputs_equals_zero_task_inputs() {
+    let mut config = macaw_core::MacawConfig::multitask();
+    config.net.hidden = vec![8, 8];
+    let model = macaw_core::MacawModel::<macaw_core::Cpu>::init(
+        "test",
+        5,
+        2,
+        config,
+        4,
+        &Default::default(),
+    )
+    .unwrap();
+    let mut full = macaw_core::Actor::meta(&model);
+    let mut dropped = macaw_core::Actor::meta(&model)
+        .without_trailing_inputs(3)
+        .unwrap();
+    assert_eq!(dropped.obs_dim(), 2);
+    let obs = [0.7f32, -1.2];
+    let a = full.act(&[obs[0], obs[1], 0.0, 0.0, 0.0]).unwrap();
+    assert_eq!(dropped.act(&obs).unwrap(), a);
+    assert_ne!(full.act(&[obs[0], obs[1], 1.0, 0.0, 0.0]).unwrap(), a);
+    assert!(macaw_core::Actor::meta(&model)
+        .without_trailing_inputs(5)
+        .is_err());
+}
