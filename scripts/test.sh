@@ -30,6 +30,10 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "cargo test"
 cargo test --workspace
 
+step "demo/viser (pytest in .venv-viser)"
+scripts/setup-viser.sh
+scripts/test-viser.sh
+
 step "macaw-core for wasm32-unknown-unknown"
 cargo build -p macaw-core --target wasm32-unknown-unknown --release
 

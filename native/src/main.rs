@@ -89,6 +89,15 @@ enum Command {
     Data(native::data::cli::DataCommand),
     /// Meta-train MACAW (or a baseline/ablation) on offline data, evaluate in MuJoCo, export.
     MetaTrain(native::train::MetaTrainArgs),
+    /// Evaluate a model with the protocol (adapt on offline data, roll out), optionally
+    /// recording rollouts for the demos.
+    Eval(native::train::tools::EvalArgs),
+    /// Export a run's last checkpoint as a model folder (model + one batch per test task).
+    Export(native::train::tools::ExportArgs),
+    /// The core's cross-check: meta-gradient and adapted parameters of a model on a batch file.
+    Conformance(native::train::tools::ConformanceArgs),
+    /// Online fine-tuning after offline adaptation (appendix D.4, Table 2).
+    Finetune(native::train::tools::FinetuneArgs),
     /// Few-shot classification with MAML (appendix C.1): weight-transform vs plain layers.
     Fewshot(native::fewshot::FewShotArgs),
     /// Write the generated glyph set in Omniglot's folder layout (a substitute, not Omniglot).
@@ -146,6 +155,16 @@ fn main() -> ExitCode {
         }
         Command::Data(cmd) => native::data::cli::data_command(&cmd).map_err(Into::into),
         Command::MetaTrain(args) => native::train::command(&models_dir, &args).map_err(Into::into),
+        Command::Eval(args) => {
+            native::train::tools::eval_command(&models_dir, &args).map_err(Into::into)
+        }
+        Command::Export(args) => native::train::tools::export_command(&args).map_err(Into::into),
+        Command::Conformance(args) => {
+            native::train::tools::conformance_command(&args).map_err(Into::into)
+        }
+        Command::Finetune(args) => {
+            native::train::tools::finetune_command(&models_dir, &args).map_err(Into::into)
+        }
         Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
         Command::FewshotGenerate {
             out,
@@ -172,7 +191,13 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            let mut message = e.to_string();
+            let mut source = e.source();
+            while let Some(cause) = source {
+                message += &format!(": {cause}");
+                source = cause.source();
+            }
+            eprintln!("error: {message}");
             ExitCode::FAILURE
         }
     }

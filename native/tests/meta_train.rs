@@ -169,3 +169,220 @@ fn missing_data_says_how_to_collect() {
     .unwrap_err();
     assert!(err.to_string().contains("collect"), "{err}");
 }
+
+fn tiny_multitask(data: PathBuf, steps: u64) -> TrainConfig {
+    let mut c = tiny_config(data, steps);
+    c.variant = Variant::MtFt;
+    c.macaw = macaw_core::MacawConfig {
+        net: macaw_core::config::NetConfig {
+            layer_kind: macaw_core::LayerKind::Plain,
+            advantage_head: false,
+            ..c.macaw.net.clone()
+        },
+        ..c.macaw.clone()
+    };
+    c.fine_tune.steps = 3;
+    c
+}
+
+#[test]
+fn multitask_baseline_trains_resumes_and_evaluates() {
+    let data = tmp("mt-data");
+    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    let models = default_models_dir();
+    let full = train::run(
+        &tiny_multitask(data.clone(), 4),
+        &tmp("mt-full"),
+        &models,
+        false,
+        true,
+    )
+    .unwrap();
+    assert_eq!(
+        full.model.info.task_one_hot, 3,
+        "one-hot of the 3 training tasks"
+    );
+    assert_eq!(full.model.info.obs_dim, EnvName::CheetahVel.obs_dim() + 3);
+    assert_eq!(full.evals.len(), 3);
+    assert!(full.evals.iter().all(|e| e.adapted.is_finite()));
+    // Fine-tuning changes the policy, so the adapted and unadapted returns differ.
+    assert!(full.evals.iter().any(|e| e.adapted != e.unadapted));
+
+    let part_dir = tmp("mt-part");
+    let mut cfg = tiny_multitask(data.clone(), 2);
+    train::run(&cfg, &part_dir, &models, false, true).unwrap();
+    cfg.steps = 4;
+    std::fs::write(
+        part_dir.join("config.json"),
+        serde_json::to_string(&cfg).unwrap(),
+    )
+    .unwrap();
+    let resumed = train::run(&cfg, &part_dir, &models, true, true).unwrap();
+    assert_eq!(resumed.model.params.to_host(), full.model.params.to_host());
+    assert_eq!(resumed.evals, full.evals);
+
+    // The multi-task model is evaluated through `eval` too: zero task part, fine-tuning.
+    let export = tmp("mt-export");
+    train::export(&full.model, &cfg, &export, 0).unwrap();
+    let args = train::tools::EvalArgs {
+        model: export.join("model.safetensors"),
+        env: None,
+        tasks: Some(vec![2]),
+        rollouts: 1,
+        batch_size: 16,
+        data: data.clone(),
+        batches: Some(export.join("batches")),
+        adapt_window: None,
+        record: None,
+        json: true,
+        seed: 0,
+    };
+    train::tools::eval_command(&models, &args).unwrap();
+}
+
+#[test]
+fn adaptation_window_and_sparsity() {
+    let (train_tasks, test_tasks) = train::sparse_split(3).unwrap();
+    assert_eq!(train_tasks, vec![0, 16, 32]);
+    assert_eq!(test_tasks.len(), 37);
+    let (t10, _) = train::sparse_split(10).unwrap();
+    assert_eq!(t10, (0..10).map(|i| 4 * i).collect::<Vec<_>>());
+    assert_eq!(train::sparse_split(20).unwrap().0.len(), 20);
+    assert!(train::sparse_split(7).is_err());
+    let w: train::AdaptWindow = "last:1".parse().unwrap();
+    assert_eq!(w.part, train::WindowPart::Last);
+    assert!("best:3".parse::<train::AdaptWindow>().is_err());
+    assert!("first:0".parse::<train::AdaptWindow>().is_err());
+    let cfg = TrainConfig::new(
+        EnvName::CheetahVel,
+        Preset::Default,
+        Variant::Macaw,
+        "data".into(),
+        0,
+    )
+    .with_tasks(train_tasks, test_tasks);
+    assert_eq!(
+        cfg.macaw.outer.tasks_per_step, 3,
+        "no more tasks per step than tasks"
+    );
+    assert!(cfg.run_name().contains("tasks3"), "{}", cfg.run_name());
+
+    // A run whose adaptation data is the last trajectory of each buffer: the inner batches
+    // then come from its 30 transitions only, and the run differs from a whole-buffer run.
+    let data = tmp("win-data");
+    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    let models = default_models_dir();
+    let whole = train::run(
+        &tiny_config(data.clone(), 2),
+        &tmp("win-whole"),
+        &models,
+        false,
+        true,
+    )
+    .unwrap();
+    let mut cfg = tiny_config(data.clone(), 2);
+    cfg.adaptation_window = Some(w);
+    let windowed = train::run(&cfg, &tmp("win-last"), &models, false, true).unwrap();
+    assert_ne!(
+        windowed.model.params.to_host(),
+        whole.model.params.to_host()
+    );
+    assert!(cfg.run_name().contains("adapt-last1"), "{}", cfg.run_name());
+}
+
+#[test]
+fn eval_records_and_finetune_improves_nothing_silently() {
+    let data = tmp("tools-data");
+    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    let models = default_models_dir();
+    let run_dir = tmp("tools-run");
+    let cfg = tiny_config(data.clone(), 2);
+    let out = train::run(&cfg, &run_dir, &models, false, true).unwrap();
+
+    // export from the run folder equals exporting the outcome.
+    let export = tmp("tools-export");
+    train::tools::export_command(&train::tools::ExportArgs {
+        run: run_dir.clone(),
+        out: Some(export.clone()),
+    })
+    .unwrap();
+    let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
+    assert_eq!(exported.params.to_host(), out.model.params.to_host());
+
+    // eval --record writes the pair of rollouts the demos read.
+    let rec = tmp("tools-rec");
+    let args = train::tools::EvalArgs {
+        model: export.join("model.safetensors"),
+        env: None,
+        tasks: Some(vec![2, 3]),
+        rollouts: 2,
+        batch_size: 16,
+        data: data.clone(),
+        batches: None,
+        adapt_window: None,
+        record: Some(rec.clone()),
+        json: true,
+        seed: 0,
+    };
+    train::tools::eval_command(&models, &args).unwrap();
+    for t in [2, 3] {
+        for kind in ["adapted", "unadapted"] {
+            let r = native::record::Rollout::load(
+                &rec.join(format!("cheetah-vel-task{t}-{kind}.json")),
+            )
+            .unwrap();
+            assert_eq!(r.policy, kind);
+            assert_eq!(r.task, t);
+            assert_eq!(r.rewards.len(), envs::EPISODE_LEN);
+        }
+    }
+    // Errors name the problem.
+    let bad = train::tools::EvalArgs {
+        model: data.join("cheetah-vel/task-0.safetensors"),
+        ..args.clone()
+    };
+    let err = format!(
+        "{:#}",
+        train::tools::eval_command(&models, &bad).unwrap_err()
+    );
+    assert!(err.contains("not a usable model file"), "{err}");
+    let wrong_env = train::tools::EvalArgs {
+        env: Some("ant-dir".into()),
+        ..args.clone()
+    };
+    let err = format!(
+        "{:#}",
+        train::tools::eval_command(&models, &wrong_env).unwrap_err()
+    );
+    assert!(err.contains("ant-dir"), "{err}");
+
+    // Online fine-tuning: returns at 0 and after 2 trajectories, gradient steps after the
+    // first (warm-up 1), finite; the step-0 return is the offline-adapted policy's.
+    let settings = native::train::finetune::FineTuneOnline {
+        report_at: vec![0, 400],
+        grad_steps: 3,
+        warmup_trajectories: 1,
+        batch_size: 16,
+        offline_batch: 16,
+        eval_rollouts: 1,
+        seed: 0,
+    };
+    let buffers = train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
+    let curves = native::train::finetune::fine_tune_tasks(
+        EnvName::CheetahVel,
+        &models,
+        &exported,
+        &[2],
+        &buffers,
+        &settings,
+    )
+    .unwrap();
+    assert_eq!(curves.len(), 1);
+    let steps: Vec<u64> = curves[0].returns.iter().map(|r| r.0).collect();
+    assert_eq!(steps, vec![0, 400]);
+    assert!(curves[0].returns.iter().all(|r| r.1.is_finite()));
+    assert_ne!(
+        curves[0].returns[0].1, curves[0].returns[1].1,
+        "training changed the policy"
+    );
+}

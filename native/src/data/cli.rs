@@ -113,6 +113,12 @@ pub fn preset_steps(preset: Preset, env: EnvName, mode: Mode) -> u64 {
 /// The run configurations a `collect` command stands for.
 pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
     let env = a.env;
+    if env.data_env() != env {
+        return Err(DataError::Config(format!(
+            "{env} reads the data of {}: collect that family instead",
+            env.data_env()
+        )));
+    }
     let mut tasks = a
         .tasks
         .clone()

@@ -208,9 +208,9 @@ pub fn slice_buffer(b: &TaskBuffer, lo: usize, hi: usize) -> TaskBuffer {
     }
 }
 
-/// The file of task `task` under `dir/<env>/`.
+/// The file of task `task` under `dir/<env>/` (the folder of [`EnvName::data_env`]).
 pub fn task_path(dir: &Path, env: EnvName, task: usize) -> PathBuf {
-    dir.join(env.as_str())
+    dir.join(env.data_env().as_str())
         .join(format!("task-{task}.safetensors"))
 }
 
@@ -289,8 +289,9 @@ pub fn read_task_data(path: &Path) -> Result<TaskData, DataError> {
     parse_task_data(path, &bytes)
 }
 
-/// Reads a file and checks that it holds data of `env`.
+/// Reads a file and checks that it holds data of `env` (of its [`EnvName::data_env`]).
 pub fn read_task_data_for(path: &Path, env: EnvName) -> Result<TaskData, DataError> {
+    let env = env.data_env();
     let data = read_task_data(path)?;
     if data.meta.env != env.as_str() {
         return Err(DataError::EnvMismatch {

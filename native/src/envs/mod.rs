@@ -61,6 +61,15 @@ impl EnvName {
         }
     }
 
+    /// The family whose offline data this family uses: Cheetah-Vel-OOD shares the 40
+    /// Cheetah-Vel goals, so it reads `data/cheetah-vel/`.
+    pub fn data_env(self) -> EnvName {
+        match self {
+            EnvName::CheetahVelOod => EnvName::CheetahVel,
+            e => e,
+        }
+    }
+
     /// The MJCF file in `models/mjcf`.
     pub fn model_file(self) -> &'static str {
         match self {

@@ -1,13 +1,15 @@
 //! The evaluation protocol of the authors' code: per test task, draw 256 transitions
-//! uniformly from the task's offline buffer, take one value and one policy step with the
-//! learned step sizes, roll the adapted policy out deterministically (mean action) for one
-//! episode; report the mean return over test tasks, and the unadapted policy's beside it.
+//! uniformly from the task's offline buffer, adapt (MACAW: one value and one policy step with
+//! the learned step sizes; the multi-task baseline: 20 fine-tuning steps), roll the adapted
+//! policy out deterministically (mean action) for one episode; report the mean return over
+//! test tasks, and the unadapted policy's beside it.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use macaw_core::baseline::{fine_tune, with_task_one_hot, FineTuneConfig};
 use macaw_core::batch::TaskBuffer;
-use macaw_core::{Actor, Adapter, Cpu};
+use macaw_core::{Actor, Adapter, Cpu, HostBatch, MacawModel};
 use rand::SeedableRng;
 
 use crate::envs::{self, EnvName};
@@ -16,14 +18,79 @@ use crate::record::{Recorder, Rollout};
 /// Returns of one evaluation.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EvalResult {
-    /// Mean return of the adapted policy over the tasks.
+    /// Mean return of the adapted policy over the tasks (and rollouts).
     pub adapted: f64,
     /// Mean return of the unadapted meta-policy.
     pub unadapted: f64,
-    /// Adapted return per task.
+    /// Adapted return per task (mean over its rollouts).
     pub adapted_per_task: Vec<f64>,
-    /// Unadapted return per task.
+    /// Unadapted return per task (mean over its rollouts).
     pub unadapted_per_task: Vec<f64>,
+}
+
+/// A trained model that turns a task's offline batch into a policy.
+pub trait Adaptable {
+    /// The policy before adaptation.
+    fn unadapted(&self) -> Result<Actor>;
+    /// The policy adapted on one task's batch.
+    fn adapted(&self, batch: &HostBatch) -> Result<Actor>;
+}
+
+/// MACAW: the inner loop with the learned step sizes.
+pub struct MacawPolicy(pub Adapter<Cpu>);
+
+impl Adaptable for MacawPolicy {
+    fn unadapted(&self) -> Result<Actor> {
+        Ok(self.0.meta_actor())
+    }
+    fn adapted(&self, batch: &HostBatch) -> Result<Actor> {
+        Ok(self.0.adapt(batch, &Default::default())?)
+    }
+}
+
+/// The multi-task baseline: the task part of the observation is zero, the networks are
+/// fine-tuned on the batch.
+pub struct MultiTaskPolicy {
+    /// Trained multi-task model (`info.task_one_hot` > 0).
+    pub model: MacawModel<Cpu>,
+    /// Fine-tuning settings.
+    pub fine_tune: FineTuneConfig,
+}
+
+impl Adaptable for MultiTaskPolicy {
+    fn unadapted(&self) -> Result<Actor> {
+        Ok(Actor::meta(&self.model).without_trailing_inputs(self.model.info.task_one_hot)?)
+    }
+    fn adapted(&self, batch: &HostBatch) -> Result<Actor> {
+        let m = &self.model;
+        let padded = with_task_one_hot(batch, None, m.info.task_one_hot);
+        let params = fine_tune(
+            &m.layout,
+            m.config(),
+            &m.params,
+            &padded,
+            &self.fine_tune,
+            &Default::default(),
+        )?;
+        let tuned = MacawModel {
+            params,
+            ..m.clone()
+        };
+        Ok(Actor::meta(&tuned).without_trailing_inputs(m.info.task_one_hot)?)
+    }
+}
+
+/// The right [`Adaptable`] for a model: fine-tuning for a multi-task model, MACAW's inner
+/// loop otherwise.
+pub fn adaptable(model: MacawModel<Cpu>, fine_tune: &FineTuneConfig) -> Box<dyn Adaptable> {
+    if model.info.task_one_hot > 0 {
+        Box::new(MultiTaskPolicy {
+            model,
+            fine_tune: fine_tune.clone(),
+        })
+    } else {
+        Box::new(MacawPolicy(Adapter::new(model)))
+    }
 }
 
 /// One deterministic episode of `actor` on `task`: its return and, when `record` names the
@@ -67,30 +134,112 @@ pub fn rollout(
     Ok((ret, recorded))
 }
 
-/// Evaluates a model on `tasks` (index into `buffers` by position) with the facts' protocol.
+/// How many rollouts, and whether to keep the first of each task.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalOptions {
+    /// Transitions per adaptation batch (256 in the protocol).
+    pub batch_size: usize,
+    /// Rollouts per task, each with a fresh batch and reset seed (1 in the protocol).
+    pub rollouts: usize,
+    /// Seed of the batch draws and resets.
+    pub seed: u64,
+    /// Keep the first adapted and unadapted rollout of every task.
+    pub record: bool,
+}
+
+/// The recorded first rollouts of one task.
+#[derive(Clone, Debug)]
+pub struct TaskRecording {
+    /// Task id.
+    pub task: usize,
+    /// Adapted policy's rollout.
+    pub adapted: Rollout,
+    /// Unadapted policy's rollout.
+    pub unadapted: Rollout,
+}
+
+/// Evaluates a model on `tasks` with adaptation data from `buffers` (index by position):
+/// the facts' protocol, repeated `rollouts` times per task.
+pub fn evaluate_with(
+    env: EnvName,
+    models_dir: &Path,
+    policy: &dyn Adaptable,
+    tasks: &[usize],
+    buffers: &[TaskBuffer],
+    opts: EvalOptions,
+) -> Result<(EvalResult, Vec<TaskRecording>)> {
+    anyhow::ensure!(
+        tasks.len() == buffers.len(),
+        "{} tasks but {} buffers",
+        tasks.len(),
+        buffers.len()
+    );
+    anyhow::ensure!(opts.rollouts > 0, "at least one rollout per task");
+    let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
+    let mut meta = policy.unadapted()?;
+    let mut out = EvalResult::default();
+    let mut recordings = Vec::new();
+    for (&task, buf) in tasks.iter().zip(buffers) {
+        anyhow::ensure!(!buf.is_empty(), "the buffer of task {task} is empty");
+        let (mut adapted_sum, mut unadapted_sum) = (0.0, 0.0);
+        for r in 0..opts.rollouts {
+            let batch = buf.gather(&buf.uniform_indices(opts.batch_size, &mut rng));
+            let mut actor = policy
+                .adapted(&batch)
+                .with_context(|| format!("adapting on task {task}"))?;
+            let seed = opts.seed.wrapping_add(r as u64);
+            let keep = opts.record && r == 0;
+            let (a, ra) = rollout(
+                env,
+                models_dir,
+                task,
+                &mut actor,
+                seed,
+                keep.then_some("adapted"),
+            )?;
+            let (u, ru) = rollout(
+                env,
+                models_dir,
+                task,
+                &mut meta,
+                seed,
+                keep.then_some("unadapted"),
+            )?;
+            adapted_sum += a;
+            unadapted_sum += u;
+            if let (Some(adapted), Some(unadapted)) = (ra, ru) {
+                recordings.push(TaskRecording {
+                    task,
+                    adapted,
+                    unadapted,
+                });
+            }
+        }
+        let n = opts.rollouts as f64;
+        out.adapted_per_task.push(adapted_sum / n);
+        out.unadapted_per_task.push(unadapted_sum / n);
+    }
+    let n = tasks.len().max(1) as f64;
+    out.adapted = out.adapted_per_task.iter().sum::<f64>() / n;
+    out.unadapted = out.unadapted_per_task.iter().sum::<f64>() / n;
+    Ok((out, recordings))
+}
+
+/// The protocol as meta-training uses it: one rollout per task, nothing recorded.
 pub fn evaluate(
     env: EnvName,
     models_dir: &Path,
-    adapter: &Adapter<Cpu>,
+    policy: &dyn Adaptable,
     tasks: &[usize],
     buffers: &[TaskBuffer],
     batch_size: usize,
     seed: u64,
 ) -> Result<EvalResult> {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let device = Default::default();
-    let mut meta = adapter.meta_actor();
-    let mut out = EvalResult::default();
-    for (&task, buf) in tasks.iter().zip(buffers) {
-        let batch = buf.gather(&buf.uniform_indices(batch_size, &mut rng));
-        let mut actor = adapter.adapt(&batch, &device)?;
-        out.adapted_per_task
-            .push(rollout(env, models_dir, task, &mut actor, seed, None)?.0);
-        out.unadapted_per_task
-            .push(rollout(env, models_dir, task, &mut meta, seed, None)?.0);
-    }
-    let n = tasks.len().max(1) as f64;
-    out.adapted = out.adapted_per_task.iter().sum::<f64>() / n;
-    out.unadapted = out.unadapted_per_task.iter().sum::<f64>() / n;
-    Ok(out)
+    let opts = EvalOptions {
+        batch_size,
+        rollouts: 1,
+        seed,
+        record: false,
+    };
+    Ok(evaluate_with(env, models_dir, policy, tasks, buffers, opts)?.0)
 }

@@ -9,6 +9,9 @@
 //! seeded by (seed, step), so a resumed run repeats exactly what the uninterrupted run does.
 
 pub mod eval;
+pub mod finetune;
+pub mod learner;
+pub mod tools;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,14 +19,16 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer};
-use macaw_core::{checkpoint, model_file, Adapter, Cpu, MacawConfig, MacawModel, MetaLearner};
+use macaw_core::baseline::FineTuneConfig;
+use macaw_core::batch::{sample_meta_batch_split, TaskBuffer};
+use macaw_core::{model_file, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::format::{read_task_data_for, task_path, write_atomic};
+use crate::data::format::{read_task_data_for, task_path, write_atomic, TaskData, Window};
 use crate::envs::EnvName;
 use crate::plot::{line_chart, Series};
+use learner::Learner;
 
 /// Scale of a run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
@@ -51,6 +56,72 @@ pub enum Variant {
     NoAdvHead,
     /// MACAW with the first-order meta-gradient.
     FirstOrder,
+    /// The multi-task baseline with fine-tuning (MT+FT, the paper's Table 4).
+    MtFt,
+}
+
+/// Which part of each buffer adaptation data comes from (the data-quality ablation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum WindowPart {
+    /// The first trajectories (the agent's early, poor behaviour).
+    First,
+    /// The trajectories around the middle.
+    Middle,
+    /// The last trajectories (the agent's best behaviour).
+    Last,
+}
+
+/// Adaptation data (the inner loop in training and the batch at evaluation) from a window of
+/// consecutive trajectories of each buffer; the outer loop keeps the whole buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AdaptWindow {
+    /// Where.
+    pub part: WindowPart,
+    /// How many trajectories (500 in the paper, whose buffers hold about 12,500).
+    pub trajectories: usize,
+}
+
+impl AdaptWindow {
+    /// The window as the data module cuts it.
+    pub fn window(&self) -> Window {
+        match self.part {
+            WindowPart::First => Window::First(self.trajectories),
+            WindowPart::Middle => Window::Middle(self.trajectories),
+            WindowPart::Last => Window::Last(self.trajectories),
+        }
+    }
+}
+
+impl std::str::FromStr for AdaptWindow {
+    type Err = String;
+    /// `first`, `middle` or `last`, optionally with a trajectory count: `last:500`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (part, n) = s.split_once(':').unwrap_or((s, "500"));
+        let part = WindowPart::from_str(part, true)
+            .map_err(|_| format!("`{part}` is not first, middle or last"))?;
+        let trajectories = n
+            .parse::<usize>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| format!("`{n}` is not a positive number of trajectories"))?;
+        Ok(Self { part, trajectories })
+    }
+}
+
+/// The task-sparsity ablation's splits of Cheetah-Vel (appendix D.3): `n` = 20, 10, 5 or 3
+/// training tasks (even indices; then every 4th; every 8th; 0, 16, 32), every other task
+/// for testing.
+pub fn sparse_split(n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
+    let stride = match n {
+        20 => 2,
+        10 => 4,
+        5 => 8,
+        3 => 16,
+        _ => bail!("task sparsity takes 20, 10, 5 or 3 training tasks, not {n}"),
+    };
+    let (train, test): (Vec<usize>, Vec<usize>) = (0..40).partition(|i| i % stride == 0);
+    Ok((train, test))
 }
 
 /// Everything a run needs; written to the run folder as `config.json`.
@@ -78,6 +149,12 @@ pub struct TrainConfig {
     pub test_tasks: Vec<usize>,
     /// Seed of initialisation, sampling and evaluation.
     pub seed: u64,
+    /// Adaptation data from a window of each buffer (none: the whole buffer).
+    #[serde(default)]
+    pub adaptation_window: Option<AdaptWindow>,
+    /// Fine-tuning of the multi-task baseline at evaluation (Table 4).
+    #[serde(default)]
+    pub fine_tune: FineTuneConfig,
 }
 
 impl TrainConfig {
@@ -91,13 +168,16 @@ impl TrainConfig {
     ) -> Self {
         let mut macaw = match variant {
             Variant::MetaBc => MacawConfig::meta_bc(),
+            Variant::MtFt => MacawConfig::multitask(),
             _ => MacawConfig::default(),
         };
         match variant {
             Variant::NoWt => macaw.net.layer_kind = macaw_core::LayerKind::Plain,
             Variant::NoAdvHead => macaw.net.advantage_head = false,
             Variant::FirstOrder => macaw.outer.meta_gradient = macaw_core::MetaGradient::FirstOrder,
-            Variant::Macaw | Variant::MetaBc => {}
+            // Table 4's footnote: 1e-5 for the Walker's value function, for stability.
+            Variant::MtFt if env == EnvName::WalkerParams => macaw.outer.value_lr = 1e-5,
+            Variant::Macaw | Variant::MetaBc | Variant::MtFt => {}
         }
         let (steps, eval_every, checkpoint_every, log_every) = match preset {
             Preset::Default => (10_000, 1_000, 1_000, 50),
@@ -117,7 +197,41 @@ impl TrainConfig {
             train_tasks: split.train.clone(),
             test_tasks: split.test.clone(),
             seed,
+            adaptation_window: None,
+            fine_tune: FineTuneConfig::default(),
         }
+    }
+
+    /// Uses only `train` for training and `test` for testing, with at most as many tasks per
+    /// meta-step as there are training tasks.
+    pub fn with_tasks(mut self, train: Vec<usize>, test: Vec<usize>) -> Self {
+        let per_step = &mut self.macaw.outer.tasks_per_step;
+        *per_step = (*per_step).min(train.len().max(1));
+        self.train_tasks = train;
+        self.test_tasks = test;
+        self
+    }
+
+    /// The name of the run folder under `runs/`: `<env>-<variant>[-tasks<n>][-adapt-<part><n>]-seed<s>`.
+    pub fn run_name(&self) -> String {
+        let variant = serde_json::to_value(self.variant)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default();
+        let mut name = format!("{}-{variant}", self.env);
+        if let Ok(env) = self.env_name() {
+            if self.train_tasks != env.split().train {
+                name += &format!("-tasks{}", self.train_tasks.len());
+            }
+        }
+        if let Some(w) = self.adaptation_window {
+            let part = serde_json::to_value(w.part)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default();
+            name += &format!("-adapt-{part}{}", w.trajectories);
+        }
+        name + &format!("-seed{}", self.seed)
     }
 
     /// The family.
@@ -136,6 +250,12 @@ impl TrainConfig {
         }
         for &t in self.train_tasks.iter().chain(&self.test_tasks) {
             env.check_task(t)?;
+        }
+        if self.train_tasks.is_empty() || self.test_tasks.is_empty() {
+            bail!("a run needs at least one training task and one test task");
+        }
+        if self.variant == Variant::MtFt && self.macaw.net.advantage_head {
+            bail!("the multi-task baseline has no advantage head (use its preset config)");
         }
         if self.train_tasks.len() < self.macaw.outer.tasks_per_step {
             bail!(
@@ -166,9 +286,20 @@ pub struct MetaTrainArgs {
     /// Override the evaluation interval.
     #[arg(long)]
     pub eval_every: Option<u64>,
-    /// Only these training tasks (comma separated; the task-sparsity ablation).
+    /// Only these training tasks (comma separated).
     #[arg(long, value_delimiter = ',')]
     pub train_tasks: Option<Vec<usize>>,
+    /// Only these test tasks (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub test_tasks: Option<Vec<usize>>,
+    /// The task-sparsity ablation on Cheetah-Vel (appendix D.3): 20, 10, 5 or 3 training
+    /// tasks, the others for testing.
+    #[arg(long)]
+    pub sparsity: Option<usize>,
+    /// Adaptation data from a window of each buffer, the data-quality ablation:
+    /// `first`, `middle` or `last`, optionally `:N` trajectories (default 500).
+    #[arg(long)]
+    pub adapt_window: Option<AdaptWindow>,
     /// A JSON file with a whole TrainConfig (replaces the preset).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -240,8 +371,8 @@ pub fn write_rows<T: Serialize>(path: &Path, rows: &[T]) -> Result<()> {
     Ok(())
 }
 
-/// Loads the buffers of `tasks`, with a message that says how to make missing data.
-pub fn load_buffers(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<Vec<TaskBuffer>> {
+/// Loads the data of `tasks`, with a message that says how to make missing data.
+pub fn load_task_data(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<Vec<TaskData>> {
     tasks
         .iter()
         .map(|&t| {
@@ -252,9 +383,64 @@ pub fn load_buffers(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<Ve
                     path.display()
                 );
             }
-            Ok(read_task_data_for(&path, env)?.buffer)
+            Ok(read_task_data_for(&path, env)?)
         })
         .collect()
+}
+
+/// Loads the buffers of `tasks`, with a message that says how to make missing data.
+pub fn load_buffers(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<Vec<TaskBuffer>> {
+    Ok(load_task_data(data_dir, env, tasks)?
+        .into_iter()
+        .map(|d| d.buffer)
+        .collect())
+}
+
+/// The whole buffers of `tasks` and the adaptation buffers (the window of each, or the
+/// whole buffer).
+pub fn load_split_buffers(
+    config: &TrainConfig,
+    tasks: &[usize],
+) -> Result<(Vec<TaskBuffer>, Vec<TaskBuffer>)> {
+    let env = config.env_name()?;
+    let data = load_task_data(&config.data_dir, env, tasks)?;
+    let adapt = data
+        .iter()
+        .zip(tasks)
+        .map(|(d, t)| {
+            let b = match config.adaptation_window {
+                Some(w) => d.window(w.window()),
+                None => d.buffer.clone(),
+            };
+            anyhow::ensure!(
+                !b.is_empty(),
+                "the adaptation window of task {t} holds no transitions"
+            );
+            Ok(b)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok((data.into_iter().map(|d| d.buffer).collect(), adapt))
+}
+
+/// A fresh model for a run: a MACAW model, or for the multi-task baseline one whose
+/// observations carry a one-hot index of the training tasks.
+pub fn initial_model(config: &TrainConfig) -> Result<MacawModel<Cpu>> {
+    let env = config.env_name()?;
+    let one_hot = if config.variant == Variant::MtFt {
+        config.train_tasks.len()
+    } else {
+        0
+    };
+    let mut model = MacawModel::<Cpu>::init(
+        env.as_str(),
+        env.obs_dim() + one_hot,
+        env.act_dim(),
+        config.macaw.clone(),
+        config.seed,
+        &Default::default(),
+    )?;
+    model.info.task_one_hot = one_hot;
+    Ok(model)
 }
 
 /// A finished (or resumed and finished) run.
@@ -304,28 +490,15 @@ pub fn run(
         serde_json::to_string_pretty(config)?.as_bytes(),
     )?;
 
-    let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
-    let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
-    let device = Default::default();
-    let (info, mut learner) = if resume && ckpt_path.exists() {
-        checkpoint::from_bytes::<Cpu>(&std::fs::read(&ckpt_path)?, &device)?
+    let (train, train_adapt) = load_split_buffers(config, &config.train_tasks)?;
+    let (_, test_adapt) = load_split_buffers(config, &config.test_tasks)?;
+    let mut learner = if resume && ckpt_path.exists() {
+        Learner::from_checkpoint(&std::fs::read(&ckpt_path)?)
+            .with_context(|| format!("reading {}", ckpt_path.display()))?
     } else {
-        let model = MacawModel::<Cpu>::init(
-            env.as_str(),
-            env.obs_dim(),
-            env.act_dim(),
-            config.macaw.clone(),
-            config.seed,
-            &device,
-        )?;
-        let learner = MetaLearner::new(
-            model.layout.clone(),
-            config.macaw.clone(),
-            model.params.clone(),
-        )?;
-        (model.info, learner)
+        Learner::new(initial_model(config)?)?
     };
-    let start = learner.optimizer.step;
+    let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
     let mut step_rows: Vec<StepRow> = read_rows::<StepRow>(&steps_csv)?
@@ -353,27 +526,19 @@ pub fn run(
         config.macaw.inner.batch_size,
         config.macaw.outer.batch_size,
     );
-    let model_of = |learner: &MetaLearner<Cpu>| MacawModel {
-        info: macaw_core::model::ModelInfo {
-            train_steps: learner.optimizer.step,
-            ..info.clone()
-        },
-        layout: learner.layout.clone(),
-        params: learner.params.clone(),
-    };
-    let evaluate = |learner: &MetaLearner<Cpu>| -> Result<EvalRow> {
-        let adapter = Adapter::new(model_of(learner));
+    let evaluate = |learner: &Learner| -> Result<EvalRow> {
+        let policy = eval::adaptable(learner.model(), &config.fine_tune);
         let r = eval::evaluate(
             env,
             models_dir,
-            &adapter,
+            policy.as_ref(),
             &config.test_tasks,
-            &test,
+            &test_adapt,
             n_in,
             config.seed ^ 0xe7a1,
         )?;
         Ok(EvalRow {
-            step: learner.optimizer.step,
+            step: learner.steps(),
             adapted: r.adapted,
             unadapted: r.unadapted,
         })
@@ -385,12 +550,9 @@ pub fn run(
         let mut rng = rand::rngs::StdRng::seed_from_u64(
             config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step,
         );
-        let MetaBatch { inner, outer, .. } =
-            sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
-        let inner = TaskBatch::<Cpu>::from_host(&inner, &device)?;
-        let outer = TaskBatch::<Cpu>::from_host(&outer, &device)?;
+        let batch = sample_meta_batch_split(&train_adapt, &train, tasks, n_in, n_out, &mut rng)?;
         let report = learner
-            .step(&inner, &outer)
+            .step(&batch)
             .with_context(|| format!("meta-step {}", step + 1))?;
         let done = report.step;
         if done % config.log_every == 0 {
@@ -413,7 +575,7 @@ pub fn run(
         ));
         bar.inc(1);
         if done % config.checkpoint_every == 0 || done == config.steps {
-            write_atomic(&ckpt_path, &checkpoint::to_bytes(&info, &learner))?;
+            write_atomic(&ckpt_path, &learner.checkpoint())?;
             write_rows(&steps_csv, &step_rows)?;
             write_rows(&eval_csv, &eval_rows)?;
             plots(run_dir, &step_rows, &eval_rows)?;
@@ -421,7 +583,7 @@ pub fn run(
     }
     bar.finish();
     Ok(RunOutcome {
-        model: model_of(&learner),
+        model: learner.model(),
         evals: eval_rows,
     })
 }
@@ -462,7 +624,7 @@ pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u
     let env = config.env_name()?;
     std::fs::create_dir_all(dir.join("batches"))?;
     write_atomic(&dir.join("model.safetensors"), &model_file::to_bytes(model))?;
-    let buffers = load_buffers(&config.data_dir, env, &config.test_tasks)?;
+    let (_, buffers) = load_split_buffers(config, &config.test_tasks)?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     for (&task, buf) in config.test_tasks.iter().zip(&buffers) {
         let b = buf.gather(&buf.uniform_indices(config.macaw.inner.batch_size, &mut rng));
@@ -475,6 +637,21 @@ pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u
         )?;
     }
     Ok(())
+}
+
+/// Where a run exports without `--export`: `models/<env>/` for MACAW on the family's standard
+/// split (the demos' model), `<run>/export/` for baselines and ablations, so that they never
+/// replace it.
+pub fn default_export_dir(config: &TrainConfig, run_dir: &Path) -> PathBuf {
+    let standard = config.env_name().is_ok_and(|env| {
+        let split = env.split();
+        config.train_tasks == split.train && config.test_tasks == split.test
+    });
+    if config.variant == Variant::Macaw && standard && config.adaptation_window.is_none() {
+        PathBuf::from("models").join(&config.env)
+    } else {
+        run_dir.join("export")
+    }
 }
 
 /// `native meta-train`.
@@ -497,6 +674,23 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
     if let Some(t) = &args.train_tasks {
         config.train_tasks = t.clone();
     }
+    if let Some(t) = &args.test_tasks {
+        config.test_tasks = t.clone();
+    }
+    if args.train_tasks.is_some() || args.test_tasks.is_some() {
+        let (train, test) = (config.train_tasks.clone(), config.test_tasks.clone());
+        config = config.with_tasks(train, test);
+    }
+    if let Some(n) = args.sparsity {
+        if !matches!(env, EnvName::CheetahVel) {
+            bail!("--sparsity is the Cheetah-Vel ablation; use --train-tasks for {env}");
+        }
+        let (train, test) = sparse_split(n)?;
+        config = config.with_tasks(train, test);
+    }
+    if let Some(w) = args.adapt_window {
+        config.adaptation_window = Some(w);
+    }
     let missing: Vec<usize> = config
         .train_tasks
         .iter()
@@ -513,7 +707,7 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         let mut collect_args = vec![
             "collect".to_string(),
             "--env".into(),
-            env.as_str().into(),
+            env.data_env().as_str().into(),
             "--out".into(),
         ];
         collect_args.push(config.data_dir.display().to_string());
@@ -530,22 +724,15 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         let parsed = <Wrapper as clap::Parser>::try_parse_from(collect_args)?;
         crate::data::cli::collect_command(models_dir, &parsed.collect)?;
     }
-    let run_dir = args.run.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!(
-            "{}-{}-seed{}",
-            config.env,
-            serde_json::to_value(config.variant)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default(),
-            config.seed
-        ))
-    });
+    let run_dir = args
+        .run
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
     let outcome = run(&config, &run_dir, models_dir, args.resume, false)?;
     let export_dir = args
         .export
         .clone()
-        .unwrap_or_else(|| PathBuf::from("models").join(&config.env));
+        .unwrap_or_else(|| default_export_dir(&config, &run_dir));
     export(&outcome.model, &config, &export_dir, config.seed)?;
     if let Some(last) = outcome.evals.last() {
         println!(

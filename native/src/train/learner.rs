@@ -1,0 +1,143 @@
+//! What a run trains: the MACAW meta-learner (and its variants), or the multi-task baseline.
+//! One interface for the training loop: a step on a task minibatch, the current model, and
+//! checkpoint bytes (model + Adam moments) to resume from.
+
+use anyhow::Result;
+use macaw_core::baseline::{with_task_one_hot, MultiTaskLearner};
+use macaw_core::batch::{MetaBatch, TaskBatch};
+use macaw_core::model::ModelInfo;
+use macaw_core::{checkpoint, Cpu, MacawModel, MetaLearner, MetaReport};
+
+/// A learner of a run.
+pub enum Learner {
+    /// MACAW, Meta-BC and the ablations.
+    Meta {
+        /// Metadata of the model being trained.
+        info: ModelInfo,
+        /// The meta-learner.
+        learner: MetaLearner<Cpu>,
+    },
+    /// The multi-task baseline (observations with a one-hot task index).
+    MultiTask {
+        /// Metadata (`task_one_hot` = number of training tasks).
+        info: ModelInfo,
+        /// The learner.
+        learner: MultiTaskLearner<Cpu>,
+    },
+}
+
+impl Learner {
+    /// A fresh learner for a model initialised from `model`.
+    pub fn new(model: MacawModel<Cpu>) -> Result<Self> {
+        Ok(if model.info.task_one_hot > 0 {
+            Self::MultiTask {
+                learner: MultiTaskLearner::new(
+                    model.layout.clone(),
+                    model.info.config.clone(),
+                    model.params,
+                ),
+                info: model.info,
+            }
+        } else {
+            Self::Meta {
+                learner: MetaLearner::new(
+                    model.layout.clone(),
+                    model.info.config.clone(),
+                    model.params,
+                )?,
+                info: model.info,
+            }
+        })
+    }
+
+    /// Restores a learner from checkpoint bytes.
+    pub fn from_checkpoint(bytes: &[u8]) -> Result<Self> {
+        let device = Default::default();
+        let (model, moments) = checkpoint::model_from_bytes::<Cpu>(bytes, &device)?;
+        Ok(if model.info.task_one_hot > 0 {
+            Self::MultiTask {
+                learner: MultiTaskLearner::resume(
+                    model.layout.clone(),
+                    model.info.config.clone(),
+                    model.params,
+                    moments,
+                ),
+                info: model.info,
+            }
+        } else {
+            let (info, learner) = checkpoint::from_bytes::<Cpu>(bytes, &device)?;
+            Self::Meta { info, learner }
+        })
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        match self {
+            Self::Meta { learner, .. } => learner.optimizer.step,
+            Self::MultiTask { learner, .. } => learner.optimizer.step,
+        }
+    }
+
+    /// One training step on a task minibatch. The multi-task baseline trains on the outer
+    /// batches only, each with its task's one-hot index appended; it reports its losses as
+    /// the outer ones (no inner loop).
+    pub fn step(&mut self, batch: &MetaBatch) -> Result<MetaReport> {
+        let device = Default::default();
+        match self {
+            Self::Meta { learner, .. } => {
+                let inner = TaskBatch::<Cpu>::from_host(&batch.inner, &device)?;
+                let outer = TaskBatch::<Cpu>::from_host(&batch.outer, &device)?;
+                Ok(learner.step(&inner, &outer)?)
+            }
+            Self::MultiTask { info, learner } => {
+                let padded: Vec<_> = batch
+                    .outer
+                    .iter()
+                    .zip(&batch.tasks)
+                    .map(|(b, &t)| with_task_one_hot(b, Some(t), info.task_one_hot))
+                    .collect();
+                let (value, policy) =
+                    learner.step_losses(&TaskBatch::<Cpu>::from_host(&padded, &device)?);
+                if !(value.is_finite() && policy.is_finite()) {
+                    anyhow::bail!(
+                        "multi-task losses are not finite (value {value}, policy {policy}) at step {}",
+                        learner.optimizer.step
+                    );
+                }
+                Ok(MetaReport {
+                    step: learner.optimizer.step,
+                    value_inner: f64::NAN,
+                    policy_inner: f64::NAN,
+                    value_outer: value,
+                    policy_outer: policy,
+                })
+            }
+        }
+    }
+
+    /// The model as trained so far.
+    pub fn model(&self) -> MacawModel<Cpu> {
+        let (info, layout, params) = match self {
+            Self::Meta { info, learner } => (info, &learner.layout, &learner.params),
+            Self::MultiTask { info, learner } => (info, &learner.layout, &learner.params),
+        };
+        MacawModel {
+            info: ModelInfo {
+                train_steps: self.steps(),
+                ..info.clone()
+            },
+            layout: layout.clone(),
+            params: params.clone(),
+        }
+    }
+
+    /// Checkpoint bytes: the model and the optimiser moments.
+    pub fn checkpoint(&self) -> Vec<u8> {
+        match self {
+            Self::Meta { info, learner } => checkpoint::to_bytes(info, learner),
+            Self::MultiTask { learner, .. } => {
+                checkpoint::model_to_bytes(&self.model(), &learner.optimizer)
+            }
+        }
+    }
+}

@@ -1,0 +1,347 @@
+//! The commands around a trained model: `eval` (the protocol on any task set, with rollouts
+//! recorded for the demos), `export` (a run's checkpoint to a model folder), `conformance`
+//! (the core's cross-check entry point on files) and `finetune` (online fine-tuning after
+//! offline adaptation, appendix D.4).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use macaw_core::baseline::FineTuneConfig;
+use macaw_core::batch::read_batch_file;
+use macaw_core::tensor_file::TensorFile;
+use macaw_core::{model_file, Cpu, MacawModel};
+
+use super::eval::{self, EvalOptions};
+use super::finetune::{fine_tune_tasks, FineTuneOnline};
+use super::learner::Learner;
+use super::{load_buffers, AdaptWindow, TrainConfig};
+use crate::data::format::{read_task_data_for, task_path, write_atomic};
+use crate::envs::EnvName;
+
+/// Reads a model file with a message that names it.
+pub fn read_model(path: &Path) -> Result<MacawModel<Cpu>> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading the model {}", path.display()))?;
+    model_file::from_bytes::<Cpu>(&bytes, &Default::default())
+        .with_context(|| format!("{} is not a usable model file", path.display()))
+}
+
+/// The family of a model (or the one asked for, which must have the same sizes).
+fn model_env(model: &MacawModel<Cpu>, asked: Option<&str>) -> Result<EnvName> {
+    let name = asked.unwrap_or(&model.info.env_id);
+    let env: EnvName = name.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let obs = model.info.obs_dim - model.info.task_one_hot;
+    if (obs, model.info.act_dim) != (env.obs_dim(), env.act_dim()) {
+        bail!(
+            "the model takes observations of size {obs} and gives actions of size {}, {env} has {} and {}",
+            model.info.act_dim,
+            env.obs_dim(),
+            env.act_dim()
+        );
+    }
+    Ok(env)
+}
+
+/// Arguments of `native eval`.
+#[derive(Args, Debug, Clone)]
+pub struct EvalArgs {
+    /// Model file (from `meta-train` or `export`).
+    #[arg(long, default_value = "models/cheetah-vel/model.safetensors")]
+    pub model: PathBuf,
+    /// Task family (default: the model's).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Tasks (comma separated; default: the family's test split).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Option<Vec<usize>>,
+    /// Rollouts per task, each adapted on a fresh draw of `--batch-size` transitions.
+    #[arg(long, default_value_t = 10)]
+    pub rollouts: usize,
+    /// Transitions per adaptation batch.
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    /// Offline data folder to draw adaptation batches from.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Adapt on the exported batch files `<DIR>/task-<k>.safetensors` instead (one batch per
+    /// task, the same for every rollout).
+    #[arg(long)]
+    pub batches: Option<PathBuf>,
+    /// Draw adaptation data from a window of each buffer (`first|middle|last[:N]`).
+    #[arg(long)]
+    pub adapt_window: Option<AdaptWindow>,
+    /// Write the first adapted and unadapted rollout of every task to
+    /// `<DIR>/<env>-task<k>-adapted.json` and `-unadapted.json`.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// `native eval`.
+pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
+    let model = read_model(&a.model)?;
+    let env = model_env(&model, a.env.as_deref())?;
+    let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
+    for &t in &tasks {
+        env.check_task(t)?;
+    }
+    let (buffers, rollouts) = match &a.batches {
+        Some(dir) => {
+            let obs = model.info.obs_dim - model.info.task_one_hot;
+            let buffers = tasks
+                .iter()
+                .map(|&t| {
+                    let path = dir.join(format!("task-{t}.safetensors"));
+                    let bytes = std::fs::read(&path)
+                        .with_context(|| format!("reading the batch {}", path.display()))?;
+                    let file = TensorFile::from_bytes(&bytes)
+                        .with_context(|| format!("{} is not a batch file", path.display()))?;
+                    let batch = read_batch_file(&file, 0, obs, model.info.act_dim)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    Ok(batch_as_buffer(&batch))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            (buffers, 1)
+        }
+        None => {
+            let data = tasks
+                .iter()
+                .map(|&t| {
+                    let d = read_task_data_for(&task_path(&a.data, env, t), env).with_context(
+                        || format!("adaptation data of task {t} (collect it, or pass --batches)"),
+                    )?;
+                    Ok(match a.adapt_window {
+                        Some(w) => d.window(w.window()),
+                        None => d.buffer,
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            (data, a.rollouts)
+        }
+    };
+    let batch_size = match &a.batches {
+        Some(_) => buffers.iter().map(|b| b.len()).min().unwrap_or(0),
+        None => a.batch_size,
+    };
+    let policy = eval::adaptable(model, &FineTuneConfig::default());
+    let opts = EvalOptions {
+        batch_size,
+        rollouts,
+        seed: a.seed,
+        record: a.record.is_some(),
+    };
+    let (result, recordings) =
+        eval::evaluate_with(env, models_dir, policy.as_ref(), &tasks, &buffers, opts)?;
+    if let Some(dir) = &a.record {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for r in &recordings {
+            for (kind, rollout) in [("adapted", &r.adapted), ("unadapted", &r.unadapted)] {
+                let path = dir.join(format!("{env}-task{}-{kind}.json", r.task));
+                rollout.save(&path)?;
+            }
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!("task  adapted  unadapted   ({rollouts} rollout(s) per task)");
+        for ((t, ad), un) in tasks
+            .iter()
+            .zip(&result.adapted_per_task)
+            .zip(&result.unadapted_per_task)
+        {
+            println!("{t:>4}  {ad:>7.1}  {un:>9.1}");
+        }
+        println!("mean  {:>7.1}  {:>9.1}", result.adapted, result.unadapted);
+        if let Some(dir) = &a.record {
+            println!("rollouts recorded in {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
+/// A batch as a buffer to draw from (with exactly `batch.len` draws, a uniform draw
+/// reorders it; the adaptation losses do not depend on the order).
+fn batch_as_buffer(batch: &macaw_core::HostBatch) -> macaw_core::TaskBuffer {
+    macaw_core::TaskBuffer {
+        obs_dim: batch.obs_dim,
+        act_dim: batch.act_dim,
+        obs: batch.obs.clone(),
+        actions: batch.actions.clone(),
+        rewards: vec![0.0; batch.len],
+        next_obs: batch.terminal_obs.clone(),
+        terminals: vec![0.0; batch.len],
+        mc_return: batch.mc_return.clone(),
+        terminal_obs: batch.terminal_obs.clone(),
+        terminal_discount: batch.terminal_discount.clone(),
+    }
+}
+
+/// Arguments of `native export`.
+#[derive(Args, Debug, Clone)]
+pub struct ExportArgs {
+    /// Run folder (holds `config.json` and `checkpoint.safetensors`).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Output folder (default: models/<env>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `native export`: the model of a run's last checkpoint and one adaptation batch per test
+/// task.
+pub fn export_command(a: &ExportArgs) -> Result<()> {
+    let config_path = a.run.join("config.json");
+    let config: TrainConfig = serde_json::from_slice(
+        &std::fs::read(&config_path)
+            .with_context(|| format!("reading {}", config_path.display()))?,
+    )
+    .with_context(|| format!("{} is not a run configuration", config_path.display()))?;
+    let ckpt = a.run.join("checkpoint.safetensors");
+    let learner = Learner::from_checkpoint(
+        &std::fs::read(&ckpt).with_context(|| format!("reading {}", ckpt.display()))?,
+    )
+    .with_context(|| format!("reading {}", ckpt.display()))?;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| super::default_export_dir(&config, &a.run));
+    super::export(&learner.model(), &config, &out, config.seed)?;
+    println!(
+        "exported step {} of {} to {}",
+        learner.steps(),
+        a.run.display(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// Arguments of `native conformance`.
+#[derive(Args, Debug, Clone)]
+pub struct ConformanceArgs {
+    /// Model file.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Batch file (`inner.*` and `outer.*` tensors, `[T, N, ...]`).
+    #[arg(long)]
+    pub batch: PathBuf,
+    /// Output file: meta-gradient, adapted parameters and losses.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// `native conformance`.
+pub fn conformance_command(a: &ConformanceArgs) -> Result<()> {
+    let model =
+        std::fs::read(&a.model).with_context(|| format!("reading {}", a.model.display()))?;
+    let batch =
+        std::fs::read(&a.batch).with_context(|| format!("reading {}", a.batch.display()))?;
+    let out = macaw_core::conformance::run::<Cpu>(&model, &batch, &Default::default())
+        .with_context(|| {
+            format!(
+                "conformance of {} on {}",
+                a.model.display(),
+                a.batch.display()
+            )
+        })?;
+    write_atomic(&a.out, &out)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
+
+/// Arguments of `native finetune`.
+#[derive(Args, Debug, Clone)]
+pub struct FinetuneArgs {
+    /// MACAW model file (by default the Cheetah-Vel-OOD model of `meta-train --env cheetah-vel-ood`).
+    #[arg(long, default_value = "models/cheetah-vel-ood/model.safetensors")]
+    pub model: PathBuf,
+    /// Task family (default: the model's).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Tasks (default: the family's test split).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Option<Vec<usize>>,
+    /// Report the return after these numbers of extra environment steps (the last is the
+    /// budget); the paper reports 0, 20000 and 200000.
+    #[arg(long, value_delimiter = ',', default_value = "0,20000")]
+    pub report_at: Vec<u64>,
+    /// Deterministic rollouts per reported return.
+    #[arg(long, default_value_t = 10)]
+    pub eval_rollouts: usize,
+    /// Offline data folder.
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Write the curves as CSV (task, extra_steps, return).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// One row of the fine-tuning CSV.
+#[derive(serde::Serialize)]
+struct CurveRow {
+    task: usize,
+    extra_steps: u64,
+    ret: f64,
+}
+
+/// `native finetune`.
+pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
+    let model = read_model(&a.model)?;
+    if model.info.task_one_hot > 0 {
+        bail!(
+            "{} is a multi-task model; finetune takes a MACAW model",
+            a.model.display()
+        );
+    }
+    let env = model_env(&model, a.env.as_deref())?;
+    let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
+    for &t in &tasks {
+        env.check_task(t)?;
+    }
+    let mut report_at = a.report_at.clone();
+    report_at.sort_unstable();
+    report_at.dedup();
+    let buffers = load_buffers(&a.data, env, &tasks)?;
+    let settings = FineTuneOnline {
+        report_at: report_at.clone(),
+        eval_rollouts: a.eval_rollouts,
+        seed: a.seed,
+        ..FineTuneOnline::default()
+    };
+    let curves = fine_tune_tasks(env, models_dir, &model, &tasks, &buffers, &settings)?;
+    let mut rows = Vec::new();
+    print!("task");
+    for s in &report_at {
+        print!("  {:>9}", format!("+{s}"));
+    }
+    println!();
+    for c in &curves {
+        print!("{:>4}", c.task);
+        for &(s, r) in &c.returns {
+            print!("  {r:>9.1}");
+            rows.push(CurveRow {
+                task: c.task,
+                extra_steps: s,
+                ret: r,
+            });
+        }
+        println!();
+    }
+    print!("mean");
+    for (i, _) in report_at.iter().enumerate() {
+        let m = curves.iter().map(|c| c.returns[i].1).sum::<f64>() / curves.len().max(1) as f64;
+        print!("  {m:>9.1}");
+    }
+    println!();
+    if let Some(out) = &a.out {
+        super::write_rows(out, &rows)?;
+    }
+    Ok(())
+}
