@@ -1,4 +1,4 @@
-//! The `collect` and `data info` subcommands (called from main.rs).
+//! The `collect`, `data info` and `data import-hdf5` subcommands (called from main.rs).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
@@ -91,6 +91,21 @@ pub enum AlgoArg {
 pub enum DataCommand {
     /// Summary of a task file or of a folder of them: sizes, return per trajectory over time.
     Info { path: PathBuf },
+    /// Import one of the MACAW authors' HDF5 buffers as `<out>/<env>/task-<task>.safetensors`.
+    #[cfg(feature = "hdf5")]
+    ImportHdf5 {
+        /// The task family the buffer belongs to.
+        #[arg(long, value_parser = parse_env)]
+        env: EnvName,
+        /// This project's task id the buffer belongs to.
+        #[arg(long)]
+        task: usize,
+        /// The authors' buffer file (.hdf5).
+        input: PathBuf,
+        /// Data folder: the file goes to `<out>/<env>/task-<task>.safetensors`.
+        #[arg(long, default_value = "data")]
+        out: PathBuf,
+    },
 }
 
 fn parse_env(s: &str) -> Result<EnvName, String> {
@@ -374,6 +389,13 @@ fn collect_parallel(
 pub fn data_command(cmd: &DataCommand) -> Result<(), DataError> {
     match cmd {
         DataCommand::Info { path } => info(path),
+        #[cfg(feature = "hdf5")]
+        DataCommand::ImportHdf5 {
+            env,
+            task,
+            input,
+            out,
+        } => super::hdf5_import::import_command(input, *env, *task, out),
     }
 }
 

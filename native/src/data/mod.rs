@@ -7,6 +7,8 @@ pub mod agent;
 pub mod cli;
 pub mod collect;
 pub mod format;
+#[cfg(feature = "hdf5")]
+pub mod hdf5_import;
 pub mod nets;
 pub mod sac;
 pub mod td3;
