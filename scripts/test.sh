@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The project's test command (README): formatting, lints, every test of the workspace, the
 # wasm32 build of the core, and the browser package's wasm tests (Node and headless
-# Chromium) and page test. Installs what it needs on a fresh machine (MuJoCo library, the
-# gymnasium check environment, the wasm32 target, wasm-bindgen-cli, wasm-pack, Chromium,
-# npm packages) and reuses what is already there.
+# Chromium) and page test, plus native's `hdf5` feature (import of the authors' HDF5
+# buffers: its lints and its test). Installs what it needs on a fresh machine (MuJoCo
+# library, the gymnasium check environment, Debian's libhdf5-dev, the wasm32 target,
+# wasm-bindgen-cli, wasm-pack, Chromium, npm packages) and reuses what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -21,14 +22,28 @@ for setup in scripts/setup-mujoco.sh scripts/setup-python-check.sh; do
     fi
 done
 
+# native's `hdf5` feature links libhdf5 (found through pkg-config).
+if ! pkg-config --exists hdf5 2>/dev/null; then
+    step "apt-get install libhdf5-dev pkg-config"
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update -qq
+    nice -n 19 apt-get install -y -qq libhdf5-dev pkg-config >/dev/null
+fi
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 
 step "cargo clippy (warnings denied)"
 cargo clippy --workspace --all-targets -- -D warnings
 
+step "cargo clippy -p native --features hdf5 (warnings denied)"
+cargo clippy -p native --features hdf5 --all-targets -- -D warnings
+
 step "cargo test"
 cargo test --workspace
+
+step "cargo test -p native --features hdf5 --test data_hdf5"
+cargo test -p native --features hdf5 --test data_hdf5
 
 step "macaw-core for wasm32-unknown-unknown"
 cargo build -p macaw-core --target wasm32-unknown-unknown --release
