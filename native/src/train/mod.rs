@@ -521,6 +521,7 @@ pub fn run(
     );
     bar.set_position(start);
     let t0 = Instant::now();
+    let plain_log = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let (tasks, n_in, n_out) = (
         config.macaw.outer.tasks_per_step,
         config.macaw.inner.batch_size,
@@ -566,7 +567,21 @@ pub fn run(
             });
         }
         if done % config.eval_every == 0 || done == config.steps {
-            eval_rows.push(evaluate(&learner)?);
+            let row = evaluate(&learner)?;
+            if plain_log {
+                // Progress bars are hidden when stderr is not a terminal (nohup, CI): say
+                // where the run is at every evaluation instead.
+                eprintln!(
+                    "step {done}/{}: test return adapted {:.1}, unadapted {:.1}; value loss {:.4}, policy loss {:.4}; {:.2} steps/s",
+                    config.steps,
+                    row.adapted,
+                    row.unadapted,
+                    report.value_outer,
+                    report.policy_outer,
+                    (done - start) as f64 / t0.elapsed().as_secs_f64()
+                );
+            }
+            eval_rows.push(row);
         }
         let last = eval_rows.last().expect("evaluated at start");
         bar.set_message(format!(
