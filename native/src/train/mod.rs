@@ -185,6 +185,8 @@ impl TrainConfig {
             Preset::Smoke => (4, 2, 2, 1),
         };
         let split = env.split();
+        // Cheetah-Dir has two tasks: a meta-batch cannot hold more tasks than there are.
+        macaw.outer.tasks_per_step = macaw.outer.tasks_per_step.min(split.train.len());
         Self {
             env: env.as_str().into(),
             variant,
