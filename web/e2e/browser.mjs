@@ -17,8 +17,9 @@ export function checkPackage() {
   return pkg;
 }
 
-// Runs the page with the given query, waits for it to finish, returns its results.
-export async function runPage(query, { screenshot, timeoutMs = 120_000 } = {}) {
+// Runs the page with the given query, waits for it to finish, returns its results. With
+// `evaluate: [fn, arg]`, also runs fn(arg) in the page afterwards (results.evaluated).
+export async function runPage(query, { screenshot, evaluate, timeoutMs = 180_000 } = {}) {
   checkPackage();
   const server = await startServer(0);
   const browser = await chromium.launch({
@@ -47,6 +48,7 @@ export async function runPage(query, { screenshot, timeoutMs = 120_000 } = {}) {
     results.browserVersion = browser.version();
     results.console = console_;
     results.log = (await page.textContent('#log')) + (await page.textContent('#cheetah-log'));
+    if (evaluate) results.evaluated = await page.evaluate(evaluate[0], evaluate[1]);
     if (screenshot) await page.screenshot({ path: screenshot, fullPage: true });
     return results;
   } finally {

@@ -1,20 +1,36 @@
-// End-to-end: the demo page in headless Chromium loads the wasm package and a model,
-// adapts on a batch file, rolls out, runs the Cheetah-size benchmark, and leaves a
-// screenshot in web/test-results/page.png; the Cheetah-Vel part (mujoco-js, three.js)
-// records episodes, adapts on them, rolls out and leaves web/test-results/cheetah.png. Run: `npm --prefix web run test:e2e`
-// (after `wasm-pack build --target web --release --out-dir www/pkg web`).
+// End-to-end: the demo page in headless Chromium.
+// - The top part loads the wasm package and a model (the exported Cheetah-Vel model, or the
+//   test fixture while there is none), adapts on a batch file, rolls out, runs the
+//   Cheetah-size benchmark and leaves web/test-results/page.png.
+// - The Cheetah-Vel part (mujoco-js, three.js) adapts the exported model on every test
+//   task's exported batch (models/cheetah-vel/batches/task-<k>.safetensors), rolls out the
+//   unadapted and the adapted policy in MuJoCo, requires the adapted return to beat the
+//   unadapted one on average over the tasks, checks the page's adapted actions against the
+//   native ones (tests/fixtures/cheetah-vel.expected.json, to 1e-4) and leaves
+//   web/test-results/cheetah.png. MACAW_CHEETAH_DIR (relative to the repository root)
+//   points it at another export folder.
+// - The recorded-episodes path of the Cheetah-Vel part.
+// Run: `(cd web && node --test e2e/)` after scripts/web-build.sh.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { mkdirSync } from 'node:fs';
+import { existsSync, mkdirSync, readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
-import { runPage } from './browser.mjs';
+import { ROOT, runPage } from './browser.mjs';
 
 const OUT = fileURLToPath(new URL('../test-results/', import.meta.url));
+const DIR = process.env.MACAW_CHEETAH_DIR ?? 'models/cheetah-vel';
+const MODEL = `${DIR}/model.safetensors`;
+const REFERENCE = 'web/tests/fixtures/cheetah-vel.expected.json';
+const TOL = 1e-4;
+// Rollouts per task (start seeds 2, 3, ...); the mean over tasks and rollouts is compared.
+const ROLLOUTS = Number(process.env.MACAW_CHEETAH_ROLLOUTS ?? 3);
+
+const errorsOf = (r) => `page errors; log:\n${r.log}\nconsole:\n${r.console.join('\n')}`;
 
 test('page loads a model, adapts, rolls out and benchmarks', async () => {
   mkdirSync(OUT, { recursive: true });
   const r = await runPage('auto=1&bench=1&runs=5', { screenshot: OUT + 'page.png' });
-  assert.deepEqual(r.errors, [], `page errors; log:\n${r.log}\nconsole:\n${r.console.join('\n')}`);
+  assert.deepEqual(r.errors, [], errorsOf(r));
   assert.ok(r.model && r.model.obsDim > 0 && r.model.actDim > 0, 'model info');
   assert.ok(Number.isFinite(r.adaptMs) && r.adaptMs >= 0, 'adaptation time');
   if (r.model.envId === 'point-goal') {
@@ -33,15 +49,72 @@ test('page reports a corrupt model as an error, without breaking', async () => {
   assert.match(r.errors[0], /cannot load model/);
 });
 
-test('Cheetah-Vel in MuJoCo: record, adapt, roll out', async () => {
+// Runs in the page: the adapted and unadapted actions of the reference observations.
+async function pageActions(ref) {
+  const { MacawPolicy } = await import(new URL('./pkg/macaw_web.js', location.href).href);
+  const get = async (path) => new Uint8Array(await (await fetch('/' + path)).arrayBuffer());
+  const [model, batch] = [await get(ref.model), await get(ref.batch)];
+  const p = new MacawPolicy(model);
+  const act = () => ref.obs.map((o) => Array.from(p.act(Float32Array.from(o))));
+  const meta = act();
+  p.adaptBatchFile(batch, 0);
+  const adapted = act();
+  p.free();
+  return { modelBytes: model.length, meta, adapted };
+}
+
+const largestDiff = (a, b) => Math.max(...a.flatMap((row, i) => row.map((v, j) => Math.abs(v - b[i][j]))));
+
+test('Cheetah-Vel: adapted on the exported test-task batches beats unadapted in MuJoCo', async () => {
+  assert.ok(existsSync(`${ROOT}/${MODEL}`), `${MODEL} is missing: export it with \`native meta-train\``);
+  const ref = JSON.parse(readFileSync(`${ROOT}/${REFERENCE}`, 'utf8'));
+  assert.equal(ref.model, MODEL, `${REFERENCE} was made for ${ref.model}`);
   mkdirSync(OUT, { recursive: true });
-  const r = await runPage('auto=1&mujoco=1&cheetahTask=15', { screenshot: OUT + 'cheetah.png' });
-  assert.deepEqual(r.errors, [], `page errors; log:\n${r.log}\nconsole:\n${r.console.join('\n')}`);
+  const query = `auto=1&mujoco=1&cheetah=${MODEL}&cheetahBatches=${DIR}/batches` +
+    `&cheetahTask=all&cheetahRollouts=${ROLLOUTS}`;
+  const r = await runPage(query, { screenshot: OUT + 'cheetah.png', evaluate: [pageActions, ref] });
+  assert.deepEqual(r.errors, [], errorsOf(r));
+
+  // The page's adaptation equals the native one on the same model and batch.
+  const e = r.evaluated;
+  assert.equal(e.modelBytes, ref.modelBytes,
+    `${REFERENCE} is stale: rerun \`cargo run --release -p macaw-web --example cheetah_reference\``);
+  const metaDiff = largestDiff(e.meta, ref.meta);
+  const adaptedDiff = largestDiff(e.adapted, ref.adapted);
+  const moved = largestDiff(ref.meta, ref.adapted);
+  assert.ok(metaDiff <= TOL, `unadapted actions differ from native by ${metaDiff}`);
+  assert.ok(adaptedDiff <= TOL, `adapted actions differ from native by ${adaptedDiff}`);
+  assert.ok(moved > 100 * TOL, `adaptation moves the reference actions by only ${moved}`);
+
   const c = r.cheetah;
-  assert.ok(c, 'cheetah results');
-  assert.equal(c.task, 15);
-  assert.equal(c.transitions, 256);
-  assert.ok(Number.isFinite(c.ret) && Number.isFinite(c.metaRet), 'returns');
-  assert.ok(Number.isFinite(c.adaptMs) && c.adaptMs > 0, 'adaptation time');
-  console.log(JSON.stringify({ setup: r.cheetahSetup, cheetah: c }));
+  const s = r.cheetahSetup;
+  assert.ok(s.trained && s.webgl, `trained model and WebGL: ${JSON.stringify(s)}`);
+  if (DIR === 'models/cheetah-vel') assert.deepEqual(s.tasks, [2, 7, 15, 23, 26]);
+  assert.deepEqual(c.runs.map((t) => t.task), s.tasks);
+  for (const t of c.runs) {
+    assert.equal(t.data, 'batch');
+    assert.equal(t.transitions, 256);
+    assert.ok(Number.isFinite(t.adaptMs) && t.adaptMs > 0, 'adaptation time');
+    assert.ok(Number.isFinite(t.ret) && Number.isFinite(t.metaRet), 'returns');
+  }
+  const table = c.runs.map((t) => `  task ${String(t.task).padStart(2)} (goal ${t.goal.toFixed(3)}): ` +
+    `adapted ${t.ret.toFixed(1)}, unadapted ${t.metaRet.toFixed(1)}, adaptation ${t.adaptMs.toFixed(1)} ms`).join('\n');
+  console.log(`returns in the page, mean of ${ROLLOUTS} rollout(s) per task:\n${table}\n` +
+    `  mean: adapted ${c.meanRet.toFixed(1)}, unadapted ${c.meanMetaRet.toFixed(1)}\n` +
+    `wasm vs native actions: unadapted ${metaDiff.toExponential(2)}, adapted ${adaptedDiff.toExponential(2)} ` +
+    `(adaptation moves them by ${moved.toFixed(3)})\n` +
+    `model ${(s.modelBytes / 1048576).toFixed(1)} MiB: fetch ${s.fetchMs.toFixed(0)} ms, load ${s.loadMs.toFixed(1)} ms`);
+  assert.ok(c.meanRet > c.meanMetaRet,
+    `adapted mean return ${c.meanRet.toFixed(1)} does not beat unadapted ${c.meanMetaRet.toFixed(1)}:\n${table}`);
+});
+
+test('Cheetah-Vel: adapt on episodes recorded in the page', async () => {
+  const r = await runPage(`auto=1&mujoco=1&cheetah=${MODEL}&cheetahTask=15&cheetahData=episodes`);
+  assert.deepEqual(r.errors, [], errorsOf(r));
+  const [t] = r.cheetah.runs;
+  assert.equal(t.task, 15);
+  assert.equal(t.data, 'episodes');
+  assert.equal(t.transitions, 256);
+  assert.ok(Number.isFinite(t.ret) && Number.isFinite(t.metaRet), 'returns');
+  assert.ok(Number.isFinite(t.adaptMs) && t.adaptMs > 0, 'adaptation time');
 });

@@ -10,6 +10,9 @@ export const FRAME_SKIP = 5;
 export const EPISODE_LEN = 200;
 export const CTRL_COST = 0.05;
 export const NUM_TASKS = 40;
+// The held-out tasks of the standard split (native/src/envs/cheetah.rs VEL_TEST); the
+// exporter writes one adaptation batch for each.
+export const TEST_TASKS = [2, 7, 15, 23, 26];
 export const goalVelocity = (task) => 0.075 * (task + 1);
 
 const MJOBJ_BODY = 1;
@@ -127,19 +130,23 @@ export function collect(env, policy, { episodes, steps, noise, random, onStep })
   return rec;
 }
 
-// One deterministic episode; returns { ret, vx: [...] }; calls onStep(env, t) after each step.
+// One deterministic episode; returns { ret, rewards: [...], vx: [...], x0 } (x0: the torso's
+// x after the reset); calls onStep(env, t) after each step.
 export function rollout(env, policy, { random, steps = EPISODE_LEN, onStep } = {}) {
   env.reset(random);
+  const x0 = env.data.qpos[0];
   const obs = new Float32Array(OBS_DIM);
   const act = new Float32Array(ACT_DIM);
   const vx = [];
+  const rewards = [];
   let ret = 0;
   for (let t = 0; t < steps; t++) {
     policy.actInto(env.observe(obs), act);
     const r = env.step(act);
     ret += r.reward;
+    rewards.push(r.reward);
     vx.push(r.vx);
     onStep?.(env, t);
   }
-  return { ret, vx };
+  return { ret, rewards, vx, x0 };
 }

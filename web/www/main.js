@@ -2,18 +2,23 @@
 // relative to the repository root, by default under models/), adapts, acts and rolls out.
 // Query parameters: model=, batch=, task=, steps=, auto=1 (load, adapt, roll out and
 // benchmark without clicks), bench=1 (with auto: also the Cheetah-size benchmark),
-// mujoco=1 (with auto: also the Cheetah-Vel part), cheetah= (its model URL),
-// cheetahTask= (its goal, 0-39), goal= (the point-goal task of the fallback model).
-// Results are collected in `window.macaw` for the end-to-end test.
+// mujoco=1 (with auto: also the Cheetah-Vel part), goal= (the point-goal task of the
+// fallback model). Cheetah-Vel: cheetah= (model URL, default
+// models/cheetah-vel/model.safetensors), cheetahBatches= (folder of task-<k>.safetensors,
+// default models/cheetah-vel/batches), cheetahTask= (a task, or `all`: every task with a
+// batch), cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task,
+// from consecutive start seeds; default 1). Results are collected in `window.macaw` for the
+// end-to-end test.
 import init, { MacawPolicy } from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 
 const ROOT = new URL('../../', import.meta.url);
-// What the exporter writes for the Cheetah demo; until a trained model is there the page
-// falls back to the test fixture (point-robot goals, quick-start network).
+// What `native meta-train` exports for the Cheetah demo (models/<env>/model.safetensors and
+// models/<env>/batches/task-<k>.safetensors for every test task); until a trained model is
+// there the page falls back to the test fixture (point-robot goals, quick-start network).
 const DEFAULTS = {
-  model: 'models/cheetah-vel.model.safetensors',
-  batch: 'models/cheetah-vel.batch.safetensors',
+  model: 'models/cheetah-vel/model.safetensors',
+  batch: 'models/cheetah-vel/batches/task-15.safetensors',
 };
 const FALLBACK = {
   model: 'web/tests/fixtures/quick.model.safetensors',
@@ -117,49 +122,95 @@ function report(run, meta, task) {
   results.rollout = { task, ret: run.ret, metaRet: meta.ret };
 }
 
-// Cheetah sizes (obs 20, act 6), standard configuration, random weights: the adaptation
-// (one value + one policy step on 256 transitions) and acting costs of a real model.
+// --- Cheetah-Vel: the exported model and its per-task batches ---
+const CHEETAH = {
+  model: 'models/cheetah-vel/model.safetensors',
+  batches: 'models/cheetah-vel/batches',
+  xml: 'models/mjcf/half_cheetah.xml',
+  seed: 1,
+  noise: 0.3, // exploration noise of the episodes recorded in the page
+  tasks: 40,
+};
+const cheetahModelUrl = () => params.get('cheetah') ?? CHEETAH.model;
+const cheetahBatchUrl = (task) => `${params.get('cheetahBatches') ?? CHEETAH.batches}/task-${task}.safetensors`;
+
+// The tasks that have an exported batch (HEAD requests for all 40, once).
+let batchTasks = null;
+function cheetahBatchTasks() {
+  batchTasks ??= Promise.all(
+    Array.from({ length: CHEETAH.tasks }, async (_, k) => ((await exists(cheetahBatchUrl(k))) ? k : -1)),
+  ).then((ks) => ks.filter((k) => k >= 0));
+  return batchTasks;
+}
+
+// Transitions in a single-task batch file (the length of its `mc_return`), from the
+// safetensors header.
+function batchLength(bytes) {
+  const n = Number(new DataView(bytes.buffer, bytes.byteOffset, 8).getBigUint64(0, true));
+  const header = JSON.parse(new TextDecoder().decode(bytes.subarray(8, 8 + n)));
+  return header.mc_return?.shape?.[0] ?? NaN;
+}
+
+// Adaptation (one value + one policy step on 256 transitions) and acting at Cheetah sizes with
+// the standard configuration: the trained Cheetah-Vel model and a test task's exported batch
+// when they are there, otherwise a random model of the same configuration and random data
+// (the cost is the same).
 async function bench() {
   const runs = Number(params.get('runs') ?? 20);
-  const t0 = performance.now();
-  const p = MacawPolicy.randomInit('cheetah-vel', 20, 6, 0, undefined);
-  const initMs = performance.now() - t0;
-  const bytes = p.toBytes();
-  const t1 = performance.now();
-  const q = new MacawPolicy(bytes);
-  const loadMs = performance.now() - t1;
-  p.free();
-  const rand = (n, scale = 1, shift = 0) => Float32Array.from({ length: n }, () => shift + scale * (Math.random() * 2 - 1));
-  const n = 256;
-  const batch = [rand(n * 20), rand(n * 6), rand(n, 10), rand(n * 20), rand(n, 0.5, 0.5)];
+  const tasks = await cheetahBatchTasks();
+  let q;
+  let source;
+  let adaptOnce;
+  let fetchMs = NaN;
+  let initMs = NaN;
+  let bytes;
+  if (tasks.length && (await exists(cheetahModelUrl()))) {
+    const t0 = performance.now();
+    bytes = await fetchBytes(cheetahModelUrl());
+    fetchMs = performance.now() - t0;
+    const task = tasks.includes(15) ? 15 : tasks[0];
+    const batch = await fetchBytes(cheetahBatchUrl(task));
+    q = new MacawPolicy(bytes);
+    source = `${cheetahModelUrl()}, batch of task ${task}`;
+    adaptOnce = () => q.adaptBatchFile(batch, 0);
+  } else {
+    const t0 = performance.now();
+    const p = MacawPolicy.randomInit('cheetah-vel', 20, 6, 0, undefined);
+    initMs = performance.now() - t0;
+    bytes = p.toBytes();
+    p.free();
+    q = new MacawPolicy(bytes);
+    source = 'random model of the standard configuration, random data';
+    const rand = (n, scale = 1, shift = 0) => Float32Array.from({ length: n }, () => shift + scale * (Math.random() * 2 - 1));
+    const n = 256;
+    const batch = [rand(n * 20), rand(n * 6), rand(n, 10), rand(n * 20), rand(n, 0.5, 0.5)];
+    adaptOnce = () => q.adapt(...batch);
+  }
+  const loadMs = q.loadMs;
   const times = [];
-  for (let i = 0; i < runs + 2; i++) times.push(q.adapt(...batch));
+  for (let i = 0; i < runs + 2; i++) times.push(adaptOnce());
   const sorted = times.slice(2).sort((a, b) => a - b); // two warm-up runs
-  const obs = rand(20);
+  const obs = new Float32Array(20).map((_, i) => Math.sin(i));
   q.benchAct(obs, 1000);
   const actUs = [];
   for (let i = 0; i < 5; i++) actUs.push(q.benchAct(obs, 5000));
   actUs.sort((a, b) => a - b);
   q.free();
   const r = {
-    modelBytes: bytes.length, initMs, loadMs,
+    source, modelBytes: bytes.length, fetchMs, initMs, loadMs, firstAdaptMs: times[0],
     adaptMedianMs: sorted[sorted.length >> 1], adaptMinMs: sorted[0], adaptMaxMs: sorted[sorted.length - 1],
     actMedianUs: actUs[2], runs,
   };
   results.bench = r;
-  log(`benchmark, Cheetah sizes (obs 20, act 6), standard configuration, ${n} transitions:\n` +
-    `  model ${(r.modelBytes / 1048576).toFixed(1)} MiB, load ${r.loadMs.toFixed(1)} ms\n` +
-    `  adaptation median ${r.adaptMedianMs.toFixed(2)} ms (min ${r.adaptMinMs.toFixed(2)}, max ${r.adaptMaxMs.toFixed(2)}, ${runs} runs)\n` +
+  log(`benchmark, Cheetah sizes (obs 20, act 6), standard configuration: ${source}\n` +
+    `  model ${(r.modelBytes / 1048576).toFixed(1)} MiB, load ${r.loadMs.toFixed(1)} ms` +
+    (Number.isFinite(fetchMs) ? ` (fetched in ${fetchMs.toFixed(1)} ms)` : '') + '\n' +
+    `  adaptation median ${r.adaptMedianMs.toFixed(2)} ms (min ${r.adaptMinMs.toFixed(2)}, max ${r.adaptMaxMs.toFixed(2)}, ` +
+    `${runs} runs; first ${r.firstAdaptMs.toFixed(2)})\n` +
     `  act median ${r.actMedianUs.toFixed(2)} us`);
 }
 
 // --- Cheetah-Vel in MuJoCo (mujoco-js, three.js), loaded only when asked for ---
-const CHEETAH = {
-  model: 'models/cheetah-vel.model.safetensors',
-  xml: 'models/mjcf/half_cheetah.xml',
-  seed: 1,
-  noise: 0.3, // exploration noise of the recorded episodes
-};
 let cheetah = null;
 
 function clog(line) {
@@ -179,11 +230,14 @@ async function setupCheetah() {
   const xml = await (await fetch(new URL(CHEETAH.xml, ROOT))).text();
   const sim = new env.CheetahVel(mujoco, xml);
   const mujocoMs = performance.now() - t0;
-  const url = params.get('cheetah') ?? CHEETAH.model;
+  const url = cheetahModelUrl();
   let bytes;
   let trained = false;
+  let fetchMs = NaN;
   if (await exists(url)) {
+    const t1 = performance.now();
     bytes = await fetchBytes(url);
+    fetchMs = performance.now() - t1;
     trained = true;
   } else {
     const p = MacawPolicy.randomInit('cheetah-vel', env.OBS_DIM, env.ACT_DIM, 0, undefined);
@@ -191,75 +245,203 @@ async function setupCheetah() {
     p.free();
   }
   const policy = new MacawPolicy(bytes);
-  const metaPolicy = new MacawPolicy(bytes);
   if (policy.obsDim !== env.OBS_DIM || policy.actDim !== env.ACT_DIM) {
-    throw new Error(`${url} has sizes ${policy.obsDim}/${policy.actDim}, Cheetah-Vel needs 20/6`);
+    const sizes = `${policy.obsDim}/${policy.actDim}`;
+    policy.free();
+    throw new Error(`${url} has sizes ${sizes}, Cheetah-Vel needs ${env.OBS_DIM}/${env.ACT_DIM}`);
   }
-  const view = render.createView($('cheetah-view'), sim.model, sim.torso);
+  const metaPolicy = new MacawPolicy(bytes);
+  const tasks = trained ? await cheetahBatchTasks() : [];
+  // Adapted in front (nearer the camera), unadapted behind it as a grey ghost.
+  const view = render.createView($('cheetah-view'), sim.model, sim.torso, [
+    { y: -0.7 },
+    { y: 0.7, ghost: true },
+  ]);
   clog(`${mujoco.mj_versionString ? 'MuJoCo ' + mujoco.mj_versionString() : 'MuJoCo'} ` +
-    `ready in ${mujocoMs.toFixed(0)} ms; model: ${trained ? url : 'random initialisation (untrained)'}` +
+    `ready in ${mujocoMs.toFixed(0)} ms; model: ` +
+    (trained
+      ? `${url} (${(bytes.length / 1048576).toFixed(1)} MiB, fetched in ${fetchMs.toFixed(0)} ms, ` +
+        `loaded in ${policy.loadMs.toFixed(0)} ms, ${policy.trainSteps} meta-training steps); ` +
+        `exported batches for tasks ${tasks.length ? tasks.join(', ') : 'none'}`
+      : 'random initialisation (untrained)') +
     (view ? '' : '; no WebGL here, plots only'));
-  cheetah = { env, sim, view, plots, policy, metaPolicy, trained, mujocoMs };
-  results.cheetahSetup = { mujocoMs, trained, webgl: Boolean(view) };
+  // The task choice: the tasks with an exported batch; without any, every task, adapted on
+  // episodes recorded in the page.
+  const select = $('cheetah-task');
+  select.replaceChildren(
+    ...(tasks.length ? tasks : Array.from({ length: env.NUM_TASKS }, (_, k) => k)).map((k) => {
+      const o = document.createElement('option');
+      o.value = String(k);
+      o.textContent = `${k}: goal ${env.goalVelocity(k).toFixed(3)} m/s`;
+      return o;
+    }),
+  );
+  const want = params.get('cheetahTask');
+  const pick = [want, '15', select.options[0].value].find((v) => [...select.options].some((o) => o.value === v));
+  select.value = pick;
+  const batchOption = $('cheetah-data').querySelector('option[value=batch]');
+  batchOption.disabled = tasks.length === 0;
+  if (tasks.length === 0) $('cheetah-data').value = 'episodes';
+  cheetah = {
+    env, sim, view, plots, policy, metaPolicy, trained, tasks, mujocoMs, batchCache: new Map(), replay: 0,
+  };
+  results.cheetahSetup = {
+    mujocoMs, trained, webgl: Boolean(view), url, modelBytes: bytes.length, fetchMs,
+    loadMs: policy.loadMs, trainSteps: policy.trainSteps, tasks,
+  };
   return cheetah;
 }
 
-async function runCheetah(realtime) {
-  const c = await setupCheetah();
-  const task = Number($('cheetah-task').value);
+async function cheetahBatch(c, task) {
+  if (!c.batchCache.has(task)) c.batchCache.set(task, await fetchBytes(cheetahBatchUrl(task)));
+  return c.batchCache.get(task);
+}
+
+// Adapts on one task's data and rolls out both policies `rollouts` times (start seeds
+// CHEETAH.seed + 1, + 2, ...); keeps the states of the first pair for the replay.
+async function runCheetahTask(c, task, data, rollouts) {
   const goal = c.env.goalVelocity(task);
   c.sim.task = task;
-  const steps = Math.max(1, Math.round(c.policy.batchSize / 2));
-  const rec = c.env.collect(c.sim, c.metaPolicy, {
-    episodes: 2, steps, noise: CHEETAH.noise, random: c.env.rng(CHEETAH.seed),
-  });
-  const ms = c.policy.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated);
-  const record = (policy) => {
+  let ms;
+  let transitions;
+  if (data === 'batch') {
+    if (!c.tasks.includes(task)) throw new Error(`no exported batch for task ${task} (${cheetahBatchUrl(task)})`);
+    const bytes = await cheetahBatch(c, task);
+    ms = c.policy.adaptBatchFile(bytes, 0);
+    transitions = batchLength(bytes);
+  } else {
+    const steps = Math.max(1, Math.round(c.policy.batchSize / 2));
+    const rec = c.env.collect(c.sim, c.metaPolicy, {
+      episodes: 2, steps, noise: CHEETAH.noise, random: c.env.rng(CHEETAH.seed),
+    });
+    ms = c.policy.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated);
+    transitions = 2 * steps;
+  }
+  const record = (policy, seed, keep) => {
     const qpos = [];
     const r = c.env.rollout(c.sim, policy, {
-      random: c.env.rng(CHEETAH.seed + 1),
-      onStep: (sim) => qpos.push(Float64Array.from(sim.data.qpos)),
+      random: c.env.rng(seed),
+      onStep: keep ? (sim) => qpos.push(Float64Array.from(sim.data.qpos)) : undefined,
     });
     return { ...r, qpos };
   };
   const t0 = performance.now();
-  const meta = record(c.metaPolicy);
-  const adapted = record(c.policy);
-  const rolloutMs = (performance.now() - t0) / 2;
+  const pairs = [];
+  for (let i = 0; i < rollouts; i++) {
+    const seed = CHEETAH.seed + 1 + i;
+    pairs.push({ meta: record(c.metaPolicy, seed, i === 0), adapted: record(c.policy, seed, i === 0) });
+  }
+  const rolloutMs = (performance.now() - t0) / (2 * rollouts);
   const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
-  clog(`goal ${goal.toFixed(3)} m/s: adapted on ${2 * steps} recorded steps in ${ms.toFixed(2)} ms; ` +
-    `return ${adapted.ret.toFixed(1)} adapted, ${meta.ret.toFixed(1)} meta-policy ` +
-    `(mean v_x ${mean(adapted.vx).toFixed(2)} / ${mean(meta.vx).toFixed(2)}); ` +
-    `one ${c.env.EPISODE_LEN}-step rollout took ${rolloutMs.toFixed(0)} ms`);
-  results.cheetah = {
-    task, goal, adaptMs: ms, transitions: 2 * steps, ret: adapted.ret, metaRet: meta.ret,
-    meanVx: mean(adapted.vx), metaMeanVx: mean(meta.vx), rolloutMs,
+  const rets = pairs.map((p) => p.adapted.ret);
+  const metaRets = pairs.map((p) => p.meta.ret);
+  const out = {
+    task, goal, data, transitions, adaptMs: ms, ret: mean(rets), metaRet: mean(metaRets), rets, metaRets,
+    meanVx: mean(pairs.flatMap((p) => p.adapted.vx)), metaMeanVx: mean(pairs.flatMap((p) => p.meta.vx)), rolloutMs,
   };
-  // Replay the adapted episode in the view, with the velocity plot growing along.
+  clog(`task ${task}, goal ${goal.toFixed(3)} m/s: adapted on ${transitions} ` +
+    `${data === 'batch' ? 'offline' : 'recorded'} transitions in ${ms.toFixed(2)} ms; return ` +
+    `${out.ret.toFixed(1)} adapted, ${out.metaRet.toFixed(1)} unadapted ` +
+    `(mean v_x ${out.meanVx.toFixed(2)} / ${out.metaMeanVx.toFixed(2)}` +
+    `${rollouts > 1 ? `, ${rollouts} rollouts` : ''}); one rollout ${rolloutMs.toFixed(0)} ms`);
+  return { out, replay: pairs[0] };
+}
+
+function cheetahStats(c, r, t, replay) {
+  const { adapted, meta } = replay;
+  const sum = (v, n) => v.slice(0, n).reduce((a, b) => a + b, 0);
+  const n = t + 1;
+  const row = (name, ro) => `${name.padEnd(10)}${sum(ro.rewards, n).toFixed(1).padStart(9)}` +
+    `${ro.vx[t].toFixed(2).padStart(9)}${(sum(ro.vx, n) / n).toFixed(2).padStart(10)}` +
+    `${(ro.qpos[t][0] - ro.x0).toFixed(1).padStart(10)}\n`;
+  $('cheetah-stats').textContent =
+    `task ${r.task}: goal ${r.goal.toFixed(3)} m/s, step ${n}/${adapted.vx.length}, ` +
+    `t = ${(n * c.sim.dt).toFixed(2)} s\n` +
+    `adapted on ${r.transitions} ${r.data === 'batch' ? 'offline' : 'recorded'} transitions ` +
+    `in ${r.adaptMs.toFixed(1)} ms\n\n` +
+    `${''.padEnd(10)}${'return'.padStart(9)}${'v_x'.padStart(9)}${'mean v_x'.padStart(10)}${'dist (m)'.padStart(10)}\n` +
+    row('adapted', adapted) + row('unadapted', meta) +
+    `${'goal pace'.padEnd(10)}${''.padStart(9)}${r.goal.toFixed(2).padStart(9)}${r.goal.toFixed(2).padStart(10)}` +
+    `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}` +
+    (c.trained ? '' : '\n(untrained model)');
+}
+
+// Replays one task's first rollout pair: both cheetahs in the view, velocity and return
+// plots growing along, the numbers beside them.
+async function replayCheetah(c, r, replay, realtime) {
+  const id = ++c.replay;
+  const { adapted, meta } = replay;
   const n = adapted.qpos.length;
+  const cumulative = (v) => v.reduce((acc, x) => (acc.push((acc.at(-1) ?? 0) + x), acc), []);
+  const [retA, retM] = [cumulative(adapted.rewards), cumulative(meta.rewards)];
   const frame = (t) => {
-    c.sim.data.qpos.set(adapted.qpos[t]);
-    c.sim.mj.mj_forward(c.sim.model, c.sim.data);
-    c.view?.draw(c.sim.data);
+    if (c.view) {
+      c.sim.data.qpos.set(meta.qpos[t]);
+      c.sim.mj.mj_forward(c.sim.model, c.sim.data);
+      c.view.place(1, c.sim.data);
+      c.sim.data.qpos.set(adapted.qpos[t]);
+      c.sim.mj.mj_forward(c.sim.model, c.sim.data);
+      c.view.place(0, c.sim.data);
+      c.view.marker(adapted.x0 + r.goal * (t + 1) * c.sim.dt);
+      c.view.render();
+    }
     c.plots.plot($('cheetah-plot'), {
       series: [
-        { y: meta.vx.slice(0, t + 1), color: '#999', label: 'v_x meta-policy' },
-        { y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'v_x adapted' },
+        { y: meta.vx.slice(0, t + 1), color: '#8a8f99', label: 'unadapted' },
+        { y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'adapted' },
       ],
-      hlines: [{ y: goal, color: '#c62828' }],
-      yLabel: 'forward velocity (m/s) per step; dashed: goal',
+      hlines: [{ y: r.goal, color: '#c62828' }],
+      yLabel: 'forward velocity (m/s); dashed: goal',
       xMax: n,
     });
+    c.plots.plot($('cheetah-return'), {
+      series: [
+        { y: retM.slice(0, t + 1), color: '#8a8f99', label: `unadapted ${retM[t].toFixed(1)}` },
+        { y: retA.slice(0, t + 1), color: '#1565c0', label: `adapted ${retA[t].toFixed(1)}` },
+      ],
+      yLabel: 'return so far',
+      xMax: n,
+    });
+    cheetahStats(c, r, t, replay);
   };
   if (realtime) {
     const dt = c.sim.dt * 1000;
-    for (let t = 0; t < n; t++) {
+    for (let t = 0; t < n && id === c.replay; t++) {
       frame(t);
       await new Promise((ok) => setTimeout(ok, dt));
     }
   } else {
     frame(n - 1);
   }
+}
+
+// Runs the chosen task (or every task with a batch) and replays the last one.
+async function runCheetah({ all = false, realtime = false } = {}) {
+  const c = await setupCheetah();
+  const data = params.get('cheetahData') ?? $('cheetah-data').value;
+  const rollouts = Math.max(1, Number(params.get('cheetahRollouts') ?? 1));
+  const tasks = all ? (data === 'batch' ? c.tasks : c.env.TEST_TASKS) : [Number($('cheetah-task').value)];
+  if (tasks.length === 0) throw new Error('no task to run: no exported batch was found');
+  const runs = [];
+  // Replayed: the chosen task if it was run, else the last one.
+  const chosen = Number($('cheetah-task').value);
+  let shown;
+  for (const task of tasks) {
+    const r = await runCheetahTask(c, task, data, rollouts);
+    runs.push(r.out);
+    if (task === chosen || task === tasks.at(-1) && !shown) shown = r;
+  }
+  const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
+  const summary = {
+    data, rollouts, trained: c.trained, runs,
+    meanRet: mean(runs.map((r) => r.ret)), meanMetaRet: mean(runs.map((r) => r.metaRet)),
+  };
+  if (runs.length > 1) {
+    clog(`mean over tasks ${tasks.join(', ')}: return ${summary.meanRet.toFixed(1)} adapted, ` +
+      `${summary.meanMetaRet.toFixed(1)} unadapted`);
+  }
+  results.cheetah = summary;
+  await replayCheetah(c, shown.out, shown.replay, realtime);
 }
 
 function guard(f) {
@@ -277,6 +459,7 @@ async function main() {
   $('batch-url').value = params.get('batch') ?? DEFAULTS.batch;
   if (params.has('task')) $('task').value = params.get('task');
   if (params.has('steps')) $('steps').value = params.get('steps');
+  if (params.has('cheetahData')) $('cheetah-data').value = params.get('cheetahData');
   const t0 = performance.now();
   await init();
   results.wasmInitMs = performance.now() - t0;
@@ -289,22 +472,31 @@ async function main() {
   });
   $('rollout').onclick = guard(rollout);
   $('bench').onclick = guard(bench);
-  const showGoal = () => {
-    $('cheetah-goal').textContent = `goal ${(0.075 * (Number($('cheetah-task').value) + 1)).toFixed(3)} m/s`;
-  };
-  if (params.has('cheetahTask')) $('cheetah-task').value = params.get('cheetahTask');
-  $('cheetah-task').oninput = showGoal;
-  showGoal();
-  $('cheetah-run').onclick = guard(() => runCheetah($('cheetah-realtime').checked));
+  const busy = (f) => guard(async () => {
+    for (const id of ['cheetah-run', 'cheetah-all']) $(id).disabled = true;
+    try {
+      await f();
+    } finally {
+      for (const id of ['cheetah-run', 'cheetah-all']) $(id).disabled = false;
+    }
+  });
+  $('cheetah-run').onclick = busy(() => runCheetah({ realtime: $('cheetah-realtime').checked }));
+  $('cheetah-all').onclick = busy(() => runCheetah({ all: true, realtime: $('cheetah-realtime').checked }));
+  // The task list (and the model) come with MuJoCo; load them in the background.
+  const setup = params.get('auto') === '1' ? null : guard(setupCheetah)();
   if (params.get('auto') === '1') {
     await guard(async () => {
       await loadModel();
       await adapt();
       await rollout();
       if (params.get('bench') === '1') await bench();
-      if (params.get('mujoco') === '1') await runCheetah(false);
+      if (params.get('mujoco') === '1') {
+        await setupCheetah();
+        await runCheetah({ all: params.get('cheetahTask') === 'all' });
+      }
     })();
   }
+  await setup;
   results.done = true;
 }
 

@@ -1,6 +1,9 @@
-// A three.js view of a MuJoCo model: one mesh per geom (plane, sphere, capsule, ellipsoid,
-// cylinder, box), placed from data.geom_xpos / geom_xmat after each step; the camera
-// follows a body. Returns null where the browser has no WebGL.
+// A three.js view of a MuJoCo model, drawn several times side by side: one "lane" per
+// instance, each a copy of the model's geoms (plane, sphere, capsule, ellipsoid, cylinder,
+// box) shifted in y, placed from data.geom_xpos / geom_xmat of that instance's state. A lane
+// may be a ghost (grey, translucent). A red post can mark a position along x (the goal pace).
+// The camera frames the followed body of every lane. Returns null where the browser has no
+// WebGL.
 import * as THREE from 'three';
 
 const PLANE = 0, SPHERE = 2, CAPSULE = 3, ELLIPSOID = 4, CYLINDER = 5, BOX = 6;
@@ -41,7 +44,8 @@ function geometry(type, size) {
   }
 }
 
-export function createView(canvas, model, followBody) {
+// `lanes`: [{ y, ghost }] (default one lane at y = 0). The floor is drawn once.
+export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
   let renderer;
   try {
     renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
@@ -51,7 +55,7 @@ export function createView(canvas, model, followBody) {
   renderer.setSize(canvas.width, canvas.height, false);
   const scene = new THREE.Scene();
   scene.background = new THREE.Color('#e8eef4');
-  const camera = new THREE.PerspectiveCamera(45, canvas.width / canvas.height, 0.05, 100);
+  const camera = new THREE.PerspectiveCamera(45, canvas.width / canvas.height, 0.05, 200);
   camera.up.set(0, 0, 1);
   scene.add(new THREE.HemisphereLight('#ffffff', '#667066', 1.6));
   const sun = new THREE.DirectionalLight('#ffffff', 1.6);
@@ -61,44 +65,93 @@ export function createView(canvas, model, followBody) {
   const types = model.geom_type;
   const sizes = model.geom_size;
   const rgba = model.geom_rgba;
-  const meshes = [];
-  for (let g = 0; g < model.ngeom; g++) {
-    const geo = geometry(types[g], [sizes[3 * g], sizes[3 * g + 1], sizes[3 * g + 2]]);
-    if (!geo) {
-      meshes.push(null);
-      continue;
+  const ghostMaterial = new THREE.MeshStandardMaterial({
+    color: '#7d8590', roughness: 0.8, transparent: true, opacity: 0.55,
+  });
+  const laneMeshes = lanes.map((lane, li) => {
+    const meshes = [];
+    for (let g = 0; g < model.ngeom; g++) {
+      const geo = geometry(types[g], [sizes[3 * g], sizes[3 * g + 1], sizes[3 * g + 2]]);
+      if (!geo || (types[g] === PLANE && li > 0)) {
+        meshes.push(null);
+        continue;
+      }
+      let material;
+      if (types[g] === PLANE) {
+        material = new THREE.MeshStandardMaterial({ map: floorTexture(), roughness: 1 });
+      } else if (lane.ghost) {
+        material = ghostMaterial;
+      } else {
+        material = new THREE.MeshStandardMaterial({
+          color: new THREE.Color(rgba[4 * g], rgba[4 * g + 1], rgba[4 * g + 2]),
+          roughness: 0.6,
+        });
+      }
+      const mesh = new THREE.Mesh(geo, material);
+      mesh.matrixAutoUpdate = false;
+      mesh.visible = false;
+      scene.add(mesh);
+      meshes.push(mesh);
     }
-    const material =
-      types[g] === PLANE
-        ? new THREE.MeshStandardMaterial({ map: floorTexture(), roughness: 1 })
-        : new THREE.MeshStandardMaterial({
-            color: new THREE.Color(rgba[4 * g], rgba[4 * g + 1], rgba[4 * g + 2]),
-            roughness: 0.6,
-          });
-    const mesh = new THREE.Mesh(geo, material);
-    mesh.matrixAutoUpdate = false;
-    scene.add(mesh);
-    meshes.push(mesh);
-  }
+    return meshes;
+  });
+  const followed = lanes.map(() => null); // [x, z] of the followed body per lane
 
-  function draw(data) {
+  // The goal-pace post: a thin red slab across every lane.
+  const ys = lanes.map((l) => l.y);
+  const [yLo, yHi] = [Math.min(...ys) - 0.5, Math.max(...ys) + 0.5];
+  const post = new THREE.Mesh(
+    new THREE.BoxGeometry(0.03, yHi - yLo, 1.2),
+    new THREE.MeshStandardMaterial({ color: '#c62828', transparent: true, opacity: 0.45 }),
+  );
+  post.position.set(0, (yLo + yHi) / 2, 0.6);
+  post.visible = false;
+  scene.add(post);
+
+  // Places lane `i` from `data` (qpos already propagated, e.g. by mj_forward).
+  function place(i, data) {
     const xpos = data.geom_xpos;
     const xmat = data.geom_xmat;
-    meshes.forEach((mesh, g) => {
+    const dy = lanes[i].y;
+    laneMeshes[i].forEach((mesh, g) => {
       if (!mesh) return;
       const r = (k) => xmat[9 * g + k];
+      const shift = types[g] === PLANE ? 0 : dy;
       mesh.matrix.set(
         r(0), r(1), r(2), xpos[3 * g],
-        r(3), r(4), r(5), xpos[3 * g + 1],
+        r(3), r(4), r(5), xpos[3 * g + 1] + shift,
         r(6), r(7), r(8), xpos[3 * g + 2],
         0, 0, 0, 1,
       );
+      mesh.visible = true;
     });
     const b = data.xpos;
-    const [x, y] = [b[3 * followBody], b[3 * followBody + 1]];
-    camera.position.set(x + 0.4, y - 3.2, 1.0);
-    camera.lookAt(x, y, 0.45);
+    followed[i] = b[3 * followBody];
+  }
+
+  // The goal-pace post at x (null hides it).
+  function marker(x) {
+    post.visible = x !== null && Number.isFinite(x);
+    if (post.visible) post.position.x = x;
+  }
+
+  // Renders with the camera framing the followed body of every placed lane.
+  function render() {
+    const xs = followed.filter((x) => x !== null);
+    const lo = xs.length ? Math.min(...xs) : 0;
+    const hi = xs.length ? Math.max(...xs) : 0;
+    const mid = (lo + hi) / 2;
+    const yMid = (yLo + yHi) / 2;
+    const d = Math.max(3.6, 0.85 * (hi - lo) + 2.2);
+    camera.position.set(mid + 0.3, yMid - d, 0.5 + 0.3 * d);
+    camera.lookAt(mid, yMid, 0.35);
     renderer.render(scene, camera);
   }
-  return { draw };
+
+  // One lane: place and render.
+  function draw(data) {
+    place(0, data);
+    render();
+  }
+  return { place, marker, render, draw };
 }
