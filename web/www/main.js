@@ -130,16 +130,19 @@ const CHEETAH = {
   seed: 1,
   noise: 0.3, // exploration noise of the episodes recorded in the page
   tasks: 40,
+  testTasks: [2, 7, 15, 23, 26], // as cheetah.js TEST_TASKS, known before it loads
 };
 const cheetahModelUrl = () => params.get('cheetah') ?? CHEETAH.model;
 const cheetahBatchUrl = (task) => `${params.get('cheetahBatches') ?? CHEETAH.batches}/task-${task}.safetensors`;
 
-// The tasks that have an exported batch (HEAD requests for all 40, once).
+// The tasks that have an exported batch, found by HEAD requests (once): the test tasks of the
+// standard split, or where none of them has one, all 40.
 let batchTasks = null;
 function cheetahBatchTasks() {
-  batchTasks ??= Promise.all(
-    Array.from({ length: CHEETAH.tasks }, async (_, k) => ((await exists(cheetahBatchUrl(k))) ? k : -1)),
-  ).then((ks) => ks.filter((k) => k >= 0));
+  const probe = async (ks) => (await Promise.all(ks.map(async (k) => ((await exists(cheetahBatchUrl(k))) ? k : -1))))
+    .filter((k) => k >= 0);
+  batchTasks ??= probe(CHEETAH.testTasks).then(async (found) =>
+    found.length ? found : probe(Array.from({ length: CHEETAH.tasks }, (_, k) => k)));
   return batchTasks;
 }
 
