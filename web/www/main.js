@@ -106,7 +106,12 @@ function rollout() {
     report(pointGoalRollout(policy, task), pointGoalRollout(metaPolicy, task), task);
     return;
   }
-  // Other environments: act on zero observations (the MuJoCo view needs a trained model).
+  // Other environments: act on zero observations; Cheetah-Vel rolls out in the MuJoCo part.
+  const g = $('view').getContext('2d');
+  g.clearRect(0, 0, $('view').width, $('view').height);
+  g.fillStyle = '#555';
+  g.font = '14px sans-serif';
+  g.fillText(`${policy.envId}: rollouts in the MuJoCo part below`, 16, 30);
   const obs = new Float32Array(policy.obsDim);
   const act = policy.act(obs);
   log(`action for a zero observation: [${Array.from(act, (v) => v.toFixed(3)).join(', ')}]`);
@@ -255,11 +260,8 @@ async function setupCheetah() {
   }
   const metaPolicy = new MacawPolicy(bytes);
   const tasks = trained ? await cheetahBatchTasks() : [];
-  // Adapted in front (nearer the camera), unadapted behind it as a grey ghost.
-  const view = render.createView($('cheetah-view'), sim.model, sim.torso, [
-    { y: -0.7 },
-    { y: 0.7, ghost: true },
-  ]);
+  // Left: the unadapted meta-policy as a grey ghost; right: the adapted policy.
+  const view = render.createView($('cheetah-view'), sim.model, sim.torso, [{ ghost: true }, {}]);
   clog(`${mujoco.mj_versionString ? 'MuJoCo ' + mujoco.mj_versionString() : 'MuJoCo'} ` +
     `ready in ${mujocoMs.toFixed(0)} ms; model: ` +
     (trained
@@ -381,10 +383,10 @@ async function replayCheetah(c, r, replay, realtime) {
     if (c.view) {
       c.sim.data.qpos.set(meta.qpos[t]);
       c.sim.mj.mj_forward(c.sim.model, c.sim.data);
-      c.view.place(1, c.sim.data);
+      c.view.place(0, c.sim.data);
       c.sim.data.qpos.set(adapted.qpos[t]);
       c.sim.mj.mj_forward(c.sim.model, c.sim.data);
-      c.view.place(0, c.sim.data);
+      c.view.place(1, c.sim.data);
       c.view.marker(adapted.x0 + r.goal * (t + 1) * c.sim.dt);
       c.view.render();
     }

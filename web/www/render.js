@@ -1,9 +1,9 @@
-// A three.js view of a MuJoCo model, drawn several times side by side: one "lane" per
-// instance, each a copy of the model's geoms (plane, sphere, capsule, ellipsoid, cylinder,
-// box) shifted in y, placed from data.geom_xpos / geom_xmat of that instance's state. A lane
-// may be a ghost (grey, translucent). A red post can mark a position along x (the goal pace).
-// The camera frames the followed body of every lane. Returns null where the browser has no
-// WebGL.
+// A three.js view of a MuJoCo model, several instances side by side: one "lane" per instance,
+// each a copy of the model's geoms (plane, sphere, capsule, ellipsoid, cylinder, box) placed
+// from data.geom_xpos / geom_xmat of that instance's state, and each shown in its own
+// viewport of the canvas (left to right) by a camera that follows the instance's body. The
+// floor and a red post marking a position along x (the goal pace) are in every viewport. A
+// lane may be a ghost (grey, translucent). Returns null where the browser has no WebGL.
 import * as THREE from 'three';
 
 const PLANE = 0, SPHERE = 2, CAPSULE = 3, ELLIPSOID = 4, CYLINDER = 5, BOX = 6;
@@ -44,8 +44,8 @@ function geometry(type, size) {
   }
 }
 
-// `lanes`: [{ y, ghost }] (default one lane at y = 0). The floor is drawn once.
-export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
+// `lanes`: [{ ghost }] (default: one plain lane). The floor is drawn once.
+export function createView(canvas, model, followBody, lanes = [{}]) {
   let renderer;
   try {
     renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
@@ -55,8 +55,15 @@ export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
   renderer.setSize(canvas.width, canvas.height, false);
   const scene = new THREE.Scene();
   scene.background = new THREE.Color('#e8eef4');
-  const camera = new THREE.PerspectiveCamera(45, canvas.width / canvas.height, 0.05, 200);
-  camera.up.set(0, 0, 1);
+  const gap = 4; // pixels between viewports
+  const vw = (canvas.width - gap * (lanes.length - 1)) / lanes.length;
+  // One camera per lane, seeing layer 0 (floor, post, lights) and its lane's layer.
+  const cameras = lanes.map((_, i) => {
+    const camera = new THREE.PerspectiveCamera(45, vw / canvas.height, 0.05, 200);
+    camera.up.set(0, 0, 1);
+    camera.layers.enable(i + 1);
+    return camera;
+  });
   scene.add(new THREE.HemisphereLight('#ffffff', '#667066', 1.6));
   const sun = new THREE.DirectionalLight('#ffffff', 1.6);
   sun.position.set(1, -2, 4);
@@ -90,21 +97,20 @@ export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
       const mesh = new THREE.Mesh(geo, material);
       mesh.matrixAutoUpdate = false;
       mesh.visible = false;
+      if (types[g] !== PLANE) mesh.layers.set(li + 1);
       scene.add(mesh);
       meshes.push(mesh);
     }
     return meshes;
   });
-  const followed = lanes.map(() => null); // [x, z] of the followed body per lane
+  const followed = lanes.map(() => [0, 0]); // x, y of the followed body per lane
 
-  // The goal-pace post: a thin red slab across every lane.
-  const ys = lanes.map((l) => l.y);
-  const [yLo, yHi] = [Math.min(...ys) - 0.5, Math.max(...ys) + 0.5];
+  // The goal-pace post: a thin red slab across the cheetah's plane.
   const post = new THREE.Mesh(
-    new THREE.BoxGeometry(0.03, yHi - yLo, 1.2),
+    new THREE.BoxGeometry(0.03, 1.0, 1.2),
     new THREE.MeshStandardMaterial({ color: '#c62828', transparent: true, opacity: 0.45 }),
   );
-  post.position.set(0, (yLo + yHi) / 2, 0.6);
+  post.position.set(0, 0, 0.6);
   post.visible = false;
   scene.add(post);
 
@@ -112,21 +118,19 @@ export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
   function place(i, data) {
     const xpos = data.geom_xpos;
     const xmat = data.geom_xmat;
-    const dy = lanes[i].y;
     laneMeshes[i].forEach((mesh, g) => {
       if (!mesh) return;
       const r = (k) => xmat[9 * g + k];
-      const shift = types[g] === PLANE ? 0 : dy;
       mesh.matrix.set(
         r(0), r(1), r(2), xpos[3 * g],
-        r(3), r(4), r(5), xpos[3 * g + 1] + shift,
+        r(3), r(4), r(5), xpos[3 * g + 1],
         r(6), r(7), r(8), xpos[3 * g + 2],
         0, 0, 0, 1,
       );
       mesh.visible = true;
     });
     const b = data.xpos;
-    followed[i] = b[3 * followBody];
+    followed[i] = [b[3 * followBody], b[3 * followBody + 1]];
   }
 
   // The goal-pace post at x (null hides it).
@@ -135,17 +139,21 @@ export function createView(canvas, model, followBody, lanes = [{ y: 0 }]) {
     if (post.visible) post.position.x = x;
   }
 
-  // Renders with the camera framing the followed body of every placed lane.
+  // Renders every lane in its viewport, its camera following the lane's body.
   function render() {
-    const xs = followed.filter((x) => x !== null);
-    const lo = xs.length ? Math.min(...xs) : 0;
-    const hi = xs.length ? Math.max(...xs) : 0;
-    const mid = (lo + hi) / 2;
-    const yMid = (yLo + yHi) / 2;
-    const d = Math.max(3.6, 0.85 * (hi - lo) + 2.2);
-    camera.position.set(mid + 0.3, yMid - d, 0.5 + 0.3 * d);
-    camera.lookAt(mid, yMid, 0.35);
-    renderer.render(scene, camera);
+    renderer.setScissorTest(false);
+    renderer.setClearColor('#ffffff');
+    renderer.clear();
+    renderer.setScissorTest(true);
+    cameras.forEach((camera, i) => {
+      const [x, y] = followed[i];
+      camera.position.set(x + 0.4, y - 3.2, 1.0);
+      camera.lookAt(x, y, 0.45);
+      const left = i * (vw + gap);
+      renderer.setViewport(left, 0, vw, canvas.height);
+      renderer.setScissor(left, 0, vw, canvas.height);
+      renderer.render(scene, camera);
+    });
   }
 
   // One lane: place and render.
