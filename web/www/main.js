@@ -423,7 +423,7 @@ async function replayCheetah(c, r, replay, realtime) {
 // Runs the chosen task (or every task with a batch) and replays the last one.
 async function runCheetah({ all = false, realtime = false } = {}) {
   const c = await setupCheetah();
-  const data = params.get('cheetahData') ?? $('cheetah-data').value;
+  const data = $('cheetah-data').value; // set from cheetahData= at start
   const rollouts = Math.max(1, Number(params.get('cheetahRollouts') ?? 1));
   const tasks = all ? (data === 'batch' ? c.tasks : c.env.TEST_TASKS) : [Number($('cheetah-task').value)];
   if (tasks.length === 0) throw new Error('no task to run: no exported batch was found');
