@@ -125,3 +125,54 @@ fn episodes_match_core_task_buffer() {
     p.adapt_host(&buf.gather(&all)).unwrap();
     common::assert_close(&got, &common::actions(&mut p, &e.obs), 0.0, "episodes");
 }
+
+#[test]
+fn cheetah_reference_is_current() {
+    // The page's wasm-vs-native check (e2e/page.test.mjs) compares against
+    // tests/fixtures/cheetah-vel.expected.json, native actions of the exported Cheetah-Vel
+    // model. They must still be what the model in models/cheetah-vel/ gives (if not, rerun
+    // `cargo run --release -p macaw-web --example cheetah_reference`).
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let Ok(model) = std::fs::read(root.join("models/cheetah-vel/model.safetensors")) else {
+        println!("no models/cheetah-vel/model.safetensors: nothing to check");
+        return;
+    };
+    let path = root.join("web/tests/fixtures/cheetah-vel.expected.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e}; write it with `cargo run --release -p macaw-web --example cheetah_reference`",
+            path.display()
+        )
+    });
+    let reference: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let rows = |k: &str| -> Vec<f32> {
+        reference[k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|r| {
+                r.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap() as f32)
+            })
+            .collect()
+    };
+    assert_eq!(
+        reference["modelBytes"].as_u64(),
+        Some(model.len() as u64),
+        "{} is for another model: rerun the cheetah_reference example",
+        path.display()
+    );
+    let batch = std::fs::read(root.join(reference["batch"].as_str().unwrap())).unwrap();
+    let obs = rows("obs");
+    let mut p = MacawPolicy::new(&model).unwrap();
+    common::assert_close(&common::actions(&mut p, &obs), &rows("meta"), 1e-6, "meta");
+    p.adapt_batch_file(&batch, 0).unwrap();
+    common::assert_close(
+        &common::actions(&mut p, &obs),
+        &rows("adapted"),
+        1e-6,
+        "adapted",
+    );
+}
