@@ -386,3 +386,46 @@ fn eval_records_and_finetune_improves_nothing_silently() {
         "training changed the policy"
     );
 }
+
+#[test]
+fn only_the_standard_macaw_run_exports_to_models() {
+    let run = Path::new("runs/x");
+    let cfg = |variant| {
+        TrainConfig::new(
+            EnvName::CheetahVel,
+            Preset::Default,
+            variant,
+            "data".into(),
+            0,
+        )
+    };
+    assert_eq!(
+        train::default_export_dir(&cfg(Variant::Macaw), run),
+        Path::new("models/cheetah-vel")
+    );
+    for v in [
+        Variant::MtFt,
+        Variant::MetaBc,
+        Variant::NoWt,
+        Variant::FirstOrder,
+    ] {
+        assert_eq!(train::default_export_dir(&cfg(v), run), run.join("export"));
+    }
+    let (train_tasks, test_tasks) = train::sparse_split(5).unwrap();
+    let sparse = cfg(Variant::Macaw).with_tasks(train_tasks, test_tasks);
+    assert_eq!(train::default_export_dir(&sparse, run), run.join("export"));
+    // Cheetah-Dir's two tasks fit one meta-batch; Cheetah-Vel-OOD reads Cheetah-Vel's files.
+    let dir = TrainConfig::new(
+        EnvName::CheetahDir,
+        Preset::Default,
+        Variant::Macaw,
+        "data".into(),
+        0,
+    );
+    assert_eq!(dir.macaw.outer.tasks_per_step, 2);
+    dir.validate().unwrap();
+    assert_eq!(
+        task_path(Path::new("data"), EnvName::CheetahVelOod, 30),
+        task_path(Path::new("data"), EnvName::CheetahVel, 30)
+    );
+}

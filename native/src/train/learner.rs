@@ -3,32 +3,33 @@
 //! checkpoint bytes (model + Adam moments) to resume from.
 
 use anyhow::Result;
+use burn::tensor::backend::Backend;
 use macaw_core::baseline::{with_task_one_hot, MultiTaskLearner};
 use macaw_core::batch::{MetaBatch, TaskBatch};
 use macaw_core::model::ModelInfo;
-use macaw_core::{checkpoint, Cpu, MacawModel, MetaLearner, MetaReport};
+use macaw_core::{checkpoint, model_file, Cpu, MacawModel, MetaLearner, MetaReport};
 
-/// A learner of a run.
-pub enum Learner {
+/// A learner of a run, on backend `B` (the CPU, or a GPU through burn-wgpu).
+pub enum Learner<B: Backend = Cpu> {
     /// MACAW, Meta-BC and the ablations.
     Meta {
         /// Metadata of the model being trained.
         info: ModelInfo,
         /// The meta-learner.
-        learner: MetaLearner<Cpu>,
+        learner: MetaLearner<B>,
     },
     /// The multi-task baseline (observations with a one-hot task index).
     MultiTask {
         /// Metadata (`task_one_hot` = number of training tasks).
         info: ModelInfo,
         /// The learner.
-        learner: MultiTaskLearner<Cpu>,
+        learner: MultiTaskLearner<B>,
     },
 }
 
-impl Learner {
+impl<B: Backend> Learner<B> {
     /// A fresh learner for a model initialised from `model`.
-    pub fn new(model: MacawModel<Cpu>) -> Result<Self> {
+    pub fn new(model: MacawModel<B>) -> Result<Self> {
         Ok(if model.info.task_one_hot > 0 {
             Self::MultiTask {
                 learner: MultiTaskLearner::new(
@@ -53,7 +54,7 @@ impl Learner {
     /// Restores a learner from checkpoint bytes.
     pub fn from_checkpoint(bytes: &[u8]) -> Result<Self> {
         let device = Default::default();
-        let (model, moments) = checkpoint::model_from_bytes::<Cpu>(bytes, &device)?;
+        let (model, moments) = checkpoint::model_from_bytes::<B>(bytes, &device)?;
         Ok(if model.info.task_one_hot > 0 {
             Self::MultiTask {
                 learner: MultiTaskLearner::resume(
@@ -65,7 +66,7 @@ impl Learner {
                 info: model.info,
             }
         } else {
-            let (info, learner) = checkpoint::from_bytes::<Cpu>(bytes, &device)?;
+            let (info, learner) = checkpoint::from_bytes::<B>(bytes, &device)?;
             Self::Meta { info, learner }
         })
     }
@@ -85,8 +86,8 @@ impl Learner {
         let device = Default::default();
         match self {
             Self::Meta { learner, .. } => {
-                let inner = TaskBatch::<Cpu>::from_host(&batch.inner, &device)?;
-                let outer = TaskBatch::<Cpu>::from_host(&batch.outer, &device)?;
+                let inner = TaskBatch::<B>::from_host(&batch.inner, &device)?;
+                let outer = TaskBatch::<B>::from_host(&batch.outer, &device)?;
                 Ok(learner.step(&inner, &outer)?)
             }
             Self::MultiTask { info, learner } => {
@@ -97,7 +98,7 @@ impl Learner {
                     .map(|(b, &t)| with_task_one_hot(b, Some(t), info.task_one_hot))
                     .collect();
                 let (value, policy) =
-                    learner.step_losses(&TaskBatch::<Cpu>::from_host(&padded, &device)?);
+                    learner.step_losses(&TaskBatch::<B>::from_host(&padded, &device)?);
                 if !(value.is_finite() && policy.is_finite()) {
                     anyhow::bail!(
                         "multi-task losses are not finite (value {value}, policy {policy}) at step {}",
@@ -115,8 +116,17 @@ impl Learner {
         }
     }
 
+    /// The model as trained so far, on the CPU (for evaluation, export and the outcome):
+    /// the parameters travel through the model file format, exactly.
+    pub fn cpu_model(&self) -> Result<MacawModel<Cpu>> {
+        Ok(model_file::from_bytes::<Cpu>(
+            &model_file::to_bytes(&self.model()),
+            &Default::default(),
+        )?)
+    }
+
     /// The model as trained so far.
-    pub fn model(&self) -> MacawModel<Cpu> {
+    pub fn model(&self) -> MacawModel<B> {
         let (info, layout, params) = match self {
             Self::Meta { info, learner } => (info, &learner.layout, &learner.params),
             Self::MultiTask { info, learner } => (info, &learner.layout, &learner.params),

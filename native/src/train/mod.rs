@@ -454,8 +454,20 @@ pub struct RunOutcome {
     pub evals: Vec<EvalRow>,
 }
 
-/// Runs (or resumes) meta-training in `run_dir`.
+/// Runs (or resumes) meta-training in `run_dir` on the CPU.
 pub fn run(
+    config: &TrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<RunOutcome> {
+    run_on::<Cpu>(config, run_dir, models_dir, resume, quiet)
+}
+
+/// Runs (or resumes) meta-training in `run_dir` with the learner on backend `B` (its
+/// default device); evaluation always runs on the CPU.
+pub fn run_on<B: burn::tensor::backend::Backend>(
     config: &TrainConfig,
     run_dir: &Path,
     models_dir: &Path,
@@ -494,11 +506,15 @@ pub fn run(
 
     let (train, train_adapt) = load_split_buffers(config, &config.train_tasks)?;
     let (_, test_adapt) = load_split_buffers(config, &config.test_tasks)?;
-    let mut learner = if resume && ckpt_path.exists() {
+    let mut learner: Learner<B> = if resume && ckpt_path.exists() {
         Learner::from_checkpoint(&std::fs::read(&ckpt_path)?)
             .with_context(|| format!("reading {}", ckpt_path.display()))?
     } else {
-        Learner::new(initial_model(config)?)?
+        let model = initial_model(config)?;
+        Learner::new(model_file::from_bytes::<B>(
+            &model_file::to_bytes(&model),
+            &Default::default(),
+        )?)?
     };
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
@@ -529,8 +545,8 @@ pub fn run(
         config.macaw.inner.batch_size,
         config.macaw.outer.batch_size,
     );
-    let evaluate = |learner: &Learner| -> Result<EvalRow> {
-        let policy = eval::adaptable(learner.model(), &config.fine_tune);
+    let evaluate = |learner: &Learner<B>| -> Result<EvalRow> {
+        let policy = eval::adaptable(learner.cpu_model()?, &config.fine_tune);
         let r = eval::evaluate(
             env,
             models_dir,
@@ -600,7 +616,7 @@ pub fn run(
     }
     bar.finish();
     Ok(RunOutcome {
-        model: learner.model(),
+        model: learner.cpu_model()?,
         evals: eval_rows,
     })
 }

@@ -203,7 +203,7 @@ pub fn export_command(a: &ExportArgs) -> Result<()> {
     )
     .with_context(|| format!("{} is not a run configuration", config_path.display()))?;
     let ckpt = a.run.join("checkpoint.safetensors");
-    let learner = Learner::from_checkpoint(
+    let learner = Learner::<Cpu>::from_checkpoint(
         &std::fs::read(&ckpt).with_context(|| format!("reading {}", ckpt.display()))?,
     )
     .with_context(|| format!("reading {}", ckpt.display()))?;
