@@ -59,6 +59,10 @@ pub struct CollectArgs {
     /// Gradient updates per environment step.
     #[arg(long)]
     pub updates_per_step: Option<u32>,
+    /// Adam learning rate of the agent (default: SAC 3e-4, TD3 3e-4; the paper's TD3
+    /// table says 1e-3).
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// Checkpoint every this many episodes.
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
@@ -171,6 +175,10 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
         }
         if let Some(u) = a.updates_per_step {
             c.updates_per_step = u;
+        }
+        if let Some(lr) = a.lr {
+            c.td3.lr = lr;
+            c.sac.lr = lr;
         }
         if let Some(e) = a.checkpoint_every {
             c.checkpoint_every = e;
