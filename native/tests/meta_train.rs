@@ -291,7 +291,7 @@ fn adaptation_window_and_sparsity() {
 }
 
 #[test]
-fn eval_records_and_finetune_improves_nothing_silently() {
+fn eval_records_rollouts_export_and_finetune_report_returns() {
     let data = tmp("tools-data");
     make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
     let models = default_models_dir();
