@@ -150,21 +150,40 @@ impl TaskBuffer {
 
     /// The transitions at `idx`.
     pub fn gather(&self, idx: &[usize]) -> HostBatch {
-        let rows = |v: &[f32], w: usize| {
-            idx.iter()
-                .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
-                .collect::<Vec<_>>()
-        };
-        HostBatch {
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            len: idx.len(),
-            obs: rows(&self.obs, self.obs_dim),
-            actions: rows(&self.actions, self.act_dim),
-            mc_return: rows(&self.mc_return, 1),
-            terminal_obs: rows(&self.terminal_obs, self.obs_dim),
-            terminal_discount: rows(&self.terminal_discount, 1),
-        }
+        gather_rows(
+            self.obs_dim,
+            self.act_dim,
+            [
+                &self.obs,
+                &self.actions,
+                &self.mc_return,
+                &self.terminal_obs,
+                &self.terminal_discount,
+            ],
+            idx,
+        )
+    }
+}
+
+/// Rows `idx` of the five batch fields (obs, actions, mc_return, terminal_obs,
+/// terminal_discount; rows of obs, act, 1, obs and 1 values) as a batch.
+fn gather_rows(obs_dim: usize, act_dim: usize, fields: [&[f32]; 5], idx: &[usize]) -> HostBatch {
+    let widths = [obs_dim, act_dim, 1, obs_dim, 1];
+    let [obs, actions, mc_return, terminal_obs, terminal_discount] = std::array::from_fn(|k| {
+        let w = widths[k];
+        idx.iter()
+            .flat_map(|&i| fields[k][i * w..(i + 1) * w].iter().copied())
+            .collect::<Vec<f32>>()
+    });
+    HostBatch {
+        obs_dim,
+        act_dim,
+        len: idx.len(),
+        obs,
+        actions,
+        mc_return,
+        terminal_obs,
+        terminal_discount,
     }
 }
 
@@ -226,21 +245,18 @@ impl HostBatch {
 
     /// The transitions at `idx`, in that order.
     pub fn select(&self, idx: &[usize]) -> HostBatch {
-        let rows = |v: &[f32], w: usize| {
-            idx.iter()
-                .flat_map(|&i| v[i * w..(i + 1) * w].iter().copied())
-                .collect::<Vec<_>>()
-        };
-        HostBatch {
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            len: idx.len(),
-            obs: rows(&self.obs, self.obs_dim),
-            actions: rows(&self.actions, self.act_dim),
-            mc_return: rows(&self.mc_return, 1),
-            terminal_obs: rows(&self.terminal_obs, self.obs_dim),
-            terminal_discount: rows(&self.terminal_discount, 1),
-        }
+        gather_rows(
+            self.obs_dim,
+            self.act_dim,
+            [
+                &self.obs,
+                &self.actions,
+                &self.mc_return,
+                &self.terminal_obs,
+                &self.terminal_discount,
+            ],
+            idx,
+        )
     }
 
     /// Appends the transitions of `other` (same sizes).
