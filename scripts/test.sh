@@ -10,6 +10,13 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
+# Incremental compilation only pays off when editing; on a fresh machine it costs disk.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+# Free disk at the start and whenever the script stops, so a full disk is easy to spot.
+show_disk() { df -h . 2>/dev/null | tail -n 1 | awk '{print "disk: " $4 " free of " $2}'; }
+trap 'status=$?; [ "$status" -eq 0 ] || show_disk; exit "$status"' EXIT
+show_disk
+
 step "toolchain components"
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
