@@ -10,6 +10,7 @@ use std::time::Instant;
 use burn::tensor::backend::Backend;
 use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
 use macaw_core::config::MetaGradient;
+use macaw_core::meta::Engine;
 use macaw_core::{Adapter, MacawConfig, MacawModel, MetaLearner};
 use rand::{Rng, SeedableRng};
 
@@ -62,15 +63,34 @@ fn bench<B: Backend>(name: &str, reps: usize) -> serde_json::Value {
     let inner = TaskBatch::<B>::from_host(&inner, &device).unwrap();
     let outer = TaskBatch::<B>::from_host(&outer, &device).unwrap();
     let mut out = serde_json::Map::new();
-    for (label, mg) in [
-        ("meta_step_second_order", MetaGradient::SecondOrder),
-        ("meta_step_first_order", MetaGradient::FirstOrder),
+    for (label, mg, engine) in [
+        (
+            "meta_step_second_order",
+            MetaGradient::SecondOrder,
+            Engine::Fast,
+        ),
+        (
+            "meta_step_first_order",
+            MetaGradient::FirstOrder,
+            Engine::Fast,
+        ),
+        (
+            "meta_step_second_order_reference",
+            MetaGradient::SecondOrder,
+            Engine::Reference,
+        ),
+        (
+            "meta_step_first_order_reference",
+            MetaGradient::FirstOrder,
+            Engine::Reference,
+        ),
     ] {
         let mut config = MacawConfig::default();
         config.outer.meta_gradient = mg;
         let model = MacawModel::<B>::init("bench", OBS, ACT, config.clone(), 0, &device).unwrap();
-        let mut learner =
-            MetaLearner::new(model.layout.clone(), config, model.params.clone()).unwrap();
+        let mut learner = MetaLearner::new(model.layout.clone(), config, model.params.clone())
+            .unwrap()
+            .with_engine(engine);
         let t = time(reps, || {
             learner.step(&inner, &outer).unwrap();
         });
@@ -121,6 +141,8 @@ fn main() {
     let reference = [
         ("meta_step_second_order", 0.229),
         ("meta_step_first_order", 0.127),
+        ("meta_step_second_order_reference", 0.229),
+        ("meta_step_first_order_reference", 0.127),
         ("adaptation", 8.6e-3),
         ("act", 245e-6),
     ];
@@ -142,7 +164,7 @@ fn main() {
                 }
             };
             println!(
-                "  {:<24}{:>12}  median {:>10} (min {}, max {})  {:.1}x",
+                "  {:<34}{:>12}  median {:>10} (min {}, max {})  {:.1}x",
                 k,
                 fmt(pt),
                 fmt(med),

@@ -4,8 +4,8 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
-use crate::adapt::{adapt_from, InitialStates};
-use crate::batch::{HostBatch, TaskBatch};
+use crate::batch::HostBatch;
+use crate::fast::{AdaptedThetas, HostModel};
 use crate::layout::ModelLayout;
 use crate::model::MacawModel;
 use crate::nets::PolicyState;
@@ -18,6 +18,50 @@ struct Dense {
     d_out: usize,
     w: Vec<f32>,
     b: Vec<f32>,
+}
+
+/// `y = x W + b` (then ReLU with `relu`), skipping the rows of W where x is 0 (after a ReLU,
+/// about half of them).
+#[inline(always)]
+fn dense_body(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
+    y.copy_from_slice(&l.b);
+    for (&xi, row) in x.iter().zip(l.w.chunks_exact(l.d_out)) {
+        if xi != 0.0 {
+            for (yj, wj) in y.iter_mut().zip(row) {
+                *yj += xi * wj;
+            }
+        }
+    }
+    if relu {
+        for v in y.iter_mut() {
+            *v = v.max(0.0);
+        }
+    }
+}
+
+/// [`dense_body`] compiled for AVX-512 or AVX2 when the CPU has them (checked at run time).
+fn dense(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        unsafe fn v4(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
+            dense_body(l, x, y, relu)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn v3(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
+            dense_body(l, x, y, relu)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { v4(l, x, y, relu) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: as above.
+            return unsafe { v3(l, x, y, relu) };
+        }
+    }
+    dense_body(l, x, y, relu)
 }
 
 /// A deterministic policy ready to act.
@@ -36,24 +80,38 @@ impl Actor {
         thetas: &[Tensor<B, 2>],
         task: usize,
     ) -> Self {
+        let host: Vec<Vec<f32>> = thetas
+            .iter()
+            .map(|theta| {
+                let rows = theta.dims()[0];
+                let row = theta.clone().narrow(0, task.min(rows - 1), 1);
+                row.into_data().convert::<f32>().to_vec().expect("f32")
+            })
+            .collect();
+        Self::from_host_thetas(layout, &host)
+    }
+
+    /// Materialises a policy body from per-layer thetas in host memory (W* row-major, then b*).
+    pub fn from_host_thetas(layout: &ModelLayout, thetas: &[Vec<f32>]) -> Self {
         let layers: Vec<Dense> = layout
             .policy
             .layers
             .iter()
             .zip(thetas)
-            .map(|(spec, theta)| {
-                let rows = theta.dims()[0];
-                let row = theta.clone().narrow(0, task.min(rows - 1), 1);
-                let v: Vec<f32> = row.into_data().convert::<f32>().to_vec().expect("f32");
+            .map(|(spec, v)| {
                 let nw = spec.d_in * spec.d_out;
                 Dense {
                     d_in: spec.d_in,
                     d_out: spec.d_out,
                     w: v[..nw].to_vec(),
-                    b: v[nw..].to_vec(),
+                    b: v[nw..nw + spec.d_out].to_vec(),
                 }
             })
             .collect();
+        Self::from_layers(layers)
+    }
+
+    fn from_layers(layers: Vec<Dense>) -> Self {
         let width = layers
             .iter()
             .map(|l| l.d_out.max(l.d_in))
@@ -159,18 +217,7 @@ impl Actor {
         let n = self.layers.len();
         for (li, l) in self.layers.iter().enumerate() {
             let y = &mut next[..l.d_out];
-            y.copy_from_slice(&l.b);
-            for (i, &x) in cur[..l.d_in].iter().enumerate() {
-                let row = &l.w[i * l.d_out..(i + 1) * l.d_out];
-                for (yj, wj) in y.iter_mut().zip(row) {
-                    *yj += x * wj;
-                }
-            }
-            if li + 1 < n {
-                for v in y.iter_mut() {
-                    *v = v.max(0.0);
-                }
-            }
+            dense(l, &cur[..l.d_in], y, li + 1 < n);
             std::mem::swap(&mut cur, &mut next);
         }
         for (o, v) in out.iter_mut().zip(&cur[..act_dim]) {
@@ -187,19 +234,24 @@ impl Actor {
     }
 }
 
-/// A model ready to be adapted again and again: the initial thetas of every layer are
-/// computed once, here, instead of at every adaptation. Cloning is cheap.
+/// A model ready to be adapted again and again: its parameters in host memory with W^wt z of
+/// every layer computed once, here, instead of at every adaptation; adaptation runs on the
+/// fast path ([`crate::fast::HostModel`]). Cloning copies the parameters.
 #[derive(Clone, Debug)]
 pub struct Adapter<B: Backend> {
     model: MacawModel<B>,
-    initial: InitialStates<B>,
+    host: HostModel,
 }
 
 impl<B: Backend> Adapter<B> {
     /// Prepares a model.
     pub fn new(model: MacawModel<B>) -> Self {
-        let initial = InitialStates::new(&model.layout, &model.params);
-        Self { model, initial }
+        let host = HostModel::new(
+            model.layout.clone(),
+            model.config().clone(),
+            model.params.to_host(),
+        );
+        Self { model, host }
     }
 
     /// The model.
@@ -209,15 +261,11 @@ impl<B: Backend> Adapter<B> {
 
     /// The unadapted policy.
     pub fn meta_actor(&self) -> Actor {
-        Actor::from_thetas(&self.model.layout, &self.initial.policy.body.thetas(), 0)
+        Actor::from_host_thetas(&self.model.layout, &self.host.meta_policy())
             .with_normalization(&self.model)
     }
 
-    fn adapted(
-        &self,
-        batch: &HostBatch,
-        device: &B::Device,
-    ) -> Result<crate::adapt::Adapted<B>, MacawError> {
+    fn adapted(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let model = &self.model;
         if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
             return Err(MacawError::Data(format!(
@@ -225,16 +273,7 @@ impl<B: Backend> Adapter<B> {
                 batch.obs_dim, batch.act_dim, model.info.obs_dim, model.info.act_dim
             )));
         }
-        let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
-        Ok(adapt_from(
-            &model.layout,
-            model.config(),
-            &model.params,
-            &self.initial,
-            &tb,
-            false,
-            false,
-        ))
+        self.host.adapt(batch)
     }
 
     /// Adapts on one task's batch and returns the adapted value function and policy as a
@@ -245,33 +284,25 @@ impl<B: Backend> Adapter<B> {
         batch: &HostBatch,
         device: &B::Device,
     ) -> Result<MacawModel<B>, MacawError> {
-        let adapted = self.adapted(batch, device)?;
+        let adapted = self.adapted(batch)?;
         let info = &self.model.info;
         let mut config = info.config.clone();
         config.net.layer_kind = crate::LayerKind::Plain;
         config.net.advantage_head = false;
         let layout = crate::model::layout_for(&config, info.obs_dim, info.act_dim);
-        let mut params = crate::Params::init(&layout, 0, device);
+        let mut host = crate::Params::<B>::init(&layout, 0, device).into_host();
         let pairs = layout
             .value
             .layers
             .iter()
-            .zip(adapted.value.thetas())
-            .chain(
-                layout
-                    .policy
-                    .layers
-                    .iter()
-                    .zip(adapted.policy.body.thetas()),
-            );
+            .zip(&adapted.value)
+            .chain(layout.policy.layers.iter().zip(&adapted.policy));
         for (spec, theta) in pairs {
             let nw = spec.d_in * spec.d_out;
-            params.tensors[spec.w] = theta
-                .clone()
-                .narrow(1, 0, nw)
-                .reshape([spec.d_in, spec.d_out]);
-            params.tensors[spec.b] = theta.narrow(1, nw, spec.d_out);
+            host[spec.w] = theta[..nw].to_vec();
+            host[spec.b] = theta[nw..nw + spec.d_out].to_vec();
         }
+        let params = crate::Params::from_host(&layout, &host, device);
         Ok(MacawModel {
             info: crate::model::ModelInfo {
                 config,
@@ -283,11 +314,11 @@ impl<B: Backend> Adapter<B> {
     }
 
     /// Adapts on one task's batch and returns the adapted policy.
-    pub fn adapt(&self, batch: &HostBatch, device: &B::Device) -> Result<Actor, MacawError> {
+    pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
         let model = &self.model;
-        let adapted = self.adapted(batch, device)?;
-        let actor = Actor::from_thetas(&model.layout, &adapted.policy.body.thetas(), 0)
-            .with_normalization(model);
+        let adapted = self.adapted(batch)?;
+        let actor =
+            Actor::from_host_thetas(&model.layout, &adapted.policy).with_normalization(model);
         if !actor.is_finite() {
             return Err(MacawError::NonFinite(
                 "adapted policy has NaN or infinite weights".into(),

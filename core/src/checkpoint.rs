@@ -28,7 +28,7 @@ pub fn to_bytes<B: Backend>(info: &ModelInfo, learner: &MetaLearner<B>) -> Vec<u
     let model = MacawModel {
         info,
         layout: learner.layout.clone(),
-        params: learner.params.clone(),
+        params: learner.params(),
     };
     model_to_bytes(&model, &learner.optimizer)
 }

@@ -2,14 +2,17 @@
 //!
 //! MACAW (Meta-Actor-Critic with Advantage Weighting, Mitchell et al., ICML 2021): weight-
 //! transform networks, the MACAW losses, the inner loop with learned step sizes, the outer
-//! loop with exact second-order meta-gradients, and the model file format. Portable: no
-//! threads, no file system, no physics engine; it builds for `wasm32-unknown-unknown`.
+//! loop with exact second-order meta-gradients, and the model file format. Portable: no file
+//! system, no physics engine, no threads needed (natively a meta-step uses two); it builds
+//! for `wasm32-unknown-unknown`.
 //!
 //! The data path through the crate:
 //! [`batch`] (offline transitions) -> [`meta`] (meta-training) -> [`model_file`] (exported
 //! model) -> [`adapt`] (adaptation on a task's batch) -> [`actor`] (actions).
 //! All tensor code is generic over a burn backend `B`; the default CPU backend is
-//! [`burn_flex::Flex`].
+//! [`burn_flex::Flex`]. Meta-steps and adaptation run by default on [`fast`], the same
+//! mathematics on host arrays with a small reverse-mode tape; the burn implementation stays
+//! as the reference the tests compare it with ([`meta::Engine`]).
 
 pub mod actor;
 pub mod adapt;
@@ -18,6 +21,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod conformance;
+pub mod fast;
 pub mod fewshot;
 pub mod layers;
 pub mod layout;

@@ -240,6 +240,17 @@ pub fn meta_gradient<B: Backend>(
     (scalar(total), terms, grads)
 }
 
+/// Which implementation computes a meta-step: the fast path ([`crate::fast`], the default) or
+/// the burn autodiff implementation of this module (the reference; any backend).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Engine {
+    /// Host arrays and a small tape, two threads natively.
+    #[default]
+    Fast,
+    /// burn's autodiff on the learner's backend.
+    Reference,
+}
+
 /// Meta-training state: parameters and optimiser.
 #[derive(Clone, Debug)]
 pub struct MetaLearner<B: Backend> {
@@ -247,17 +258,17 @@ pub struct MetaLearner<B: Backend> {
     pub layout: ModelLayout,
     /// Configuration.
     pub config: MacawConfig,
-    /// Current meta-parameters.
-    pub params: Params<B>,
-    /// The same values in host memory (the optimiser's master copy).
+    /// The meta-parameters in host memory (the optimiser's master copy), layout order.
     host: Vec<Vec<f32>>,
     /// Adam state.
     pub optimizer: Adam,
+    /// Which implementation computes the meta-gradient.
+    pub engine: Engine,
     device: B::Device,
 }
 
 impl<B: Backend> MetaLearner<B> {
-    /// A learner for fresh parameters.
+    /// A learner for fresh parameters (fast engine).
     pub fn new(
         layout: ModelLayout,
         config: MacawConfig,
@@ -272,10 +283,84 @@ impl<B: Backend> MetaLearner<B> {
         Ok(Self {
             layout,
             config,
-            params,
             host,
             optimizer,
+            engine: Engine::default(),
             device,
+        })
+    }
+
+    /// The same learner computing with another engine.
+    pub fn with_engine(mut self, engine: Engine) -> Self {
+        self.engine = engine;
+        self
+    }
+
+    /// The current meta-parameters as tensors.
+    pub fn params(&self) -> Params<B> {
+        Params::from_host(&self.layout, &self.host, &self.device)
+    }
+
+    /// The current meta-parameters in host memory, layout order.
+    pub fn host_params(&self) -> &[Vec<f32>] {
+        &self.host
+    }
+
+    /// One meta-step on a task minibatch given as one host batch per task (inner and outer).
+    pub fn step_host(
+        &mut self,
+        inner: &[crate::HostBatch],
+        outer: &[crate::HostBatch],
+    ) -> Result<MetaReport, MacawError> {
+        match self.engine {
+            Engine::Fast => {
+                let inner = crate::fast::HostTasks::from_batches(inner)?;
+                let outer = crate::fast::HostTasks::from_batches(outer)?;
+                self.step_fast(&inner, &outer)
+            }
+            Engine::Reference => {
+                let inner = TaskBatch::<B>::from_host(inner, &self.device)?;
+                let outer = TaskBatch::<B>::from_host(outer, &self.device)?;
+                self.step(&inner, &outer)
+            }
+        }
+    }
+
+    fn step_fast(
+        &mut self,
+        inner: &crate::fast::HostTasks<f32>,
+        outer: &crate::fast::HostTasks<f32>,
+    ) -> Result<MetaReport, MacawError> {
+        let r = crate::fast::meta_gradient(&self.layout, &self.config, &self.host, inner, outer);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let terms = [
+            mean(&r.value_inner),
+            mean(&r.policy_inner),
+            mean(&r.value_outer),
+            mean(&r.policy_outer),
+        ];
+        self.apply(r.objective, &r.grads, terms)
+    }
+
+    fn apply(
+        &mut self,
+        total: f64,
+        grads: &[Vec<f32>],
+        terms: [f64; 4],
+    ) -> Result<MetaReport, MacawError> {
+        if !total.is_finite() || !grads.iter().all(|g| all_finite(g)) {
+            return Err(MacawError::NonFinite(format!(
+                "meta-step {}: objective {total} or its gradient is not finite",
+                self.optimizer.step + 1
+            )));
+        }
+        self.optimizer.update(&mut self.host, grads);
+        Ok(MetaReport {
+            step: self.optimizer.step,
+            value_inner: terms[0],
+            policy_inner: terms[1],
+            value_outer: terms[2],
+            policy_outer: terms[3],
         })
     }
 
@@ -286,25 +371,29 @@ impl<B: Backend> MetaLearner<B> {
         inner: &TaskBatch<B>,
         outer: &TaskBatch<B>,
     ) -> Result<MetaReport, MacawError> {
-        let (total, terms, grads) =
-            meta_gradient(&self.layout, &self.config, &self.params, inner, outer);
-        let grads = grads.into_host();
-        if !total.is_finite() || grads.iter().any(|g| g.iter().any(|v| !v.is_finite())) {
-            return Err(MacawError::NonFinite(format!(
-                "meta-step {}: objective {total} or its gradient is not finite",
-                self.optimizer.step + 1
-            )));
+        if self.engine == Engine::Fast {
+            let inner = crate::fast::HostTasks::from_task_batch(inner);
+            let outer = crate::fast::HostTasks::from_task_batch(outer);
+            return self.step_fast(&inner, &outer);
         }
-        self.optimizer.update(&mut self.host, &grads);
-        self.params = Params::from_host(&self.layout, &self.host, &self.device);
-        Ok(MetaReport {
-            step: self.optimizer.step,
-            value_inner: mean_of(terms.value_inner),
-            policy_inner: mean_of(terms.policy_inner),
-            value_outer: mean_of(terms.value_outer),
-            policy_outer: mean_of(terms.policy_outer),
-        })
+        let params = self.params();
+        let (total, terms, grads) =
+            meta_gradient(&self.layout, &self.config, &params, inner, outer);
+        let grads = grads.into_host();
+        let terms = [
+            mean_of(terms.value_inner),
+            mean_of(terms.policy_inner),
+            mean_of(terms.value_outer),
+            mean_of(terms.policy_outer),
+        ];
+        self.apply(total, &grads, terms)
     }
+}
+
+/// Whether every value is finite (a branch-free pass over the exponent bits, which vectorises).
+fn all_finite(v: &[f32]) -> bool {
+    const EXP: u32 = 0x7f80_0000;
+    v.iter().fold(0u32, |m, x| m.max(x.to_bits() & EXP)) != EXP
 }
 
 /// Learning rate of every tensor from its group (step sizes frozen when not learned).

@@ -78,8 +78,9 @@ impl Adam {
         let bias2_sqrt = ((1.0 - self.config.beta2.powi(self.step as i32)).sqrt()) as f32;
         for (i, p) in params.iter_mut().enumerate() {
             let lr = self.lrs[i];
+            // A frozen tensor (lr 0) keeps its values: p - 0 * finite = p. No branch in the
+            // loop, so it vectorises.
             let step = (lr / bias1) as f32;
-            let frozen = lr == 0.0;
             for_chunks(
                 p,
                 &grads[i],
@@ -90,9 +91,7 @@ impl Adam {
                     {
                         *m = b1 * *m + (1.0 - b1) * g;
                         *v = b2 * *v + (1.0 - b2) * g * g;
-                        if !frozen {
-                            *p -= step * *m / (v.sqrt() / bias2_sqrt + eps);
-                        }
+                        *p -= step * *m / (v.sqrt() / bias2_sqrt + eps);
                     }
                 },
             );

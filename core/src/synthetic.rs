@@ -234,12 +234,10 @@ impl QuickStart {
         for _ in 0..self.meta_steps {
             let MetaBatch { inner, outer, .. } =
                 sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
-            let inner = TaskBatch::<B>::from_host(&inner, &device)?;
-            let outer = TaskBatch::<B>::from_host(&outer, &device)?;
-            last = learner.step(&inner, &outer)?;
+            last = learner.step_host(&inner, &outer)?;
             progress(&last);
         }
-        model.params = learner.params.clone();
+        model.params = learner.params();
         model.info.train_steps = self.meta_steps as u64;
 
         let mut mt = crate::baseline::MultiTaskLearner::<B>::new(

@@ -41,8 +41,8 @@ fn resumed_run_equals_uninterrupted_run() {
         assert_eq!(r, reports_a[step as usize], "step {step} report");
     }
     assert_eq!(
-        a.params.to_host(),
-        b.params.to_host(),
+        a.host_params(),
+        b.host_params(),
         "parameters after resuming"
     );
     assert_eq!(a.optimizer, b.optimizer, "optimiser state after resuming");

@@ -57,7 +57,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &TaskBatch::<Cpu>::from_host(&mb.outer, &device)?,
         )?;
     }
-    model.params = learner.params.clone();
+    model.params = learner.params();
     model.info.train_steps = META_STEPS as u64;
     let model_bytes = model_file::to_bytes(&model);
 

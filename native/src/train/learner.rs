@@ -85,11 +85,7 @@ impl<B: Backend> Learner<B> {
     pub fn step(&mut self, batch: &MetaBatch) -> Result<MetaReport> {
         let device = Default::default();
         match self {
-            Self::Meta { learner, .. } => {
-                let inner = TaskBatch::<B>::from_host(&batch.inner, &device)?;
-                let outer = TaskBatch::<B>::from_host(&batch.outer, &device)?;
-                Ok(learner.step(&inner, &outer)?)
-            }
+            Self::Meta { learner, .. } => Ok(learner.step_host(&batch.inner, &batch.outer)?),
             Self::MultiTask { info, learner } => {
                 let padded: Vec<_> = batch
                     .outer
@@ -128,8 +124,8 @@ impl<B: Backend> Learner<B> {
     /// The model as trained so far.
     pub fn model(&self) -> MacawModel<B> {
         let (info, layout, params) = match self {
-            Self::Meta { info, learner } => (info, &learner.layout, &learner.params),
-            Self::MultiTask { info, learner } => (info, &learner.layout, &learner.params),
+            Self::Meta { info, learner } => (info, &learner.layout, learner.params()),
+            Self::MultiTask { info, learner } => (info, &learner.layout, learner.params.clone()),
         };
         MacawModel {
             info: ModelInfo {
@@ -137,7 +133,7 @@ impl<B: Backend> Learner<B> {
                 ..info.clone()
             },
             layout: layout.clone(),
-            params: params.clone(),
+            params,
         }
     }
 

@@ -1,0 +1,109 @@
+//! Adaptation on the fast path: a model's parameters in host memory with W^wt z of every layer
+//! computed once, so an adaptation is the forward and backward passes on the batch plus two
+//! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it).
+
+use super::graph::{Graph, HostTasks};
+use crate::batch::HostBatch;
+use crate::config::{LayerKind, MacawConfig};
+use crate::layout::{MlpSpec, ModelLayout};
+use crate::MacawError;
+
+/// A model prepared for repeated adaptation.
+#[derive(Clone, Debug)]
+pub struct HostModel {
+    layout: ModelLayout,
+    config: MacawConfig,
+    params: Vec<Vec<f32>>,
+    /// W^wt z per layer (empty for plain layers): value, policy body, head.
+    wz: [Vec<Vec<f32>>; 3],
+}
+
+/// Adapted effective parameters theta = (W*, b*) of every layer, one task.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdaptedThetas {
+    /// Value function, per layer.
+    pub value: Vec<Vec<f32>>,
+    /// Policy body, per layer.
+    pub policy: Vec<Vec<f32>>,
+}
+
+fn layer_wz(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &[Vec<f32>],
+    spec: &MlpSpec,
+) -> Vec<Vec<f32>> {
+    let mut g = Graph::new(layout, config, params, false);
+    spec.layers
+        .iter()
+        .map(|l| match l.kind {
+            LayerKind::WeightTransform => {
+                let w = g.param(l.w);
+                let z = g.param(l.z.expect("z"));
+                let wz = g.tape.w_times_rows(w, z);
+                g.tape.value(wz).to_vec()
+            }
+            LayerKind::Plain => Vec::new(),
+        })
+        .collect()
+}
+
+impl HostModel {
+    /// Prepares a model (one pass over every W^wt).
+    pub fn new(layout: ModelLayout, config: MacawConfig, params: Vec<Vec<f32>>) -> Self {
+        let value = layer_wz(&layout, &config, &params, &layout.value);
+        let policy = layer_wz(&layout, &config, &params, &layout.policy);
+        let head = match &layout.head {
+            Some(h) => layer_wz(&layout, &config, &params, h),
+            None => Vec::new(),
+        };
+        Self {
+            layout,
+            config,
+            params,
+            wz: [value, policy, head],
+        }
+    }
+
+    fn cached(&self, i: usize) -> Option<&[Vec<f32>]> {
+        let c = &self.wz[i];
+        (!c.is_empty() && c.iter().all(|v| !v.is_empty())).then_some(c.as_slice())
+    }
+
+    /// The meta-parameters' policy body thetas.
+    pub fn meta_policy(&self) -> Vec<Vec<f32>> {
+        let mut g = Graph::new(&self.layout, &self.config, &self.params, false);
+        let body = g.initial_mlp(&self.layout.policy, self.cached(1));
+        body.layers
+            .iter()
+            .map(|l| g.tape.value(l.theta).to_vec())
+            .collect()
+    }
+
+    /// Adapts value function and policy on one task's batch.
+    pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
+        let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
+        let layout = &self.layout;
+        let mut g = Graph::new(layout, &self.config, &self.params, false);
+        let b = g.batch(&tasks);
+        let v0 = g.initial_mlp(&layout.value, self.cached(0));
+        let (v1, _) = g.adapt_value(&v0, &b);
+        let v1_thetas = g.thetas(&v1, false);
+        let adv = g.advantages(&v1_thetas, &b);
+        let body0 = g.initial_mlp(&layout.policy, self.cached(1));
+        let head0 = layout
+            .head
+            .as_ref()
+            .map(|h| g.initial_mlp(h, self.cached(2)));
+        let mut adv = super::graph::Advantage::Ready(adv);
+        let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
+        let read = |g: &Graph<'_, f32>, vs: &[crate::fast::tape::Var]| {
+            vs.iter().map(|&v| g.tape.value(v).to_vec()).collect()
+        };
+        let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
+        Ok(AdaptedThetas {
+            value: read(&g, &v1_thetas),
+            policy: read(&g, &policy),
+        })
+    }
+}

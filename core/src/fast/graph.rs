@@ -1,0 +1,720 @@
+//! The MACAW networks, losses and inner loop on a [`Tape`]: the same mathematics as
+//! [`crate::layers`], [`crate::nets`], [`crate::losses`] and [`crate::adapt`], operation for
+//! operation, on host arrays. The burn implementation stays the reference; the tests check
+//! that both agree.
+
+use super::kernels::Real;
+use super::tape::{Arr, Tape, Var};
+use crate::config::{LayerKind, LossConfig, MacawConfig, PolicyLoss};
+use crate::layout::{LayerSpec, MlpSpec, ModelLayout};
+
+/// One task minibatch on the tape: `[T, N, ...]` constants.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchVars {
+    /// `[T, N, obs]`.
+    pub obs: Var,
+    /// `[T, N, act]`.
+    pub actions: Var,
+    /// `[T, N, 1]`.
+    pub mc_return: Var,
+    /// `[T, N, obs]`.
+    pub terminal_obs: Var,
+    /// `[T, N, 1]`.
+    pub terminal_discount: Var,
+}
+
+/// Host values of a task minibatch, `[T, N, ...]` row-major.
+#[derive(Clone, Debug)]
+pub struct HostTasks<R: Real> {
+    /// Tasks T.
+    pub tasks: usize,
+    /// Transitions per task N.
+    pub len: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub act_dim: usize,
+    /// `[T, N, obs]`.
+    pub obs: Vec<R>,
+    /// `[T, N, act]`.
+    pub actions: Vec<R>,
+    /// `[T, N]`.
+    pub mc_return: Vec<R>,
+    /// `[T, N, obs]`.
+    pub terminal_obs: Vec<R>,
+    /// `[T, N]`.
+    pub terminal_discount: Vec<R>,
+}
+
+impl HostTasks<f32> {
+    /// The batches of several tasks (equal sizes) side by side.
+    pub fn from_batches(batches: &[crate::HostBatch]) -> Result<Self, crate::MacawError> {
+        let first = batches
+            .first()
+            .ok_or_else(|| crate::MacawError::Data("no task batches".into()))?;
+        let mut out = Self {
+            tasks: batches.len(),
+            len: first.len,
+            obs_dim: first.obs_dim,
+            act_dim: first.act_dim,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            mc_return: Vec::new(),
+            terminal_obs: Vec::new(),
+            terminal_discount: Vec::new(),
+        };
+        for b in batches {
+            b.validate()?;
+            if (b.len, b.obs_dim, b.act_dim) != (first.len, first.obs_dim, first.act_dim) {
+                return Err(crate::MacawError::Data(format!(
+                    "task batches differ in size: {}x{}/{} and {}x{}/{}",
+                    first.len, first.obs_dim, first.act_dim, b.len, b.obs_dim, b.act_dim
+                )));
+            }
+            out.obs.extend_from_slice(&b.obs);
+            out.actions.extend_from_slice(&b.actions);
+            out.mc_return.extend_from_slice(&b.mc_return);
+            out.terminal_obs.extend_from_slice(&b.terminal_obs);
+            out.terminal_discount
+                .extend_from_slice(&b.terminal_discount);
+        }
+        Ok(out)
+    }
+}
+
+impl HostTasks<f32> {
+    /// The values of a batch of tensors.
+    pub fn from_task_batch<B: burn::tensor::backend::Backend>(b: &crate::TaskBatch<B>) -> Self {
+        let host = |t: &burn::tensor::Tensor<B, 3>| -> Vec<f32> {
+            t.clone()
+                .into_data()
+                .convert::<f32>()
+                .to_vec()
+                .expect("f32 values")
+        };
+        let [tasks, len, obs_dim] = b.obs.dims();
+        Self {
+            tasks,
+            len,
+            obs_dim,
+            act_dim: b.actions.dims()[2],
+            obs: host(&b.obs),
+            actions: host(&b.actions),
+            mc_return: host(&b.mc_return),
+            terminal_obs: host(&b.terminal_obs),
+            terminal_discount: host(&b.terminal_discount),
+        }
+    }
+}
+
+impl<R: Real> HostTasks<R> {
+    /// The same values in another precision.
+    pub fn convert<S: Real>(&self) -> HostTasks<S> {
+        let c = |v: &[R]| v.iter().map(|x| S::from_f64(x.to_f64())).collect();
+        HostTasks {
+            tasks: self.tasks,
+            len: self.len,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            obs: c(&self.obs),
+            actions: c(&self.actions),
+            mc_return: c(&self.mc_return),
+            terminal_obs: c(&self.terminal_obs),
+            terminal_discount: c(&self.terminal_discount),
+        }
+    }
+}
+
+/// The advantages the policy steps weight by: a node, or values still being computed (by the
+/// value half on another thread) with their shape.
+pub enum Advantage<'c, R> {
+    /// Already on the tape.
+    Ready(Var),
+    /// Computed when first needed.
+    Later([usize; 3], Box<dyn FnOnce() -> Vec<R> + Send + 'c>),
+}
+
+/// One rank-one correction `-coef g^T z` of W^wt.
+#[derive(Clone, Copy, Debug)]
+struct Correction {
+    g: Var,
+    z: Var,
+    coef: Var,
+}
+
+/// The state of one layer during adaptation (see [`crate::layers::LayerState`]).
+#[derive(Clone, Debug)]
+pub struct Layer {
+    /// Effective parameters `[T or 1, 1, P]`.
+    pub theta: Var,
+    z: Option<Var>,
+    b: Option<Var>,
+    wz: Option<Var>,
+    corrections: Vec<Correction>,
+}
+
+/// The per-layer states of one MLP.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    /// One state per layer.
+    pub layers: Vec<Layer>,
+}
+
+/// What the backward pass needs from the forward pass.
+pub struct Trace {
+    /// Input of each layer `[T, N, d_in]`.
+    pub inputs: Vec<Var>,
+    /// Pre-activation of each layer `[T, N, d_out]`.
+    pub pre: Vec<Var>,
+}
+
+/// A tape with the model's parameters as leaves (created when first read).
+pub struct Graph<'a, R: Real> {
+    /// The tape.
+    pub tape: Tape<'a, R>,
+    /// Layout of the model.
+    pub layout: &'a ModelLayout,
+    /// Configuration.
+    pub config: &'a MacawConfig,
+    params: &'a [Vec<R>],
+    leaves: Vec<Option<Var>>,
+    grad: bool,
+}
+
+impl<'a, R: Real> Graph<'a, R> {
+    /// A graph over these parameters (layout order); `grad` makes them differentiable leaves.
+    pub fn new(
+        layout: &'a ModelLayout,
+        config: &'a MacawConfig,
+        params: &'a [Vec<R>],
+        grad: bool,
+    ) -> Self {
+        Self {
+            tape: Tape::new(),
+            layout,
+            config,
+            params,
+            leaves: vec![None; layout.tensors.len()],
+            grad,
+        }
+    }
+
+    /// The leaf of parameter tensor `i` (`[1, rows, cols]`).
+    pub fn param(&mut self, i: usize) -> Var {
+        if let Some(v) = self.leaves[i] {
+            return v;
+        }
+        let [r, c] = self.layout.tensors[i].shape;
+        let v = self
+            .tape
+            .leaf(Arr::borrowed([1, r, c], &self.params[i]), self.grad);
+        self.leaves[i] = Some(v);
+        v
+    }
+
+    /// The parameter leaves that were read, by layout index.
+    pub fn leaves(&self) -> &[Option<Var>] {
+        &self.leaves
+    }
+
+    fn scalar(&mut self, v: f64) -> Var {
+        self.tape.constant([1, 1, 1], vec![R::from_f64(v)])
+    }
+
+    fn first_order(&self) -> bool {
+        self.config.outer.meta_gradient == crate::MetaGradient::FirstOrder
+    }
+
+    fn row_dot(&mut self, a: Var, b: Var) -> Var {
+        let m = self.tape.mul(a, b);
+        self.tape.sum_last(m)
+    }
+
+    /// The layer state of the meta-parameters; `cached_theta` is theta = W^wt z + b^wt
+    /// computed beforehand (`[1, 1, P]`), which saves a pass over W^wt.
+    pub fn initial_layer(&mut self, spec: &LayerSpec, cached_wz: Option<&'a [R]>) -> Layer {
+        let w = self.param(spec.w);
+        let b = self.param(spec.b);
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let z = self.param(spec.z.expect("weight-transform layer has z"));
+                let wz = match cached_wz {
+                    Some(v) if !self.grad => {
+                        self.tape.leaf(Arr::borrowed([1, 1, v.len()], v), false)
+                    }
+                    _ => self.tape.w_times_rows(w, z),
+                };
+                let theta = self.tape.add(wz, b);
+                Layer {
+                    theta,
+                    z: Some(z),
+                    b: Some(b),
+                    wz: Some(wz),
+                    corrections: Vec::new(),
+                }
+            }
+            LayerKind::Plain => {
+                let w = self.tape.reshape(w, [1, 1, spec.d_in * spec.d_out]);
+                let theta = self.tape.concat(w, b);
+                Layer {
+                    theta,
+                    z: None,
+                    b: None,
+                    wz: None,
+                    corrections: Vec::new(),
+                }
+            }
+        }
+    }
+
+    /// The meta-parameters' state of an MLP.
+    pub fn initial_mlp(&mut self, spec: &MlpSpec, cached_wz: Option<&'a [Vec<R>]>) -> Mlp {
+        let layers = spec
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| self.initial_layer(l, cached_wz.map(|c| c[i].as_slice())))
+            .collect();
+        Mlp { layers }
+    }
+
+    /// Step sizes softplus(raw) of a layer, each `[1, 1, 1]`.
+    fn step_sizes(&mut self, spec: &LayerSpec) -> Vec<Var> {
+        let raw = self.param(spec.step);
+        let sp = self.tape.softplus(raw);
+        let n = self.tape.shape(sp)[2];
+        (0..n).map(|i| self.tape.narrow(sp, i, 1)).collect()
+    }
+
+    fn w_eff_t_times(&mut self, layer: &Layer, w: Var, g: Var) -> Var {
+        let mut m = self.tape.g_times_w(w, g);
+        for c in &layer.corrections {
+            let d = self.row_dot(c.g, g);
+            let zd = self.tape.mul(c.z, d);
+            let s = self.tape.mul(zd, c.coef);
+            m = self.tape.sub(m, s);
+        }
+        m
+    }
+
+    fn assemble(&mut self, wz: Var, z: Var, b: Var, corrections: &[Correction]) -> Var {
+        let mut theta = self.tape.add(wz, b);
+        for c in corrections {
+            let d = self.row_dot(c.z, z);
+            let s = self.tape.mul(d, c.coef);
+            let gs = self.tape.mul(c.g, s);
+            theta = self.tape.sub(theta, gs);
+        }
+        theta
+    }
+
+    /// One SGD step of a layer given `g = dL/dtheta` (`[T, 1, P]`).
+    pub fn step_layer(&mut self, spec: &LayerSpec, layer: &Layer, g: Var) -> Layer {
+        let first_order = self.first_order();
+        let g = if first_order { self.tape.detach(g) } else { g };
+        let steps = self.step_sizes(spec);
+        match spec.kind {
+            LayerKind::WeightTransform => {
+                let w = self.param(spec.w);
+                let (z, b) = (layer.z.expect("z"), layer.b.expect("b"));
+                let (a_z, a_w, a_b) = (steps[0], steps[1], steps[2]);
+                let mut dz = self.w_eff_t_times(layer, w, g);
+                let mut z_old = z;
+                if first_order {
+                    dz = self.tape.detach(dz);
+                    z_old = self.tape.detach(z_old);
+                }
+                let dza = self.tape.mul(dz, a_z);
+                let z_new = self.tape.sub(z, dza);
+                let gb = self.tape.mul(g, a_b);
+                let b_new = self.tape.sub(b, gb);
+                let mut corrections = layer.corrections.clone();
+                corrections.push(Correction {
+                    g,
+                    z: z_old,
+                    coef: a_w,
+                });
+                let wz = self.tape.w_times_rows(w, z_new);
+                let theta = self.assemble(wz, z_new, b_new, &corrections);
+                Layer {
+                    theta,
+                    z: Some(z_new),
+                    b: Some(b_new),
+                    wz: Some(wz),
+                    corrections,
+                }
+            }
+            LayerKind::Plain => {
+                let nw = spec.d_in * spec.d_out;
+                let gw = self.tape.narrow(g, 0, nw);
+                let gw = self.tape.mul(gw, steps[0]);
+                let gb = self.tape.narrow(g, nw, spec.d_out);
+                let gb = self.tape.mul(gb, steps[1]);
+                let upd = self.tape.concat(gw, gb);
+                let theta = self.tape.sub(layer.theta, upd);
+                Layer {
+                    theta,
+                    z: None,
+                    b: None,
+                    wz: None,
+                    corrections: Vec::new(),
+                }
+            }
+        }
+    }
+
+    /// One SGD step of every layer of an MLP.
+    pub fn step_mlp(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: &[Var]) -> Mlp {
+        let layers = spec
+            .layers
+            .iter()
+            .zip(&mlp.layers)
+            .zip(grads)
+            .map(|((s, l), &g)| self.step_layer(s, l, g))
+            .collect();
+        Mlp { layers }
+    }
+
+    fn lerp(&mut self, a: Var, b: Var, tau: f64) -> Var {
+        let a = self.tape.detach(a);
+        let b = self.tape.detach(b);
+        let sa = self.tape.scale(a, 1.0 - tau);
+        let sb = self.tape.scale(b, tau);
+        self.tape.add(sa, sb)
+    }
+
+    /// `(1 - tau) a + tau b` in raw parameters, without gradient (the target network).
+    pub fn mix_mlp(&mut self, a: &Mlp, b: &Mlp, tau: f64, spec: &MlpSpec) -> Mlp {
+        let mut layers = Vec::new();
+        for ((la, lb), s) in a.layers.iter().zip(&b.layers).zip(&spec.layers) {
+            let layer = match s.kind {
+                LayerKind::WeightTransform => {
+                    let z = self.lerp(la.z.expect("z"), lb.z.expect("z"), tau);
+                    let wz = self.lerp(la.wz.expect("wz"), lb.wz.expect("wz"), tau);
+                    let bb = self.lerp(la.b.expect("b"), lb.b.expect("b"), tau);
+                    let mut corrections = Vec::new();
+                    for (cs, f) in [(&la.corrections, 1.0 - tau), (&lb.corrections, tau)] {
+                        for c in cs.iter() {
+                            let coef = self.tape.detach(c.coef);
+                            corrections.push(Correction {
+                                g: self.tape.detach(c.g),
+                                z: self.tape.detach(c.z),
+                                coef: self.tape.scale(coef, f),
+                            });
+                        }
+                    }
+                    let theta = self.assemble(wz, z, bb, &corrections);
+                    Layer {
+                        theta,
+                        z: Some(z),
+                        b: Some(bb),
+                        wz: Some(wz),
+                        corrections,
+                    }
+                }
+                LayerKind::Plain => Layer {
+                    theta: self.lerp(la.theta, lb.theta, tau),
+                    z: None,
+                    b: None,
+                    wz: None,
+                    corrections: Vec::new(),
+                },
+            };
+            layers.push(layer);
+        }
+        Mlp { layers }
+    }
+
+    /// Effective parameters of an MLP, detached when `detach`.
+    pub fn thetas(&mut self, mlp: &Mlp, detach: bool) -> Vec<Var> {
+        mlp.layers
+            .iter()
+            .map(|l| {
+                if detach {
+                    self.tape.detach(l.theta)
+                } else {
+                    l.theta
+                }
+            })
+            .collect()
+    }
+
+    /// Forward pass (ReLU between layers).
+    pub fn forward(&mut self, spec: &MlpSpec, thetas: &[Var], x: Var) -> Trace {
+        let n = spec.layers.len();
+        let (mut inputs, mut pre) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut h = x;
+        for (i, (l, &theta)) in spec.layers.iter().zip(thetas).enumerate() {
+            let p = self.tape.affine(h, theta, l.d_in, l.d_out);
+            inputs.push(h);
+            if i + 1 < n {
+                h = self.tape.relu(p);
+            }
+            pre.push(p);
+        }
+        Trace { inputs, pre }
+    }
+
+    /// Backward pass: dL/dtheta of every layer and, with `input_grad`, dL/d(input).
+    pub fn backward(
+        &mut self,
+        spec: &MlpSpec,
+        thetas: &[Var],
+        trace: &Trace,
+        d_out: Var,
+        extra: Option<(usize, Var)>,
+        input_grad: bool,
+    ) -> (Vec<Var>, Option<Var>) {
+        let n = spec.layers.len();
+        let mut grads = vec![None; n];
+        let mut d_pre = d_out;
+        let mut d_in = None;
+        for i in (0..n).rev() {
+            let l = &spec.layers[i];
+            if let Some((j, g)) = extra {
+                if j == i {
+                    d_pre = self.tape.add(d_pre, g);
+                }
+            }
+            grads[i] = Some(self.tape.param_grad(trace.inputs[i], d_pre));
+            if i == 0 {
+                if input_grad {
+                    d_in = Some(self.tape.back_w(d_pre, thetas[i], l.d_in, l.d_out));
+                }
+                break;
+            }
+            let d_h = self.tape.back_w(d_pre, thetas[i], l.d_in, l.d_out);
+            d_pre = self.tape.mask_pos(d_h, trace.pre[i - 1]);
+        }
+        (
+            grads.into_iter().map(|g| g.expect("visited")).collect(),
+            d_in,
+        )
+    }
+
+    /// Value V(obs) `[T, N, 1]`.
+    pub fn value(&mut self, thetas: &[Var], obs: Var) -> Var {
+        let spec = &self.layout.value;
+        let t = self.forward(spec, thetas, obs);
+        *t.pre.last().expect("a layer")
+    }
+
+    /// Mean squared error per task `[T, 1, 1]`.
+    pub fn mse(&mut self, pred: Var, target: Var) -> Var {
+        let d = self.tape.sub(pred, target);
+        let s = self.tape.square(d);
+        self.tape.task_mean(s)
+    }
+
+    fn mse_grad(&mut self, pred: Var, target: Var) -> Var {
+        let n = self.tape.shape(pred)[1] as f64;
+        let d = self.tape.sub(pred, target);
+        self.tape.scale(d, 2.0 / n)
+    }
+
+    /// AWR loss per task `[T, 1, 1]` with constant weights `[T, N, 1]`.
+    pub fn awr(&mut self, mean: Var, act: Var, weights: Var) -> Var {
+        let cfg = &self.config.loss;
+        let k = self.tape.shape(act)[2] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        let log_norm = k * (cfg.policy_std.ln() + 0.5 * (2.0 * std::f64::consts::PI).ln());
+        let d = self.tape.sub(act, mean);
+        let sq = self.tape.square(d);
+        let sq = self.tape.sum_last(sq);
+        let sq = self.tape.scale(sq, 1.0 / (2.0 * var));
+        let ln = self.scalar(log_norm);
+        let neg_log_prob = self.tape.add(sq, ln);
+        let w = self.tape.mul(neg_log_prob, weights);
+        self.tape.task_mean(w)
+    }
+
+    fn awr_grad(&mut self, mean: Var, act: Var, weights: Var) -> Var {
+        let cfg = &self.config.loss;
+        let n = self.tape.shape(mean)[1] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        let d = self.tape.sub(mean, act);
+        let dw = self.tape.mul(d, weights);
+        self.tape.scale(dw, 1.0 / (n * var))
+    }
+
+    /// AWR weights of advantages `[T, N, 1]` (constant).
+    pub fn awr_weights(&mut self, adv: Var) -> Var {
+        let shape = self.tape.shape(adv);
+        let w = awr_weights(self.tape.value(adv), shape[0], shape[1], &self.config.loss);
+        self.tape.constant(shape, w)
+    }
+
+    /// A = R + terminal_discount V(terminal_obs) - V(obs), constant.
+    pub fn advantages(&mut self, value: &[Var], batch: &BatchVars) -> Var {
+        let value: Vec<Var> = value.iter().map(|&v| self.tape.detach(v)).collect();
+        let v_term = self.value(&value, batch.terminal_obs);
+        let v_s = self.value(&value, batch.obs);
+        let dv = self.tape.mul(batch.terminal_discount, v_term);
+        let r = self.tape.add(batch.mc_return, dv);
+        let a = self.tape.sub(r, v_s);
+        self.tape.detach(a)
+    }
+
+    /// `steps` value steps on the MC loss; returns the adapted state and the losses.
+    pub fn adapt_value(&mut self, start: &Mlp, batch: &BatchVars) -> (Mlp, Vec<Var>) {
+        let spec = &self.layout.value;
+        let first_order = self.first_order();
+        let mut state = start.clone();
+        let mut losses = Vec::new();
+        for _ in 0..self.config.inner.steps {
+            let thetas = self.thetas(&state, first_order);
+            let trace = self.forward(spec, &thetas, batch.obs);
+            let v = *trace.pre.last().expect("a layer");
+            let loss = self.mse(v, batch.mc_return);
+            losses.push(self.tape.detach(loss));
+            let d_v = self.mse_grad(v, batch.mc_return);
+            let (grads, _) = self.backward(spec, &thetas, &trace, d_v, None, false);
+            state = self.step_mlp(spec, &state, &grads);
+        }
+        (state, losses)
+    }
+
+    /// Policy mean tanh(body(obs)) and the body's trace.
+    pub fn policy_mean(&mut self, body: &[Var], obs: Var) -> (Var, Trace) {
+        let trace = self.forward(&self.layout.policy, body, obs);
+        let out = *trace.pre.last().expect("a layer");
+        (self.tape.tanh(out), trace)
+    }
+
+    /// Inner policy loss and its gradients (body, head). The forward passes of body and head
+    /// run before the advantages are read, so a pending advantage can still be on its way.
+    pub fn policy_inner_grads(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, Vec<Var>, Option<Vec<Var>>) {
+        let first_order = self.first_order();
+        let layout = self.layout;
+        let body_t = self.thetas(body, first_order);
+        let (mean, trace) = self.policy_mean(&body_t, batch.obs);
+        let src = layout.policy.layers.len() - 2;
+        let head_fwd = match (&layout.head, head) {
+            (Some(head_spec), Some(head)) => {
+                let head_t = self.thetas(head, first_order);
+                let input_pre = self.tape.concat(trace.pre[src], batch.actions);
+                let input = self.tape.relu(input_pre);
+                let head_trace = self.forward(head_spec, &head_t, input);
+                Some((head_spec, head_t, input_pre, head_trace))
+            }
+            _ => None,
+        };
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let d_mean = self.awr_grad(mean, batch.actions, weights);
+        let dm = self.tape.one_minus_sq(mean);
+        let d_pre = self.tape.mul(d_mean, dm);
+        let (mut extra, mut head_grads) = (None, None);
+        if let (Some((head_spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
+            (head_fwd, layout.adv_coef)
+        {
+            let out = *head_trace.pre.last().expect("a layer");
+            let raw = self.param(coef_idx);
+            let mut coef = self.tape.softplus(raw);
+            if first_order {
+                coef = self.tape.detach(coef);
+            }
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            let d_out = self.mse_grad(out, adv);
+            let d_out = self.tape.mul(d_out, coef);
+            let (grads, d_input) =
+                self.backward(head_spec, &head_t, &head_trace, d_out, None, true);
+            let d_input = d_input.expect("input gradient");
+            let d_input_pre = self.tape.mask_pos(d_input, input_pre);
+            let width = layout.policy.layers[src].d_out;
+            extra = Some((src, self.tape.narrow(d_input_pre, 0, width)));
+            head_grads = Some(grads);
+        }
+        let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
+        (loss, body_grads, head_grads)
+    }
+
+    /// The advantages as a node, waiting for them if they are still being computed.
+    pub fn resolve(&mut self, adv: &mut Advantage<'_, R>) -> Var {
+        let v = match std::mem::replace(adv, Advantage::Ready(Var(usize::MAX))) {
+            Advantage::Ready(v) => v,
+            Advantage::Later(shape, f) => self.tape.constant(shape, f()),
+        };
+        *adv = Advantage::Ready(v);
+        v
+    }
+
+    /// `steps` policy steps with fixed advantages; the last head step only with `adapt_head`.
+    pub fn adapt_policy(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+        adapt_head: bool,
+    ) -> (Mlp, Option<Mlp>, Vec<Var>) {
+        let layout = self.layout;
+        let (mut body, mut head) = (body.clone(), head.cloned());
+        let mut losses = Vec::new();
+        let steps = self.config.inner.steps;
+        for k in 0..steps {
+            let last = k + 1 == steps;
+            let (loss, body_grads, head_grads) =
+                self.policy_inner_grads(&body, head.as_ref(), adv, batch);
+            losses.push(self.tape.detach(loss));
+            let new_body = self.step_mlp(&layout.policy, &body, &body_grads);
+            head = match (&head, &layout.head, head_grads) {
+                (Some(h), Some(spec), Some(g)) if !last || adapt_head => {
+                    Some(self.step_mlp(spec, h, &g))
+                }
+                _ => None,
+            };
+            body = new_body;
+        }
+        (body, head, losses)
+    }
+
+    /// A task minibatch as constants.
+    pub fn batch(&mut self, b: &'a HostTasks<R>) -> BatchVars {
+        let (t, n) = (b.tasks, b.len);
+        let mut c = |v: &'a [R], w: usize| self.tape.leaf(Arr::borrowed([t, n, w], v), false);
+        BatchVars {
+            obs: c(&b.obs, b.obs_dim),
+            actions: c(&b.actions, b.act_dim),
+            mc_return: c(&b.mc_return, 1),
+            terminal_obs: c(&b.terminal_obs, b.obs_dim),
+            terminal_discount: c(&b.terminal_discount, 1),
+        }
+    }
+}
+
+/// AWR weights exp(min((A - mean) / (std + eps) / T, ln max)) per task (all ones for the
+/// maximum-likelihood loss), as [`crate::losses::awr_weights`].
+pub fn awr_weights<R: Real>(adv: &[R], tasks: usize, n: usize, cfg: &LossConfig) -> Vec<R> {
+    if cfg.policy_loss == PolicyLoss::MaximumLikelihood {
+        return vec![R::one(); adv.len()];
+    }
+    let mut out = Vec::with_capacity(adv.len());
+    let cap = R::from_f64(cfg.awr_max_weight.ln());
+    for t in 0..tasks {
+        let a = &adv[t * n..(t + 1) * n];
+        let mean = super::kernels::sum(a) / R::from_f64(n as f64);
+        let mut ss = R::zero();
+        for &v in a {
+            ss += (v - mean) * (v - mean);
+        }
+        let var = ss / R::from_f64((n.max(2) - 1) as f64);
+        let std = var.sqrt() + R::from_f64(cfg.awr_std_eps);
+        let temp = R::from_f64(cfg.awr_temperature);
+        for &v in a {
+            let x = (v - mean) / std / temp;
+            let x = if x < cap { x } else { cap };
+            out.push(x.exp());
+        }
+    }
+    out
+}

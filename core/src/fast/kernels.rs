@@ -1,0 +1,311 @@
+//! Dense kernels on row-major host slices: the matrix products of the fast path (through the
+//! `gemm` crate, which picks AVX-512 / AVX2 / NEON / wasm SIMD kernels at run time) and the
+//! scalar type they work in.
+
+use std::fmt::Debug;
+use std::mem::MaybeUninit;
+use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
+
+/// The floating-point types of the fast path: `f32` for training and adaptation, `f64` for
+/// the finite-difference checks.
+pub trait Real:
+    Copy
+    + Debug
+    + Default
+    + PartialOrd
+    + Send
+    + Sync
+    + 'static
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
+    + AddAssign
+    + SubAssign
+{
+    /// From f64 (rounded).
+    fn from_f64(v: f64) -> Self;
+    /// To f64.
+    fn to_f64(self) -> f64;
+    /// 0.
+    fn zero() -> Self {
+        Self::from_f64(0.0)
+    }
+    /// 1.
+    fn one() -> Self {
+        Self::from_f64(1.0)
+    }
+    /// tanh.
+    fn tanh(self) -> Self;
+    /// e^x.
+    fn exp(self) -> Self;
+    /// ln(1 + e^x), computed stably.
+    fn softplus(self) -> Self;
+    /// 1 / (1 + e^-x).
+    fn sigmoid(self) -> Self;
+    /// Square root.
+    fn sqrt(self) -> Self;
+    /// Natural logarithm.
+    fn ln(self) -> Self;
+}
+
+macro_rules! real {
+    ($t:ty) => {
+        impl Real for $t {
+            fn from_f64(v: f64) -> Self {
+                v as $t
+            }
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            fn tanh(self) -> Self {
+                <$t>::tanh(self)
+            }
+            fn exp(self) -> Self {
+                <$t>::exp(self)
+            }
+            fn softplus(self) -> Self {
+                self.max(0.0) + (-self.abs()).exp().ln_1p()
+            }
+            fn sigmoid(self) -> Self {
+                1.0 / (1.0 + (-self).exp())
+            }
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            fn ln(self) -> Self {
+                <$t>::ln(self)
+            }
+        }
+    };
+}
+real!(f32);
+real!(f64);
+
+/// Where a kernel writes: fresh storage that it overwrites completely, or initialised values
+/// that it adds to.
+pub enum Out<'o, R> {
+    /// Uninitialised storage, overwritten.
+    Fresh(&'o mut [MaybeUninit<R>]),
+    /// Initialised values, added to.
+    Add(&'o mut [R]),
+}
+
+impl<R: Real> Out<'_, R> {
+    /// Entries `start..end` of the destination.
+    pub fn slice(&mut self, start: usize, end: usize) -> Out<'_, R> {
+        match self {
+            Out::Fresh(s) => Out::Fresh(&mut s[start..end]),
+            Out::Add(s) => Out::Add(&mut s[start..end]),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Out::Fresh(s) => s.len(),
+            Out::Add(s) => s.len(),
+        }
+    }
+
+    fn ptr(&mut self) -> (*mut R, bool) {
+        match self {
+            Out::Fresh(s) => (s.as_mut_ptr().cast(), false),
+            Out::Add(s) => (s.as_mut_ptr(), true),
+        }
+    }
+
+    /// Writes (fresh) or adds (initialised) `f(i)` at every index.
+    pub fn put(&mut self, f: impl Fn(usize) -> R) {
+        match self {
+            Out::Fresh(s) => s.iter_mut().enumerate().for_each(|(i, v)| {
+                v.write(f(i));
+            }),
+            Out::Add(s) => s.iter_mut().enumerate().for_each(|(i, v)| *v += f(i)),
+        }
+    }
+}
+
+/// A vector of `n` values written by `init`, which must write every entry (every kernel given
+/// an [`Out::Fresh`] does), so no time goes into zeroing memory that is overwritten anyway.
+pub fn fresh_vec<R: Real>(n: usize, init: impl FnOnce(Out<'_, R>)) -> Vec<R> {
+    let mut v = Vec::with_capacity(n);
+    init(Out::Fresh(&mut v.spare_capacity_mut()[..n]));
+    // SAFETY: `init` wrote all n entries (the contract of `Out::Fresh`).
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// `dst [m, n] (+)= lhs [m, k] @ rhs [k, n]` with explicit (row, column) strides of lhs and rhs.
+#[allow(clippy::too_many_arguments)]
+fn gemm<R: Real>(
+    mut dst: Out<'_, R>,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: &[R],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[R],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    assert!(dst.len() >= m * n, "gemm destination too small");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        dst.slice(0, m * n).put(|_| R::zero());
+        return;
+    }
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(lhs.len() > last(lhs_rs, lhs_cs, m, k), "gemm lhs too small");
+    assert!(rhs.len() > last(rhs_rs, rhs_cs, k, n), "gemm rhs too small");
+    let (ptr, acc) = dst.ptr();
+    // SAFETY: the asserts above keep every index the strides reach inside the slices; dst does
+    // not alias lhs or rhs (a unique borrow and two shared ones); with `acc == false` gemm
+    // only writes dst (read_dst = false), so uninitialised storage is never read.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            ptr,
+            1,
+            n as isize,
+            acc,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            R::one(),
+            R::one(),
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// `out [m, a] (+)= x [m, b] @ w^T` for `w [a, b]`.
+pub fn times_wt<R: Real>(out: Out<'_, R>, x: &[R], w: &[R], m: usize, a: usize, b: usize) {
+    gemm(out, m, a, b, x, (b, 1), w, (1, b));
+}
+
+/// `out [m, b] (+)= x [m, a] @ w` for `w [a, b]`.
+pub fn times_w<R: Real>(out: Out<'_, R>, x: &[R], w: &[R], m: usize, a: usize, b: usize) {
+    gemm(out, m, b, a, x, (a, 1), w, (b, 1));
+}
+
+/// `out [a, b] (+)= x^T @ y` for `x [m, a]`, `y [m, b]`.
+pub fn at_b<R: Real>(out: Out<'_, R>, x: &[R], y: &[R], m: usize, a: usize, b: usize) {
+    gemm(out, a, b, m, x, (1, a), y, (b, 1));
+}
+
+/// `out [m, d_out] (+)= h [m, d_in] @ W + b` for theta = `[W (d_in x d_out) ; b]`.
+pub fn affine<R: Real>(
+    mut out: Out<'_, R>,
+    h: &[R],
+    theta: &[R],
+    m: usize,
+    d_in: usize,
+    d_out: usize,
+) {
+    let (w, b) = theta.split_at(d_in * d_out);
+    times_w(out.slice(0, m * d_out), h, w, m, d_in, d_out);
+    let s: &mut [R] = match out {
+        Out::Add(s) => s,
+        // SAFETY: the product above wrote every entry.
+        Out::Fresh(s) => unsafe { &mut *(std::ptr::from_mut::<[MaybeUninit<R>]>(s) as *mut [R]) },
+    };
+    add_bias(s, b, d_out);
+}
+
+fn add_bias<R: Real>(out: &mut [R], b: &[R], d_out: usize) {
+    for row in out.chunks_exact_mut(d_out) {
+        for (o, &v) in row.iter_mut().zip(b) {
+            *o += v;
+        }
+    }
+}
+
+/// `out [P] (+)= [h^T dp ; sum over rows of dp]`, the gradient of an affine layer's theta.
+pub fn param_grad<R: Real>(
+    mut out: Out<'_, R>,
+    h: &[R],
+    dp: &[R],
+    m: usize,
+    d_in: usize,
+    d_out: usize,
+) {
+    let nw = d_in * d_out;
+    at_b(out.slice(0, nw), h, dp, m, d_in, d_out);
+    let mut sums = vec![R::zero(); d_out];
+    for row in dp.chunks_exact(d_out).take(m) {
+        for (o, &v) in sums.iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+    out.slice(nw, nw + d_out).put(|i| sums[i]);
+}
+
+/// Sum of a slice.
+pub fn sum<R: Real>(x: &[R]) -> R {
+    let mut s = R::zero();
+    for &v in x {
+        s += v;
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(x: &[f64], y: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
+        let mut o = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                for l in 0..k {
+                    o[i * n + j] += x[i * k + l] * y[l * n + j];
+                }
+            }
+        }
+        o
+    }
+
+    fn transpose(x: &[f64], r: usize, c: usize) -> Vec<f64> {
+        let mut o = vec![0.0; r * c];
+        for i in 0..r {
+            for j in 0..c {
+                o[j * r + i] = x[i * c + j];
+            }
+        }
+        o
+    }
+
+    #[test]
+    fn products_match_naive() {
+        let (m, a, b) = (7, 5, 3);
+        let x: Vec<f64> = (0..m * a).map(|i| (i as f64 * 0.37).sin()).collect();
+        let y: Vec<f64> = (0..m * b).map(|i| (i as f64 * 0.11).cos()).collect();
+        let w: Vec<f64> = (0..a * b).map(|i| (i as f64 * 0.7).sin()).collect();
+        let o = fresh_vec(m * b, |o| times_w(o, &x, &w, m, a, b));
+        let want = naive(&x, &w, m, a, b);
+        o.iter()
+            .zip(&want)
+            .for_each(|(p, q)| assert!((p - q).abs() < 1e-12));
+        let o = fresh_vec(m * a, |o| times_wt(o, &y, &w, m, a, b));
+        let want = naive(&y, &transpose(&w, a, b), m, b, a);
+        o.iter()
+            .zip(&want)
+            .for_each(|(p, q)| assert!((p - q).abs() < 1e-12));
+        let mut o = vec![2.0; a * b];
+        at_b(Out::Add(&mut o), &x, &y, m, a, b);
+        let want = naive(&transpose(&x, m, a), &y, a, m, b);
+        o.iter()
+            .zip(&want)
+            .for_each(|(p, q)| assert!((p - 2.0 - q).abs() < 1e-12));
+    }
+}

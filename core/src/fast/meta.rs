@@ -1,0 +1,173 @@
+//! The meta-objective of a task minibatch and its gradient on the fast path. The value half
+//! (value adaptation and the outer value loss) and the policy half (policy adaptation and the
+//! outer AWR loss) share no parameters and meet only in the advantages, which carry no
+//! gradient; so after the value forward pass each half runs on its own thread (native) and
+//! its own tape.
+
+use super::graph::{Advantage, Graph, HostTasks};
+use super::kernels::Real;
+use super::tape::Var;
+use crate::config::MacawConfig;
+use crate::layout::ModelLayout;
+use std::sync::mpsc::SyncSender;
+
+/// The meta-objective, its terms (means over tasks, and per task), and the gradient of every
+/// parameter tensor (layout order).
+#[derive(Clone, Debug)]
+pub struct FastMetaGradient<R> {
+    /// `(sum_t value_outer + policy_outer) / T`.
+    pub objective: f64,
+    /// Inner value loss before the first step, per task.
+    pub value_inner: Vec<f64>,
+    /// Inner policy loss before the first step, per task.
+    pub policy_inner: Vec<f64>,
+    /// Outer value loss, per task.
+    pub value_outer: Vec<f64>,
+    /// Outer AWR loss, per task.
+    pub policy_outer: Vec<f64>,
+    /// Gradient of the objective with respect to every parameter tensor.
+    pub grads: Vec<Vec<R>>,
+}
+
+fn values<R: Real>(g: &Graph<'_, R>, v: Var) -> Vec<f64> {
+    g.tape.value(v).iter().map(|x| x.to_f64()).collect()
+}
+
+/// The gradients a tape holds for its leaves, by layout index (`None` where none arrived).
+fn collect<R: Real>(g: &Graph<'_, R>, objective: Var, n: usize) -> Vec<Option<Vec<R>>> {
+    let mut grads = g.tape.backward(objective);
+    let mut out: Vec<Option<Vec<R>>> = (0..n).map(|_| None).collect();
+    for (i, leaf) in g.leaves().iter().enumerate() {
+        if let Some(v) = leaf {
+            out[i] = grads.take(*v);
+        }
+    }
+    out
+}
+
+/// The policy half: adapt on the inner batch with its advantages, AWR loss of the adapted
+/// policy on the outer batch. `adv_inner` and `adv_outer` deliver the advantages of the two
+/// batches when they are needed (the value half computes them on another thread). Returns
+/// (policy_inner, policy_outer, gradients).
+#[allow(clippy::type_complexity)]
+fn policy_half<R: Real>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &[Vec<R>],
+    inner: &HostTasks<R>,
+    outer: &HostTasks<R>,
+    adv_inner: impl FnOnce() -> Vec<R> + Send,
+    adv_outer: impl FnOnce() -> Vec<R>,
+) -> (Vec<f64>, Vec<f64>, Vec<Option<Vec<R>>>) {
+    let mut g = Graph::new(layout, config, params, true);
+    let (bi, bo) = (g.batch(inner), g.batch(outer));
+    let body0 = g.initial_mlp(&layout.policy, None);
+    let head0 = layout.head.as_ref().map(|h| g.initial_mlp(h, None));
+    let mut adv_inner = Advantage::Later([inner.tasks, inner.len, 1], Box::new(adv_inner));
+    let (body1, _, losses) = g.adapt_policy(&body0, head0.as_ref(), &mut adv_inner, &bi, false);
+    let adv_outer = g.tape.constant([outer.tasks, outer.len, 1], adv_outer());
+    let weights = g.awr_weights(adv_outer);
+    let thetas = g.thetas(&body1, false);
+    let (mean, _) = g.policy_mean(&thetas, bo.obs);
+    let loss = g.awr(mean, bo.actions, weights);
+    let total = g.tape.sum_all(loss);
+    let objective = g.tape.scale(total, 1.0 / inner.tasks as f64);
+    let grads = collect(&g, objective, params.len());
+    (values(&g, losses[0]), values(&g, loss), grads)
+}
+
+/// The meta-objective of a task minibatch and its exact gradient (second order, or first order
+/// by configuration), as [`crate::meta::meta_gradient`] computes it.
+pub fn meta_gradient<R: Real>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &[Vec<R>],
+    inner: &HostTasks<R>,
+    outer: &HostTasks<R>,
+) -> FastMetaGradient<R> {
+    let tasks = inner.tasks;
+    // The value half sends the advantages of the inner batch as soon as the adapted value
+    // function exists, and those of the outer batch after its outer forward pass.
+    let (send_inner, recv_inner) = std::sync::mpsc::sync_channel::<Vec<R>>(1);
+    let (send_outer, recv_outer) = std::sync::mpsc::sync_channel::<Vec<R>>(1);
+    let receive_inner = move || recv_inner.recv().expect("the value half sends advantages");
+    let receive_outer = move || recv_outer.recv().expect("the value half sends advantages");
+    let run_value = |send_inner: SyncSender<Vec<R>>, send_outer: SyncSender<Vec<R>>| {
+        let mut g = Graph::new(layout, config, params, true);
+        let (bi, bo) = (g.batch(inner), g.batch(outer));
+        let v0 = g.initial_mlp(&layout.value, None);
+        let (v1, value_losses) = g.adapt_value(&v0, &bi);
+        let v1_thetas = g.thetas(&v1, false);
+        // Advantages (no gradient): inner from the adapted V, outer bootstrapped from it. A
+        // closed channel means the policy half ended early (it reports why).
+        let adv_inner = g.advantages(&v1_thetas, &bi);
+        let _ = send_inner.send(g.tape.value(adv_inner).to_vec());
+        let v_outer = g.value(&v1_thetas, bo.obs);
+        let v1_det = g.thetas(&v1, true);
+        let v1_term = g.value(&v1_det, bo.terminal_obs);
+        let dv = g.tape.mul(bo.terminal_discount, v1_term);
+        let r = g.tape.add(bo.mc_return, dv);
+        let v_outer_det = g.tape.detach(v_outer);
+        let adv_outer = g.tape.sub(r, v_outer_det);
+        let _ = send_outer.send(g.tape.value(adv_outer).to_vec());
+        let target = g.mix_mlp(&v0, &v1, config.loss.target_tau, &layout.value);
+        let target_thetas = g.thetas(&target, true);
+        let v_term = g.value(&target_thetas, bo.terminal_obs);
+        let dv = g.tape.mul(bo.terminal_discount, v_term);
+        let y = g.tape.add(bo.mc_return, dv);
+        let y = g.tape.detach(y);
+        let loss = g.mse(v_outer, y);
+        let total = g.tape.sum_all(loss);
+        let objective = g.tape.scale(total, 1.0 / tasks as f64);
+        let grads = collect(&g, objective, params.len());
+        (values(&g, value_losses[0]), values(&g, loss), grads)
+    };
+    let run_policy = || {
+        policy_half(
+            layout,
+            config,
+            params,
+            inner,
+            outer,
+            receive_inner,
+            receive_outer,
+        )
+    };
+    #[cfg(not(target_arch = "wasm32"))]
+    let ((value_inner, value_outer, value_grads), (policy_inner, policy_outer, policy_grads)) =
+        std::thread::scope(|s| {
+            let policy = s.spawn(run_policy);
+            let value = run_value(send_inner, send_outer);
+            (value, policy.join().expect("policy half panicked"))
+        });
+    #[cfg(target_arch = "wasm32")]
+    let ((value_inner, value_outer, value_grads), (policy_inner, policy_outer, policy_grads)) = {
+        // One thread: the value half first (the channel holds the advantages), then the policy.
+        let value = run_value(send_inner, send_outer);
+        (value, run_policy())
+    };
+    // The halves read disjoint parameters; a tensor neither reads (none in MACAW) gets zeros.
+    let grads = value_grads
+        .into_iter()
+        .zip(policy_grads)
+        .zip(params)
+        .map(|((a, b), p)| match (a, b) {
+            (Some(mut a), Some(b)) => {
+                a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                a
+            }
+            (Some(a), None) | (None, Some(a)) => a,
+            (None, None) => vec![R::zero(); p.len()],
+        })
+        .collect();
+    let objective =
+        (value_outer.iter().sum::<f64>() + policy_outer.iter().sum::<f64>()) / tasks as f64;
+    FastMetaGradient {
+        objective,
+        value_inner,
+        policy_inner,
+        value_outer,
+        policy_outer,
+        grads,
+    }
+}

@@ -1,0 +1,19 @@
+//! The fast path: the MACAW meta-objective, its exact meta-gradient and adaptation computed on
+//! host arrays with a small reverse-mode tape ([`tape`]) instead of burn's autodiff.
+//!
+//! It is the same mathematics as the burn implementation ([`crate::meta`], [`crate::adapt`]),
+//! operation for operation, which stays in the crate as the reference: the tests check that
+//! both give the same losses, adapted parameters and meta-gradients. What makes it faster:
+//! no per-operation dispatch or locking, matrix products with explicit strides (no
+//! transposed copies), the weight transforms as products with all tasks at once (one pass over
+//! W^wt per product), and the value and policy halves of a meta-step on two threads.
+
+pub mod adapt;
+pub mod graph;
+pub mod kernels;
+pub mod meta;
+pub mod tape;
+
+pub use adapt::{AdaptedThetas, HostModel};
+pub use graph::HostTasks;
+pub use meta::{meta_gradient, FastMetaGradient};

@@ -1,0 +1,193 @@
+//! The fast path ([`macaw_core::fast`]) computes the same mathematics as the burn reference:
+//! the same losses, adapted parameters and meta-gradients (f32 tolerance) on random networks
+//! and batches, for one and two inner steps, weight-transform and plain layers, with and
+//! without the advantage head, second and first order.
+
+mod common;
+
+use common::{random_batch, small_config};
+use macaw_core::adapt::adapt;
+use macaw_core::batch::TaskBatch;
+use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
+use macaw_core::fast::{self, HostModel, HostTasks};
+use macaw_core::meta::{meta_gradient, Engine};
+use macaw_core::model::layout_for;
+use macaw_core::{Cpu, HostBatch, MacawConfig, MetaLearner, Params};
+
+const OBS: usize = 4;
+const ACT: usize = 3;
+
+/// Max |a - b| over max(|b|, floor): a relative error against the tensor's scale.
+fn rel(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6) as f64;
+    let diff = a
+        .iter()
+        .zip(b)
+        .fold(0f64, |m, (x, y)| m.max((*x as f64 - *y as f64).abs()));
+    diff / scale
+}
+
+fn configs() -> Vec<(&'static str, MacawConfig)> {
+    let base = small_config();
+    let mut two = base.clone();
+    two.inner.steps = 2;
+    let mut plain = base.clone();
+    plain.net.layer_kind = LayerKind::Plain;
+    let mut fo = base.clone();
+    fo.outer.meta_gradient = MetaGradient::FirstOrder;
+    let mut fo_two = fo.clone();
+    fo_two.inner.steps = 2;
+    let mut bc = base.clone();
+    bc.loss.policy_loss = PolicyLoss::MaximumLikelihood;
+    bc.net.advantage_head = false;
+    let mut three_plain = plain.clone();
+    three_plain.inner.steps = 3;
+    vec![
+        ("weight transform, 1 step", base),
+        ("weight transform, 2 steps", two),
+        ("plain, 1 step", plain),
+        ("plain, 3 steps", three_plain),
+        ("first order", fo),
+        ("first order, 2 steps", fo_two),
+        ("maximum likelihood, no head", bc),
+    ]
+}
+
+#[test]
+fn meta_gradient_equals_reference() {
+    for (name, config) in configs() {
+        let layout = layout_for(&config, OBS, ACT);
+        let params = Params::<Cpu>::init(&layout, 11, &Default::default());
+        let inner = random_batch(3, 3, 17, OBS, ACT);
+        let outer = random_batch(4, 3, 13, OBS, ACT);
+        let (total, terms, grads) = meta_gradient(&layout, &config, &params, &inner, &outer);
+        let host = params.to_host();
+        let fast = fast::meta_gradient(
+            &layout,
+            &config,
+            &host,
+            &HostTasks::from_task_batch(&inner),
+            &HostTasks::from_task_batch(&outer),
+        );
+        let rt = (fast.objective - total).abs() / total.abs().max(1e-6);
+        assert!(rt < 1e-5, "{name}: objective {} vs {total}", fast.objective);
+        let t32 = |t: burn::tensor::Tensor<Cpu, 1>| t.into_data().to_vec::<f32>().unwrap();
+        let f32s = |v: &[f64]| v.iter().map(|x| *x as f32).collect::<Vec<_>>();
+        for (label, a, b) in [
+            ("value_inner", &fast.value_inner, terms.value_inner),
+            ("policy_inner", &fast.policy_inner, terms.policy_inner),
+            ("value_outer", &fast.value_outer, terms.value_outer),
+            ("policy_outer", &fast.policy_outer, terms.policy_outer),
+        ] {
+            let r = rel(&f32s(a), &t32(b));
+            assert!(r < 1e-5, "{name}: {label} differs by {r:e}");
+        }
+        let reference = grads.into_host();
+        for (spec, (a, b)) in layout.tensors.iter().zip(fast.grads.iter().zip(&reference)) {
+            let r = rel(a, b);
+            assert!(
+                r < 2e-4,
+                "{name}: gradient of {} differs by {r:e} (scale {})",
+                spec.name,
+                b.iter().fold(0f32, |m, v| m.max(v.abs()))
+            );
+        }
+        // Every tensor that the reference gives a gradient gets one from the fast path too.
+        let nonzero = |g: &[f32]| g.iter().any(|v| *v != 0.0);
+        for (spec, (a, b)) in layout.tensors.iter().zip(fast.grads.iter().zip(&reference)) {
+            assert_eq!(nonzero(a), nonzero(b), "{name}: {} zero pattern", spec.name);
+        }
+    }
+}
+
+fn host_batch(b: &TaskBatch<Cpu>) -> HostBatch {
+    let h = HostTasks::from_task_batch(b);
+    HostBatch {
+        obs_dim: h.obs_dim,
+        act_dim: h.act_dim,
+        len: h.len,
+        obs: h.obs,
+        actions: h.actions,
+        mc_return: h.mc_return,
+        terminal_obs: h.terminal_obs,
+        terminal_discount: h.terminal_discount,
+    }
+}
+
+#[test]
+fn adaptation_equals_reference() {
+    for (name, config) in configs() {
+        if config.outer.meta_gradient == MetaGradient::FirstOrder {
+            continue; // adaptation does not depend on the meta-gradient
+        }
+        let layout = layout_for(&config, OBS, ACT);
+        let params = Params::<Cpu>::init(&layout, 5, &Default::default());
+        let batch = random_batch(9, 1, 31, OBS, ACT);
+        let reference = adapt(&layout, &config, &params, &batch, false, false);
+        let model = HostModel::new(layout.clone(), config.clone(), params.to_host());
+        let fast = model.adapt(&host_batch(&batch)).unwrap();
+        let host = |ts: Vec<burn::tensor::Tensor<Cpu, 2>>| -> Vec<Vec<f32>> {
+            ts.into_iter()
+                .map(|t| t.into_data().to_vec::<f32>().unwrap())
+                .collect()
+        };
+        let ref_value = host(reference.value.thetas());
+        let ref_policy = host(reference.policy.body.thetas());
+        for (i, (a, b)) in fast.value.iter().zip(&ref_value).enumerate() {
+            let r = rel(a, b);
+            assert!(r < 1e-5, "{name}: adapted value layer {i} differs by {r:e}");
+        }
+        for (i, (a, b)) in fast.policy.iter().zip(&ref_policy).enumerate() {
+            let r = rel(a, b);
+            assert!(
+                r < 1e-5,
+                "{name}: adapted policy layer {i} differs by {r:e}"
+            );
+        }
+        // Adaptation moved the policy (the comparison is not between two unadapted copies).
+        let meta = model.meta_policy();
+        assert!(
+            rel(&fast.policy[0], &meta[0]) > 1e-6,
+            "{name}: policy did not move"
+        );
+    }
+}
+
+#[test]
+fn learners_of_both_engines_take_the_same_steps() {
+    let config = small_config();
+    let layout = layout_for(&config, OBS, ACT);
+    let params = Params::<Cpu>::init(&layout, 2, &Default::default());
+    let mk = |e| {
+        MetaLearner::new(layout.clone(), config.clone(), params.clone())
+            .unwrap()
+            .with_engine(e)
+    };
+    let (mut fast, mut reference) = (mk(Engine::Fast), mk(Engine::Reference));
+    for step in 0..3 {
+        let inner = random_batch(20 + step, 3, 16, OBS, ACT);
+        let outer = random_batch(40 + step, 3, 16, OBS, ACT);
+        let a = fast.step(&inner, &outer).unwrap();
+        let b = reference.step(&inner, &outer).unwrap();
+        for (x, y) in [
+            (a.value_inner, b.value_inner),
+            (a.policy_inner, b.policy_inner),
+            (a.value_outer, b.value_outer),
+            (a.policy_outer, b.policy_outer),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-4 * y.abs().max(1.0),
+                "step {step}: {a:?} vs {b:?}"
+            );
+        }
+    }
+    for (spec, (a, b)) in layout
+        .tensors
+        .iter()
+        .zip(fast.host_params().iter().zip(reference.host_params()))
+    {
+        let r = rel(a, b);
+        assert!(r < 1e-4, "{} after 3 steps differs by {r:e}", spec.name);
+    }
+}
