@@ -28,13 +28,29 @@ fn main() {
     let model = MacawModel::<Cpu>::init("p", 20, 6, MacawConfig::default(), 0, &device).unwrap();
     let adapter = Adapter::new(model.clone());
     let initial = macaw_core::adapt::InitialStates::new(&model.layout, &model.params);
-    let tb = macaw_core::TaskBatch::<Cpu>::from_host(std::slice::from_ref(&batch), &device).unwrap();
+    let tb =
+        macaw_core::TaskBatch::<Cpu>::from_host(std::slice::from_ref(&batch), &device).unwrap();
     let t0 = std::time::Instant::now();
     for _ in 0..n {
-        let a = macaw_core::adapt::adapt_from(&model.layout, model.config(), &model.params, &initial, &tb, false, false);
-        std::hint::black_box(macaw_core::Actor::from_thetas(&model.layout, &a.policy.body.thetas(), 0));
+        let a = macaw_core::adapt::adapt_from(
+            &model.layout,
+            model.config(),
+            &model.params,
+            &initial,
+            &tb,
+            false,
+            false,
+        );
+        std::hint::black_box(macaw_core::Actor::from_thetas(
+            &model.layout,
+            &a.policy.body.thetas(),
+            0,
+        ));
     }
-    eprintln!("{:.2} ms per adaptation (burn reference)", t0.elapsed().as_secs_f64() * 1e3 / n as f64);
+    eprintln!(
+        "{:.2} ms per adaptation (burn reference)",
+        t0.elapsed().as_secs_f64() * 1e3 / n as f64
+    );
     let t0 = std::time::Instant::now();
     for _ in 0..n {
         std::hint::black_box(adapter.adapt(&batch, &device).unwrap());
