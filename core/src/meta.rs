@@ -339,16 +339,17 @@ impl<B: Backend> MetaLearner<B> {
             mean(&r.value_outer),
             mean(&r.policy_outer),
         ];
-        self.apply(r.objective, &r.grads, terms)
+        self.apply(r.objective, &r.grads, r.grads_finite, terms)
     }
 
     fn apply(
         &mut self,
         total: f64,
         grads: &[Vec<f32>],
+        grads_finite: bool,
         terms: [f64; 4],
     ) -> Result<MetaReport, MacawError> {
-        if !total.is_finite() || !grads.iter().all(|g| all_finite(g)) {
+        if !total.is_finite() || !grads_finite {
             return Err(MacawError::NonFinite(format!(
                 "meta-step {}: objective {total} or its gradient is not finite",
                 self.optimizer.step + 1
@@ -386,14 +387,9 @@ impl<B: Backend> MetaLearner<B> {
             mean_of(terms.value_outer),
             mean_of(terms.policy_outer),
         ];
-        self.apply(total, &grads, terms)
+        let finite = grads.iter().all(|g| crate::fast::kernels::all_finite(g));
+        self.apply(total, &grads, finite, terms)
     }
-}
-
-/// Whether every value is finite (a branch-free pass over the exponent bits, which vectorises).
-fn all_finite(v: &[f32]) -> bool {
-    const EXP: u32 = 0x7f80_0000;
-    v.iter().fold(0u32, |m, x| m.max(x.to_bits() & EXP)) != EXP
 }
 
 /// Learning rate of every tensor from its group (step sizes frozen when not learned).

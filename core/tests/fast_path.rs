@@ -191,3 +191,34 @@ fn learners_of_both_engines_take_the_same_steps() {
         assert!(r < 1e-4, "{} after 3 steps differs by {r:e}", spec.name);
     }
 }
+
+#[test]
+fn non_finite_gradients_stop_the_step_and_leave_parameters_untouched() {
+    let config = small_config();
+    let layout = layout_for(&config, OBS, ACT);
+    let mut host = Params::<Cpu>::init(&layout, 2, &Default::default()).to_host();
+    let i = layout.index_of("policy.body.0.b").unwrap();
+    host[i][0] = f32::INFINITY;
+    let params = Params::<Cpu>::from_host(&layout, &host, &Default::default());
+    for engine in [Engine::Fast, Engine::Reference] {
+        let mut learner = MetaLearner::new(layout.clone(), config.clone(), params.clone())
+            .unwrap()
+            .with_engine(engine);
+        let inner = random_batch(1, 3, 16, OBS, ACT);
+        let outer = random_batch(2, 3, 16, OBS, ACT);
+        let err = learner.step(&inner, &outer).unwrap_err();
+        assert!(
+            err.to_string().contains("not finite"),
+            "{engine:?}: unexpected error {err}"
+        );
+        assert_eq!(
+            learner.host_params(),
+            host.as_slice(),
+            "{engine:?}: parameters changed"
+        );
+        assert_eq!(
+            learner.optimizer.step, 0,
+            "{engine:?}: the optimiser stepped"
+        );
+    }
+}

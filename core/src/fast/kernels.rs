@@ -48,6 +48,14 @@ pub trait Real:
     fn sqrt(self) -> Self;
     /// Natural logarithm.
     fn ln(self) -> Self;
+    /// Neither infinite nor NaN.
+    fn finite(self) -> bool;
+}
+
+/// Whether every value is finite (chunks of branch-free checks, which vectorise).
+pub fn all_finite<R: Real>(v: &[R]) -> bool {
+    v.chunks(256)
+        .all(|c| c.iter().fold(true, |ok, x| ok & x.finite()))
 }
 
 macro_rules! real {
@@ -76,6 +84,9 @@ macro_rules! real {
             }
             fn ln(self) -> Self {
                 <$t>::ln(self)
+            }
+            fn finite(self) -> bool {
+                self.is_finite()
             }
         }
     };

@@ -5,7 +5,7 @@
 //! its own tape.
 
 use super::graph::{Advantage, Graph, HostTasks};
-use super::kernels::Real;
+use super::kernels::{self, Real};
 use super::tape::Var;
 use crate::config::MacawConfig;
 use crate::layout::ModelLayout;
@@ -27,6 +27,8 @@ pub struct FastMetaGradient<R> {
     pub policy_outer: Vec<f64>,
     /// Gradient of the objective with respect to every parameter tensor.
     pub grads: Vec<Vec<R>>,
+    /// Whether every gradient value is finite (checked by each half on its own thread).
+    pub grads_finite: bool,
 }
 
 fn values<R: Real>(g: &Graph<'_, R>, v: Var) -> Vec<f64> {
@@ -45,6 +47,11 @@ fn collect<R: Real>(g: &Graph<'_, R>, objective: Var, n: usize) -> Vec<Option<Ve
     out
 }
 
+/// Whether every gradient of one half is finite.
+fn finite<R: Real>(grads: &[Option<Vec<R>>]) -> bool {
+    grads.iter().flatten().all(|g| kernels::all_finite(g))
+}
+
 /// The policy half: adapt on the inner batch with its advantages, AWR loss of the adapted
 /// policy on the outer batch. `adv_inner` and `adv_outer` deliver the advantages of the two
 /// batches when they are needed (the value half computes them on another thread). Returns
@@ -58,7 +65,7 @@ fn policy_half<R: Real>(
     outer: &HostTasks<R>,
     adv_inner: impl FnOnce() -> Vec<R> + Send,
     adv_outer: impl FnOnce() -> Vec<R>,
-) -> (Vec<f64>, Vec<f64>, Vec<Option<Vec<R>>>) {
+) -> (Vec<f64>, Vec<f64>, Vec<Option<Vec<R>>>, bool) {
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
     let body0 = g.initial_mlp(&layout.policy, None);
@@ -73,7 +80,8 @@ fn policy_half<R: Real>(
     let total = g.tape.sum_all(loss);
     let objective = g.tape.scale(total, 1.0 / inner.tasks as f64);
     let grads = collect(&g, objective, params.len());
-    (values(&g, losses[0]), values(&g, loss), grads)
+    let ok = finite(&grads);
+    (values(&g, losses[0]), values(&g, loss), grads, ok)
 }
 
 /// The meta-objective of a task minibatch and its exact gradient (second order, or first order
@@ -120,7 +128,8 @@ pub fn meta_gradient<R: Real>(
         let total = g.tape.sum_all(loss);
         let objective = g.tape.scale(total, 1.0 / tasks as f64);
         let grads = collect(&g, objective, params.len());
-        (values(&g, value_losses[0]), values(&g, loss), grads)
+        let ok = finite(&grads);
+        (values(&g, value_losses[0]), values(&g, loss), grads, ok)
     };
     let run_policy = || {
         policy_half(
@@ -134,18 +143,24 @@ pub fn meta_gradient<R: Real>(
         )
     };
     #[cfg(not(target_arch = "wasm32"))]
-    let ((value_inner, value_outer, value_grads), (policy_inner, policy_outer, policy_grads)) =
-        std::thread::scope(|s| {
-            let policy = s.spawn(run_policy);
-            let value = run_value(send_inner, send_outer);
-            (value, policy.join().expect("policy half panicked"))
-        });
+    let (
+        (value_inner, value_outer, value_grads, value_finite),
+        (policy_inner, policy_outer, policy_grads, policy_finite),
+    ) = std::thread::scope(|s| {
+        let policy = s.spawn(run_policy);
+        let value = run_value(send_inner, send_outer);
+        (value, policy.join().expect("policy half panicked"))
+    });
     #[cfg(target_arch = "wasm32")]
-    let ((value_inner, value_outer, value_grads), (policy_inner, policy_outer, policy_grads)) = {
+    let (
+        (value_inner, value_outer, value_grads, value_finite),
+        (policy_inner, policy_outer, policy_grads, policy_finite),
+    ) = {
         // One thread: the value half first (the channel holds the advantages), then the policy.
         let value = run_value(send_inner, send_outer);
         (value, run_policy())
     };
+    let grads_finite = value_finite && policy_finite;
     // The halves read disjoint parameters; a tensor neither reads (none in MACAW) gets zeros.
     let grads = value_grads
         .into_iter()
@@ -169,5 +184,6 @@ pub fn meta_gradient<R: Real>(
         value_outer,
         policy_outer,
         grads,
+        grads_finite,
     }
 }
