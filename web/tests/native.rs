@@ -10,23 +10,42 @@ use macaw_web::{batch_file, MacawPolicy};
 
 shared_tests!(test);
 
+/// How closely recomputed actions must match the stored native ones. The stored numbers come
+/// from one machine; another CPU may pick other SIMD kernels (AVX-512, AVX2) for the matrix
+/// products and so another summation order, which moves the small model's actions by about
+/// 1e-7 and the Cheetah model's (its weight transforms amplify rounding) by up to about
+/// 1e-5. A change to the mathematics of adaptation moves them by more: a 1 % change of the
+/// value loss's derivative moved them by 3.8e-5 and 1.1e-3.
+const FIXTURE_TOL: f32 = 1e-5;
+const CHEETAH_TOL: f32 = 1e-4;
+
 #[test]
 fn fixture_is_current() {
     // The stored expectations are native results; recomputing them must give the same
     // numbers (if not, the core changed: rerun `cargo run -p macaw-web --example make_fixture`).
     let e = common::expected();
     let mut p = common::load();
-    common::assert_close(&common::actions(&mut p, &e.obs), &e.meta, 1e-6, "meta");
+    common::assert_close(
+        &common::actions(&mut p, &e.obs),
+        &e.meta,
+        FIXTURE_TOL,
+        "meta",
+    );
     p.adapt_batch_file(common::BATCH, 0).unwrap();
     common::assert_close(
         &common::actions(&mut p, &e.obs),
         &e.adapted,
-        1e-6,
+        FIXTURE_TOL,
         "adapted",
     );
     p.set_inner_steps(2).unwrap();
     p.adapt_batch_file(common::BATCH, 0).unwrap();
-    common::assert_close(&common::actions(&mut p, &e.obs), &e.adapted_k2, 1e-6, "k2");
+    common::assert_close(
+        &common::actions(&mut p, &e.obs),
+        &e.adapted_k2,
+        FIXTURE_TOL,
+        "k2",
+    );
 }
 
 #[test]
@@ -53,7 +72,7 @@ fn conformance_batch_layout_reads() {
     common::assert_close(
         &common::actions(&mut p, &e.obs),
         &e.adapted,
-        1e-6,
+        FIXTURE_TOL,
         "adapted",
     );
     assert!(p.adapt_batch_file(&bytes, 2).is_err());
@@ -167,12 +186,17 @@ fn cheetah_reference_is_current() {
     let batch = std::fs::read(root.join(reference["batch"].as_str().unwrap())).unwrap();
     let obs = rows("obs");
     let mut p = MacawPolicy::new(&model).unwrap();
-    common::assert_close(&common::actions(&mut p, &obs), &rows("meta"), 1e-6, "meta");
+    common::assert_close(
+        &common::actions(&mut p, &obs),
+        &rows("meta"),
+        CHEETAH_TOL,
+        "meta",
+    );
     p.adapt_batch_file(&batch, 0).unwrap();
     common::assert_close(
         &common::actions(&mut p, &obs),
         &rows("adapted"),
-        1e-6,
+        CHEETAH_TOL,
         "adapted",
     );
 }
