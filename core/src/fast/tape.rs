@@ -139,12 +139,8 @@ pub struct Grads<R: Real> {
 }
 
 impl<R: Real> Grads<R> {
-    /// The gradient of a node (`None` when nothing reached it).
-    pub fn get(&self, v: Var) -> Option<&[R]> {
-        self.grads[v.0].as_deref()
-    }
-
-    /// Takes the gradient of a node out.
+    /// Takes the gradient of a leaf out (`None` when nothing reached it; the gradients of
+    /// inner nodes are dropped during the backward pass).
     pub fn take(&mut self, v: Var) -> Option<Vec<R>> {
         self.grads[v.0].take()
     }
@@ -230,11 +226,6 @@ impl<'a, R: Real> Tape<'a, R> {
         &self.nodes[v.0].value.data
     }
 
-    /// Whether a node carries gradient.
-    pub fn requires_grad(&self, v: Var) -> bool {
-        self.nodes[v.0].grad
-    }
-
     /// The same values as a constant.
     pub fn detach(&mut self, v: Var) -> Var {
         if !self.nodes[v.0].grad {
@@ -253,19 +244,15 @@ impl<'a, R: Real> Tape<'a, R> {
         let (hv, th) = (self.value(h), self.value(theta));
         let p = d_in * d_out + d_out;
         let out = kernels::fresh_vec(t * n * d_out, |mut o| {
-            if tt == 1 {
-                kernels::affine(o, hv, &th[..p], t * n, d_in, d_out);
-            } else {
-                for i in 0..t {
-                    kernels::affine(
-                        o.slice(i * n * d_out, (i + 1) * n * d_out),
-                        &hv[i * n * d_in..(i + 1) * n * d_in],
-                        &th[i * p..(i + 1) * p],
-                        n,
-                        d_in,
-                        d_out,
-                    );
-                }
+            for b in Block::all(t, tt) {
+                kernels::affine(
+                    b.out(&mut o, n * d_out),
+                    b.of(hv, n * d_in),
+                    b.param(th, p),
+                    b.tasks * n,
+                    d_in,
+                    d_out,
+                );
             }
         });
         let op = Op::Affine {
@@ -284,18 +271,7 @@ impl<'a, R: Real> Tape<'a, R> {
         assert_eq!(self.shape(dp), [t, n, d_out], "param_grad shapes");
         let p = d_in * d_out + d_out;
         let (hv, dv) = (self.value(h), self.value(dp));
-        let out = kernels::fresh_vec(t * p, |mut o| {
-            for i in 0..t {
-                kernels::param_grad(
-                    o.slice(i * p, (i + 1) * p),
-                    &hv[i * n * d_in..(i + 1) * n * d_in],
-                    &dv[i * n * d_out..(i + 1) * n * d_out],
-                    n,
-                    d_in,
-                    d_out,
-                );
-            }
-        });
+        let out = kernels::fresh_vec(t * p, |o| param_grad_into(o, hv, dv, t, t, n, d_in, d_out));
         self.push(
             Arr::owned([t, 1, p], out),
             Op::ParamGrad { h, dp },
@@ -605,26 +581,14 @@ impl<'a, R: Real> Tape<'a, R> {
                 let d_out = self.shape(dp)[2];
                 let p = d_in * d_out + d_out;
                 let (hv, dv) = (self.value(h), self.value(dp));
-                // dh = dp @ G_W^T
-                self.give(grads, h, |mut o| {
-                    for i in 0..t {
-                        kernels::times_wt(
-                            o.slice(i * n * d_in, (i + 1) * n * d_in),
-                            &dv[i * n * d_out..(i + 1) * n * d_out],
-                            &g[i * p..i * p + d_in * d_out],
-                            n,
-                            d_in,
-                            d_out,
-                        );
-                    }
-                });
-                // ddp = h @ G_W + G_b
+                // dh = dp @ G_W^T, ddp = h @ G_W + G_b (G is per task)
+                self.give(grads, h, |o| back_w_into(o, dv, g, t, t, n, d_in, d_out));
                 self.give(grads, dp, |mut o| {
-                    for i in 0..t {
+                    for b in Block::all(t, t) {
                         kernels::affine(
-                            o.slice(i * n * d_out, (i + 1) * n * d_out),
-                            &hv[i * n * d_in..(i + 1) * n * d_in],
-                            &g[i * p..(i + 1) * p],
+                            b.out(&mut o, n * d_out),
+                            b.of(hv, n * d_in),
+                            b.param(g, p),
                             n,
                             d_in,
                             d_out,
@@ -643,38 +607,31 @@ impl<'a, R: Real> Tape<'a, R> {
                 let p = d_in * d_out + d_out;
                 let th = self.value(theta);
                 let dv = self.value(dp);
+                let blocks = Block::all(t, tt);
                 self.give(grads, dp, |mut o| {
-                    if tt == 1 {
-                        kernels::times_w(o, g, &th[..d_in * d_out], t * n, d_in, d_out);
-                    } else {
-                        for i in 0..t {
-                            kernels::times_w(
-                                o.slice(i * n * d_out, (i + 1) * n * d_out),
-                                &g[i * n * d_in..(i + 1) * n * d_in],
-                                &th[i * p..i * p + d_in * d_out],
-                                n,
-                                d_in,
-                                d_out,
-                            );
-                        }
+                    for b in &blocks {
+                        kernels::times_w(
+                            b.out(&mut o, n * d_out),
+                            b.of(g, n * d_in),
+                            &b.param(th, p)[..d_in * d_out],
+                            b.tasks * n,
+                            d_in,
+                            d_out,
+                        );
                     }
                 });
                 // dW = G^T dp (summed over tasks when W is shared); no gradient to b.
                 if let Some(dth) = self.acc(grads, theta) {
-                    if tt == 1 {
-                        let o = Out::Add(&mut dth[..d_in * d_out]);
-                        kernels::at_b(o, g, dv, t * n, d_in, d_out);
-                    } else {
-                        for i in 0..t {
-                            kernels::at_b(
-                                Out::Add(&mut dth[i * p..i * p + d_in * d_out]),
-                                &g[i * n * d_in..(i + 1) * n * d_in],
-                                &dv[i * n * d_out..(i + 1) * n * d_out],
-                                n,
-                                d_in,
-                                d_out,
-                            );
-                        }
+                    for b in &blocks {
+                        let w = b.param * p..b.param * p + d_in * d_out;
+                        kernels::at_b(
+                            Out::Add(&mut dth[w]),
+                            b.of(g, n * d_in),
+                            b.of(dv, n * d_out),
+                            b.tasks * n,
+                            d_in,
+                            d_out,
+                        );
                     }
                 }
             }
@@ -831,6 +788,53 @@ struct Deferred<R> {
     rows: usize,
 }
 
+/// The calls a layer kernel makes over `t` tasks of `n` rows: one call over all rows when the
+/// layer's parameters are shared (`tt == 1`), else one call per task with its own parameters.
+#[derive(Clone, Copy)]
+struct Block {
+    /// First task.
+    first: usize,
+    /// Number of tasks.
+    tasks: usize,
+    /// Index of the parameters (theta) the call uses.
+    param: usize,
+}
+
+impl Block {
+    fn all(t: usize, tt: usize) -> Vec<Block> {
+        if tt == 1 {
+            vec![Block {
+                first: 0,
+                tasks: t,
+                param: 0,
+            }]
+        } else {
+            (0..t)
+                .map(|i| Block {
+                    first: i,
+                    tasks: 1,
+                    param: i,
+                })
+                .collect()
+        }
+    }
+
+    /// This block's part of per-task data of `len` values per task.
+    fn of<'x, R>(&self, x: &'x [R], len: usize) -> &'x [R] {
+        &x[self.first * len..(self.first + self.tasks) * len]
+    }
+
+    /// This block's part of a destination of `len` values per task.
+    fn out<'o, R: Real>(&self, out: &'o mut Out<'_, R>, len: usize) -> Out<'o, R> {
+        out.slice(self.first * len, (self.first + self.tasks) * len)
+    }
+
+    /// This block's parameters (`len` values each).
+    fn param<'x, R>(&self, x: &'x [R], len: usize) -> &'x [R] {
+        &x[self.param * len..(self.param + 1) * len]
+    }
+}
+
 /// `out [t, n, d_in] (+)= dp [t, n, d_out] @ W_t^T` for thetas `[tt, 1, P]`.
 #[allow(clippy::too_many_arguments)]
 fn back_w_into<R: Real>(
@@ -844,19 +848,15 @@ fn back_w_into<R: Real>(
     d_out: usize,
 ) {
     let p = d_in * d_out + d_out;
-    if tt == 1 {
-        kernels::times_wt(out, dp, &th[..d_in * d_out], t * n, d_in, d_out);
-    } else {
-        for i in 0..t {
-            kernels::times_wt(
-                out.slice(i * n * d_in, (i + 1) * n * d_in),
-                &dp[i * n * d_out..(i + 1) * n * d_out],
-                &th[i * p..i * p + d_in * d_out],
-                n,
-                d_in,
-                d_out,
-            );
-        }
+    for b in Block::all(t, tt) {
+        kernels::times_wt(
+            b.out(&mut out, n * d_in),
+            b.of(dp, n * d_out),
+            &b.param(th, p)[..d_in * d_out],
+            b.tasks * n,
+            d_in,
+            d_out,
+        );
     }
 }
 
@@ -873,19 +873,15 @@ fn param_grad_into<R: Real>(
     d_out: usize,
 ) {
     let p = d_in * d_out + d_out;
-    if tt == 1 {
-        kernels::param_grad(out, h, dp, t * n, d_in, d_out);
-    } else {
-        for i in 0..t {
-            kernels::param_grad(
-                out.slice(i * p, (i + 1) * p),
-                &h[i * n * d_in..(i + 1) * n * d_in],
-                &dp[i * n * d_out..(i + 1) * n * d_out],
-                n,
-                d_in,
-                d_out,
-            );
-        }
+    for b in Block::all(t, tt) {
+        kernels::param_grad(
+            out.slice(b.param * p, (b.param + 1) * p),
+            b.of(h, n * d_in),
+            b.of(dp, n * d_out),
+            b.tasks * n,
+            d_in,
+            d_out,
+        );
     }
 }
 
