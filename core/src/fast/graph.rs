@@ -153,6 +153,19 @@ pub struct Layer {
     corrections: Vec<Correction>,
 }
 
+impl Layer {
+    /// The state of a plain layer: its effective parameters are all there is.
+    fn plain(theta: Var) -> Self {
+        Self {
+            theta,
+            z: None,
+            b: None,
+            wz: None,
+            corrections: Vec::new(),
+        }
+    }
+}
+
 /// The per-layer states of one MLP.
 #[derive(Clone, Debug)]
 pub struct Mlp {
@@ -255,14 +268,7 @@ impl<'a, R: Real> Graph<'a, R> {
             }
             LayerKind::Plain => {
                 let w = self.tape.reshape(w, [1, 1, spec.d_in * spec.d_out]);
-                let theta = self.tape.concat(w, b);
-                Layer {
-                    theta,
-                    z: None,
-                    b: None,
-                    wz: None,
-                    corrections: Vec::new(),
-                }
+                Layer::plain(self.tape.concat(w, b))
             }
         }
     }
@@ -351,14 +357,7 @@ impl<'a, R: Real> Graph<'a, R> {
                 let gb = self.tape.narrow(g, nw, spec.d_out);
                 let gb = self.tape.mul(gb, steps[1]);
                 let upd = self.tape.concat(gw, gb);
-                let theta = self.tape.sub(layer.theta, upd);
-                Layer {
-                    theta,
-                    z: None,
-                    b: None,
-                    wz: None,
-                    corrections: Vec::new(),
-                }
+                Layer::plain(self.tape.sub(layer.theta, upd))
             }
         }
     }
@@ -412,13 +411,7 @@ impl<'a, R: Real> Graph<'a, R> {
                         corrections,
                     }
                 }
-                LayerKind::Plain => Layer {
-                    theta: self.lerp(la.theta, lb.theta, tau),
-                    z: None,
-                    b: None,
-                    wz: None,
-                    corrections: Vec::new(),
-                },
+                LayerKind::Plain => Layer::plain(self.lerp(la.theta, lb.theta, tau)),
             };
             layers.push(layer);
         }
@@ -547,12 +540,17 @@ impl<'a, R: Real> Graph<'a, R> {
     /// A = R + terminal_discount V(terminal_obs) - V(obs), constant.
     pub fn advantages(&mut self, value: &[Var], batch: &BatchVars) -> Var {
         let value: Vec<Var> = value.iter().map(|&v| self.tape.detach(v)).collect();
-        let v_term = self.value(&value, batch.terminal_obs);
+        let r = self.bootstrapped_return(&value, batch);
         let v_s = self.value(&value, batch.obs);
-        let dv = self.tape.mul(batch.terminal_discount, v_term);
-        let r = self.tape.add(batch.mc_return, dv);
         let a = self.tape.sub(r, v_s);
         self.tape.detach(a)
+    }
+
+    /// R + terminal_discount V(terminal_obs) with the given value thetas: `[T, N, 1]`.
+    pub fn bootstrapped_return(&mut self, value: &[Var], batch: &BatchVars) -> Var {
+        let v_term = self.value(value, batch.terminal_obs);
+        let dv = self.tape.mul(batch.terminal_discount, v_term);
+        self.tape.add(batch.mc_return, dv)
     }
 
     /// `steps` value steps on the MC loss; returns the adapted state and the losses.

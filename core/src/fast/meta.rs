@@ -36,20 +36,26 @@ fn values<R: Real>(g: &Graph<'_, R>, v: Var) -> Vec<f64> {
 }
 
 /// The gradients a tape holds for its leaves, by layout index (`None` where none arrived).
-fn collect<R: Real>(g: &Graph<'_, R>, objective: Var, n: usize) -> Vec<Option<Vec<R>>> {
+fn collect<R: Real>(g: &Graph<'_, R>, objective: Var) -> Vec<Option<Vec<R>>> {
     let mut grads = g.tape.backward(objective);
-    let mut out: Vec<Option<Vec<R>>> = (0..n).map(|_| None).collect();
-    for (i, leaf) in g.leaves().iter().enumerate() {
-        if let Some(v) = leaf {
-            out[i] = grads.take(*v);
-        }
-    }
-    out
+    g.leaves()
+        .iter()
+        .map(|leaf| leaf.and_then(|v| grads.take(v)))
+        .collect()
 }
 
-/// Whether every gradient of one half is finite.
-fn finite<R: Real>(grads: &[Option<Vec<R>>]) -> bool {
-    grads.iter().flatten().all(|g| kernels::all_finite(g))
+/// One half's part of the objective, `sum_t loss_t / T`, differentiated: the loss per task,
+/// the gradients of the parameters the half read, and whether they are all finite.
+fn half_gradient<R: Real>(
+    g: &mut Graph<'_, R>,
+    loss: Var,
+    tasks: usize,
+) -> (Vec<f64>, Vec<Option<Vec<R>>>, bool) {
+    let total = g.tape.sum_all(loss);
+    let objective = g.tape.scale(total, 1.0 / tasks as f64);
+    let grads = collect(g, objective);
+    let finite = grads.iter().flatten().all(|v| kernels::all_finite(v));
+    (values(g, loss), grads, finite)
 }
 
 /// The policy half: adapt on the inner batch with its advantages, AWR loss of the adapted
@@ -77,11 +83,8 @@ fn policy_half<R: Real>(
     let thetas = g.thetas(&body1, false);
     let (mean, _) = g.policy_mean(&thetas, bo.obs);
     let loss = g.awr(mean, bo.actions, weights);
-    let total = g.tape.sum_all(loss);
-    let objective = g.tape.scale(total, 1.0 / inner.tasks as f64);
-    let grads = collect(&g, objective, params.len());
-    let ok = finite(&grads);
-    (values(&g, losses[0]), values(&g, loss), grads, ok)
+    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks);
+    (values(&g, losses[0]), outer_loss, grads, finite)
 }
 
 /// The meta-objective of a task minibatch and its exact gradient (second order, or first order
@@ -112,24 +115,17 @@ pub fn meta_gradient<R: Real>(
         let _ = send_inner.send(g.tape.value(adv_inner).to_vec());
         let v_outer = g.value(&v1_thetas, bo.obs);
         let v1_det = g.thetas(&v1, true);
-        let v1_term = g.value(&v1_det, bo.terminal_obs);
-        let dv = g.tape.mul(bo.terminal_discount, v1_term);
-        let r = g.tape.add(bo.mc_return, dv);
+        let r = g.bootstrapped_return(&v1_det, &bo);
         let v_outer_det = g.tape.detach(v_outer);
         let adv_outer = g.tape.sub(r, v_outer_det);
         let _ = send_outer.send(g.tape.value(adv_outer).to_vec());
         let target = g.mix_mlp(&v0, &v1, config.loss.target_tau, &layout.value);
         let target_thetas = g.thetas(&target, true);
-        let v_term = g.value(&target_thetas, bo.terminal_obs);
-        let dv = g.tape.mul(bo.terminal_discount, v_term);
-        let y = g.tape.add(bo.mc_return, dv);
+        let y = g.bootstrapped_return(&target_thetas, &bo);
         let y = g.tape.detach(y);
         let loss = g.mse(v_outer, y);
-        let total = g.tape.sum_all(loss);
-        let objective = g.tape.scale(total, 1.0 / tasks as f64);
-        let grads = collect(&g, objective, params.len());
-        let ok = finite(&grads);
-        (values(&g, value_losses[0]), values(&g, loss), grads, ok)
+        let (outer_loss, grads, finite) = half_gradient(&mut g, loss, tasks);
+        (values(&g, value_losses[0]), outer_loss, grads, finite)
     };
     let run_policy = || {
         policy_half(
