@@ -1,8 +1,11 @@
 //! Adapts a Cheetah-size model in a loop on the fast path (and, first, on the burn reference)
 //! and prints the time of each, for a profiler: `perf record target/release/examples/adapt_loop 300`.
-use macaw_core::batch::{TaskBuffer, Trajectory};
 use macaw_core::{Adapter, Cpu, MacawConfig, MacawModel};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
+
+#[path = "support/random_buffer.rs"]
+mod support;
+use support::{random_buffer, ACT, OBS};
 
 fn main() {
     macaw_core::keep_freed_memory();
@@ -10,22 +13,10 @@ fn main() {
         .nth(1)
         .map_or(300, |s| s.parse().expect("count"));
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let mut b = TaskBuffer::new(20, 6);
-    let traj = Trajectory {
-        obs: (0..400)
-            .map(|_| (0..20).map(|_| rng.random_range(-1.0..1.0)).collect())
-            .collect(),
-        actions: (0..400)
-            .map(|_| (0..6).map(|_| rng.random_range(-1.0..1.0)).collect())
-            .collect(),
-        rewards: (0..400).map(|_| rng.random_range(-1.0..0.0)).collect(),
-        last_obs: vec![0.0; 20],
-        terminated: false,
-    };
-    b.push(&traj, 0.99).unwrap();
+    let b = random_buffer(&mut rng, 1, 400);
     let batch = b.gather(&b.uniform_indices(256, &mut rng));
     let device = Default::default();
-    let model = MacawModel::<Cpu>::init("p", 20, 6, MacawConfig::default(), 0, &device).unwrap();
+    let model = MacawModel::<Cpu>::init("p", OBS, ACT, MacawConfig::default(), 0, &device).unwrap();
     let adapter = Adapter::new(model.clone());
     let initial = macaw_core::adapt::InitialStates::new(&model.layout, &model.params);
     let tb =

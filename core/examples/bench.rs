@@ -8,36 +8,20 @@
 use std::time::Instant;
 
 use burn::tensor::backend::Backend;
-use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
+use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer};
 use macaw_core::config::MetaGradient;
 use macaw_core::meta::Engine;
 use macaw_core::{Adapter, MacawConfig, MacawModel, MetaLearner};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
-const OBS: usize = 20;
-const ACT: usize = 6;
+#[path = "support/random_buffer.rs"]
+mod support;
+use support::{random_buffer, ACT, OBS};
 
 fn buffers(n_tasks: usize) -> Vec<TaskBuffer> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     (0..n_tasks)
-        .map(|_| {
-            let mut b = TaskBuffer::new(OBS, ACT);
-            for _ in 0..5 {
-                let traj = Trajectory {
-                    obs: (0..200)
-                        .map(|_| (0..OBS).map(|_| rng.random_range(-1.0..1.0)).collect())
-                        .collect(),
-                    actions: (0..200)
-                        .map(|_| (0..ACT).map(|_| rng.random_range(-1.0..1.0)).collect())
-                        .collect(),
-                    rewards: (0..200).map(|_| rng.random_range(-1.0..0.0)).collect(),
-                    last_obs: vec![0.0; OBS],
-                    terminated: false,
-                };
-                b.push(&traj, 0.99).unwrap();
-            }
-            b
-        })
+        .map(|_| random_buffer(&mut rng, 5, 200))
         .collect()
 }
 

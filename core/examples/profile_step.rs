@@ -1,8 +1,12 @@
 //! Runs second-order meta-steps at Cheetah sizes in a loop, for a profiler:
 //! `perf record -g target/release/examples/profile_step 20`.
-use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
+use macaw_core::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer};
 use macaw_core::{Cpu, MacawConfig, MacawModel, MetaLearner};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
+
+#[path = "support/random_buffer.rs"]
+mod support;
+use support::random_buffer;
 
 fn main() {
     macaw_core::keep_freed_memory();
@@ -10,24 +14,7 @@ fn main() {
         .nth(1)
         .map_or(20, |s| s.parse().expect("steps"));
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let bufs: Vec<TaskBuffer> = (0..5)
-        .map(|_| {
-            let mut b = TaskBuffer::new(20, 6);
-            let traj = Trajectory {
-                obs: (0..400)
-                    .map(|_| (0..20).map(|_| rng.random_range(-1.0..1.0)).collect())
-                    .collect(),
-                actions: (0..400)
-                    .map(|_| (0..6).map(|_| rng.random_range(-1.0..1.0)).collect())
-                    .collect(),
-                rewards: (0..400).map(|_| rng.random_range(-1.0..0.0)).collect(),
-                last_obs: vec![0.0; 20],
-                terminated: false,
-            };
-            b.push(&traj, 0.99).unwrap();
-            b
-        })
-        .collect();
+    let bufs: Vec<TaskBuffer> = (0..5).map(|_| random_buffer(&mut rng, 1, 400)).collect();
     let device = Default::default();
     let model =
         MacawModel::<Cpu>::init("profile", 20, 6, MacawConfig::default(), 0, &device).unwrap();
