@@ -23,6 +23,8 @@ pub mod config;
 pub mod conformance;
 pub mod fast;
 pub mod fewshot;
+#[cfg(feature = "wgpu")]
+pub mod gpu;
 pub mod layers;
 pub mod layout;
 pub mod losses;
@@ -78,4 +80,7 @@ pub enum MacawError {
     /// A loss or gradient became NaN or infinite.
     #[error("non-finite value: {0}")]
     NonFinite(String),
+    /// A compute device is missing or unusable.
+    #[error("device: {0}")]
+    Device(String),
 }

@@ -1,0 +1,96 @@
+//! The GPU backend (feature `wgpu`): burn-wgpu's cube backend on the adapter wgpu picks
+//! (Vulkan on Linux and Windows, Metal on macOS, WebGPU in a browser).
+//!
+//! Meta-steps on this backend run burn's implementation ([`crate::meta::Engine::Reference`]):
+//! the fast path works on host arrays only. Kernel fusion is left out on purpose: burn-fusion
+//! 0.21 miscomputed a one-column matrix product followed by an element-wise operation (the
+//! value head's shape) in our tests.
+//!
+//! burn-wgpu panics when no adapter exists; [`adapter`] asks wgpu first, so callers can stop
+//! with a message that names the problem instead.
+
+use crate::MacawError;
+
+/// The GPU backend: f32 floats, no fusion.
+pub type Gpu = burn_wgpu::Wgpu<f32, i32, u32>;
+
+/// The GPU backend with first-order autodiff.
+pub type GpuAutodiff = burn::backend::Autodiff<Gpu>;
+
+/// A device of the GPU backend.
+pub type GpuDevice = burn_wgpu::WgpuDevice;
+
+/// What wgpu found: the adapter the default [`GpuDevice`] will use.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterDescription {
+    /// The adapter's name, e.g. `llvmpipe (LLVM 15.0.6, 256 bits)` or a GPU's product name.
+    pub name: String,
+    /// Discrete, integrated, virtual, CPU (a software driver such as lavapipe) or other.
+    pub device_type: String,
+    /// The graphics API: Vulkan, Metal, Dx12, BrowserWebGpu, ...
+    pub backend: String,
+    /// The driver and its version, where the platform reports them.
+    pub driver: String,
+}
+
+impl std::fmt::Display for AdapterDescription {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({}, {}", self.name, self.device_type, self.backend)?;
+        if !self.driver.is_empty() {
+            write!(f, ", {}", self.driver)?;
+        }
+        write!(f, ")")
+    }
+}
+
+/// The graphics API burn-wgpu uses on this platform (its `AutoGraphicsApi`).
+fn platform_backend() -> wgpu::Backends {
+    if cfg!(target_family = "wasm") {
+        wgpu::Backends::BROWSER_WEBGPU
+    } else if cfg!(target_os = "macos") {
+        wgpu::Backends::METAL
+    } else {
+        wgpu::Backends::VULKAN
+    }
+}
+
+/// The adapter that the default GPU device would use, or an error that says none exists
+/// and what to install. Blocks (natively) while wgpu enumerates the adapters.
+pub fn adapter() -> Result<AdapterDescription, MacawError> {
+    let backends = platform_backend();
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+        backends,
+        ..wgpu::InstanceDescriptor::new_without_display_handle()
+    });
+    let options = wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: false,
+        compatible_surface: None,
+    };
+    let found = futures_lite::future::block_on(instance.request_adapter(&options));
+    let adapter = found.map_err(|e| {
+        MacawError::Device(format!(
+            "no GPU adapter for {backends:?} ({e}); install a driver (on Debian a software \
+             Vulkan driver is `apt-get install mesa-vulkan-drivers libvulkan1`) or train on the CPU"
+        ))
+    })?;
+    let info = adapter.get_info();
+    let driver = [info.driver.as_str(), info.driver_info.as_str()]
+        .iter()
+        .filter(|s| !s.is_empty())
+        .copied()
+        .collect::<Vec<_>>()
+        .join(" ");
+    Ok(AdapterDescription {
+        name: info.name,
+        device_type: format!("{:?}", info.device_type),
+        backend: format!("{:?}", info.backend),
+        driver,
+    })
+}
+
+/// The default GPU device, after checking that an adapter exists.
+pub fn device() -> Result<GpuDevice, MacawError> {
+    adapter()?;
+    Ok(GpuDevice::default())
+}
