@@ -2,8 +2,10 @@
 # The project's test command (README): formatting, lints, every test of the workspace, the
 # wasm32 build of the core, and the browser package's wasm tests (Node and headless
 # Chromium) and page test, plus native's `hdf5` feature (import of the authors' HDF5
-# buffers: its lints and its test). Installs what it needs on a fresh machine (MuJoCo
-# library, the gymnasium check environment, Debian's libhdf5-dev, the wasm32 target,
+# buffers) and `wgpu` (the GPU backend, on mesa's software Vulkan driver): their lints and
+# tests. Installs what it needs on a fresh machine (MuJoCo
+# library, the gymnasium check environment, Debian's libhdf5-dev and mesa-vulkan-drivers,
+# the wasm32 target,
 # wasm-bindgen-cli, wasm-pack, Chromium, npm packages) and reuses what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -43,14 +45,19 @@ cargo fmt --all -- --check
 step "cargo clippy (warnings denied)"
 cargo clippy --workspace --all-targets -- -D warnings
 
-step "cargo clippy -p native --features hdf5 (warnings denied)"
-cargo clippy -p native --features hdf5 --all-targets -- -D warnings
+step "scripts/setup-vulkan.sh (software Vulkan driver for the GPU backend's tests)"
+scripts/setup-vulkan.sh
+
+# native's optional features, in one build: `hdf5` (the authors' buffers) and `wgpu` (the GPU
+# backend, tested on lavapipe; without autotuning so the software driver compiles few kernels).
+step "cargo clippy -p native --features hdf5,wgpu (warnings denied)"
+cargo clippy -p native --features hdf5,wgpu --all-targets -- -D warnings
 
 step "cargo test"
 cargo test --workspace
 
-step "cargo test -p native --features hdf5 --test data_hdf5"
-cargo test -p native --features hdf5 --test data_hdf5
+step "cargo test -p native --features hdf5,wgpu --test data_hdf5 --test gpu_backend"
+cargo test -p native --features hdf5,wgpu --test data_hdf5 --test gpu_backend
 
 step "demo/viser (pytest in .venv-viser)"
 scripts/setup-viser.sh

@@ -6,6 +6,7 @@ use anyhow::Result;
 use burn::tensor::backend::Backend;
 use macaw_core::baseline::{with_task_one_hot, MultiTaskLearner};
 use macaw_core::batch::{MetaBatch, TaskBatch};
+use macaw_core::meta::Engine;
 use macaw_core::model::ModelInfo;
 use macaw_core::{checkpoint, model_file, Cpu, MacawModel, MetaLearner, MetaReport};
 
@@ -69,6 +70,14 @@ impl<B: Backend> Learner<B> {
             let (info, learner) = checkpoint::from_bytes::<B>(bytes, &device)?;
             Self::Meta { info, learner }
         })
+    }
+
+    /// Computes MACAW meta-steps with `engine` from now on (the multi-task baseline always
+    /// runs burn's implementation on `B`).
+    pub fn set_engine(&mut self, engine: Engine) {
+        if let Self::Meta { learner, .. } = self {
+            learner.engine = engine;
+        }
     }
 
     /// Steps taken.

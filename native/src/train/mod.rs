@@ -21,6 +21,7 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use macaw_core::baseline::FineTuneConfig;
 use macaw_core::batch::{sample_meta_batch_split, TaskBuffer};
+use macaw_core::meta::Engine;
 use macaw_core::{model_file, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -122,6 +123,18 @@ pub fn sparse_split(n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
     };
     let (train, test): (Vec<usize>, Vec<usize>) = (0..40).partition(|i| i % stride == 0);
     Ok((train, test))
+}
+
+/// Where meta-steps run. Evaluation, export and data collection always run on the CPU.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum TrainBackend {
+    /// The CPU: the fast path of `macaw_core::fast` (two threads).
+    #[default]
+    Cpu,
+    /// A GPU through burn-wgpu (Vulkan, Metal or DX12): burn's implementation of the
+    /// meta-step. Needs a build with `--features wgpu`.
+    Wgpu,
 }
 
 /// Everything a run needs; written to the run folder as `config.json`.
@@ -320,6 +333,10 @@ pub struct MetaTrainArgs {
     /// Stop with an error instead of collecting missing offline data first.
     #[arg(long)]
     pub no_collect: bool,
+    /// Where meta-steps run: `cpu`, or `wgpu` for a GPU (a build with `--features wgpu`).
+    /// A run may be resumed on the other backend; the results then differ in rounding.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: TrainBackend,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -462,17 +479,54 @@ pub fn run(
     resume: bool,
     quiet: bool,
 ) -> Result<RunOutcome> {
-    run_on::<Cpu>(config, run_dir, models_dir, resume, quiet)
+    run_on::<Cpu>(config, run_dir, models_dir, resume, quiet, Engine::Fast)
+}
+
+/// Runs (or resumes) meta-training in `run_dir` with meta-steps on `backend`. The GPU
+/// backend stops with a clear error when this build lacks it or no adapter exists.
+pub fn run_with_backend(
+    config: &TrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+    backend: TrainBackend,
+) -> Result<RunOutcome> {
+    match backend {
+        TrainBackend::Cpu => run(config, run_dir, models_dir, resume, quiet),
+        #[cfg(feature = "wgpu")]
+        TrainBackend::Wgpu => {
+            let adapter = macaw_core::gpu::adapter()?;
+            if !quiet {
+                eprintln!("meta-steps on the GPU: {adapter}");
+            }
+            run_on::<macaw_core::gpu::Gpu>(
+                config,
+                run_dir,
+                models_dir,
+                resume,
+                quiet,
+                Engine::Reference,
+            )
+        }
+        #[cfg(not(feature = "wgpu"))]
+        TrainBackend::Wgpu => bail!(
+            "this build has no GPU backend: build with `cargo run -p native --release \
+             --features wgpu -- meta-train --backend wgpu ...`"
+        ),
+    }
 }
 
 /// Runs (or resumes) meta-training in `run_dir` with the learner on backend `B` (its
-/// default device); evaluation always runs on the CPU.
+/// default device), computing meta-steps with `engine` (the fast path works on host
+/// arrays, so a GPU backend needs [`Engine::Reference`]); evaluation always runs on the CPU.
 pub fn run_on<B: burn::tensor::backend::Backend>(
     config: &TrainConfig,
     run_dir: &Path,
     models_dir: &Path,
     resume: bool,
     quiet: bool,
+    engine: Engine,
 ) -> Result<RunOutcome> {
     config.validate()?;
     let env = config.env_name()?;
@@ -516,6 +570,7 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
             &Default::default(),
         )?)?
     };
+    learner.set_engine(engine);
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
@@ -761,7 +816,14 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
-    let outcome = run(&config, &run_dir, models_dir, args.resume, false)?;
+    let outcome = run_with_backend(
+        &config,
+        &run_dir,
+        models_dir,
+        args.resume,
+        false,
+        args.backend,
+    )?;
     let export_dir = args
         .export
         .clone()
