@@ -209,10 +209,14 @@ fn bad_input_gives_typed_errors() {
 
 #[test]
 fn writes_are_atomic() {
-    let path = tmp("atomic.safetensors");
+    // A folder of its own: the other tests of this binary write (atomically, through
+    // temporary files) into the shared one at the same time.
+    let folder = tmp("atomic");
+    std::fs::create_dir_all(&folder).unwrap();
+    let path = folder.join("atomic.safetensors");
     write_task_data(&path, &sample()).unwrap();
     // A failed write (the target is a directory) leaves neither a temporary file nor damage.
-    let dir = tmp("a-dir");
+    let dir = folder.join("a-dir");
     std::fs::create_dir_all(&dir).unwrap();
     assert!(write_atomic(&dir, b"x").is_err());
     let names: Vec<String> = std::fs::read_dir(path.parent().unwrap())
