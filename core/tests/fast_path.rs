@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{random_batch, small_config};
+use common::{assert_same_losses, host_batch, random_batch, rel, small_config};
 use macaw_core::adapt::adapt;
 use macaw_core::batch::TaskBatch;
 use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
@@ -16,17 +16,6 @@ use macaw_core::{Cpu, HostBatch, MacawConfig, MetaLearner, Params};
 
 const OBS: usize = 4;
 const ACT: usize = 3;
-
-/// Max |a - b| over max(|b|, floor): a relative error against the tensor's scale.
-fn rel(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6) as f64;
-    let diff = a
-        .iter()
-        .zip(b)
-        .fold(0f64, |m, (x, y)| m.max((*x as f64 - *y as f64).abs()));
-    diff / scale
-}
 
 fn configs() -> Vec<(&'static str, MacawConfig)> {
     let base = small_config();
@@ -101,20 +90,6 @@ fn meta_gradient_equals_reference() {
     }
 }
 
-fn host_batch(b: &TaskBatch<Cpu>) -> HostBatch {
-    let h = HostTasks::from_task_batch(b);
-    HostBatch {
-        obs_dim: h.obs_dim,
-        act_dim: h.act_dim,
-        len: h.len,
-        obs: h.obs,
-        actions: h.actions,
-        mc_return: h.mc_return,
-        terminal_obs: h.terminal_obs,
-        terminal_discount: h.terminal_discount,
-    }
-}
-
 #[test]
 fn adaptation_equals_reference() {
     for (name, config) in configs() {
@@ -170,17 +145,7 @@ fn learners_of_both_engines_take_the_same_steps() {
         let outer = random_batch(40 + step, 3, 16, OBS, ACT);
         let a = fast.step(&inner, &outer).unwrap();
         let b = reference.step(&inner, &outer).unwrap();
-        for (x, y) in [
-            (a.value_inner, b.value_inner),
-            (a.policy_inner, b.policy_inner),
-            (a.value_outer, b.value_outer),
-            (a.policy_outer, b.policy_outer),
-        ] {
-            assert!(
-                (x - y).abs() <= 1e-4 * y.abs().max(1.0),
-                "step {step}: {a:?} vs {b:?}"
-            );
-        }
+        assert_same_losses(&a, &b, 1e-4, &format!("step {step}"));
     }
     for (spec, (a, b)) in layout
         .tensors

@@ -20,29 +20,18 @@ use support::tiny_run::{make_data, tiny_config, tmp};
 /// The core's GPU backend against its CPU fast path, on random networks and batches.
 #[cfg(feature = "wgpu")]
 mod core_backend {
-    use super::core_common::{random_batch, small_config};
+    use super::core_common::{assert_same_losses, host_batch, random_batch, rel, small_config};
     use burn::tensor::Tensor;
     use macaw_core::adapt::adapt;
     use macaw_core::batch::TaskBatch;
-    use macaw_core::fast::{HostModel, HostTasks};
+    use macaw_core::fast::HostModel;
     use macaw_core::gpu::{self, Gpu};
     use macaw_core::meta::Engine;
     use macaw_core::model::layout_for;
-    use macaw_core::{Cpu, HostBatch, MetaLearner, Params};
+    use macaw_core::{Cpu, MetaLearner, Params};
 
     const OBS: usize = 4;
     const ACT: usize = 3;
-
-    /// Max |a - b| over the largest |b|: a relative error against the tensor's scale.
-    fn rel(a: &[f32], b: &[f32]) -> f64 {
-        assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6) as f64;
-        let diff = a
-            .iter()
-            .zip(b)
-            .fold(0f64, |m, (x, y)| m.max((*x as f64 - *y as f64).abs()));
-        diff / scale
-    }
 
     fn to_gpu(batch: &TaskBatch<Cpu>, device: &gpu::GpuDevice) -> TaskBatch<Gpu> {
         batch.map(|t| Tensor::<Gpu, 3>::from_data(t.into_data(), device))
@@ -74,17 +63,7 @@ mod core_backend {
             let b = gpu
                 .step(&to_gpu(&inner, &device), &to_gpu(&outer, &device))
                 .unwrap();
-            for (x, y) in [
-                (a.value_inner, b.value_inner),
-                (a.policy_inner, b.policy_inner),
-                (a.value_outer, b.value_outer),
-                (a.policy_outer, b.policy_outer),
-            ] {
-                assert!(
-                    (x - y).abs() <= 1e-4 * y.abs().max(1.0),
-                    "step {step}: CPU {a:?} vs GPU {b:?}"
-                );
-            }
+            assert_same_losses(&a, &b, 1e-4, &format!("step {step}, CPU vs GPU"));
         }
         let mut moved = 0.0f64;
         for (i, spec) in layout.tensors.iter().enumerate() {
@@ -94,6 +73,11 @@ mod core_backend {
             moved = moved.max(rel(c, &start[i]));
         }
         assert!(moved > 1e-5, "three Adam steps did not move the parameters");
+        assert_ne!(
+            cpu.host_params(),
+            gpu.host_params(),
+            "bitwise equal: the GPU learner did not compute on the GPU"
+        );
     }
 
     #[test]
@@ -103,19 +87,8 @@ mod core_backend {
         let layout = layout_for(&config, OBS, ACT);
         let params = Params::<Cpu>::init(&layout, 5, &Default::default());
         let batch = random_batch(9, 1, 31, OBS, ACT);
-        let host = HostTasks::from_task_batch(&batch);
-        let host_batch = HostBatch {
-            obs_dim: host.obs_dim,
-            act_dim: host.act_dim,
-            len: host.len,
-            obs: host.obs,
-            actions: host.actions,
-            mc_return: host.mc_return,
-            terminal_obs: host.terminal_obs,
-            terminal_discount: host.terminal_discount,
-        };
         let model = HostModel::new(layout.clone(), config.clone(), params.to_host());
-        let cpu = model.adapt(&host_batch).unwrap();
+        let cpu = model.adapt(&host_batch(&batch)).unwrap();
         let gpu_params = Params::<Gpu>::from_host(&layout, &params.to_host(), &device);
         let adapted = adapt(
             &layout,
@@ -199,6 +172,8 @@ fn gpu_backend_follows_the_cpu_and_resumes() {
         );
     }
     assert_ne!(c, start, "four meta-steps moved the parameters");
+    // Bitwise equality would mean the "GPU" run computed on the CPU's fast path.
+    assert_ne!(c, g, "the GPU run rounds differently from the CPU run");
 
     let part = tmp("gpu-part");
     let mut short = cfg.clone();

@@ -3,8 +3,10 @@
 
 use burn::tensor::{Tensor, TensorData};
 use macaw_core::batch::TaskBatch;
+use macaw_core::fast::HostTasks;
 use macaw_core::layout::{Group, ModelLayout};
 use macaw_core::{Cpu, MacawConfig, Params};
+use macaw_core::{HostBatch, MetaReport};
 use rand::{Rng, SeedableRng};
 
 /// Makes every tensor of this test binary f64 (call first in each test of an f64 binary).
@@ -71,4 +73,46 @@ pub fn direction(
         })
         .collect();
     Params { tensors }
+}
+
+/// Max |a - b| over max |b| (at least 1e-6): a relative error against the tensor's scale.
+pub fn rel(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6) as f64;
+    let diff = a
+        .iter()
+        .zip(b)
+        .fold(0f64, |m, (x, y)| m.max((*x as f64 - *y as f64).abs()));
+    diff / scale
+}
+
+/// The one task of a `[1, n, ...]` batch as a host batch.
+pub fn host_batch(b: &TaskBatch<Cpu>) -> HostBatch {
+    let h = HostTasks::from_task_batch(b);
+    HostBatch {
+        obs_dim: h.obs_dim,
+        act_dim: h.act_dim,
+        len: h.len,
+        obs: h.obs,
+        actions: h.actions,
+        mc_return: h.mc_return,
+        terminal_obs: h.terminal_obs,
+        terminal_discount: h.terminal_discount,
+    }
+}
+
+/// Asserts that two meta-steps report the same four losses, to `tol` relative (absolute
+/// below 1).
+pub fn assert_same_losses(a: &MetaReport, b: &MetaReport, tol: f64, what: &str) {
+    for (x, y) in [
+        (a.value_inner, b.value_inner),
+        (a.policy_inner, b.policy_inner),
+        (a.value_outer, b.value_outer),
+        (a.policy_outer, b.policy_outer),
+    ] {
+        assert!(
+            (x - y).abs() <= tol * y.abs().max(1.0),
+            "{what}: {a:?} vs {b:?}"
+        );
+    }
 }
