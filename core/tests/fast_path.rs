@@ -7,12 +7,11 @@ mod common;
 
 use common::{assert_same_losses, host_batch, random_batch, rel, small_config};
 use macaw_core::adapt::adapt;
-use macaw_core::batch::TaskBatch;
 use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
 use macaw_core::fast::{self, HostModel, HostTasks};
 use macaw_core::meta::{meta_gradient, Engine};
 use macaw_core::model::layout_for;
-use macaw_core::{Cpu, HostBatch, MacawConfig, MetaLearner, Params};
+use macaw_core::{Cpu, MacawConfig, MetaLearner, Params};
 
 const OBS: usize = 4;
 const ACT: usize = 3;
