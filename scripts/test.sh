@@ -1,11 +1,10 @@
 #!/usr/bin/env bash
 # The project's test command (README): formatting, lints, every test of the workspace, the
 # wasm32 build of the core, and the browser package's wasm tests (Node and headless
-# Chromium) and page test, plus native's `hdf5` feature (import of the authors' HDF5
+# Chromium) and page test, plus native's features `hdf5` (import of the authors' HDF5
 # buffers) and `wgpu` (the GPU backend, on mesa's software Vulkan driver): their lints and
-# tests. Installs what it needs on a fresh machine (MuJoCo
-# library, the gymnasium check environment, Debian's libhdf5-dev and mesa-vulkan-drivers,
-# the wasm32 target,
+# tests. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
+# environment, Debian's libhdf5-dev and mesa-vulkan-drivers, the wasm32 target,
 # wasm-bindgen-cli, wasm-pack, Chromium, npm packages) and reuses what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."

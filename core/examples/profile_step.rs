@@ -6,7 +6,7 @@ use rand::SeedableRng;
 
 #[path = "support/random_buffer.rs"]
 mod support;
-use support::random_buffer;
+use support::{random_buffer, ACT, OBS};
 
 fn main() {
     macaw_core::keep_freed_memory();
@@ -17,7 +17,7 @@ fn main() {
     let bufs: Vec<TaskBuffer> = (0..5).map(|_| random_buffer(&mut rng, 1, 400)).collect();
     let device = Default::default();
     let model =
-        MacawModel::<Cpu>::init("profile", 20, 6, MacawConfig::default(), 0, &device).unwrap();
+        MacawModel::<Cpu>::init("profile", OBS, ACT, MacawConfig::default(), 0, &device).unwrap();
     let mut learner = MetaLearner::new(model.layout, MacawConfig::default(), model.params).unwrap();
     let t0 = std::time::Instant::now();
     for _ in 0..steps {

@@ -14,9 +14,6 @@ use crate::MacawError;
 /// The GPU backend: f32 floats, no fusion.
 pub type Gpu = burn_wgpu::Wgpu<f32, i32, u32>;
 
-/// The GPU backend with first-order autodiff.
-pub type GpuAutodiff = burn::backend::Autodiff<Gpu>;
-
 /// A device of the GPU backend.
 pub type GpuDevice = burn_wgpu::WgpuDevice;
 

@@ -1,4 +1,4 @@
-//! The GPU backend (features `wgpu`): burn-wgpu computes what the CPU computes. Meta-steps of a
+//! The GPU backend (feature `wgpu`): burn-wgpu computes what the CPU computes. Meta-steps of a
 //! learner on the GPU (burn's implementation) follow those of a CPU learner (the fast path),
 //! adaptation on the GPU gives the CPU's adapted parameters, and `meta-train --backend wgpu`
 //! follows the CPU run and resumes exactly. In CI this runs on mesa's software Vulkan driver
@@ -12,10 +12,9 @@ mod support;
 #[path = "../../core/tests/common/mod.rs"]
 mod core_common;
 
-use native::envs::EnvName;
 use native::mujoco::default_models_dir;
 use native::train;
-use support::tiny_run::{make_data, tiny_config, tmp};
+use support::tiny_run::{tiny_config, tmp};
 
 /// The core's GPU backend against its CPU fast path, on random networks and batches.
 #[cfg(feature = "wgpu")]
@@ -130,10 +129,9 @@ mod core_backend {
 #[cfg(not(feature = "wgpu"))]
 #[test]
 fn gpu_backend_needs_the_wgpu_feature() {
-    let data = tmp("gpu-off-data");
-    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    // No data needed: the backend is checked before anything is read.
     let err = train::run_with_backend(
-        &tiny_config(data, 2),
+        &tiny_config(tmp("gpu-off-data"), 2),
         &tmp("gpu-off"),
         &default_models_dir(),
         false,
@@ -150,6 +148,8 @@ fn gpu_backend_needs_the_wgpu_feature() {
 #[cfg(feature = "wgpu")]
 #[test]
 fn gpu_backend_follows_the_cpu_and_resumes() {
+    use native::envs::EnvName;
+    use support::tiny_run::make_data;
     use train::TrainBackend::Wgpu;
     let data = tmp("gpu-data");
     make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
@@ -160,16 +160,8 @@ fn gpu_backend_follows_the_cpu_and_resumes() {
     let (c, g) = (cpu.model.params.to_host(), gpu.model.params.to_host());
     let start = train::initial_model(&cfg).unwrap().params.to_host();
     for (i, spec) in cpu.model.layout.tensors.iter().enumerate() {
-        let scale = c[i].iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        let diff = c[i]
-            .iter()
-            .zip(&g[i])
-            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-        assert!(
-            diff <= 1e-4 * scale,
-            "{}: GPU and CPU differ by {diff} (scale {scale})",
-            spec.name
-        );
+        let r = core_common::rel(&g[i], &c[i]);
+        assert!(r <= 1e-4, "{}: GPU and CPU differ by {r:e}", spec.name);
     }
     assert_ne!(c, start, "four meta-steps moved the parameters");
     // Bitwise equality would mean the "GPU" run computed on the CPU's fast path.

@@ -126,8 +126,7 @@ pub fn sparse_split(n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
 }
 
 /// Where meta-steps run. Evaluation, export and data collection always run on the CPU.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum TrainBackend {
     /// The CPU: the fast path of `macaw_core::fast` (two threads).
     #[default]
