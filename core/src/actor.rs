@@ -327,3 +327,71 @@ impl<B: Backend> Adapter<B> {
         Ok(actor)
     }
 }
+
+/// A model adapted with burn's implementation ([`crate::adapt::adapt`]) on the model's own
+/// backend, e.g. the GPU, where [`Adapter`]'s fast path (host arrays) does not run. The initial
+/// layer states (W^wt z of every layer) are computed once, here. The adapted policy is read
+/// back with [`Tensor::into_data_async`], so adaptation never blocks on the device: in a
+/// browser, WebGPU allows no other kind of read-back.
+#[derive(Clone, Debug)]
+pub struct TensorAdapter<B: Backend> {
+    model: MacawModel<B>,
+    initial: crate::adapt::InitialStates<B>,
+    device: B::Device,
+}
+
+impl<B: Backend> TensorAdapter<B> {
+    /// Prepares a model that lives on `device`.
+    pub fn new(model: MacawModel<B>, device: &B::Device) -> Self {
+        let initial = crate::adapt::InitialStates::new(&model.layout, &model.params);
+        Self {
+            model,
+            initial,
+            device: device.clone(),
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &MacawModel<B> {
+        &self.model
+    }
+
+    /// Adapts on one task's batch (checked first) and returns the adapted policy, the same
+    /// function as [`Adapter::adapt`] up to rounding.
+    pub async fn adapt(&self, batch: &HostBatch) -> Result<Actor, MacawError> {
+        let model = &self.model;
+        let info = &model.info;
+        if batch.obs_dim != info.obs_dim || batch.act_dim != info.act_dim {
+            return Err(MacawError::Data(format!(
+                "batch has observation/action sizes {}/{}, the model expects {}/{}",
+                batch.obs_dim, batch.act_dim, info.obs_dim, info.act_dim
+            )));
+        }
+        let tasks = crate::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
+        let adapted = crate::adapt::adapt_from(
+            &model.layout,
+            model.config(),
+            &model.params,
+            &self.initial,
+            &tasks,
+            true,
+            false,
+        );
+        let mut thetas = Vec::new();
+        for theta in adapted.policy.body.thetas() {
+            let data = theta.into_data_async().await.map_err(|e| {
+                MacawError::Device(format!("cannot read the adapted policy back: {e:?}"))
+            })?;
+            thetas.push(data.convert::<f32>().into_vec::<f32>().map_err(|e| {
+                MacawError::Device(format!("adapted policy has unexpected data: {e:?}"))
+            })?);
+        }
+        let actor = Actor::from_host_thetas(&model.layout, &thetas).with_normalization(model);
+        if !actor.is_finite() {
+            return Err(MacawError::NonFinite(
+                "adapted policy has NaN or infinite weights".into(),
+            ));
+        }
+        Ok(actor)
+    }
+}

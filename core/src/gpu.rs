@@ -52,8 +52,15 @@ fn platform_backend() -> wgpu::Backends {
 }
 
 /// The adapter that the default GPU device would use, or an error that says none exists
-/// and what to install. Blocks (natively) while wgpu enumerates the adapters.
+/// and what to install. Blocks (natively) while wgpu enumerates the adapters; in a browser
+/// use [`init_async`].
+#[cfg(not(target_family = "wasm"))]
 pub fn adapter() -> Result<AdapterDescription, MacawError> {
+    futures_lite::future::block_on(adapter_async())
+}
+
+/// [`adapter`] without blocking.
+pub async fn adapter_async() -> Result<AdapterDescription, MacawError> {
     let backends = platform_backend();
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
         backends,
@@ -64,12 +71,16 @@ pub fn adapter() -> Result<AdapterDescription, MacawError> {
         force_fallback_adapter: false,
         compatible_surface: None,
     };
-    let found = futures_lite::future::block_on(instance.request_adapter(&options));
+    let found = instance.request_adapter(&options).await;
     let adapter = found.map_err(|e| {
-        MacawError::Device(format!(
-            "no GPU adapter for {backends:?} ({e}); install a driver (on Debian a software \
-             Vulkan driver is `apt-get install mesa-vulkan-drivers libvulkan1`) or train on the CPU"
-        ))
+        let hint = if cfg!(target_family = "wasm") {
+            "this browser offers WebGPU but no adapter (Chromium without a GPU needs \
+             --enable-unsafe-webgpu); adapt on the CPU instead"
+        } else {
+            "install a driver (on Debian a software Vulkan driver is `apt-get install \
+             mesa-vulkan-drivers libvulkan1`) or train on the CPU"
+        };
+        MacawError::Device(format!("no GPU adapter for {backends:?} ({e}); {hint}"))
     })?;
     let info = adapter.get_info();
     let driver = [info.driver.as_str(), info.driver_info.as_str()]
@@ -86,7 +97,23 @@ pub fn adapter() -> Result<AdapterDescription, MacawError> {
     })
 }
 
+/// Sets up the default GPU device without blocking, after checking that an adapter exists,
+/// and returns it with its adapter. In a browser this must run (and finish) before any
+/// tensor is made on the device; natively the device also sets itself up on first use.
+/// Call it once: a second set-up of the same device is refused by burn's runtime.
+pub async fn init_async() -> Result<(GpuDevice, AdapterDescription), MacawError> {
+    let description = adapter_async().await?;
+    let device = GpuDevice::default();
+    burn_wgpu::init_setup_async::<burn_wgpu::graphics::AutoGraphicsApi>(
+        &device,
+        Default::default(),
+    )
+    .await;
+    Ok((device, description))
+}
+
 /// The default GPU device, after checking that an adapter exists.
+#[cfg(not(target_family = "wasm"))]
 pub fn device() -> Result<GpuDevice, MacawError> {
     adapter()?;
     Ok(GpuDevice::default())

@@ -37,7 +37,7 @@ pub mod params;
 pub mod synthetic;
 pub mod tensor_file;
 
-pub use actor::{Actor, Adapter};
+pub use actor::{Actor, Adapter, TensorAdapter};
 pub use batch::{HostBatch, TaskBatch, TaskBuffer, Trajectory};
 pub use config::{LayerKind, MacawConfig, MetaGradient};
 pub use layout::ModelLayout;

@@ -233,3 +233,47 @@ fn adapted_plain_model_is_the_adapted_networks() {
     let diff = scalar((v_adapted - v_plain).abs().max());
     assert!(diff < 1e-4, "value differs by {diff}");
 }
+
+#[test]
+fn tensor_adapter_acts_like_the_fast_adapter() {
+    // burn's adaptation (what the GPU runs) and the fast path give the same policy, also with
+    // observation normalisation and two inner steps.
+    let mut config = MacawConfig::default();
+    config.inner.steps = 2;
+    let (mut model, _) = setup(config);
+    model.info.obs_mean = Some(vec![0.2; OBS_DIM]);
+    model.info.obs_std = Some(vec![1.5; OBS_DIM]);
+    let family = PointGoal::default();
+    let buf = family.behaviour_buffer(4, 30, model.config().loss.gamma, 5);
+    let batch = buf.gather(&buf.uniform_indices(128, &mut rand::rngs::StdRng::seed_from_u64(3)));
+    let fast = macaw_core::Adapter::new(model.clone());
+    let tensor = macaw_core::TensorAdapter::new(model, &Default::default());
+    let mut a = fast.adapt(&batch, &Default::default()).unwrap();
+    let mut b = futures_lite::future::block_on(tensor.adapt(&batch)).unwrap();
+    let mut meta = fast.meta_actor();
+    let mut moved = 0.0f32;
+    for obs in [
+        [0.1f32, -0.3, 0.5, 0.2],
+        [1.0, 1.0, -1.0, 0.0],
+        [-2.0, 0.4, 0.0, 3.0],
+    ] {
+        let (x, y, m) = (
+            a.act(&obs[..OBS_DIM]).unwrap(),
+            b.act(&obs[..OBS_DIM]).unwrap(),
+            meta.act(&obs[..OBS_DIM]).unwrap(),
+        );
+        for ((x, y), m) in x.iter().zip(&y).zip(&m) {
+            assert!((x - y).abs() < 1e-5, "fast {x} vs tensor {y}");
+            moved = moved.max((x - m).abs());
+        }
+    }
+    assert!(moved > 1e-4, "adaptation did not change the actions");
+    // A batch of the wrong size is an error, not a panic.
+    let mut wrong = batch.clone();
+    wrong.obs_dim += 1;
+    let err = futures_lite::future::block_on(tensor.adapt(&wrong)).unwrap_err();
+    assert!(
+        err.to_string().contains("observation/action sizes"),
+        "{err}"
+    );
+}
