@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command (README): formatting, lints, every test of the workspace, the
-# wasm32 build of the core, and the browser package's wasm tests (Node and headless
-# Chromium) and page test, plus native's features `hdf5` (import of the authors' HDF5
+# browser package's wasm tests (Node; headless Chromium with WebGPU) and page tests (which
+# build the core for wasm32), plus native's features `hdf5` (import of the authors' HDF5
 # buffers) and `wgpu` (the GPU backend, on mesa's software Vulkan driver): their lints and
 # tests. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
 # environment, Debian's libhdf5-dev and mesa-vulkan-drivers, the wasm32 target,
@@ -62,18 +62,20 @@ step "demo/viser (pytest in .venv-viser)"
 scripts/setup-viser.sh
 scripts/test-viser.sh
 
-step "macaw-core for wasm32-unknown-unknown"
-cargo build -p macaw-core --target wasm32-unknown-unknown --release
-
 export PATH="$HOME/.cargo/bin:$PATH"
 step "web: tools (wasm-bindgen-cli, wasm-pack, chromium, npm ci)"
 scripts/setup-web.sh
 
-step "wasm-pack test --node web"
-wasm-pack test --node web
+# With the `webgpu` feature, as in Chromium below (one wasm build for both).
+step "wasm-pack test --node web --features webgpu"
+wasm-pack test --node web --features webgpu
 
-step "wasm-pack test --headless --chrome web"
-CHROMEDRIVER=/usr/bin/chromedriver wasm-pack test --headless --chrome web
+# In Chromium with the `webgpu` feature: the shared tests plus adaptation on WebGPU
+# (web/webdriver.json starts Chromium with --enable-unsafe-webgpu: its software adapter,
+# SwiftShader, on which the first GPU adaptation compiles its kernels for many seconds).
+step "wasm-pack test --headless --chrome web --features webgpu"
+CHROMEDRIVER=/usr/bin/chromedriver WASM_BINDGEN_TEST_TIMEOUT=300 \
+    wasm-pack test --headless --chrome web --features webgpu
 
 step "web page end to end (release package, headless Chromium)"
 scripts/web-build.sh

@@ -18,8 +18,10 @@ export function checkPackage() {
 }
 
 // Runs the page with the given query, waits for it to finish, returns its results. With
-// `evaluate: [fn, arg]`, also runs fn(arg) in the page afterwards (results.evaluated).
-export async function runPage(query, { screenshot, evaluate, timeoutMs = 180_000 } = {}) {
+// `evaluate: [fn, arg]`, also runs fn(arg) in the page afterwards (results.evaluated). With
+// `webgpu`, Chromium offers WebGPU on its software adapter (SwiftShader); without it the page
+// sees navigator.gpu but gets no adapter.
+export async function runPage(query, { screenshot, evaluate, webgpu = false, timeoutMs = 180_000 } = {}) {
   checkPackage();
   const server = await startServer(0);
   const browser = await chromium.launch({
@@ -32,6 +34,7 @@ export async function runPage(query, { screenshot, evaluate, timeoutMs = 180_000
       '--disable-background-networking',
       '--use-angle=swiftshader',
       '--enable-unsafe-swiftshader',
+      ...(webgpu ? ['--enable-unsafe-webgpu'] : []),
     ],
   });
   try {

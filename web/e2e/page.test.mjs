@@ -10,6 +10,9 @@
 //   web/test-results/cheetah.png. MACAW_CHEETAH_DIR (relative to the repository root)
 //   points it at another export folder.
 // - The recorded-episodes path of the Cheetah-Vel part.
+// - WebGPU (Chromium's software adapter): the same Cheetah-Vel run with adaptation on the GPU,
+//   its adapted actions against the native ones (to 1e-4), the benchmark's GPU timings; and
+//   the fallback to the CPU where the browser gives no adapter.
 // Run: `(cd web && node --test e2e/)` after scripts/web-build.sh.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -117,4 +120,62 @@ test('Cheetah-Vel: adapt on episodes recorded in the page', async () => {
   assert.equal(t.transitions, 256);
   assert.ok(Number.isFinite(t.ret) && Number.isFinite(t.metaRet), 'returns');
   assert.ok(Number.isFinite(t.adaptMs) && t.adaptMs > 0, 'adaptation time');
+});
+
+// Runs in the page: the reference observations' actions after adaptation on the GPU.
+async function pageGpuActions(ref) {
+  const wasm = await import(new URL('./pkg/macaw_web.js', location.href).href);
+  const get = async (path) => new Uint8Array(await (await fetch('/' + path)).arrayBuffer());
+  const [model, batch] = [await get(ref.model), await get(ref.batch)];
+  const adapter = await wasm.initWebGpu();
+  const p = new wasm.MacawPolicy(model);
+  const g = new wasm.GpuAdapter(p);
+  const a = await g.adaptBatchFile(batch, 0);
+  const adaptMs = p.useAdapted(a);
+  const adapted = ref.obs.map((o) => Array.from(p.act(Float32Array.from(o))));
+  // A batch of the wrong sizes rejects the promise with a message.
+  let badBatch = null;
+  try {
+    await g.adapt(new Float32Array(3), new Float32Array(1), new Float32Array(1), new Float32Array(3), new Float32Array(1));
+  } catch (e) {
+    badBatch = e.message;
+  }
+  a.free();
+  g.free();
+  p.free();
+  return { adapter, adaptMs, adapted, badBatch };
+}
+
+test('WebGPU: adaptation on the GPU in the page equals native and beats unadapted', async () => {
+  const ref = JSON.parse(readFileSync(`${ROOT}/${REFERENCE}`, 'utf8'));
+  mkdirSync(OUT, { recursive: true });
+  const query = `auto=1&bench=1&runs=5&backend=webgpu&mujoco=1&cheetah=${MODEL}` +
+    `&cheetahBatches=${DIR}/batches&cheetahTask=all`;
+  const r = await runPage(query, { webgpu: true, screenshot: OUT + 'webgpu.png', evaluate: [pageGpuActions, ref] });
+  assert.deepEqual(r.errors, [], errorsOf(r));
+  assert.equal(r.webgpu.error, null, errorsOf(r));
+  assert.ok(r.webgpu.adapter, 'a WebGPU adapter');
+  assert.equal(r.adaptedOn, 'webgpu');
+  for (const t of r.cheetah.runs) assert.equal(t.adaptedOn, 'webgpu', `task ${t.task}`);
+  const c = r.cheetah;
+  assert.ok(c.meanRet > c.meanMetaRet,
+    `adapted on the GPU: mean return ${c.meanRet.toFixed(1)} does not beat unadapted ${c.meanMetaRet.toFixed(1)}`);
+  const e = r.evaluated;
+  const diff = largestDiff(e.adapted, ref.adapted);
+  assert.ok(diff <= TOL, `actions adapted on the GPU differ from native by ${diff}`);
+  assert.match(e.badBatch ?? '', /sizes|values/, 'a bad batch rejects the promise');
+  const g = r.bench.gpu;
+  assert.ok(g && g.adaptMedianMs > 0, 'GPU benchmark ran');
+  console.log(`WebGPU (${e.adapter}): page adaptation ${e.adaptMs.toFixed(1)} ms; benchmark median ` +
+    `${g.adaptMedianMs.toFixed(2)} ms (CPU ${r.bench.adaptMedianMs.toFixed(2)} ms); ` +
+    `GPU vs native actions ${diff.toExponential(2)}; mean return adapted ${c.meanRet.toFixed(1)}, ` +
+    `unadapted ${c.meanMetaRet.toFixed(1)}`);
+});
+
+test('WebGPU falls back to the CPU where the browser gives no adapter', async () => {
+  const r = await runPage('auto=1&backend=webgpu');
+  assert.deepEqual(r.errors, [], errorsOf(r));
+  assert.equal(r.adaptedOn, 'cpu');
+  assert.ok(r.webgpu && r.webgpu.error, 'the reason is reported');
+  assert.match(r.log, /WebGPU is not available/);
 });

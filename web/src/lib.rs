@@ -23,6 +23,8 @@ use wasm_bindgen::prelude::*;
 
 pub mod batch_file;
 mod clock;
+#[cfg(feature = "webgpu")]
+pub mod webgpu;
 
 /// An error for JavaScript: on wasm it becomes a thrown `Error` whose `message` is the text.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -116,6 +118,111 @@ fn check_model_size(config: &MacawConfig, obs_dim: usize, act_dim: usize) -> Web
     Ok(())
 }
 
+/// A batch of `n` transitions from row-major arrays: `obs`, `actions`, `mc_return`,
+/// `terminal_obs`, `terminal_discount` (the fields of [`HostBatch`]); checked by the adapter.
+fn arrays_batch(info: &macaw_core::model::ModelInfo, arrays: [&[f32]; 5]) -> HostBatch {
+    let [obs, actions, mc_return, terminal_obs, terminal_discount] = arrays;
+    HostBatch {
+        obs_dim: info.obs_dim,
+        act_dim: info.act_dim,
+        len: mc_return.len(),
+        obs: obs.to_vec(),
+        actions: actions.to_vec(),
+        mc_return: mc_return.to_vec(),
+        terminal_obs: terminal_obs.to_vec(),
+        terminal_discount: terminal_discount.to_vec(),
+    }
+}
+
+/// Whole episodes as an environment in the page records them (see `adaptEpisodes`).
+struct Episodes<'a> {
+    obs: &'a [f32],
+    actions: &'a [f32],
+    rewards: &'a [f32],
+    last_obs: &'a [f32],
+    lengths: &'a [u32],
+    terminated: &'a [u8],
+}
+
+/// Every transition of recorded episodes as a batch: the core computes the Monte-Carlo
+/// returns, terminal observations and discounts with the model's `loss.gamma`.
+fn episodes_batch(
+    info: &macaw_core::model::ModelInfo,
+    episodes: Episodes<'_>,
+) -> WebResult<HostBatch> {
+    let Episodes {
+        obs,
+        actions,
+        rewards,
+        last_obs,
+        lengths,
+        terminated,
+    } = episodes;
+    let (o, a) = (info.obs_dim, info.act_dim);
+    let n: usize = lengths.iter().map(|&l| l as usize).sum();
+    let k = lengths.len();
+    if k == 0 || lengths.contains(&0) {
+        return Err(WebError::new("every episode needs at least one step"));
+    }
+    for (what, got, want) in [
+        ("obs", obs.len(), n * o),
+        ("actions", actions.len(), n * a),
+        ("rewards", rewards.len(), n),
+        ("last_obs", last_obs.len(), k * o),
+        ("terminated", terminated.len(), k),
+    ] {
+        if got != want {
+            return Err(WebError(format!(
+                "episodes: {what} has {got} values, expected {want} ({k} episodes, {n} steps)"
+            )));
+        }
+    }
+    for (what, v) in [
+        ("obs", obs),
+        ("actions", actions),
+        ("rewards", rewards),
+        ("last_obs", last_obs),
+    ] {
+        check_finite(what, v)?;
+    }
+    let gamma = info.config.loss.gamma;
+    let mut buffer = TaskBuffer::new(o, a);
+    let mut start = 0;
+    for (e, &len) in lengths.iter().enumerate() {
+        let steps = start..start + len as usize;
+        let traj = Trajectory {
+            obs: steps
+                .clone()
+                .map(|t| obs[t * o..(t + 1) * o].to_vec())
+                .collect(),
+            actions: steps
+                .clone()
+                .map(|t| actions[t * a..(t + 1) * a].to_vec())
+                .collect(),
+            rewards: rewards[steps.clone()].to_vec(),
+            last_obs: last_obs[e * o..(e + 1) * o].to_vec(),
+            terminated: terminated[e] != 0,
+        };
+        buffer.push(&traj, gamma)?;
+        start = steps.end;
+    }
+    let all: Vec<usize> = (0..buffer.len()).collect();
+    Ok(buffer.gather(&all))
+}
+
+/// Checks a batch against a model: its sizes, then its values.
+fn check_batch(info: &macaw_core::model::ModelInfo, batch: &HostBatch) -> WebResult<()> {
+    let (o, a) = (info.obs_dim, info.act_dim);
+    if batch.obs_dim != o || batch.act_dim != a {
+        return Err(WebError(format!(
+            "batch has observation/action sizes {}/{}, the model expects {o}/{a}",
+            batch.obs_dim, batch.act_dim
+        )));
+    }
+    batch.validate()?;
+    Ok(())
+}
+
 /// A MACAW model ready to adapt and act. Holds the model (with the initial layer states
 /// computed once at load) and the current policy: the meta-policy after loading or
 /// [`MacawPolicy::reset`], the adapted policy after [`MacawPolicy::adapt`].
@@ -149,14 +256,7 @@ impl MacawPolicy {
 
     /// Adapts on a host batch (checked first) and makes the adapted policy current.
     pub fn adapt_host(&mut self, batch: &HostBatch) -> WebResult<f64> {
-        let (o, a) = (self.info().obs_dim, self.info().act_dim);
-        if batch.obs_dim != o || batch.act_dim != a {
-            return Err(WebError(format!(
-                "batch has observation/action sizes {}/{}, the model expects {o}/{a}",
-                batch.obs_dim, batch.act_dim
-            )));
-        }
-        batch.validate()?;
+        check_batch(self.info(), batch)?;
         let start = clock::now_ms();
         let actor = self.adapter.adapt(batch, &Default::default())?;
         self.adapt_ms = clock::now_ms() - start;
@@ -321,16 +421,10 @@ impl MacawPolicy {
         terminal_obs: &[f32],
         terminal_discount: &[f32],
     ) -> WebResult<f64> {
-        let batch = HostBatch {
-            obs_dim: self.obs_dim(),
-            act_dim: self.act_dim(),
-            len: mc_return.len(),
-            obs: obs.to_vec(),
-            actions: actions.to_vec(),
-            mc_return: mc_return.to_vec(),
-            terminal_obs: terminal_obs.to_vec(),
-            terminal_discount: terminal_discount.to_vec(),
-        };
+        let batch = arrays_batch(
+            self.info(),
+            [obs, actions, mc_return, terminal_obs, terminal_discount],
+        );
         self.adapt_host(&batch)
     }
 
@@ -357,56 +451,18 @@ impl MacawPolicy {
         lengths: &[u32],
         terminated: &[u8],
     ) -> WebResult<f64> {
-        let (o, a) = (self.obs_dim(), self.act_dim());
-        let n: usize = lengths.iter().map(|&l| l as usize).sum();
-        let k = lengths.len();
-        if k == 0 || lengths.contains(&0) {
-            return Err(WebError::new("every episode needs at least one step"));
-        }
-        for (what, got, want) in [
-            ("obs", obs.len(), n * o),
-            ("actions", actions.len(), n * a),
-            ("rewards", rewards.len(), n),
-            ("last_obs", last_obs.len(), k * o),
-            ("terminated", terminated.len(), k),
-        ] {
-            if got != want {
-                return Err(WebError(format!(
-                    "episodes: {what} has {got} values, expected {want} ({k} episodes, {n} steps)"
-                )));
-            }
-        }
-        for (what, v) in [
-            ("obs", obs),
-            ("actions", actions),
-            ("rewards", rewards),
-            ("last_obs", last_obs),
-        ] {
-            check_finite(what, v)?;
-        }
-        let gamma = self.adapter.model().config().loss.gamma;
-        let mut buffer = TaskBuffer::new(o, a);
-        let mut start = 0;
-        for (e, &len) in lengths.iter().enumerate() {
-            let steps = start..start + len as usize;
-            let traj = Trajectory {
-                obs: steps
-                    .clone()
-                    .map(|t| obs[t * o..(t + 1) * o].to_vec())
-                    .collect(),
-                actions: steps
-                    .clone()
-                    .map(|t| actions[t * a..(t + 1) * a].to_vec())
-                    .collect(),
-                rewards: rewards[steps.clone()].to_vec(),
-                last_obs: last_obs[e * o..(e + 1) * o].to_vec(),
-                terminated: terminated[e] != 0,
-            };
-            buffer.push(&traj, gamma)?;
-            start = steps.end;
-        }
-        let all: Vec<usize> = (0..buffer.len()).collect();
-        self.adapt_host(&buffer.gather(&all))
+        let batch = episodes_batch(
+            self.info(),
+            Episodes {
+                obs,
+                actions,
+                rewards,
+                last_obs,
+                lengths,
+                terminated,
+            },
+        )?;
+        self.adapt_host(&batch)
     }
 
     /// Goes back to the unadapted meta-policy.

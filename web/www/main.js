@@ -7,9 +7,10 @@
 // models/cheetah-vel/model.safetensors), cheetahBatches= (folder of task-<k>.safetensors,
 // default models/cheetah-vel/batches), cheetahTask= (a task, or `all`: every task with a
 // batch), cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task,
-// from consecutive start seeds; default 1). Results are collected in `window.macaw` for the
-// end-to-end test.
-import init, { MacawPolicy } from './pkg/macaw_web.js';
+// from consecutive start seeds; default 1), backend=cpu|webgpu (where adaptation runs; WebGPU
+// needs a package built with the `webgpu` feature and navigator.gpu, and falls back to the CPU
+// where either is missing). Results are collected in `window.macaw` for the end-to-end test.
+import * as wasm from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 
 const ROOT = new URL('../../', import.meta.url);
@@ -55,6 +56,73 @@ async function exists(path) {
   }
 }
 
+const { default: init, MacawPolicy } = wasm;
+
+// --- Where adaptation runs: the CPU (default) or WebGPU, falling back to the CPU ---
+// Acting always runs on the CPU: an adapted policy from the GPU becomes the MacawPolicy's own.
+let webgpuName = null; // the adapter, once set up
+let webgpuError = null; // why WebGPU cannot be used, once known
+const gpuAdapters = new Map(); // MacawPolicy -> { gpu: GpuAdapter, steps }
+
+function webgpuOffered() {
+  return Boolean(navigator.gpu) && typeof wasm.initWebGpu === 'function';
+}
+
+// 'webgpu' when it is chosen and works, otherwise 'cpu' (saying why once).
+async function backendInUse() {
+  if ($('backend').value !== 'webgpu') return 'cpu';
+  if (!webgpuName && !webgpuError) {
+    try {
+      if (!webgpuOffered()) {
+        throw new Error(navigator.gpu ? 'this wasm package was built without the webgpu feature'
+          : 'this browser has no WebGPU (navigator.gpu is missing)');
+      }
+      webgpuName = await wasm.initWebGpu();
+      log(`WebGPU adapter: ${webgpuName}`);
+    } catch (e) {
+      webgpuError = e instanceof Error ? e.message : String(e);
+      log(`WebGPU is not available (${webgpuError}); adapting on the CPU`);
+    }
+  }
+  results.webgpu = { adapter: webgpuName, error: webgpuError };
+  if (webgpuError) {
+    $('backend').value = 'cpu';
+    return 'cpu';
+  }
+  return 'webgpu';
+}
+
+// The GPU copy of a policy's model (made again when its inner steps change).
+function gpuAdapterOf(p) {
+  let entry = gpuAdapters.get(p);
+  if (!entry || entry.steps !== p.innerSteps) {
+    entry?.gpu.free();
+    entry = { gpu: new wasm.GpuAdapter(p), steps: p.innerSteps };
+    gpuAdapters.set(p, entry);
+  }
+  return entry.gpu;
+}
+
+function freePolicy(p) {
+  gpuAdapters.get(p)?.gpu.free();
+  gpuAdapters.delete(p);
+  p?.free();
+}
+
+// Adapts `p` with `call(target)`, where target is the policy itself (CPU: returns the
+// milliseconds) or its GpuAdapter (WebGPU: a promise of an AdaptedPolicy); returns the
+// milliseconds and where it ran.
+async function adaptOn(p, call) {
+  const where = await backendInUse();
+  if (where === 'cpu') return { ms: call(p), where };
+  const adapted = await call(gpuAdapterOf(p));
+  try {
+    return { ms: p.useAdapted(adapted), where };
+  } finally {
+    adapted.free();
+  }
+}
+
 let policy = null;
 let metaPolicy = null; // the same model, never adapted: the baseline of the rollout
 let usingFallback = false;
@@ -71,8 +139,8 @@ async function loadModel() {
   const t0 = performance.now();
   const bytes = await fetchBytes(modelUrl);
   const fetchMs = performance.now() - t0;
-  policy?.free();
-  metaPolicy?.free();
+  if (policy) freePolicy(policy);
+  if (metaPolicy) freePolicy(metaPolicy);
   policy = new MacawPolicy(bytes);
   metaPolicy = new MacawPolicy(bytes);
   const info = JSON.parse(policy.infoJson());
@@ -95,9 +163,12 @@ async function adapt() {
   const steps = $('steps').value.trim();
   if (steps !== '') policy.setInnerSteps(Number(steps));
   const bytes = await fetchBytes($('batch-url').value.trim());
-  const ms = policy.adaptBatchFile(bytes, Number($('task').value || 0));
-  log(`adapted (${policy.innerSteps} value + ${policy.innerSteps} policy step(s)) in ${ms.toFixed(2)} ms`);
+  const task = Number($('task').value || 0);
+  const { ms, where } = await adaptOn(policy, (t) => t.adaptBatchFile(bytes, task));
+  log(`adapted (${policy.innerSteps} value + ${policy.innerSteps} policy step(s)) on the ` +
+    `${where === 'cpu' ? 'CPU' : 'GPU (WebGPU)'} in ${ms.toFixed(2)} ms`);
   results.adaptMs = ms;
+  results.adaptedOn = where;
 }
 
 function rollout() {
@@ -180,7 +251,7 @@ async function bench() {
     const batch = await fetchBytes(cheetahBatchUrl(task));
     q = new MacawPolicy(bytes);
     source = `${cheetahModelUrl()}, batch of task ${task}`;
-    adaptOnce = () => q.adaptBatchFile(batch, 0);
+    adaptOnce = (t) => t.adaptBatchFile(batch, 0);
   } else {
     const t0 = performance.now();
     const p = MacawPolicy.randomInit('cheetah-vel', 20, 6, 0, undefined);
@@ -192,12 +263,31 @@ async function bench() {
     const rand = (n, scale = 1, shift = 0) => Float32Array.from({ length: n }, () => shift + scale * (Math.random() * 2 - 1));
     const n = 256;
     const batch = [rand(n * 20), rand(n * 6), rand(n, 10), rand(n * 20), rand(n, 0.5, 0.5)];
-    adaptOnce = () => q.adapt(...batch);
+    adaptOnce = (t) => t.adapt(...batch);
   }
   const loadMs = q.loadMs;
   const times = [];
-  for (let i = 0; i < runs + 2; i++) times.push(adaptOnce());
+  for (let i = 0; i < runs + 2; i++) times.push(adaptOnce(q));
   const sorted = times.slice(2).sort((a, b) => a - b); // two warm-up runs
+  // With WebGPU chosen (and working): the same adaptations on the GPU, read-back included.
+  let gpu = null;
+  if ((await backendInUse()) === 'webgpu') {
+    const t1 = performance.now();
+    const g = new wasm.GpuAdapter(q);
+    const uploadMs = performance.now() - t1;
+    const gt = [];
+    for (let i = 0; i < runs + 2; i++) {
+      const a = await adaptOnce(g);
+      gt.push(a.adaptMs);
+      a.free();
+    }
+    g.free();
+    const gs = gt.slice(2).sort((a, b) => a - b);
+    gpu = {
+      adapter: webgpuName, uploadMs, firstAdaptMs: gt[0],
+      adaptMedianMs: gs[gs.length >> 1], adaptMinMs: gs[0], adaptMaxMs: gs[gs.length - 1],
+    };
+  }
   const obs = new Float32Array(20).map((_, i) => Math.sin(i));
   q.benchAct(obs, 1000);
   const actUs = [];
@@ -207,7 +297,7 @@ async function bench() {
   const r = {
     source, modelBytes: bytes.length, fetchMs, initMs, loadMs, firstAdaptMs: times[0],
     adaptMedianMs: sorted[sorted.length >> 1], adaptMinMs: sorted[0], adaptMaxMs: sorted[sorted.length - 1],
-    actMedianUs: actUs[2], runs,
+    actMedianUs: actUs[2], runs, gpu,
   };
   results.bench = r;
   log(`benchmark, Cheetah sizes (obs 20, act 6), standard configuration: ${source}\n` +
@@ -215,7 +305,10 @@ async function bench() {
     (Number.isFinite(fetchMs) ? ` (fetched in ${fetchMs.toFixed(1)} ms)` : '') + '\n' +
     `  adaptation median ${r.adaptMedianMs.toFixed(2)} ms (min ${r.adaptMinMs.toFixed(2)}, max ${r.adaptMaxMs.toFixed(2)}, ` +
     `${runs} runs; first ${r.firstAdaptMs.toFixed(2)})\n` +
-    `  act median ${r.actMedianUs.toFixed(2)} us`);
+    `  act median ${r.actMedianUs.toFixed(2)} us` +
+    (gpu ? `\n  WebGPU (${gpu.adapter}): adaptation median ${gpu.adaptMedianMs.toFixed(2)} ms ` +
+      `(min ${gpu.adaptMinMs.toFixed(2)}, max ${gpu.adaptMaxMs.toFixed(2)}; first ${gpu.firstAdaptMs.toFixed(1)}; ` +
+      `model to the GPU ${gpu.uploadMs.toFixed(1)} ms)` : ''));
 }
 
 // --- Cheetah-Vel in MuJoCo (mujoco-js, three.js), loaded only when asked for ---
@@ -308,18 +401,20 @@ async function runCheetahTask(c, task, data, rollouts) {
   const goal = c.env.goalVelocity(task);
   c.sim.task = task;
   let ms;
+  let where;
   let transitions;
   if (data === 'batch') {
     if (!c.tasks.includes(task)) throw new Error(`no exported batch for task ${task} (${cheetahBatchUrl(task)})`);
     const bytes = await cheetahBatch(c, task);
-    ms = c.policy.adaptBatchFile(bytes, 0);
+    ({ ms, where } = await adaptOn(c.policy, (t) => t.adaptBatchFile(bytes, 0)));
     transitions = batchLength(bytes);
   } else {
     const steps = Math.max(1, Math.round(c.policy.batchSize / 2));
     const rec = c.env.collect(c.sim, c.metaPolicy, {
       episodes: 2, steps, noise: CHEETAH.noise, random: c.env.rng(CHEETAH.seed),
     });
-    ms = c.policy.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated);
+    ({ ms, where } = await adaptOn(c.policy, (t) =>
+      t.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated)));
     transitions = 2 * steps;
   }
   const record = (policy, seed, keep) => {
@@ -341,11 +436,12 @@ async function runCheetahTask(c, task, data, rollouts) {
   const rets = pairs.map((p) => p.adapted.ret);
   const metaRets = pairs.map((p) => p.meta.ret);
   const out = {
-    task, goal, data, transitions, adaptMs: ms, ret: mean(rets), metaRet: mean(metaRets), rets, metaRets,
+    task, goal, data, transitions, adaptMs: ms, adaptedOn: where, ret: mean(rets), metaRet: mean(metaRets), rets, metaRets,
     meanVx: mean(pairs.flatMap((p) => p.adapted.vx)), metaMeanVx: mean(pairs.flatMap((p) => p.meta.vx)), rolloutMs,
   };
   clog(`task ${task}, goal ${goal.toFixed(3)} m/s: adapted on ${transitions} ` +
-    `${data === 'batch' ? 'offline' : 'recorded'} transitions in ${ms.toFixed(2)} ms; return ` +
+    `${data === 'batch' ? 'offline' : 'recorded'} transitions on the ${where === 'cpu' ? 'CPU' : 'GPU'} ` +
+    `in ${ms.toFixed(2)} ms; return ` +
     `${out.ret.toFixed(1)} adapted, ${out.metaRet.toFixed(1)} unadapted ` +
     `(mean v_x ${out.meanVx.toFixed(2)} / ${out.metaMeanVx.toFixed(2)}` +
     `${rollouts > 1 ? `, ${rollouts} rollouts` : ''}); one rollout ${rolloutMs.toFixed(0)} ms`);
@@ -465,6 +561,12 @@ async function main() {
   if (params.has('task')) $('task').value = params.get('task');
   if (params.has('steps')) $('steps').value = params.get('steps');
   if (params.has('cheetahData')) $('cheetah-data').value = params.get('cheetahData');
+  // WebGPU is offered where the browser has it and the package was built with it.
+  $('backend').querySelector('option[value=webgpu]').disabled = !webgpuOffered();
+  if (params.has('backend')) $('backend').value = params.get('backend');
+  $('backend').onchange = () => {
+    webgpuError = null; // try again when chosen again
+  };
   const t0 = performance.now();
   await init();
   results.wasmInitMs = performance.now() - t0;
