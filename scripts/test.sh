@@ -77,6 +77,9 @@ step "wasm-pack test --headless --chrome web --features webgpu"
 CHROMEDRIVER=/usr/bin/chromedriver WASM_BINDGEN_TEST_TIMEOUT=300 \
     wasm-pack test --headless --chrome web --features webgpu
 
-step "web page end to end (release package, headless Chromium)"
-scripts/web-build.sh
+# The page's package as a dev build: it reuses the wasm tests' build instead of compiling
+# burn, cubecl and wgpu once more in release (minutes on 2 cores); the page tests check
+# results, not speed (scripts/web-bench.sh measures the release build).
+step "web page end to end (dev package, headless Chromium)"
+scripts/web-build.sh --dev
 (cd web && node --test e2e/)

@@ -2,10 +2,14 @@
 # Builds the wasm package of the demo page: web/www/pkg/ (wasm-pack, target web, release),
 # with the `webgpu` feature (adaptation on the GPU where the browser has WebGPU; the page
 # falls back to the CPU). MACAW_WEB_FEATURES= (empty) builds the CPU-only package.
-# Extra arguments go to wasm-pack build (e.g. --dev, --profiling).
+# Extra arguments go to wasm-pack build (e.g. --dev, --profiling instead of --release).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$HOME/.cargo/bin:$PATH"
 features="${MACAW_WEB_FEATURES-webgpu}"
-wasm-pack build --target web --release --no-pack --out-dir www/pkg "$@" web \
+profile=--release
+for arg in "$@"; do
+    case "$arg" in --dev | --profiling | --release) profile= ;; esac
+done
+wasm-pack build --target web $profile --no-pack --out-dir www/pkg "$@" web \
     ${features:+--features "$features"}
