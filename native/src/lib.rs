@@ -8,6 +8,7 @@ pub mod data;
 pub mod envs;
 pub mod fewshot;
 pub mod mujoco;
+pub mod pearl;
 pub mod plot;
 pub mod record;
 pub mod train;

@@ -287,3 +287,42 @@ struct SacScalars {
     alpha_m: f32,
     alpha_v: f32,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+    use macaw_core::Cpu;
+
+    #[test]
+    fn squashed_log_density_is_the_direct_computation() {
+        // Two samples, two action dimensions; raw output [mean, log std] per row, one log std
+        // beyond the clamp at 2.
+        let out = [0.3, -1.2, -0.5, 0.1, -2.0, 0.7, 3.0, -1.5];
+        let eps = [0.4, -1.1, 1.7, 0.2];
+        let dev = Default::default();
+        let t = |v: &[f64], cols: usize| {
+            let v: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+            Tensor::<Cpu, 2>::from_data(TensorData::new(v, [2, cols]), &dev)
+        };
+        let (a, logp) = squashed_sample(t(&out, 4), t(&eps, 2), 2);
+        let (a, logp) = (to_vec(a), to_vec(logp));
+        for i in 0..2 {
+            let mut want = 0.0f64;
+            for j in 0..2 {
+                let (mean, log_std) = (out[i * 4 + j], out[i * 4 + 2 + j].clamp(-20.0, 2.0));
+                let u = mean + log_std.exp() * eps[i * 2 + j];
+                let gauss = -0.5 * eps[i * 2 + j].powi(2)
+                    - log_std
+                    - 0.5 * (2.0 * std::f64::consts::PI).ln();
+                want += gauss - (1.0 - u.tanh().powi(2)).ln();
+                assert!((f64::from(a[i * 2 + j]) - u.tanh()).abs() < 1e-6, "action");
+            }
+            let got = f64::from(logp[i]);
+            assert!(
+                (got - want).abs() < 1e-4 * (1.0 + want.abs()),
+                "row {i}: {got} vs {want}"
+            );
+        }
+    }
+}
