@@ -52,11 +52,10 @@ scripts/setup-vulkan.sh
 step "cargo clippy -p native --features hdf5,wgpu (warnings denied)"
 cargo clippy -p native --features hdf5,wgpu --all-targets -- -D warnings
 
-step "cargo test"
-cargo test --workspace
-
-step "cargo test -p native --features hdf5,wgpu --test data_hdf5 --test gpu_backend"
-cargo test -p native --features hdf5,wgpu --test data_hdf5 --test gpu_backend
+# Every test of the workspace in one build, with native's features (one build of native and
+# its tests instead of two): the HDF5 import and the GPU backend's tests run among them.
+step "cargo test --workspace --features native/hdf5,native/wgpu"
+cargo test --workspace --features native/hdf5,native/wgpu
 
 step "demo/viser (pytest in .venv-viser)"
 scripts/setup-viser.sh

@@ -74,7 +74,7 @@ async fn browser_adapter_info() -> Option<String> {
 }
 
 /// Sets up WebGPU for adaptation, once, and returns the adapter's description (e.g.
-/// `SwiftShader Device (Subzero) (Cpu, BrowserWebGpu)`). Later calls return the same
+/// `google swiftshader (Other, BrowserWebGpu)` for Chromium's software adapter). Later calls return the same
 /// description. Rejects with a clear message where the browser has no WebGPU or no adapter,
 /// which is the page's cue to stay on the CPU.
 #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = initWebGpu))]
@@ -100,7 +100,7 @@ pub async fn init_webgpu() -> WebResult<String> {
         Ok((device, description)) => {
             let mut name = description.to_string();
             if description.name.is_empty() {
-                // wgpu leaves the name of a browser's adapter empty; the page can read more.
+                // wgpu leaves the name of a browser's adapter empty; GPUAdapterInfo says more.
                 if let Some(info) = browser_adapter_info().await {
                     name = format!(
                         "{info} ({}, {})",
@@ -146,9 +146,12 @@ impl AdaptedPolicy {
     }
 }
 
+#[cfg_attr(target_family = "wasm", wasm_bindgen)]
 impl MacawPolicy {
-    /// Makes an adapted policy of a [`GpuAdapter`] current (see `useAdapted`).
-    fn install(&mut self, adapted: &AdaptedPolicy) -> WebResult<f64> {
+    /// Makes a policy adapted on the GPU the current one (acting stays on the CPU); returns
+    /// its adaptation time in milliseconds. Throws if it was adapted from another model.
+    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = useAdapted))]
+    pub fn use_adapted(&mut self, adapted: &AdaptedPolicy) -> WebResult<f64> {
         let info = self.info();
         if adapted.env_id != info.env_id
             || adapted.actor.obs_dim() != info.obs_dim
@@ -168,16 +171,6 @@ impl MacawPolicy {
         self.adapted = true;
         self.adapt_ms = adapted.adapt_ms;
         Ok(self.adapt_ms)
-    }
-}
-
-#[cfg_attr(target_family = "wasm", wasm_bindgen)]
-impl MacawPolicy {
-    /// Makes a policy adapted on the GPU the current one (acting stays on the CPU); returns
-    /// its adaptation time in milliseconds. Throws if it was adapted from another model.
-    #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = useAdapted))]
-    pub fn use_adapted(&mut self, adapted: &AdaptedPolicy) -> WebResult<f64> {
-        self.install(adapted)
     }
 }
 
