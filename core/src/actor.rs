@@ -266,13 +266,7 @@ impl<B: Backend> Adapter<B> {
     }
 
     fn adapted(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
-        let model = &self.model;
-        if batch.obs_dim != model.info.obs_dim || batch.act_dim != model.info.act_dim {
-            return Err(MacawError::Data(format!(
-                "batch has observation/action sizes {}/{}, the model expects {}/{}",
-                batch.obs_dim, batch.act_dim, model.info.obs_dim, model.info.act_dim
-            )));
-        }
+        check_sizes(&self.model, batch)?;
         self.host.adapt(batch)
     }
 
@@ -315,16 +309,8 @@ impl<B: Backend> Adapter<B> {
 
     /// Adapts on one task's batch and returns the adapted policy.
     pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
-        let model = &self.model;
         let adapted = self.adapted(batch)?;
-        let actor =
-            Actor::from_host_thetas(&model.layout, &adapted.policy).with_normalization(model);
-        if !actor.is_finite() {
-            return Err(MacawError::NonFinite(
-                "adapted policy has NaN or infinite weights".into(),
-            ));
-        }
-        Ok(actor)
+        adapted_actor(&self.model, &adapted.policy)
     }
 }
 
@@ -360,13 +346,7 @@ impl<B: Backend> TensorAdapter<B> {
     /// function as [`Adapter::adapt`] up to rounding.
     pub async fn adapt(&self, batch: &HostBatch) -> Result<Actor, MacawError> {
         let model = &self.model;
-        let info = &model.info;
-        if batch.obs_dim != info.obs_dim || batch.act_dim != info.act_dim {
-            return Err(MacawError::Data(format!(
-                "batch has observation/action sizes {}/{}, the model expects {}/{}",
-                batch.obs_dim, batch.act_dim, info.obs_dim, info.act_dim
-            )));
-        }
+        check_sizes(model, batch)?;
         let tasks = crate::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
         let adapted = crate::adapt::adapt_from(
             &model.layout,
@@ -386,12 +366,33 @@ impl<B: Backend> TensorAdapter<B> {
                 MacawError::Device(format!("adapted policy has unexpected data: {e:?}"))
             })?);
         }
-        let actor = Actor::from_host_thetas(&model.layout, &thetas).with_normalization(model);
-        if !actor.is_finite() {
-            return Err(MacawError::NonFinite(
-                "adapted policy has NaN or infinite weights".into(),
-            ));
-        }
-        Ok(actor)
+        adapted_actor(model, &thetas)
     }
+}
+
+/// An error unless the batch has the model's observation and action sizes.
+fn check_sizes<B: Backend>(model: &MacawModel<B>, batch: &HostBatch) -> Result<(), MacawError> {
+    let info = &model.info;
+    if batch.obs_dim != info.obs_dim || batch.act_dim != info.act_dim {
+        return Err(MacawError::Data(format!(
+            "batch has observation/action sizes {}/{}, the model expects {}/{}",
+            batch.obs_dim, batch.act_dim, info.obs_dim, info.act_dim
+        )));
+    }
+    Ok(())
+}
+
+/// The actor of adapted policy thetas (with the model's normalisation); an error if any
+/// weight is not finite.
+fn adapted_actor<B: Backend>(
+    model: &MacawModel<B>,
+    thetas: &[Vec<f32>],
+) -> Result<Actor, MacawError> {
+    let actor = Actor::from_host_thetas(&model.layout, thetas).with_normalization(model);
+    if !actor.is_finite() {
+        return Err(MacawError::NonFinite(
+            "adapted policy has NaN or infinite weights".into(),
+        ));
+    }
+    Ok(actor)
 }
