@@ -111,6 +111,35 @@ impl Actor {
         Self::from_layers(layers)
     }
 
+    /// A policy from plain dense layers `(d_in, d_out, W row-major d_in x d_out, b)`, ReLU
+    /// between them, tanh of the last layer's outputs (for policies trained elsewhere, such
+    /// as the PEARL baseline's). Checks that the sizes chain and every weight is finite.
+    pub fn from_dense(layers: Vec<(usize, usize, Vec<f32>, Vec<f32>)>) -> Result<Self, MacawError> {
+        if layers.is_empty() {
+            return Err(MacawError::Config(
+                "a policy needs at least one layer".into(),
+            ));
+        }
+        let mut prev: Option<usize> = None;
+        let mut dense = Vec::with_capacity(layers.len());
+        for (i, (d_in, d_out, w, b)) in layers.into_iter().enumerate() {
+            if w.len() != d_in * d_out || b.len() != d_out || prev.is_some_and(|p| p != d_in) {
+                return Err(MacawError::Config(format!(
+                    "layer {i}: {} weights and {} biases for {d_in} -> {d_out} after {prev:?} outputs",
+                    w.len(),
+                    b.len()
+                )));
+            }
+            prev = Some(d_out);
+            dense.push(Dense { d_in, d_out, w, b });
+        }
+        let actor = Self::from_layers(dense);
+        if !actor.is_finite() {
+            return Err(MacawError::Data("policy weights are not finite".into()));
+        }
+        Ok(actor)
+    }
+
     fn from_layers(layers: Vec<Dense>) -> Self {
         let width = layers
             .iter()
@@ -395,4 +424,30 @@ fn adapted_actor<B: Backend>(
         ));
     }
     Ok(actor)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_layers_act_and_bad_sizes_are_errors() {
+        // 2 -> 2 (ReLU) -> 1 (tanh).
+        let mut actor = Actor::from_dense(vec![
+            (2, 2, vec![1.0, -1.0, 0.5, 2.0], vec![0.0, 0.1]),
+            (2, 1, vec![0.3, -0.2], vec![0.05]),
+        ])
+        .unwrap();
+        // h = relu([1 + 0.25, -1 + 1 + 0.1]) = [1.25, 0.1]; y = tanh(0.375 - 0.02 + 0.05).
+        let a = actor.act(&[1.0, 0.5]).unwrap();
+        assert!((a[0] - 0.405f32.tanh()).abs() < 1e-6, "{a:?}");
+        assert!(Actor::from_dense(vec![]).is_err());
+        let chain = Actor::from_dense(vec![
+            (2, 3, vec![0.0; 6], vec![0.0; 3]),
+            (2, 1, vec![0.0; 2], vec![0.0]),
+        ]);
+        assert!(chain.is_err(), "3 outputs into 2 inputs");
+        let nan = Actor::from_dense(vec![(1, 1, vec![f32::NAN], vec![0.0])]);
+        assert!(nan.unwrap_err().to_string().contains("finite"));
+    }
 }

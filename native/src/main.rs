@@ -89,6 +89,9 @@ enum Command {
     Data(native::data::cli::DataCommand),
     /// Meta-train MACAW (or a baseline/ablation) on offline data, evaluate in MuJoCo, export.
     MetaTrain(native::train::MetaTrainArgs),
+    /// Offline PEARL (the task-inference baseline) on the same offline data, evaluated with
+    /// the same protocol.
+    PearlTrain(native::pearl::train::PearlTrainArgs),
     /// Evaluate a model with the protocol (adapt on offline data, roll out), optionally
     /// recording rollouts for the demos.
     Eval(native::train::tools::EvalArgs),
@@ -155,6 +158,9 @@ fn main() -> ExitCode {
         }
         Command::Data(cmd) => native::data::cli::data_command(&cmd).map_err(Into::into),
         Command::MetaTrain(args) => native::train::command(&models_dir, &args).map_err(Into::into),
+        Command::PearlTrain(args) => {
+            native::pearl::train::command(&models_dir, &args).map_err(Into::into)
+        }
         Command::Eval(args) => {
             native::train::tools::eval_command(&models_dir, &args).map_err(Into::into)
         }

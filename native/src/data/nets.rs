@@ -83,6 +83,39 @@ impl<B: Backend> Mlp<B> {
         Self { layers }
     }
 
+    /// The layers in host memory: `(d_in, d_out, W row-major d_in x d_out, b)`.
+    pub fn host_layers(&self) -> Vec<HostLayer> {
+        self.layers
+            .iter()
+            .map(|l| {
+                let [d_in, d_out] = l.weight.dims();
+                let b = l
+                    .bias
+                    .as_ref()
+                    .map_or(vec![0.0; d_out], |b| to_vec(b.val()));
+                (d_in, d_out, to_vec(l.weight.val()), b)
+            })
+            .collect()
+    }
+
+    /// An MLP with the weights of [`Mlp::host_layers`].
+    pub fn from_host_layers(layers: &[HostLayer], device: &B::Device) -> Self {
+        let layers = layers
+            .iter()
+            .map(|(d_in, d_out, w, b)| Linear {
+                weight: Param::from_tensor(Tensor::from_data(
+                    TensorData::new(w.clone(), [*d_in, *d_out]),
+                    device,
+                )),
+                bias: Some(Param::from_tensor(Tensor::from_data(
+                    TensorData::new(b.clone(), [*d_out]),
+                    device,
+                ))),
+            })
+            .collect();
+        Self { layers }
+    }
+
     /// All parameter values, layer by layer (weight then bias), for tests and checks.
     pub fn flat_params(&self) -> Vec<f32> {
         let mut out = Vec::new();
@@ -95,6 +128,15 @@ impl<B: Backend> Mlp<B> {
         out
     }
 }
+
+/// softplus(x) = ln(1 + e^x) in the form that cannot overflow, max(x, 0) + ln(1 + e^-|x|)
+/// (burn's `softplus` computes e^x and gives infinity above x = 88 in f32).
+pub fn softplus<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    x.clone().clamp_min(0.0) + x.abs().neg().exp().add_scalar(1.0).log()
+}
+
+/// One dense layer in host memory: `(d_in, d_out, W row-major d_in x d_out, b)`.
+pub type HostLayer = (usize, usize, Vec<f32>, Vec<f32>);
 
 /// A `[rows, cols]` tensor from row-major host values.
 pub fn tensor2<B: Backend>(data: Vec<f32>, cols: usize, device: &B::Device) -> Tensor<B, 2> {

@@ -11,7 +11,6 @@ use burn::module::AutodiffModule;
 use burn::module::Module;
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, GradientsParams, Optimizer};
-use burn::tensor::activation::softplus;
 use burn::tensor::backend::{AutodiffBackend, Backend};
 use burn::tensor::Tensor;
 use rand_chacha::ChaCha8Rng;
@@ -97,7 +96,7 @@ pub fn squashed_sample<B: Backend>(
         .sum_dim(1)
         .sub_scalar(0.5 * (2.0 * std::f64::consts::PI).ln() * act_dim as f64);
     let squash = (u.clone().neg().add_scalar(std::f64::consts::LN_2)
-        - softplus(u.clone().mul_scalar(-2.0), 1.0))
+        - nets::softplus(u.clone().mul_scalar(-2.0)))
     .mul_scalar(2.0)
     .sum_dim(1);
     (u.tanh(), gauss - squash)

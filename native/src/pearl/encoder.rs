@@ -12,7 +12,7 @@ use super::posterior::Gaussian;
 use crate::data::nets::{widths, Mlp};
 
 /// What one context transition holds: `[s, a, r]`, or `[s, a, r, s']` with `next_obs`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ContextSpec {
     /// Observation size.
     pub obs_dim: usize,

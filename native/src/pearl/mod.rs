@@ -3,10 +3,16 @@
 //! transitions, and a SAC learner conditioned on z acts; offline, every step draws its
 //! context and batches from the fixed per-task buffers.
 //!
-//! In place so far: the task posterior ([`posterior`]), the context encoder ([`encoder`])
-//! and the regression targets of the learner ([`targets`]). The SAC learner conditioned on
-//! z, training, evaluation and fine-tuning are still to come (issue: Offline PEARL).
+//! The parts, in the data's order: the context rows and the encoder ([`encoder`]), the task
+//! posterior ([`posterior`]), the learner's regression targets ([`targets`]) and the
+//! learner itself ([`learner`]), offline training on per-task buffers with periodic
+//! evaluation ([`train`]), the trained agent that infers z and acts ([`agent`]), and online
+//! fine-tuning after inference ([`finetune`]).
 
+pub mod agent;
 pub mod encoder;
+pub mod finetune;
+pub mod learner;
 pub mod posterior;
 pub mod targets;
+pub mod train;

@@ -4,7 +4,7 @@
 //! keeps it near the prior N(0, I); z is drawn with the reparameterisation trick, so the
 //! encoder learns from the losses of whatever is conditioned on z.
 
-use burn::tensor::activation::softplus;
+use crate::data::nets::softplus;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
@@ -26,7 +26,7 @@ impl<B: Backend> Gaussian<B> {
     /// (the factor's mean, then its variance before softplus).
     pub fn from_factors(out: Tensor<B, 3>, z_dim: usize) -> Self {
         let mean = out.clone().narrow(2, 0, z_dim);
-        let var = softplus(out.narrow(2, z_dim, z_dim), 1.0).clamp_min(MIN_VARIANCE);
+        let var = softplus(out.narrow(2, z_dim, z_dim)).clamp_min(MIN_VARIANCE);
         Self::product(mean, var)
     }
 
@@ -145,6 +145,10 @@ mod tests {
         close(&host(post.mean), &[0.3, -0.7], 1e-6, "mean");
         let softplus0 = 2f64.ln();
         close(&host(post.var), &[softplus0, MIN_VARIANCE], 1e-5, "var");
+        // Far beyond where e^x overflows f32 (x = 88), the variance is x itself, not infinity.
+        let wide = Gaussian::from_factors(t3(&[0.0, 200.0], [1, 1, 2]), 1);
+        close(&host(wide.var), &[200.0], 1e-6, "var of a wide factor");
+        close(&host(wide.mean), &[0.0], 1e-6, "mean of a wide factor");
     }
 
     #[test]

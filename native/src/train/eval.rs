@@ -9,7 +9,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use macaw_core::baseline::{fine_tune, with_task_one_hot, FineTuneConfig};
 use macaw_core::batch::TaskBuffer;
-use macaw_core::{Actor, Adapter, Cpu, HostBatch, MacawModel};
+use macaw_core::{Actor, Adapter, Cpu, MacawModel};
 use rand::SeedableRng;
 
 use crate::envs::{self, EnvName};
@@ -32,8 +32,8 @@ pub struct EvalResult {
 pub trait Adaptable {
     /// The policy before adaptation.
     fn unadapted(&self) -> Result<Actor>;
-    /// The policy adapted on one task's batch.
-    fn adapted(&self, batch: &HostBatch) -> Result<Actor>;
+    /// The policy adapted on the transitions `idx` of one task's buffer.
+    fn adapted(&self, buf: &TaskBuffer, idx: &[usize]) -> Result<Actor>;
 }
 
 /// MACAW: the inner loop with the learned step sizes.
@@ -43,8 +43,8 @@ impl Adaptable for MacawPolicy {
     fn unadapted(&self) -> Result<Actor> {
         Ok(self.0.meta_actor())
     }
-    fn adapted(&self, batch: &HostBatch) -> Result<Actor> {
-        Ok(self.0.adapt(batch, &Default::default())?)
+    fn adapted(&self, buf: &TaskBuffer, idx: &[usize]) -> Result<Actor> {
+        Ok(self.0.adapt(&buf.gather(idx), &Default::default())?)
     }
 }
 
@@ -61,9 +61,9 @@ impl Adaptable for MultiTaskPolicy {
     fn unadapted(&self) -> Result<Actor> {
         Ok(Actor::meta(&self.model).without_trailing_inputs(self.model.info.task_one_hot)?)
     }
-    fn adapted(&self, batch: &HostBatch) -> Result<Actor> {
+    fn adapted(&self, buf: &TaskBuffer, idx: &[usize]) -> Result<Actor> {
         let m = &self.model;
-        let padded = with_task_one_hot(batch, None, m.info.task_one_hot);
+        let padded = with_task_one_hot(&buf.gather(idx), None, m.info.task_one_hot);
         let params = fine_tune(
             &m.layout,
             m.config(),
@@ -183,9 +183,9 @@ pub fn evaluate_with(
         anyhow::ensure!(!buf.is_empty(), "the buffer of task {task} is empty");
         let (mut adapted_sum, mut unadapted_sum) = (0.0, 0.0);
         for r in 0..opts.rollouts {
-            let batch = buf.gather(&buf.uniform_indices(opts.batch_size, &mut rng));
+            let idx = buf.uniform_indices(opts.batch_size, &mut rng);
             let mut actor = policy
-                .adapted(&batch)
+                .adapted(buf, &idx)
                 .with_context(|| format!("adapting on task {task}"))?;
             let seed = opts.seed.wrapping_add(r as u64);
             let keep = opts.record && r == 0;

@@ -64,7 +64,8 @@ pub struct TaskCurve {
     pub returns: Vec<(u64, f64)>,
 }
 
-fn mean_return(
+/// Mean return of `n` deterministic episodes of `actor` on `task`.
+pub(crate) fn mean_return(
     env: EnvName,
     models_dir: &Path,
     task: usize,
@@ -87,26 +88,21 @@ fn mean_return(
     Ok(sum / n.max(1) as f64)
 }
 
-/// One exploratory episode: actions from N(mean, std^2), clipped to [-1, 1].
-fn explore(
+/// One episode of at most [`envs::EPISODE_LEN`] steps from a reset with `reset_seed`, each
+/// action from `policy(observation)`.
+pub(crate) fn episode(
     env: &mut dyn envs::Env,
-    actor: &mut Actor,
-    std: f64,
-    rng: &mut impl Rng,
+    reset_seed: u64,
+    mut policy: impl FnMut(&[f32], &mut [f32]) -> Result<()>,
 ) -> Result<Trajectory> {
-    let noise = Normal::new(0.0, std as f32).context("policy std")?;
-    let mut obs = env.reset(rng.random()).to_vec();
-    let mut mean = vec![0.0f32; env.act_dim()];
+    let mut obs = env.reset(reset_seed).to_vec();
+    let mut action = vec![0.0f32; env.act_dim()];
     let mut t = Trajectory::default();
     for _ in 0..envs::EPISODE_LEN {
-        actor.act_into(&obs, &mut mean)?;
-        let action: Vec<f32> = mean
-            .iter()
-            .map(|m| (m + noise.sample(rng)).clamp(-1.0, 1.0))
-            .collect();
+        policy(&obs, &mut action)?;
         let step = env.step(&action)?;
         t.obs.push(obs.clone());
-        t.actions.push(action);
+        t.actions.push(action.clone());
         t.rewards.push(step.reward as f32);
         obs.copy_from_slice(step.obs);
         let (terminated, done) = (step.terminated, step.done());
@@ -117,6 +113,23 @@ fn explore(
     }
     t.last_obs = obs;
     Ok(t)
+}
+
+/// One exploratory episode: actions from N(mean, std^2), clipped to [-1, 1].
+fn explore(
+    env: &mut dyn envs::Env,
+    actor: &mut Actor,
+    std: f64,
+    rng: &mut impl Rng,
+) -> Result<Trajectory> {
+    let noise = Normal::new(0.0, std as f32).context("policy std")?;
+    episode(env, rng.random(), |obs, action| {
+        actor.act_into(obs, action)?;
+        for a in action.iter_mut() {
+            *a = (*a + noise.sample(rng)).clamp(-1.0, 1.0);
+        }
+        Ok(())
+    })
 }
 
 /// Fine-tunes `model` online on one task, starting from its offline buffer.
@@ -209,15 +222,13 @@ pub fn fine_tune_task(
     Ok(curve)
 }
 
-/// Fine-tunes on every task and returns the curves; shows one progress bar over all
-/// environment steps.
-pub fn fine_tune_tasks(
-    env_name: EnvName,
-    models_dir: &Path,
-    model: &MacawModel<Cpu>,
+/// Runs `fine_tune(task, buffer, bar)` on every task with one progress bar over all
+/// environment steps, and returns the curves.
+pub(crate) fn over_tasks(
     tasks: &[usize],
     buffers: &[TaskBuffer],
     settings: &FineTuneOnline,
+    mut fine_tune: impl FnMut(usize, &TaskBuffer, &ProgressBar) -> Result<TaskCurve>,
 ) -> Result<Vec<TaskCurve>> {
     let budget = settings.report_at.last().copied().unwrap_or(0);
     let bar = ProgressBar::new(budget * tasks.len() as u64);
@@ -228,10 +239,23 @@ pub fn fine_tune_tasks(
     let mut out = Vec::new();
     for (&task, buf) in tasks.iter().zip(buffers) {
         bar.set_message(format!("task {task}"));
-        out.push(fine_tune_task(
-            env_name, models_dir, model, task, buf, settings, &bar,
-        )?);
+        out.push(fine_tune(task, buf, &bar)?);
     }
     bar.finish_and_clear();
     Ok(out)
+}
+
+/// Fine-tunes on every task and returns the curves; shows one progress bar over all
+/// environment steps.
+pub fn fine_tune_tasks(
+    env_name: EnvName,
+    models_dir: &Path,
+    model: &MacawModel<Cpu>,
+    tasks: &[usize],
+    buffers: &[TaskBuffer],
+    settings: &FineTuneOnline,
+) -> Result<Vec<TaskCurve>> {
+    over_tasks(tasks, buffers, settings, |task, buf, bar| {
+        fine_tune_task(env_name, models_dir, model, task, buf, settings, bar)
+    })
 }

@@ -368,7 +368,8 @@ pub struct EvalRow {
     pub unadapted: f64,
 }
 
-fn read_rows<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
+/// Reads the rows written by [`write_rows`] (none when the file does not exist).
+pub fn read_rows<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
     if !path.exists() {
         return Ok(Vec::new());
     }

@@ -257,10 +257,16 @@ pub fn conformance_command(a: &ConformanceArgs) -> Result<()> {
 /// Arguments of `native finetune`.
 #[derive(Args, Debug, Clone)]
 pub struct FinetuneArgs {
-    /// MACAW model file (by default the Cheetah-Vel-OOD model of `meta-train --env cheetah-vel-ood`).
-    #[arg(long, default_value = "models/cheetah-vel-ood/model.safetensors")]
-    pub model: PathBuf,
-    /// Task family (default: the model's).
+    /// Which learner fine-tunes: MACAW (its outer-loop losses) or PEARL (its SAC steps).
+    #[arg(long, value_enum, default_value = "macaw")]
+    pub algo: FinetuneAlgo,
+    /// MACAW: a model file (default: the Cheetah-Vel-OOD model of `meta-train --env
+    /// cheetah-vel-ood`); PEARL: a run's checkpoint.bin (default: that of `pearl-train --env
+    /// cheetah-vel-ood`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Task family (default: the model's; for PEARL, the run's config.json beside the
+    /// checkpoint).
     #[arg(long)]
     pub env: Option<String>,
     /// Tasks (default: the family's test split).
@@ -291,16 +297,72 @@ struct CurveRow {
     ret: f64,
 }
 
+/// The learner `finetune` continues.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FinetuneAlgo {
+    /// MACAW: adaptation, then the outer-loop losses online (appendix D.4).
+    Macaw,
+    /// Offline PEARL+FT: inference, then PEARL's steps online.
+    Pearl,
+}
+
+/// What `finetune` continues: a MACAW model, or a PEARL checkpoint's bytes.
+enum Tuned {
+    Macaw(Box<MacawModel<Cpu>>),
+    Pearl(Vec<u8>),
+}
+
+/// The family of a PEARL checkpoint: the one asked for, or that of the run's config.json.
+fn pearl_env(checkpoint: &Path, asked: Option<&str>) -> Result<EnvName> {
+    let name = match asked {
+        Some(n) => n.to_string(),
+        None => {
+            let path = checkpoint.with_file_name("config.json");
+            let config: crate::pearl::train::PearlTrainConfig = serde_json::from_slice(
+                &std::fs::read(&path)
+                    .with_context(|| format!("reading {} (or pass --env)", path.display()))?,
+            )
+            .with_context(|| format!("{} is not a PEARL run's config", path.display()))?;
+            config.env
+        }
+    };
+    name.parse().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// `native finetune`.
 pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
-    let model = read_model(&a.model)?;
-    if model.info.task_one_hot > 0 {
-        bail!(
-            "{} is a multi-task model; finetune takes a MACAW model",
-            a.model.display()
-        );
-    }
-    let env = model_env(&model, a.env.as_deref())?;
+    let default_model = match a.algo {
+        FinetuneAlgo::Macaw => "models/cheetah-vel-ood/model.safetensors",
+        FinetuneAlgo::Pearl => "runs/cheetah-vel-ood-pearl-seed0/checkpoint.bin",
+    };
+    let model_path = a.model.clone().unwrap_or_else(|| default_model.into());
+    let (env, learner) = match a.algo {
+        FinetuneAlgo::Macaw => {
+            let model = read_model(&model_path)?;
+            if model.info.task_one_hot > 0 {
+                bail!(
+                    "{} is a multi-task model; finetune takes a MACAW model",
+                    model_path.display()
+                );
+            }
+            (
+                model_env(&model, a.env.as_deref())?,
+                Tuned::Macaw(Box::new(model)),
+            )
+        }
+        FinetuneAlgo::Pearl => {
+            let bytes = std::fs::read(&model_path).with_context(|| {
+                format!(
+                    "reading the PEARL checkpoint {} (made by `pearl-train`)",
+                    model_path.display()
+                )
+            })?;
+            (
+                pearl_env(&model_path, a.env.as_deref())?,
+                Tuned::Pearl(bytes),
+            )
+        }
+    };
     let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
     for &t in &tasks {
         env.check_task(t)?;
@@ -315,7 +377,15 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
         seed: a.seed,
         ..FineTuneOnline::default()
     };
-    let curves = fine_tune_tasks(env, models_dir, &model, &tasks, &buffers, &settings)?;
+    let curves = match &learner {
+        Tuned::Macaw(model) => {
+            fine_tune_tasks(env, models_dir, model, &tasks, &buffers, &settings)?
+        }
+        Tuned::Pearl(checkpoint) => crate::pearl::finetune::fine_tune_tasks(
+            env, models_dir, checkpoint, &tasks, &buffers, &settings,
+        )
+        .with_context(|| format!("fine-tuning PEARL from {}", model_path.display()))?,
+    };
     let mut rows = Vec::new();
     print!("task");
     for s in &report_at {

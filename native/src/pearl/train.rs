@@ -1,0 +1,535 @@
+//! `native pearl-train`: Offline PEARL on a task family's offline buffers, in a run folder
+//! like meta-training's: `config.json`, `steps.csv` (losses), `eval.csv` (returns at each
+//! evaluation), `checkpoint.bin` (every network, V's target and the Adam states, written
+//! atomically), `losses.png`, `returns.png`, and at the end `final.json` (the evaluation with
+//! several rollouts per task). Every step draws its tasks, contexts, batches and noise from
+//! a generator seeded by (seed, step), so `--resume` repeats exactly what the uninterrupted
+//! run does. No environment interaction during training.
+//!
+//! Evaluation follows MACAW's protocol with the same 256 test transitions: infer z (the
+//! posterior mean) from them, roll out the mean action for one episode; "unadapted" is the
+//! policy at the prior's mean, z = 0.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use burn::backend::Autodiff;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use macaw_core::batch::TaskBuffer;
+use macaw_core::Cpu;
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::agent::context_rows;
+use super::encoder::ContextSpec;
+use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
+use crate::data::format::write_atomic;
+use crate::envs::EnvName;
+use crate::plot::{line_chart, Series};
+use crate::train::eval::{self, EvalOptions, EvalResult};
+use crate::train::{load_buffers, read_rows, write_rows, EvalRow, Preset};
+
+/// The learner's backend: burn's autodiff over the CPU backend.
+pub type PearlBackend = Autodiff<Cpu>;
+
+/// Everything a run needs; written to the run folder as `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PearlTrainConfig {
+    /// Task family.
+    pub env: String,
+    /// PEARL's hyperparameters.
+    pub pearl: PearlConfig,
+    /// Gradient steps.
+    pub steps: u64,
+    /// Evaluate every this many steps.
+    pub eval_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+    /// Log losses every this many steps.
+    pub log_every: u64,
+    /// Folder with the offline data (`<data>/<env>/task-<k>.safetensors`).
+    pub data_dir: PathBuf,
+    /// Training tasks.
+    pub train_tasks: Vec<usize>,
+    /// Test tasks.
+    pub test_tasks: Vec<usize>,
+    /// Transitions z is inferred from at evaluation (256 in MACAW's protocol).
+    pub eval_batch: usize,
+    /// Deterministic rollouts per test task in the final evaluation.
+    pub final_rollouts: usize,
+    /// Seed of initialisation, sampling and evaluation.
+    pub seed: u64,
+}
+
+impl PearlTrainConfig {
+    /// The configuration of a preset (the scale of MACAW's presets: 10,000 steps by
+    /// default, 1,000,000 for the paper's, 4 for a smoke test).
+    pub fn new(env: EnvName, preset: Preset, data_dir: PathBuf, seed: u64) -> Self {
+        let (steps, eval_every, checkpoint_every, log_every) = match preset {
+            Preset::Default => (10_000, 1_000, 1_000, 50),
+            Preset::Paper => (1_000_000, 10_000, 10_000, 100),
+            Preset::Smoke => (4, 2, 2, 1),
+        };
+        let split = env.split();
+        let mut pearl = PearlConfig::default();
+        pearl.tasks_per_step = pearl.tasks_per_step.min(split.train.len());
+        Self {
+            env: env.as_str().into(),
+            pearl,
+            steps,
+            eval_every,
+            checkpoint_every,
+            log_every,
+            data_dir,
+            train_tasks: split.train,
+            test_tasks: split.test,
+            eval_batch: 256,
+            final_rollouts: 10,
+            seed,
+        }
+    }
+
+    /// The family.
+    pub fn env_name(&self) -> Result<EnvName> {
+        self.env
+            .parse::<EnvName>()
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    /// The run folder's name under `runs/`: `<env>-pearl[-tasks<n>]-seed<s>`.
+    pub fn run_name(&self) -> String {
+        let mut name = format!("{}-pearl", self.env);
+        if self
+            .env_name()
+            .is_ok_and(|e| e.split().train != self.train_tasks)
+        {
+            name += &format!("-tasks{}", self.train_tasks.len());
+        }
+        name + &format!("-seed{}", self.seed)
+    }
+
+    /// Checks what would otherwise fail later.
+    pub fn validate(&self) -> Result<()> {
+        self.pearl.validate()?;
+        let env = self.env_name()?;
+        if self.eval_every == 0 || self.checkpoint_every == 0 || self.log_every == 0 {
+            bail!("eval_every, checkpoint_every and log_every must be positive");
+        }
+        if self.train_tasks.is_empty() || self.test_tasks.is_empty() {
+            bail!("a run needs at least one training task and one test task");
+        }
+        for &t in self.train_tasks.iter().chain(&self.test_tasks) {
+            env.check_task(t)?;
+        }
+        if self.train_tasks.len() < self.pearl.tasks_per_step {
+            bail!(
+                "{} training tasks but {} tasks per step",
+                self.train_tasks.len(),
+                self.pearl.tasks_per_step
+            );
+        }
+        if self.eval_batch == 0 || self.final_rollouts == 0 {
+            bail!("the evaluation needs a positive batch and at least one rollout");
+        }
+        Ok(())
+    }
+
+    /// The context of the family's transitions.
+    pub fn spec(&self) -> Result<ContextSpec> {
+        let env = self.env_name()?;
+        Ok(ContextSpec {
+            obs_dim: env.obs_dim(),
+            act_dim: env.act_dim(),
+            next_obs: self.pearl.next_obs_in_context,
+        })
+    }
+}
+
+/// The data of one step: `config.tasks_per_step` distinct tasks of `buffers`, from each
+/// `context_size` context transitions and `batch_size` RL transitions, drawn uniformly and
+/// independently. With `blind`, every context row is zero, so z carries no information about
+/// the task (the z-free baseline of the tests).
+pub fn sample_batch(
+    config: &PearlConfig,
+    spec: &ContextSpec,
+    buffers: &[TaskBuffer],
+    blind: bool,
+    rng: &mut ChaCha8Rng,
+) -> Result<PearlBatch> {
+    let t = config.tasks_per_step;
+    anyhow::ensure!(
+        buffers.len() >= t,
+        "{} task buffers for {t} tasks per step",
+        buffers.len()
+    );
+    let mut b = PearlBatch {
+        tasks: t,
+        context_len: config.context_size,
+        batch_len: config.batch_size,
+        ..PearlBatch::default()
+    };
+    let (o, a) = (spec.obs_dim, spec.act_dim);
+    for task in sample(rng, buffers.len(), t) {
+        let buf = &buffers[task];
+        anyhow::ensure!(!buf.is_empty(), "an empty task buffer");
+        anyhow::ensure!(
+            buf.obs_dim == o && buf.act_dim == a,
+            "a buffer of observations {} and actions {}, expected {o} and {a}",
+            buf.obs_dim,
+            buf.act_dim
+        );
+        let ctx = buf.uniform_indices(config.context_size, rng);
+        if blind {
+            b.context
+                .extend(std::iter::repeat_n(0.0, ctx.len() * spec.width()));
+        } else {
+            b.context.extend(context_rows(spec, buf, &ctx));
+        }
+        for i in buf.uniform_indices(config.batch_size, rng) {
+            b.obs.extend_from_slice(&buf.obs[i * o..(i + 1) * o]);
+            b.actions
+                .extend_from_slice(&buf.actions[i * a..(i + 1) * a]);
+            b.rewards.push(buf.rewards[i]);
+            b.next_obs
+                .extend_from_slice(&buf.next_obs[i * o..(i + 1) * o]);
+            b.terminals.push(buf.terminals[i]);
+        }
+    }
+    Ok(b)
+}
+
+/// The generator of step `step` of a run with `seed`.
+pub fn step_rng(seed: u64, step: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step ^ 0x9ea71)
+}
+
+/// One logged step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PearlStepRow {
+    /// Gradient step.
+    pub step: u64,
+    /// Sum of the twin Q losses.
+    pub q_loss: f64,
+    /// V's loss.
+    pub v_loss: f64,
+    /// Policy loss.
+    pub policy_loss: f64,
+    /// KL of the posterior to the prior, mean over the step's tasks.
+    pub kl: f64,
+    /// Seconds since the run (or its resumption) started.
+    pub seconds: f64,
+}
+
+/// A finished run.
+pub struct PearlOutcome {
+    /// The trained learner.
+    pub learner: PearlLearner<PearlBackend>,
+    /// Every periodic evaluation.
+    pub evals: Vec<EvalRow>,
+    /// The final evaluation with `final_rollouts` rollouts per task.
+    pub last: EvalResult,
+}
+
+/// The file a run's learner is checkpointed to.
+pub fn checkpoint_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoint.bin")
+}
+
+/// Runs (or resumes) Offline PEARL in `run_dir`.
+pub fn run(
+    config: &PearlTrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+) -> Result<PearlOutcome> {
+    config.validate()?;
+    let env = config.env_name()?;
+    let spec = config.spec()?;
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let config_path = run_dir.join("config.json");
+    let ckpt_path = checkpoint_path(run_dir);
+    if resume {
+        let saved: PearlTrainConfig =
+            serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
+                format!(
+                    "--resume needs {} from an earlier run",
+                    config_path.display()
+                )
+            })?)
+            .with_context(|| format!("{} is not a PEARL run's config", config_path.display()))?;
+        if &saved != config {
+            bail!(
+                "the run folder {} holds a run with another configuration",
+                run_dir.display()
+            );
+        }
+    } else if ckpt_path.exists() {
+        bail!(
+            "{} already holds a run: pass --resume to continue it or choose another --run",
+            run_dir.display()
+        );
+    }
+    write_atomic(
+        &config_path,
+        serde_json::to_string_pretty(config)?.as_bytes(),
+    )?;
+
+    let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
+    let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
+    let device = Default::default();
+    let mut learner = if resume && ckpt_path.exists() {
+        let l = PearlLearner::<PearlBackend>::load(&std::fs::read(&ckpt_path)?, &device)
+            .with_context(|| format!("reading {}", ckpt_path.display()))?;
+        if l.config != config.pearl || l.spec != spec {
+            bail!(
+                "{} holds another configuration's learner",
+                ckpt_path.display()
+            );
+        }
+        l
+    } else {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        PearlLearner::new(config.pearl.clone(), spec, &mut rng, &device)?
+    };
+    let start = learner.steps();
+    let steps_csv = run_dir.join("steps.csv");
+    let eval_csv = run_dir.join("eval.csv");
+    let mut step_rows: Vec<PearlStepRow> = read_rows::<PearlStepRow>(&steps_csv)?
+        .into_iter()
+        .filter(|r| r.step <= start)
+        .collect();
+    let mut eval_rows: Vec<EvalRow> = read_rows::<EvalRow>(&eval_csv)?
+        .into_iter()
+        .filter(|r| r.step <= start)
+        .collect();
+    let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
+        let agent = learner.agent()?;
+        let opts = EvalOptions {
+            batch_size: config.eval_batch,
+            rollouts,
+            seed: config.seed ^ 0xe7a1,
+            record: false,
+        };
+        Ok(eval::evaluate_with(env, models_dir, &agent, &config.test_tasks, &test, opts)?.0)
+    };
+    let row = |learner: &PearlLearner<PearlBackend>, r: &EvalResult| EvalRow {
+        step: learner.steps(),
+        adapted: r.adapted,
+        unadapted: r.unadapted,
+    };
+    if start == 0 && eval_rows.is_empty() {
+        eval_rows.push(row(&learner, &evaluate(&learner, 1)?));
+    }
+
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(config.steps)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len}  {per_sec}  eta {eta}  {msg}")
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    );
+    bar.set_position(start);
+    let plain_log = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let t0 = Instant::now();
+    for step in start..config.steps {
+        let mut rng = step_rng(config.seed, step);
+        let batch = sample_batch(&config.pearl, &spec, &train, false, &mut rng)?;
+        let stats: PearlStats = learner
+            .step(&batch, &mut rng)
+            .with_context(|| format!("PEARL step {}", step + 1))?;
+        if !stats.is_finite() {
+            bail!(
+                "PEARL's losses went non-finite at step {} ({stats:?}); the last checkpoint is in {}",
+                step + 1,
+                run_dir.display()
+            );
+        }
+        let done = learner.steps();
+        if done % config.log_every == 0 {
+            step_rows.push(PearlStepRow {
+                step: done,
+                q_loss: stats.q_loss,
+                v_loss: stats.v_loss,
+                policy_loss: stats.policy_loss,
+                kl: stats.kl,
+                seconds: t0.elapsed().as_secs_f64(),
+            });
+        }
+        if done % config.eval_every == 0 || done == config.steps {
+            let r = row(&learner, &evaluate(&learner, 1)?);
+            if plain_log {
+                eprintln!(
+                    "step {done}/{}: test return after inference {:.1}, prior z {:.1}; Q loss {:.3}, KL {:.3}; {:.2} steps/s",
+                    config.steps,
+                    r.adapted,
+                    r.unadapted,
+                    stats.q_loss,
+                    stats.kl,
+                    (done - start) as f64 / t0.elapsed().as_secs_f64()
+                );
+            }
+            eval_rows.push(r);
+        }
+        let last = eval_rows.last().expect("evaluated at start");
+        bar.set_message(format!(
+            "Q {:.3} KL {:.3} | return inferred {:.1} prior {:.1} (step {})",
+            stats.q_loss, stats.kl, last.adapted, last.unadapted, last.step
+        ));
+        bar.inc(1);
+        if done % config.checkpoint_every == 0 || done == config.steps {
+            write_atomic(&ckpt_path, &learner.save()?)?;
+            write_rows(&steps_csv, &step_rows)?;
+            write_rows(&eval_csv, &eval_rows)?;
+            plots(run_dir, &step_rows, &eval_rows)?;
+        }
+    }
+    bar.finish_and_clear();
+    let last = evaluate(&learner, config.final_rollouts)?;
+    write_atomic(
+        &run_dir.join("final.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "step": learner.steps(),
+            "rollouts_per_task": config.final_rollouts,
+            "test_tasks": config.test_tasks,
+            "result": last,
+        }))?
+        .as_bytes(),
+    )?;
+    Ok(PearlOutcome {
+        learner,
+        evals: eval_rows,
+        last,
+    })
+}
+
+fn plots(run_dir: &Path, steps: &[PearlStepRow], evals: &[EvalRow]) -> Result<()> {
+    let s = |name: &str, f: fn(&PearlStepRow) -> f64| Series {
+        name: name.into(),
+        points: steps.iter().map(|r| (r.step as f64, f(r))).collect(),
+    };
+    if !steps.is_empty() {
+        line_chart(
+            &run_dir.join("losses.png"),
+            "PEARL losses",
+            "step",
+            "loss",
+            &[
+                s("Q (sum of both)", |r| r.q_loss),
+                s("V", |r| r.v_loss),
+                s("KL", |r| r.kl),
+            ],
+        )?;
+    }
+    let e = |name: &str, f: fn(&EvalRow) -> f64| Series {
+        name: name.into(),
+        points: evals.iter().map(|r| (r.step as f64, f(r))).collect(),
+    };
+    line_chart(
+        &run_dir.join("returns.png"),
+        "mean return on the test tasks",
+        "step",
+        "return",
+        &[
+            e("z inferred from 256 transitions", |r| r.adapted),
+            e("z = 0 (prior mean)", |r| r.unadapted),
+        ],
+    )
+}
+
+/// Arguments of `native pearl-train`.
+#[derive(Args, Debug, Clone)]
+pub struct PearlTrainArgs {
+    /// Task family.
+    #[arg(long, default_value = "cheetah-vel")]
+    pub env: String,
+    /// Scale.
+    #[arg(long, value_enum, default_value = "default")]
+    pub preset: Preset,
+    /// Override the number of gradient steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Override the evaluation interval.
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Override the tasks per step (the meta-batch).
+    #[arg(long)]
+    pub tasks_per_step: Option<usize>,
+    /// Only these training tasks (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub train_tasks: Option<Vec<usize>>,
+    /// Only these test tasks (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub test_tasks: Option<Vec<usize>>,
+    /// A JSON file with a whole PearlTrainConfig (replaces the preset).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Offline data folder (the same as meta-train's).
+    #[arg(long, default_value = "data")]
+    pub data: PathBuf,
+    /// Run folder (default: runs/<env>-pearl-seed<seed>).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Continue the run in the run folder from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// `native pearl-train`.
+pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
+    let env: EnvName = args.env.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut config = match &args.config {
+        Some(path) => serde_json::from_slice(
+            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("{} is not a PearlTrainConfig", path.display()))?,
+        None => PearlTrainConfig::new(env, args.preset, args.data.clone(), args.seed),
+    };
+    if let Some(s) = args.steps {
+        config.steps = s;
+    }
+    if let Some(e) = args.eval_every {
+        config.eval_every = e;
+    }
+    if let Some(t) = &args.train_tasks {
+        config.train_tasks = t.clone();
+        config.pearl.tasks_per_step = config.pearl.tasks_per_step.min(t.len());
+    }
+    if let Some(t) = &args.test_tasks {
+        config.test_tasks = t.clone();
+    }
+    if let Some(t) = args.tasks_per_step {
+        config.pearl.tasks_per_step = t;
+    }
+    let run_dir = args
+        .run
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
+    let out = run(&config, &run_dir, models_dir, args.resume, false)?;
+    println!(
+        "step {}: mean test return with z inferred from {} transitions {:.1}, with z = 0 {:.1} ({} rollouts per task); run folder {}",
+        out.learner.steps(),
+        config.eval_batch,
+        out.last.adapted,
+        out.last.unadapted,
+        config.final_rollouts,
+        run_dir.display()
+    );
+    for (t, (a, u)) in config.test_tasks.iter().zip(
+        out.last
+            .adapted_per_task
+            .iter()
+            .zip(&out.last.unadapted_per_task),
+    ) {
+        println!("  task {t}: {a:.1} / {u:.1}");
+    }
+    Ok(())
+}

@@ -1,0 +1,308 @@
+//! Offline PEARL learns on the core's synthetic family (a point that must reach a goal it
+//! does not observe): after inferring z from 256 transitions of each held-out task, its
+//! policy beats the same learner trained with blank contexts (a z-free policy) by a margin.
+//! Its checkpoints restore the learner exactly; `pearl-train`'s run folder, resume and
+//! PEARL+FT work end to end on a tiny MuJoCo data set.
+
+mod support;
+
+use macaw_core::batch::TaskBuffer;
+use macaw_core::synthetic::PointGoal;
+use native::pearl::agent::PearlAgent;
+use native::pearl::encoder::ContextSpec;
+use native::pearl::learner::{PearlConfig, PearlLearner};
+use native::pearl::train::{sample_batch, step_rng, PearlBackend};
+use rand::SeedableRng;
+
+const SPEC: ContextSpec = ContextSpec {
+    obs_dim: 2,
+    act_dim: 2,
+    next_obs: false,
+};
+
+fn config() -> PearlConfig {
+    PearlConfig {
+        hidden: vec![64, 64],
+        encoder_hidden: vec![64, 64],
+        lr: 1e-3,
+        context_size: 64,
+        batch_size: 128,
+        ..PearlConfig::default()
+    }
+}
+
+fn buffers(family: &PointGoal) -> Vec<TaskBuffer> {
+    (0..family.tasks)
+        .map(|t| family.behaviour_buffer(t, 50, 0.99, 0))
+        .collect()
+}
+
+/// Trains for `steps` steps on the family's training tasks (with blank contexts if `blind`).
+fn train(
+    family: &PointGoal,
+    all: &[TaskBuffer],
+    steps: u64,
+    blind: bool,
+) -> PearlLearner<PearlBackend> {
+    let train: Vec<TaskBuffer> = family
+        .train_tasks()
+        .iter()
+        .map(|&t| all[t].clone())
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut learner =
+        PearlLearner::<PearlBackend>::new(config(), SPEC, &mut rng, &Default::default()).unwrap();
+    for step in 0..steps {
+        let mut rng = step_rng(0, step);
+        let batch = sample_batch(&config(), &SPEC, &train, blind, &mut rng).unwrap();
+        let stats = learner.step(&batch, &mut rng).unwrap();
+        assert!(stats.is_finite(), "step {step}: {stats:?}");
+    }
+    learner
+}
+
+/// Mean return on the held-out tasks, z inferred from 256 transitions of each (blank ones
+/// if `blind`).
+fn held_out_return(family: &PointGoal, all: &[TaskBuffer], agent: &PearlAgent, blind: bool) -> f32 {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let tasks = family.test_tasks();
+    let mut sum = 0.0;
+    for &t in &tasks {
+        let idx = all[t].uniform_indices(256, &mut rng);
+        let z = if blind {
+            agent.infer(&vec![0.0; 256 * SPEC.width()]).unwrap()
+        } else {
+            agent.infer_from(&all[t], &idx).unwrap()
+        };
+        let mut actor = agent.actor(&z).unwrap();
+        sum += family.rollout(t, &mut actor).unwrap();
+    }
+    sum / tasks.len() as f32
+}
+
+#[test]
+fn offline_pearl_beats_a_z_free_policy_on_held_out_goals() {
+    let family = PointGoal::default();
+    let all = buffers(&family);
+    let steps = 1500;
+    let pearl = train(&family, &all, steps, false).agent().unwrap();
+    let blind = train(&family, &all, steps, true).agent().unwrap();
+    let with_z = held_out_return(&family, &all, &pearl, false);
+    let without = held_out_return(&family, &all, &blind, true);
+    eprintln!("held-out return: PEARL {with_z:.2}, z-free {without:.2}");
+    // Measured: -6.7 vs -20.0 (an episode from the origin to a goal at distance 1 returns
+    // about -4.5 at best).
+    assert!(
+        with_z > without + 5.0,
+        "PEARL {with_z:.2} should beat the z-free policy {without:.2} by 5"
+    );
+}
+
+#[test]
+fn a_restored_checkpoint_continues_exactly() {
+    let family = PointGoal {
+        tasks: 8,
+        ..PointGoal::default()
+    };
+    let all = buffers(&family);
+    let mut learner = train(&family, &all, 3, false);
+    let bytes = learner.save().unwrap();
+    let mut restored = PearlLearner::<PearlBackend>::load(&bytes, &Default::default()).unwrap();
+    assert_eq!(restored.steps(), 3);
+    let train_bufs: Vec<TaskBuffer> = family
+        .train_tasks()
+        .iter()
+        .map(|&t| all[t].clone())
+        .collect();
+    for step in 3..5 {
+        let batch = |rng: &mut _| sample_batch(&config(), &SPEC, &train_bufs, false, rng).unwrap();
+        let (mut r1, mut r2) = (step_rng(0, step), step_rng(0, step));
+        let a = learner.step(&batch(&mut r1), &mut r1).unwrap();
+        let b = restored.step(&batch(&mut r2), &mut r2).unwrap();
+        assert_eq!(a, b, "step {step}");
+    }
+    assert_eq!(learner.policy.flat_params(), restored.policy.flat_params());
+    assert_eq!(
+        learner.target_value.flat_params(),
+        restored.target_value.flat_params()
+    );
+    // A truncated checkpoint is an error, not a panic.
+    let err = PearlLearner::<PearlBackend>::load(&bytes[..bytes.len() / 2], &Default::default())
+        .err()
+        .expect("a truncated checkpoint must not load");
+    assert!(err.to_string().contains("corrupt"), "{err}");
+}
+
+#[test]
+fn a_batch_of_the_wrong_shape_is_an_error() {
+    let family = PointGoal {
+        tasks: 8,
+        ..PointGoal::default()
+    };
+    let all = buffers(&family);
+    let mut rng = step_rng(0, 0);
+    let mut batch = sample_batch(&config(), &SPEC, &all, false, &mut rng).unwrap();
+    batch.rewards.pop();
+    let mut learner =
+        PearlLearner::<PearlBackend>::new(config(), SPEC, &mut rng, &Default::default()).unwrap();
+    let err = learner.step(&batch, &mut rng).unwrap_err();
+    assert!(err.to_string().contains("other sizes"), "{err}");
+    // And an agent refuses a z of the wrong size.
+    let agent = learner.agent().unwrap();
+    assert!(agent.actor(&[0.0; 3]).is_err());
+    // The folded policy acts like the policy on [obs, z]: tanh of the mean half.
+    let z = [0.3, -0.2, 0.1, 0.5, -0.4];
+    let obs = [0.2f32, -0.6];
+    let mut actor = agent.actor(&z).unwrap();
+    let folded = actor.act(&obs).unwrap();
+    let input: Vec<f32> = obs.iter().chain(&z).copied().collect();
+    let out = learner
+        .policy
+        .forward(native::data::nets::tensor2(input, 7, &Default::default()));
+    let direct: Vec<f32> = native::data::nets::to_vec(out)[..2]
+        .iter()
+        .map(|m| m.tanh())
+        .collect();
+    for (a, b) in folded.iter().zip(&direct) {
+        assert!((a - b).abs() < 1e-5, "{folded:?} vs {direct:?}");
+    }
+}
+
+fn tiny_run_config(data: std::path::PathBuf, steps: u64) -> native::pearl::train::PearlTrainConfig {
+    use native::envs::EnvName;
+    let mut c = native::pearl::train::PearlTrainConfig::new(
+        EnvName::CheetahVel,
+        native::train::Preset::Smoke,
+        data,
+        3,
+    );
+    c.pearl.hidden = vec![16];
+    c.pearl.encoder_hidden = vec![16];
+    c.pearl.tasks_per_step = 2;
+    c.pearl.context_size = 16;
+    c.pearl.batch_size = 16;
+    c.train_tasks = vec![0, 1, 3];
+    c.test_tasks = vec![2];
+    c.eval_batch = 16;
+    c.final_rollouts = 2;
+    c.steps = steps;
+    c
+}
+
+#[test]
+fn pearl_train_run_folder_resume_and_fine_tuning() {
+    use native::envs::EnvName;
+    use native::pearl::train::{checkpoint_path, run};
+    use support::tiny_run::{make_data, tmp};
+    let data = tmp("pearl-data");
+    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    let models = native::mujoco::default_models_dir();
+
+    let full_dir = tmp("pearl-full");
+    let full = run(
+        &tiny_run_config(data.clone(), 4),
+        &full_dir,
+        &models,
+        false,
+        true,
+    )
+    .unwrap();
+    for f in [
+        "config.json",
+        "steps.csv",
+        "eval.csv",
+        "checkpoint.bin",
+        "losses.png",
+        "returns.png",
+        "final.json",
+    ] {
+        assert!(full_dir.join(f).is_file(), "run folder has {f}");
+    }
+    assert_eq!(
+        full.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
+        vec![0, 2, 4]
+    );
+    assert!(full.last.adapted.is_finite() && full.last.unadapted.is_finite());
+
+    // "Killed" after its checkpoint at step 2, resumed to step 4: the same learner.
+    let part_dir = tmp("pearl-part");
+    run(
+        &tiny_run_config(data.clone(), 2),
+        &part_dir,
+        &models,
+        false,
+        true,
+    )
+    .unwrap();
+    let err = run(
+        &tiny_run_config(data.clone(), 4),
+        &part_dir,
+        &models,
+        false,
+        true,
+    )
+    .err()
+    .unwrap();
+    assert!(err.to_string().contains("--resume"), "{err}");
+    std::fs::write(
+        part_dir.join("config.json"),
+        serde_json::to_string(&tiny_run_config(data.clone(), 4)).unwrap(),
+    )
+    .unwrap();
+    let resumed = run(
+        &tiny_run_config(data.clone(), 4),
+        &part_dir,
+        &models,
+        true,
+        true,
+    )
+    .unwrap();
+    assert_eq!(
+        resumed.learner.policy.flat_params(),
+        full.learner.policy.flat_params(),
+        "resumed == uninterrupted"
+    );
+    assert_eq!(resumed.evals, full.evals);
+    assert_eq!(resumed.last, full.last);
+
+    // PEARL+FT: returns at 0 and after 2 trajectories, training after the first.
+    let settings = native::train::finetune::FineTuneOnline {
+        report_at: vec![0, 400],
+        grad_steps: 3,
+        warmup_trajectories: 1,
+        batch_size: 16,
+        offline_batch: 16,
+        eval_rollouts: 1,
+        seed: 0,
+    };
+    let buffers = native::train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
+    let ckpt = std::fs::read(checkpoint_path(&full_dir)).unwrap();
+    let curves = native::pearl::finetune::fine_tune_tasks(
+        EnvName::CheetahVel,
+        &models,
+        &ckpt,
+        &[2],
+        &buffers,
+        &settings,
+    )
+    .unwrap();
+    let steps: Vec<u64> = curves[0].returns.iter().map(|r| r.0).collect();
+    assert_eq!(steps, vec![0, 400]);
+    assert!(curves[0].returns.iter().all(|r| r.1.is_finite()));
+    assert_ne!(
+        curves[0].returns[0].1, curves[0].returns[1].1,
+        "training changed the policy"
+    );
+    // A corrupt checkpoint is an error that says what it is.
+    let err = native::pearl::finetune::fine_tune_tasks(
+        EnvName::CheetahVel,
+        &models,
+        &ckpt[..100],
+        &[2],
+        &buffers,
+        &settings,
+    )
+    .err()
+    .unwrap();
+    assert!(format!("{err:#}").contains("PEARL checkpoint"), "{err:#}");
+}
