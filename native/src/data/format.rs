@@ -208,6 +208,26 @@ pub fn slice_buffer(b: &TaskBuffer, lo: usize, hi: usize) -> TaskBuffer {
     }
 }
 
+/// The transitions `idx` of a buffer as a buffer of their own.
+pub fn select_buffer(buf: &TaskBuffer, idx: &[usize]) -> TaskBuffer {
+    let (o, a) = (buf.obs_dim, buf.act_dim);
+    let mut out = TaskBuffer::new(o, a);
+    for &i in idx {
+        out.obs.extend_from_slice(&buf.obs[i * o..(i + 1) * o]);
+        out.actions
+            .extend_from_slice(&buf.actions[i * a..(i + 1) * a]);
+        out.rewards.push(buf.rewards[i]);
+        out.next_obs
+            .extend_from_slice(&buf.next_obs[i * o..(i + 1) * o]);
+        out.terminals.push(buf.terminals[i]);
+        out.mc_return.push(buf.mc_return[i]);
+        out.terminal_obs
+            .extend_from_slice(&buf.terminal_obs[i * o..(i + 1) * o]);
+        out.terminal_discount.push(buf.terminal_discount[i]);
+    }
+    out
+}
+
 /// The file of task `task` under `dir/<env>/` (the folder of [`EnvName::data_env`]).
 pub fn task_path(dir: &Path, env: EnvName, task: usize) -> PathBuf {
     dir.join(env.data_env().as_str())

@@ -14,37 +14,21 @@ use burn::module::AutodiffModule;
 use burn::tensor::Tensor;
 use indicatif::ProgressBar;
 use macaw_core::batch::TaskBuffer;
+use macaw_core::Actor;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::agent::context_rows;
+use super::agent::{context_rows, PearlAgent};
 use super::learner::{PearlConfig, PearlLearner};
 use super::train::{sample_batch, PearlBackend};
 use crate::data::agent::normals;
+use crate::data::format::select_buffer;
 use crate::data::nets::{tensor2, to_vec};
 use crate::data::sac::squashed_sample;
 use crate::envs::{self, EnvName};
-use crate::train::finetune::{episode, mean_return, over_tasks, FineTuneOnline, TaskCurve};
-
-/// The transitions `idx` of a buffer as a buffer of their own.
-pub fn subset(buf: &TaskBuffer, idx: &[usize]) -> TaskBuffer {
-    let (o, a) = (buf.obs_dim, buf.act_dim);
-    let mut out = TaskBuffer::new(o, a);
-    for &i in idx {
-        out.obs.extend_from_slice(&buf.obs[i * o..(i + 1) * o]);
-        out.actions
-            .extend_from_slice(&buf.actions[i * a..(i + 1) * a]);
-        out.rewards.push(buf.rewards[i]);
-        out.next_obs
-            .extend_from_slice(&buf.next_obs[i * o..(i + 1) * o]);
-        out.terminals.push(buf.terminals[i]);
-        out.mc_return.push(buf.mc_return[i]);
-        out.terminal_obs
-            .extend_from_slice(&buf.terminal_obs[i * o..(i + 1) * o]);
-        out.terminal_discount.push(buf.terminal_discount[i]);
-    }
-    out
-}
+use crate::train::finetune::{
+    episode, online_loop, over_tasks, FineTuneOnline, OnlineLearner, TaskCurve,
+};
 
 /// Up to `n` transitions of `buf` for a context: all of them when there are no more than
 /// `n`, otherwise `n` drawn uniformly.
@@ -53,6 +37,74 @@ fn context_indices(buf: &TaskBuffer, n: usize, rng: &mut ChaCha8Rng) -> Vec<usiz
         (0..buf.len()).collect()
     } else {
         buf.uniform_indices(n, rng)
+    }
+}
+
+/// PEARL in the online loop: the learner, the task's buffer (offline start plus every online
+/// trajectory) and the generator of contexts, z, actions and batches.
+struct PearlOnline {
+    task: usize,
+    learner: PearlLearner<PearlBackend>,
+    /// The learner's configuration for one task per step.
+    config: PearlConfig,
+    pool: TaskBuffer,
+    rng: ChaCha8Rng,
+}
+
+impl PearlOnline {
+    /// The posterior of z given a context from the buffer.
+    fn posterior(&mut self, agent: &PearlAgent) -> Result<(Vec<f32>, Vec<f32>)> {
+        let idx = context_indices(&self.pool, self.config.context_size, &mut self.rng);
+        agent.posterior(&context_rows(&self.learner.spec, &self.pool, &idx))
+    }
+}
+
+impl OnlineLearner for PearlOnline {
+    /// The policy at the posterior mean of a context from the buffer.
+    fn policy(&mut self) -> Result<Actor> {
+        let agent = self.learner.agent()?;
+        let (mean, _) = self.posterior(&agent)?;
+        agent.actor(&mean)
+    }
+
+    /// One trajectory with z drawn from the posterior and actions from the policy.
+    fn gather(&mut self, env: &mut dyn envs::Env) -> Result<u64> {
+        let agent = self.learner.agent()?;
+        let (mean, var) = self.posterior(&agent)?;
+        let spec = self.learner.spec;
+        let (od, ad, zd) = (spec.obs_dim, spec.act_dim, mean.len());
+        let z: Vec<f32> = mean
+            .iter()
+            .zip(&var)
+            .zip(normals(zd, 1.0, &mut self.rng))
+            .map(|((m, v), e)| m + v.sqrt() * e)
+            .collect();
+        let policy = self.learner.policy.valid();
+        let device = Default::default();
+        let rng = &mut self.rng;
+        let traj = episode(env, rng.random(), |obs, action| {
+            let input: Vec<f32> = obs.iter().chain(&z).copied().collect();
+            let out = policy.forward(tensor2(input, od + zd, &device));
+            let eps = tensor2(normals(ad, 1.0, rng), ad, &device);
+            let (a, _): (Tensor<_, 2>, _) = squashed_sample(out, eps, ad);
+            action.copy_from_slice(&to_vec(a));
+            Ok(())
+        })?;
+        self.pool.push(&traj, self.config.gamma)?;
+        Ok(traj.rewards.len() as u64)
+    }
+
+    fn train_step(&mut self) -> Result<()> {
+        let spec = self.learner.spec;
+        let pool = std::slice::from_ref(&self.pool);
+        let batch = sample_batch(&self.config, &spec, pool, false, &mut self.rng)?;
+        let stats = self.learner.step(&batch, &mut self.rng)?;
+        anyhow::ensure!(
+            stats.is_finite(),
+            "PEARL's fine-tuning losses went non-finite on task {} ({stats:?})",
+            self.task
+        );
+        Ok(())
     }
 }
 
@@ -68,8 +120,7 @@ pub fn fine_tune_task(
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
     anyhow::ensure!(!offline.is_empty(), "the buffer of task {task} is empty");
-    let device = Default::default();
-    let mut learner = PearlLearner::<PearlBackend>::load(checkpoint, &device)
+    let learner = PearlLearner::<PearlBackend>::load(checkpoint, &Default::default())
         .context("loading the PEARL checkpoint")?;
     let spec = learner.spec;
     anyhow::ensure!(
@@ -83,81 +134,19 @@ pub fn fine_tune_task(
     // The same first draw as MACAW's fine-tuning, so both start from the same transitions.
     let mut std_rng = rand::rngs::StdRng::seed_from_u64(settings.seed ^ (task as u64) << 32);
     let initial = offline.uniform_indices(settings.offline_batch, &mut std_rng);
-    let mut pool = subset(offline, &initial);
-    let mut rng = ChaCha8Rng::seed_from_u64(std_rng.random());
     let config = PearlConfig {
         tasks_per_step: 1,
         batch_size: settings.batch_size,
         ..learner.config.clone()
     };
-    let (od, ad, zd) = (spec.obs_dim, spec.act_dim, config.z_dim);
-    let eval_seed = settings.seed.wrapping_add(1_000_003);
-    let mut env = envs::make(env_name, models_dir, task)?;
-    let mut curve = TaskCurve {
+    let mut online = PearlOnline {
         task,
-        returns: Vec::new(),
+        learner,
+        config,
+        pool: select_buffer(offline, &initial),
+        rng: ChaCha8Rng::seed_from_u64(std_rng.random()),
     };
-    let (mut env_steps, mut trajectories) = (0u64, 0usize);
-    let budget = settings.report_at.last().copied().unwrap_or(0);
-    let mut reports = settings.report_at.iter().peekable();
-    loop {
-        while let Some(&&at) = reports.peek() {
-            if at > env_steps {
-                break;
-            }
-            let agent = learner.agent()?;
-            let idx = context_indices(&pool, config.context_size, &mut rng);
-            let mut actor = agent.actor(&agent.infer_from(&pool, &idx)?)?;
-            let r = mean_return(
-                env_name,
-                models_dir,
-                task,
-                &mut actor,
-                settings.eval_rollouts,
-                eval_seed,
-            )?;
-            curve.returns.push((env_steps, r));
-            reports.next();
-        }
-        if env_steps >= budget {
-            break;
-        }
-        // One exploratory trajectory with z drawn from the posterior.
-        let agent = learner.agent()?;
-        let idx = context_indices(&pool, config.context_size, &mut rng);
-        let (mean, var) = agent.posterior(&context_rows(&spec, &pool, &idx))?;
-        let z: Vec<f32> = mean
-            .iter()
-            .zip(&var)
-            .zip(normals(zd, 1.0, &mut rng))
-            .map(|((m, v), e)| m + v.sqrt() * e)
-            .collect();
-        let policy = learner.policy.valid();
-        let traj = episode(env.as_mut(), rng.random(), |obs, action| {
-            let input: Vec<f32> = obs.iter().chain(&z).copied().collect();
-            let out = policy.forward(tensor2(input, od + zd, &device));
-            let eps = tensor2(normals(ad, 1.0, &mut rng), ad, &device);
-            let (a, _): (Tensor<_, 2>, _) = squashed_sample(out, eps, ad);
-            action.copy_from_slice(&to_vec(a));
-            Ok(())
-        })?;
-        pool.push(&traj, config.gamma)?;
-        env_steps += traj.rewards.len() as u64;
-        bar.inc(traj.rewards.len() as u64);
-        trajectories += 1;
-        if trajectories >= settings.warmup_trajectories {
-            for _ in 0..settings.grad_steps {
-                let batch =
-                    sample_batch(&config, &spec, std::slice::from_ref(&pool), false, &mut rng)?;
-                let stats = learner.step(&batch, &mut rng)?;
-                anyhow::ensure!(
-                    stats.is_finite(),
-                    "PEARL's fine-tuning losses went non-finite on task {task} ({stats:?})"
-                );
-            }
-        }
-    }
-    Ok(curve)
+    online_loop(env_name, models_dir, task, &mut online, settings, bar)
 }
 
 /// Fine-tunes on every task and returns the curves; one progress bar over all environment

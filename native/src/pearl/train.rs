@@ -16,7 +16,6 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use burn::backend::Autodiff;
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use macaw_core::batch::TaskBuffer;
 use macaw_core::Cpu;
 use rand::seq::index::sample;
@@ -27,11 +26,14 @@ use serde::{Deserialize, Serialize};
 use super::agent::context_rows;
 use super::encoder::ContextSpec;
 use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
-use crate::data::format::write_atomic;
+use crate::data::format::{select_buffer, write_atomic};
 use crate::envs::EnvName;
-use crate::plot::{line_chart, Series};
+use crate::plot::line_chart;
 use crate::train::eval::{self, EvalOptions, EvalResult};
-use crate::train::{load_buffers, read_rows, write_rows, EvalRow, Preset};
+use crate::train::{
+    load_buffers, open_run_folder, returns_chart, rows_until, series, step_bar, write_rows,
+    EvalRow, Preset,
+};
 
 /// The learner's backend: burn's autodiff over the CPU backend.
 pub type PearlBackend = Autodiff<Cpu>;
@@ -189,15 +191,12 @@ pub fn sample_batch(
         } else {
             b.context.extend(context_rows(spec, buf, &ctx));
         }
-        for i in buf.uniform_indices(config.batch_size, rng) {
-            b.obs.extend_from_slice(&buf.obs[i * o..(i + 1) * o]);
-            b.actions
-                .extend_from_slice(&buf.actions[i * a..(i + 1) * a]);
-            b.rewards.push(buf.rewards[i]);
-            b.next_obs
-                .extend_from_slice(&buf.next_obs[i * o..(i + 1) * o]);
-            b.terminals.push(buf.terminals[i]);
-        }
+        let rl = select_buffer(buf, &buf.uniform_indices(config.batch_size, rng));
+        b.obs.extend(rl.obs);
+        b.actions.extend(rl.actions);
+        b.rewards.extend(rl.rewards);
+        b.next_obs.extend(rl.next_obs);
+        b.terminals.extend(rl.terminals);
     }
     Ok(b)
 }
@@ -250,34 +249,8 @@ pub fn run(
     config.validate()?;
     let env = config.env_name()?;
     let spec = config.spec()?;
-    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let config_path = run_dir.join("config.json");
     let ckpt_path = checkpoint_path(run_dir);
-    if resume {
-        let saved: PearlTrainConfig =
-            serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
-                format!(
-                    "--resume needs {} from an earlier run",
-                    config_path.display()
-                )
-            })?)
-            .with_context(|| format!("{} is not a PEARL run's config", config_path.display()))?;
-        if &saved != config {
-            bail!(
-                "the run folder {} holds a run with another configuration",
-                run_dir.display()
-            );
-        }
-    } else if ckpt_path.exists() {
-        bail!(
-            "{} already holds a run: pass --resume to continue it or choose another --run",
-            run_dir.display()
-        );
-    }
-    write_atomic(
-        &config_path,
-        serde_json::to_string_pretty(config)?.as_bytes(),
-    )?;
+    open_run_folder(run_dir, config, &ckpt_path, resume)?;
 
     let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
     let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
@@ -299,14 +272,8 @@ pub fn run(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let mut step_rows: Vec<PearlStepRow> = read_rows::<PearlStepRow>(&steps_csv)?
-        .into_iter()
-        .filter(|r| r.step <= start)
-        .collect();
-    let mut eval_rows: Vec<EvalRow> = read_rows::<EvalRow>(&eval_csv)?
-        .into_iter()
-        .filter(|r| r.step <= start)
-        .collect();
+    let mut step_rows = rows_until(&steps_csv, start, |r: &PearlStepRow| r.step)?;
+    let mut eval_rows = rows_until(&eval_csv, start, |r: &EvalRow| r.step)?;
     let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
         let agent = learner.agent()?;
         let opts = EvalOptions {
@@ -326,16 +293,7 @@ pub fn run(
         eval_rows.push(row(&learner, &evaluate(&learner, 1)?));
     }
 
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(config.steps)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len}  {per_sec}  eta {eta}  {msg}")
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
-    );
-    bar.set_position(start);
+    let bar = step_bar(quiet, config.steps, start)?;
     let plain_log = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let t0 = Instant::now();
     for step in start..config.steps {
@@ -410,36 +368,26 @@ pub fn run(
 }
 
 fn plots(run_dir: &Path, steps: &[PearlStepRow], evals: &[EvalRow]) -> Result<()> {
-    let s = |name: &str, f: fn(&PearlStepRow) -> f64| Series {
-        name: name.into(),
-        points: steps.iter().map(|r| (r.step as f64, f(r))).collect(),
-    };
     if !steps.is_empty() {
+        let step = |r: &PearlStepRow| r.step;
         line_chart(
             &run_dir.join("losses.png"),
             "PEARL losses",
             "step",
             "loss",
             &[
-                s("Q (sum of both)", |r| r.q_loss),
-                s("V", |r| r.v_loss),
-                s("KL", |r| r.kl),
+                series("Q (sum of both)", steps, step, |r| r.q_loss),
+                series("V", steps, step, |r| r.v_loss),
+                series("KL", steps, step, |r| r.kl),
             ],
         )?;
     }
-    let e = |name: &str, f: fn(&EvalRow) -> f64| Series {
-        name: name.into(),
-        points: evals.iter().map(|r| (r.step as f64, f(r))).collect(),
-    };
-    line_chart(
-        &run_dir.join("returns.png"),
-        "mean return on the test tasks",
+    returns_chart(
+        run_dir,
+        evals,
         "step",
-        "return",
-        &[
-            e("z inferred from 256 transitions", |r| r.adapted),
-            e("z = 0 (prior mean)", |r| r.unadapted),
-        ],
+        "z inferred from 256 transitions",
+        "z = 0 (prior mean)",
     )
 }
 

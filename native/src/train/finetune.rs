@@ -132,6 +132,119 @@ fn explore(
     })
 }
 
+/// A learner in the online loop: it gives its current deterministic policy, gathers one
+/// exploratory trajectory into its data, and takes gradient steps on everything gathered.
+pub(crate) trait OnlineLearner {
+    /// The current deterministic policy.
+    fn policy(&mut self) -> Result<Actor>;
+    /// One exploratory episode on `env`, added to the learner's data; returns its length.
+    fn gather(&mut self, env: &mut dyn envs::Env) -> Result<u64>;
+    /// One gradient step on the data gathered so far.
+    fn train_step(&mut self) -> Result<()>;
+}
+
+/// The appendix D.4 loop on one task: report the deterministic return whenever the number
+/// of extra environment steps reaches a `report_at` entry; gather one trajectory; after
+/// `warmup_trajectories`, `grad_steps` gradient steps after each.
+pub(crate) fn online_loop(
+    env_name: EnvName,
+    models_dir: &Path,
+    task: usize,
+    learner: &mut dyn OnlineLearner,
+    settings: &FineTuneOnline,
+    bar: &ProgressBar,
+) -> Result<TaskCurve> {
+    let eval_seed = settings.seed.wrapping_add(1_000_003);
+    let mut env = envs::make(env_name, models_dir, task)?;
+    let mut curve = TaskCurve {
+        task,
+        returns: Vec::new(),
+    };
+    let (mut env_steps, mut trajectories) = (0u64, 0usize);
+    let budget = settings.report_at.last().copied().unwrap_or(0);
+    let mut reports = settings.report_at.iter().peekable();
+    loop {
+        while let Some(&&at) = reports.peek() {
+            if at > env_steps {
+                break;
+            }
+            let mut actor = learner.policy()?;
+            let r = mean_return(
+                env_name,
+                models_dir,
+                task,
+                &mut actor,
+                settings.eval_rollouts,
+                eval_seed,
+            )?;
+            curve.returns.push((env_steps, r));
+            reports.next();
+        }
+        if env_steps >= budget {
+            break;
+        }
+        let steps = learner.gather(env.as_mut())?;
+        env_steps += steps;
+        bar.inc(steps);
+        trajectories += 1;
+        if trajectories >= settings.warmup_trajectories {
+            for _ in 0..settings.grad_steps {
+                learner.train_step()?;
+            }
+        }
+    }
+    Ok(curve)
+}
+
+/// MACAW in the online loop: the adapted model's networks trained with the MACAW losses on
+/// the offline batch plus every online transition.
+struct MacawOnline {
+    task: usize,
+    learner: MultiTaskLearner<Cpu>,
+    adapted: MacawModel<Cpu>,
+    pool: HostBatch,
+    online: TaskBuffer,
+    batch_size: usize,
+    /// Standard deviation of the exploration noise (the policy's fixed std).
+    policy_std: f64,
+    /// Discount of the Monte Carlo returns.
+    gamma: f64,
+    rng: rand::rngs::StdRng,
+}
+
+impl OnlineLearner for MacawOnline {
+    fn policy(&mut self) -> Result<Actor> {
+        Ok(Actor::meta(&MacawModel {
+            params: self.learner.params.clone(),
+            ..self.adapted.clone()
+        }))
+    }
+
+    fn gather(&mut self, env: &mut dyn envs::Env) -> Result<u64> {
+        let mut actor = self.policy()?;
+        let traj = explore(env, &mut actor, self.policy_std, &mut self.rng)?;
+        let first = self.online.len();
+        self.online.push(&traj, self.gamma)?;
+        let rows: Vec<usize> = (first..self.online.len()).collect();
+        self.pool.extend(&self.online.gather(&rows))?;
+        Ok(rows.len() as u64)
+    }
+
+    fn train_step(&mut self) -> Result<()> {
+        let idx: Vec<usize> = (0..self.batch_size)
+            .map(|_| self.rng.random_range(0..self.pool.len))
+            .collect();
+        let batch = TaskBatch::<Cpu>::from_host(&[self.pool.select(&idx)], &Default::default())?;
+        let (v, p) = self.learner.step_losses(&batch);
+        anyhow::ensure!(
+            v.is_finite() && p.is_finite(),
+            "fine-tuning losses went non-finite on task {} (value {v}, policy {p})",
+            self.task
+        );
+        Ok(())
+    }
+}
+
 /// Fine-tunes `model` online on one task, starting from its offline buffer.
 pub fn fine_tune_task(
     env_name: EnvName,
@@ -153,73 +266,24 @@ pub fn fine_tune_task(
         value_lr: config.outer.value_lr,
         policy_lr: config.outer.policy_lr,
     };
-    let mut learner = MultiTaskLearner::for_fine_tuning(
+    let learner = MultiTaskLearner::for_fine_tuning(
         adapted.layout.clone(),
         adapted.info.config.clone(),
         adapted.params.clone(),
         &lrs,
     );
-    let actor_of = |learner: &MultiTaskLearner<Cpu>| {
-        Actor::meta(&MacawModel {
-            params: learner.params.clone(),
-            ..adapted.clone()
-        })
-    };
-    let eval_seed = settings.seed.wrapping_add(1_000_003);
-    let mut pool: HostBatch = initial.clone();
-    let mut online = TaskBuffer::new(offline.obs_dim, offline.act_dim);
-    let mut env = envs::make(env_name, models_dir, task)?;
-    let mut curve = TaskCurve {
+    let mut online = MacawOnline {
         task,
-        returns: Vec::new(),
+        learner,
+        adapted,
+        pool: initial,
+        online: TaskBuffer::new(offline.obs_dim, offline.act_dim),
+        batch_size: settings.batch_size,
+        policy_std: config.loss.policy_std,
+        gamma: config.loss.gamma,
+        rng,
     };
-    let (mut env_steps, mut trajectories) = (0u64, 0usize);
-    let budget = settings.report_at.last().copied().unwrap_or(0);
-    let mut reports = settings.report_at.iter().peekable();
-    loop {
-        while let Some(&&at) = reports.peek() {
-            if at > env_steps {
-                break;
-            }
-            let mut actor = actor_of(&learner);
-            let r = mean_return(
-                env_name,
-                models_dir,
-                task,
-                &mut actor,
-                settings.eval_rollouts,
-                eval_seed,
-            )?;
-            curve.returns.push((env_steps, r));
-            reports.next();
-        }
-        if env_steps >= budget {
-            break;
-        }
-        let mut actor = actor_of(&learner);
-        let traj = explore(env.as_mut(), &mut actor, config.loss.policy_std, &mut rng)?;
-        let first = online.len();
-        online.push(&traj, config.loss.gamma)?;
-        let rows: Vec<usize> = (first..online.len()).collect();
-        pool.extend(&online.gather(&rows))?;
-        env_steps += rows.len() as u64;
-        bar.inc(rows.len() as u64);
-        trajectories += 1;
-        if trajectories >= settings.warmup_trajectories {
-            for _ in 0..settings.grad_steps {
-                let idx: Vec<usize> = (0..settings.batch_size)
-                    .map(|_| rng.random_range(0..pool.len))
-                    .collect();
-                let batch = TaskBatch::<Cpu>::from_host(&[pool.select(&idx)], &device)?;
-                let (v, p) = learner.step_losses(&batch);
-                anyhow::ensure!(
-                    v.is_finite() && p.is_finite(),
-                    "fine-tuning losses went non-finite on task {task} (value {v}, policy {p})"
-                );
-            }
-        }
-    }
-    Ok(curve)
+    online_loop(env_name, models_dir, task, &mut online, settings, bar)
 }
 
 /// Runs `fine_tune(task, buffer, bar)` on every task with one progress bar over all

@@ -530,33 +530,8 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
 ) -> Result<RunOutcome> {
     config.validate()?;
     let env = config.env_name()?;
-    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let config_path = run_dir.join("config.json");
     let ckpt_path = run_dir.join("checkpoint.safetensors");
-    if resume {
-        let saved: TrainConfig =
-            serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
-                format!(
-                    "--resume needs {} from an earlier run",
-                    config_path.display()
-                )
-            })?)?;
-        if &saved != config {
-            bail!(
-                "the run folder {} holds a run with another configuration",
-                run_dir.display()
-            );
-        }
-    } else if ckpt_path.exists() {
-        bail!(
-            "{} already holds a run: pass --resume to continue it or choose another --run",
-            run_dir.display()
-        );
-    }
-    write_atomic(
-        &config_path,
-        serde_json::to_string_pretty(config)?.as_bytes(),
-    )?;
+    open_run_folder(run_dir, config, &ckpt_path, resume)?;
 
     let (train, train_adapt) = load_split_buffers(config, &config.train_tasks)?;
     let (_, test_adapt) = load_split_buffers(config, &config.test_tasks)?;
@@ -574,25 +549,10 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let mut step_rows: Vec<StepRow> = read_rows::<StepRow>(&steps_csv)?
-        .into_iter()
-        .filter(|r| r.step <= start)
-        .collect();
-    let mut eval_rows: Vec<EvalRow> = read_rows::<EvalRow>(&eval_csv)?
-        .into_iter()
-        .filter(|r| r.step <= start)
-        .collect();
+    let mut step_rows = rows_until(&steps_csv, start, |r: &StepRow| r.step)?;
+    let mut eval_rows = rows_until(&eval_csv, start, |r: &EvalRow| r.step)?;
 
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(config.steps)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len}  {per_sec}  eta {eta}  {msg}")
-            .map_err(|e| anyhow::anyhow!("{e}"))?,
-    );
-    bar.set_position(start);
+    let bar = step_bar(quiet, config.steps, start)?;
     let t0 = Instant::now();
     let plain_log = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let (tasks, n_in, n_out) = (
@@ -676,34 +636,115 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     })
 }
 
-fn plots(run_dir: &Path, steps: &[StepRow], evals: &[EvalRow]) -> Result<()> {
-    let s = |name: &str, f: fn(&StepRow) -> f64| Series {
-        name: name.into(),
-        points: steps.iter().map(|r| (r.step as f64, f(r))).collect(),
+/// Prepares a run folder: with `resume`, checks that its `config.json` holds `config`;
+/// without, refuses a folder that already holds a `checkpoint`; then writes `config.json`.
+pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
+    run_dir: &Path,
+    config: &C,
+    checkpoint: &Path,
+    resume: bool,
+) -> Result<()> {
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let config_path = run_dir.join("config.json");
+    if resume {
+        let saved: C = serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
+            format!(
+                "--resume needs {} from an earlier run",
+                config_path.display()
+            )
+        })?)
+        .with_context(|| format!("{} is not this kind of run's config", config_path.display()))?;
+        if &saved != config {
+            bail!(
+                "the run folder {} holds a run with another configuration",
+                run_dir.display()
+            );
+        }
+    } else if checkpoint.exists() {
+        bail!(
+            "{} already holds a run: pass --resume to continue it or choose another --run",
+            run_dir.display()
+        );
+    }
+    write_atomic(
+        &config_path,
+        serde_json::to_string_pretty(config)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+/// The rows of a run's CSV up to step `start` (what a resumed run keeps).
+pub fn rows_until<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    start: u64,
+    step: fn(&T) -> u64,
+) -> Result<Vec<T>> {
+    Ok(read_rows::<T>(path)?
+        .into_iter()
+        .filter(|r| step(r) <= start)
+        .collect())
+}
+
+/// A progress bar over a run's `len` steps from `start` (hidden when `quiet`).
+pub fn step_bar(quiet: bool, len: u64, start: u64) -> Result<ProgressBar> {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len)
     };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len}  {per_sec}  eta {eta}  {msg}")
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    );
+    bar.set_position(start);
+    Ok(bar)
+}
+
+/// One curve of rows: `(step, value)` per row.
+pub fn series<T>(name: &str, rows: &[T], step: fn(&T) -> u64, value: fn(&T) -> f64) -> Series {
+    Series {
+        name: name.into(),
+        points: rows.iter().map(|r| (step(r) as f64, value(r))).collect(),
+    }
+}
+
+/// `returns.png`: the mean test return of each evaluation, `adapted` and `unadapted` named
+/// as the learner calls them.
+pub fn returns_chart(
+    run_dir: &Path,
+    evals: &[EvalRow],
+    x_label: &str,
+    adapted: &str,
+    unadapted: &str,
+) -> Result<()> {
+    let step = |r: &EvalRow| r.step;
+    line_chart(
+        &run_dir.join("returns.png"),
+        "mean return on the test tasks",
+        x_label,
+        "return",
+        &[
+            series(adapted, evals, step, |r| r.adapted),
+            series(unadapted, evals, step, |r| r.unadapted),
+        ],
+    )
+}
+
+fn plots(run_dir: &Path, steps: &[StepRow], evals: &[EvalRow]) -> Result<()> {
     if !steps.is_empty() {
+        let step = |r: &StepRow| r.step;
         line_chart(
             &run_dir.join("losses.png"),
             "outer losses",
             "meta-step",
             "loss",
             &[
-                s("value (outer)", |r| r.value_outer),
-                s("policy AWR (outer)", |r| r.policy_outer),
+                series("value (outer)", steps, step, |r| r.value_outer),
+                series("policy AWR (outer)", steps, step, |r| r.policy_outer),
             ],
         )?;
     }
-    let e = |name: &str, f: fn(&EvalRow) -> f64| Series {
-        name: name.into(),
-        points: evals.iter().map(|r| (r.step as f64, f(r))).collect(),
-    };
-    line_chart(
-        &run_dir.join("returns.png"),
-        "mean return on the test tasks",
-        "meta-step",
-        "return",
-        &[e("adapted", |r| r.adapted), e("unadapted", |r| r.unadapted)],
-    )
+    returns_chart(run_dir, evals, "meta-step", "adapted", "unadapted")
 }
 
 /// Writes the model and one adaptation batch per test task (256 transitions drawn
