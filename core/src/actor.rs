@@ -123,11 +123,16 @@ impl Actor {
         let mut prev: Option<usize> = None;
         let mut dense = Vec::with_capacity(layers.len());
         for (i, (d_in, d_out, w, b)) in layers.into_iter().enumerate() {
-            if w.len() != d_in * d_out || b.len() != d_out || prev.is_some_and(|p| p != d_in) {
+            if d_in == 0 || d_out == 0 || w.len() != d_in * d_out || b.len() != d_out {
                 return Err(MacawError::Config(format!(
-                    "layer {i}: {} weights and {} biases for {d_in} -> {d_out} after {prev:?} outputs",
+                    "layer {i}: {} weights and {} biases for {d_in} -> {d_out}",
                     w.len(),
                     b.len()
+                )));
+            }
+            if let Some(p) = prev.filter(|&p| p != d_in) {
+                return Err(MacawError::Config(format!(
+                    "layer {i} takes {d_in} inputs, the layer before gives {p}"
                 )));
             }
             prev = Some(d_out);

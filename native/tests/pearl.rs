@@ -293,6 +293,23 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         curves[0].returns[0].1, curves[0].returns[1].1,
         "training changed the policy"
     );
+    // `finetune --algo pearl` refuses a family the run was not trained on.
+    let args = native::train::tools::FinetuneArgs {
+        algo: native::train::tools::FinetuneAlgo::Pearl,
+        model: Some(checkpoint_path(&full_dir)),
+        env: Some("ant-dir".into()),
+        tasks: None,
+        report_at: vec![0],
+        eval_rollouts: 1,
+        data: data.clone(),
+        out: None,
+        seed: 0,
+    };
+    let err = native::train::tools::finetune_command(&models, &args).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("trained on cheetah-vel"),
+        "{err:#}"
+    );
     // A corrupt checkpoint is an error that says what it is.
     let err = native::pearl::finetune::fine_tune_tasks(
         EnvName::CheetahVel,
@@ -305,4 +322,54 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     .err()
     .unwrap();
     assert!(format!("{err:#}").contains("PEARL checkpoint"), "{err:#}");
+}
+
+#[test]
+fn bad_configurations_and_folders_are_errors() {
+    let mut rng = step_rng(0, 0);
+    let dev = Default::default();
+    let bad = |c: PearlConfig, rng: &mut _| {
+        PearlLearner::<PearlBackend>::new(c, SPEC, rng, &dev)
+            .err()
+            .expect("a bad configuration must be refused")
+            .to_string()
+    };
+    let zero_width = bad(
+        PearlConfig {
+            hidden: vec![64, 0],
+            ..config()
+        },
+        &mut rng,
+    );
+    assert!(zero_width.contains("positive widths"), "{zero_width}");
+    let gamma = bad(
+        PearlConfig {
+            gamma: 1.5,
+            ..config()
+        },
+        &mut rng,
+    );
+    assert!(gamma.contains("at most 1"), "{gamma}");
+    let next = bad(
+        PearlConfig {
+            next_obs_in_context: true,
+            ..config()
+        },
+        &mut rng,
+    );
+    assert!(next.contains("next observations"), "{next}");
+
+    // A folder that holds another kind of run is not taken over.
+    let dir = support::tiny_run::tmp("pearl-other-kind");
+    std::fs::write(dir.join("config.json"), r#"{"variant": "macaw"}"#).unwrap();
+    let err = native::pearl::train::run(
+        &tiny_run_config(dir.clone(), 2),
+        &dir,
+        &native::mujoco::default_models_dir(),
+        false,
+        true,
+    )
+    .err()
+    .unwrap();
+    assert!(err.to_string().contains("another kind of run"), "{err}");
 }

@@ -75,7 +75,11 @@ impl PearlAgent {
     pub fn posterior(&self, context: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
         let w = self.spec.width();
         ensure!(
-            !context.is_empty() && context.len().is_multiple_of(w),
+            !context.is_empty(),
+            "an empty context: z needs at least one transition"
+        );
+        ensure!(
+            context.len().is_multiple_of(w),
             "a context of {} numbers is not a whole number of transitions of {w}",
             context.len()
         );

@@ -6,7 +6,7 @@
 //! the encoder); V's target copy follows by Polyak averaging. Entropy weight 1 with the
 //! rewards scaled instead of a tuned temperature.
 
-use burn::module::AutodiffModule;
+use burn::module::{AutodiffModule, Module};
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, GradientsParams, Optimizer};
 use burn::tensor::backend::{AutodiffBackend, Backend};
@@ -84,6 +84,18 @@ impl PearlConfig {
         }
         if self.tasks_per_step == 0 || self.context_size == 0 || self.batch_size == 0 {
             return bad("tasks per step, context size and batch size must be positive".into());
+        }
+        if self.hidden.contains(&0) || self.encoder_hidden.contains(&0) {
+            return bad(format!(
+                "PEARL's hidden layers must have positive widths, not {:?} / {:?}",
+                self.hidden, self.encoder_hidden
+            ));
+        }
+        if self.gamma > 1.0 || self.tau > 1.0 {
+            return bad(format!(
+                "PEARL's gamma ({}) and tau ({}) must be at most 1",
+                self.gamma, self.tau
+            ));
         }
         for (name, v) in [
             ("lr", self.lr),
@@ -197,6 +209,12 @@ impl<B: AutodiffBackend> PearlLearner<B> {
         device: &B::Device,
     ) -> Result<Self, DataError> {
         config.validate()?;
+        if spec.next_obs != config.next_obs_in_context {
+            return Err(DataError::Config(format!(
+                "the context spec says next observations {}, the configuration {}",
+                spec.next_obs, config.next_obs_in_context
+            )));
+        }
         let (encoder, policy, critics, value) = networks::<B>(&config, spec, rng, device);
         let target_value = value.valid();
         Ok(Self {
@@ -300,7 +318,9 @@ impl<B: AutodiffBackend> PearlLearner<B> {
         let log_std = out.clone().narrow(1, ad, ad).clamp(-20.0, 2.0);
         let eps = tensor2::<B>(normals(rows * ad, 1.0, rng), ad, dev);
         let (a_new, log_pi) = squashed_sample(out, eps, ad);
-        let (q1_new, q2_new) = self.critics.forward(obs_z.clone(), a_new);
+        // The critics only pass gradients on to the action here: without their own weight
+        // gradients (they were stepped above), the backward pass is a third cheaper.
+        let (q1_new, q2_new) = self.critics.clone().no_grad().forward(obs_z.clone(), a_new);
         let v = self.value.forward(obs_z);
         let v_loss = (v - v_target(q1_new.clone(), q2_new.clone(), log_pi.clone()))
             .square()
@@ -356,7 +376,8 @@ impl<B: AutodiffBackend> PearlLearner<B> {
 
     /// A learner restored from [`PearlLearner::save`]'s bytes.
     pub fn load(bytes: &[u8], device: &B::Device) -> Result<Self, DataError> {
-        let s = unpack(bytes)?;
+        let s = unpack(bytes)
+            .map_err(|_| DataError::Checkpoint("a truncated or corrupt PEARL checkpoint".into()))?;
         if s.len() != 10 {
             return Err(DataError::Checkpoint(format!(
                 "a PEARL checkpoint has 10 sections, this one {}",

@@ -345,7 +345,7 @@ pub fn run(
             write_atomic(&ckpt_path, &learner.save()?)?;
             write_rows(&steps_csv, &step_rows)?;
             write_rows(&eval_csv, &eval_rows)?;
-            plots(run_dir, &step_rows, &eval_rows)?;
+            plots(run_dir, &step_rows, &eval_rows, config.eval_batch)?;
         }
     }
     bar.finish_and_clear();
@@ -367,7 +367,12 @@ pub fn run(
     })
 }
 
-fn plots(run_dir: &Path, steps: &[PearlStepRow], evals: &[EvalRow]) -> Result<()> {
+fn plots(
+    run_dir: &Path,
+    steps: &[PearlStepRow],
+    evals: &[EvalRow],
+    eval_batch: usize,
+) -> Result<()> {
     if !steps.is_empty() {
         let step = |r: &PearlStepRow| r.step;
         line_chart(
@@ -386,7 +391,7 @@ fn plots(run_dir: &Path, steps: &[PearlStepRow], evals: &[EvalRow]) -> Result<()
         run_dir,
         evals,
         "step",
-        "z inferred from 256 transitions",
+        &format!("z inferred from {eval_batch} transitions"),
         "z = 0 (prior mean)",
     )
 }
@@ -421,7 +426,7 @@ pub struct PearlTrainArgs {
     /// Offline data folder (the same as meta-train's).
     #[arg(long, default_value = "data")]
     pub data: PathBuf,
-    /// Run folder (default: runs/<env>-pearl-seed<seed>).
+    /// Run folder (default: runs/<env>-pearl[-tasks<n>]-seed<seed>).
     #[arg(long)]
     pub run: Option<PathBuf>,
     /// Continue the run in the run folder from its last checkpoint.

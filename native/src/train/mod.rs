@@ -665,6 +665,13 @@ pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
             "{} already holds a run: pass --resume to continue it or choose another --run",
             run_dir.display()
         );
+    } else if let Ok(bytes) = std::fs::read(&config_path) {
+        if serde_json::from_slice::<C>(&bytes).is_err() {
+            bail!(
+                "{} holds another kind of run (its config.json is not this command's): choose another --run",
+                run_dir.display()
+            );
+        }
     }
     write_atomic(
         &config_path,

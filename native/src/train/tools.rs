@@ -314,19 +314,28 @@ enum Tuned {
 
 /// The family of a PEARL checkpoint: the one asked for, or that of the run's config.json.
 fn pearl_env(checkpoint: &Path, asked: Option<&str>) -> Result<EnvName> {
-    let name = match asked {
-        Some(n) => n.to_string(),
-        None => {
-            let path = checkpoint.with_file_name("config.json");
-            let config: crate::pearl::train::PearlTrainConfig = serde_json::from_slice(
-                &std::fs::read(&path)
-                    .with_context(|| format!("reading {} (or pass --env)", path.display()))?,
-            )
-            .with_context(|| format!("{} is not a PEARL run's config", path.display()))?;
-            config.env
-        }
+    let parse = |n: &str| n.parse::<EnvName>().map_err(|e| anyhow::anyhow!("{e}"));
+    let path = checkpoint.with_file_name("config.json");
+    let trained = match std::fs::read(&path) {
+        Ok(bytes) => Some(parse(
+            &serde_json::from_slice::<crate::pearl::train::PearlTrainConfig>(&bytes)
+                .with_context(|| format!("{} is not a PEARL run's config", path.display()))?
+                .env,
+        )?),
+        Err(_) => None,
     };
-    name.parse().map_err(|e| anyhow::anyhow!("{e}"))
+    match (asked.map(parse).transpose()?, trained) {
+        (Some(a), Some(t)) if a.data_env() != t.data_env() => bail!(
+            "the PEARL run in {} was trained on {t}, not {a}",
+            path.display()
+        ),
+        (Some(a), _) => Ok(a),
+        (None, Some(t)) => Ok(t),
+        (None, None) => bail!(
+            "no {} beside the checkpoint to say its family: pass --env",
+            path.display()
+        ),
+    }
 }
 
 /// `native finetune`.
