@@ -9,6 +9,7 @@ use macaw_core::batch::TaskBuffer;
 use macaw_core::{Actor, Cpu};
 
 use super::encoder::{ContextEncoder, ContextSpec};
+use crate::data::format::select_buffer;
 use crate::data::nets::{to_vec, HostLayer, Mlp};
 use crate::data::DataError;
 use crate::train::eval::Adaptable;
@@ -25,17 +26,8 @@ pub struct PearlAgent {
 
 /// The context rows of the transitions `idx` of a buffer.
 pub fn context_rows(spec: &ContextSpec, buf: &TaskBuffer, idx: &[usize]) -> Vec<f32> {
-    let (o, a) = (buf.obs_dim, buf.act_dim);
-    let mut out = Vec::with_capacity(idx.len() * spec.width());
-    for &i in idx {
-        out.extend(spec.rows(
-            &buf.obs[i * o..(i + 1) * o],
-            &buf.actions[i * a..(i + 1) * a],
-            &buf.rewards[i..i + 1],
-            &buf.next_obs[i * o..(i + 1) * o],
-        ));
-    }
-    out
+    let sel = select_buffer(buf, idx);
+    spec.rows(&sel.obs, &sel.actions, &sel.rewards, &sel.next_obs)
 }
 
 impl PearlAgent {

@@ -27,7 +27,7 @@ use crate::data::nets::{tensor2, to_vec};
 use crate::data::sac::squashed_sample;
 use crate::envs::{self, EnvName};
 use crate::train::finetune::{
-    episode, online_loop, over_tasks, FineTuneOnline, OnlineLearner, TaskCurve,
+    episode, offline_start, online_loop, over_tasks, FineTuneOnline, OnlineLearner, TaskCurve,
 };
 
 /// Up to `n` transitions of `buf` for a context: all of them when there are no more than
@@ -119,7 +119,7 @@ pub fn fine_tune_task(
     settings: &FineTuneOnline,
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
-    anyhow::ensure!(!offline.is_empty(), "the buffer of task {task} is empty");
+    let (initial, mut std_rng) = offline_start(offline, task, settings)?;
     let learner = PearlLearner::<PearlBackend>::load(checkpoint, &Default::default())
         .context("loading the PEARL checkpoint")?;
     let spec = learner.spec;
@@ -131,9 +131,6 @@ pub fn fine_tune_task(
         env_name.obs_dim(),
         env_name.act_dim()
     );
-    // The same first draw as MACAW's fine-tuning, so both start from the same transitions.
-    let mut std_rng = rand::rngs::StdRng::seed_from_u64(settings.seed ^ (task as u64) << 32);
-    let initial = offline.uniform_indices(settings.offline_batch, &mut std_rng);
     let config = PearlConfig {
         tasks_per_step: 1,
         batch_size: settings.batch_size,

@@ -245,6 +245,20 @@ impl OnlineLearner for MacawOnline {
     }
 }
 
+/// The start of every fine-tuning on `task`: the `offline_batch` transitions of its offline
+/// buffer the learner starts from, and the generator that drew them, which the run goes on
+/// with. MACAW and PEARL+FT call it alike, so both start from the same transitions.
+pub(crate) fn offline_start(
+    offline: &TaskBuffer,
+    task: usize,
+    settings: &FineTuneOnline,
+) -> Result<(Vec<usize>, rand::rngs::StdRng)> {
+    anyhow::ensure!(!offline.is_empty(), "the buffer of task {task} is empty");
+    let mut rng = rand::rngs::StdRng::seed_from_u64(settings.seed ^ (task as u64) << 32);
+    let initial = offline.uniform_indices(settings.offline_batch, &mut rng);
+    Ok((initial, rng))
+}
+
 /// Fine-tunes `model` online on one task, starting from its offline buffer.
 pub fn fine_tune_task(
     env_name: EnvName,
@@ -255,11 +269,10 @@ pub fn fine_tune_task(
     settings: &FineTuneOnline,
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
-    anyhow::ensure!(!offline.is_empty(), "the buffer of task {task} is empty");
     let device = Default::default();
     let config = model.config().clone();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(settings.seed ^ (task as u64) << 32);
-    let initial = offline.gather(&offline.uniform_indices(settings.offline_batch, &mut rng));
+    let (initial, rng) = offline_start(offline, task, settings)?;
+    let initial = offline.gather(&initial);
     let adapted = Adapter::new(model.clone()).adapt_to_plain_model(&initial, &device)?;
     let lrs = FineTuneConfig {
         steps: settings.grad_steps,
