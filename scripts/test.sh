@@ -4,8 +4,9 @@
 # build the core for wasm32), plus native's features `hdf5` (import of the authors' HDF5
 # buffers) and `wgpu` (the GPU backend, on mesa's software Vulkan driver): their lints and
 # tests. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
-# environment, Debian's libhdf5-dev and mesa-vulkan-drivers, the wasm32 target,
-# wasm-bindgen-cli, wasm-pack, Chromium, npm packages) and reuses what is already there.
+# environment, the Meta-World environment .venv-metaworld, Debian's libhdf5-dev and
+# mesa-vulkan-drivers, the wasm32 target, wasm-bindgen-cli, wasm-pack, Chromium, npm
+# packages) and reuses what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -23,7 +24,7 @@ rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup com
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
 rustup target list --installed | grep -q '^wasm32-unknown-unknown$' || rustup target add wasm32-unknown-unknown
 
-for setup in scripts/setup-mujoco.sh scripts/setup-python-check.sh; do
+for setup in scripts/setup-mujoco.sh scripts/setup-python-check.sh scripts/setup-metaworld.sh; do
     if [ -x "$setup" ]; then
         step "$setup"
         "$setup"

@@ -13,6 +13,7 @@
 
 pub mod ant;
 pub mod cheetah;
+pub mod metaworld;
 pub mod walker;
 
 use std::fmt;

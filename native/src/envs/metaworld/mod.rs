@@ -1,0 +1,93 @@
+//! Meta-World ML45 (appendix C.3): 45 train and 5 test manipulation classes of the maintained
+//! `metaworld` package (3.1.1), stepped by Python workers (see [`pool`]).
+//!
+//! Task ids follow ML45's class order: `0..45` are the train classes, `45..50` the test
+//! classes (bin-picking, box-close, hand-insert, door-lock, door-unlock). Each class has 50
+//! randomised setups (goal and object positions) drawn by `metaworld.ML45(seed)` with a
+//! fixed seed; an episode names its task, its setup and its reset seed, and lasts
+//! [`EPISODE_LEN`] steps. One offline buffer per class, as in the paper, then holds
+//! episodes of many setups: the continuous randomisation within a task of appendix C.3.
+//!
+//! The paper used Meta-World v1, whose rewards spanned five orders of magnitude; this uses
+//! the current release's (v3) rewards, which lie in [0, 10] per step.
+
+pub mod pool;
+pub mod protocol;
+
+use std::path::PathBuf;
+
+pub use pool::{EpisodeStart, MetaWorld, MetaWorldStep, PoolConfig};
+
+use super::TaskSplit;
+
+/// Steps per Meta-World episode (the paper's; the package allows 500).
+pub const EPISODE_LEN: usize = 150;
+/// Observation size (hand, gripper, two objects' poses, their previous values, the goal).
+pub const OBS_DIM: usize = 39;
+/// Action size (hand displacement and gripper).
+pub const ACT_DIM: usize = 4;
+/// Train classes of ML45.
+pub const TRAIN_CLASSES: usize = 45;
+/// Test classes of ML45.
+pub const TEST_CLASSES: usize = 5;
+/// The `metaworld` release the workers are checked against.
+pub const METAWORLD_VERSION: &str = "3.1.1";
+/// Environment variable naming the Python that has `metaworld`.
+pub const PYTHON_VAR: &str = "MACAW_METAWORLD_PYTHON";
+
+/// The train and test task ids.
+pub fn split() -> TaskSplit {
+    TaskSplit {
+        train: (0..TRAIN_CLASSES).collect(),
+        test: (TRAIN_CLASSES..TRAIN_CLASSES + TEST_CLASSES).collect(),
+    }
+}
+
+/// `$MACAW_METAWORLD_PYTHON` if set, otherwise the Python of the repository's
+/// `.venv-metaworld` (made by `scripts/setup-metaworld.sh`).
+pub fn default_python() -> PathBuf {
+    match std::env::var_os(PYTHON_VAR) {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv-metaworld/bin/python"),
+    }
+}
+
+/// Errors from the Meta-World workers.
+#[derive(Debug, thiserror::Error)]
+pub enum MetaWorldError {
+    #[error(
+        "no Python for Meta-World at {}: run scripts/setup-metaworld.sh (it makes \
+         .venv-metaworld with metaworld {METAWORLD_VERSION}) or set {PYTHON_VAR} to a Python \
+         that has it",
+        path.display()
+    )]
+    PythonMissing { path: PathBuf },
+    #[error("could not start the Meta-World worker {}: {source}", python.display())]
+    Spawn {
+        python: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("Meta-World worker {worker} stopped ({status}); the end of its stderr:\n{stderr}")]
+    WorkerDied {
+        worker: usize,
+        status: String,
+        stderr: String,
+    },
+    #[error("Meta-World worker {worker}: {message}{}", setup_hint(message))]
+    Worker { worker: usize, message: String },
+    #[error("Meta-World worker {worker} answered out of protocol: {what}")]
+    Protocol { worker: usize, what: String },
+    #[error("{0}")]
+    Usage(String),
+}
+
+fn setup_hint(message: &str) -> String {
+    if message.starts_with("cannot import metaworld") {
+        format!(
+            " (run scripts/setup-metaworld.sh, or set {PYTHON_VAR} to a Python with \
+             metaworld {METAWORLD_VERSION})"
+        )
+    } else {
+        String::new()
+    }
+}
