@@ -210,7 +210,7 @@ fn main() -> ExitCode {
 }
 
 fn env_info(dir: &Path, only: Option<EnvName>, tasks: bool, json: bool) -> Result<(), AnyError> {
-    let names: Vec<EnvName> = only.map_or(EnvName::ALL.to_vec(), |e| vec![e]);
+    let names: Vec<EnvName> = only.map_or(EnvName::MUJOCO.to_vec(), |e| vec![e]);
     let mut out = Vec::new();
     for name in names {
         let env = envs::make(name, dir, 0)?;

@@ -47,7 +47,7 @@ fn run(env: &mut dyn Env, seed: u64, acts: &[Vec<f32>]) -> (Vec<f64>, Vec<f64>, 
 
 #[test]
 fn models_have_the_documented_sizes() {
-    for name in EnvName::ALL {
+    for name in EnvName::MUJOCO {
         let env = make(name, 0);
         assert_eq!(env.observation().len(), name.obs_dim(), "{name}");
         let (nq, nv, dt) = match name {
@@ -62,7 +62,7 @@ fn models_have_the_documented_sizes() {
 
 #[test]
 fn same_seed_same_episode_and_different_seed_differs() {
-    for name in EnvName::ALL {
+    for name in EnvName::MUJOCO {
         let acts = actions(name.act_dim(), 50, 1);
         let mut a = make(name, 1);
         let mut b = make(name, 1);
@@ -268,7 +268,7 @@ fn episodes_are_truncated_after_200_steps() {
 
 #[test]
 fn bad_actions_are_typed_errors_and_change_nothing() {
-    for name in EnvName::ALL {
+    for name in EnvName::MUJOCO {
         let mut env = make(name, 0);
         env.reset(3);
         let before = (
@@ -363,7 +363,7 @@ fn bad_states_tasks_names_and_files_are_typed_errors() {
     let e = "cheetah-run".parse::<EnvName>().unwrap_err();
     assert!(matches!(e, EnvError::UnknownEnv(ref s) if s == "cheetah-run"));
     assert!(e.to_string().contains("cheetah-vel"), "{e}");
-    for name in EnvName::ALL {
+    for name in EnvName::MUJOCO {
         assert_eq!(name.as_str().parse::<EnvName>().unwrap(), name);
     }
 

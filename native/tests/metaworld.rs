@@ -258,3 +258,70 @@ fn which(program: &str) -> std::path::PathBuf {
         .unwrap();
     String::from_utf8(out.stdout).unwrap().trim().into()
 }
+
+/// The default buffers' schedule: random actions first, the expert last, so the success rate
+/// rises through each buffer; the files are written once, and kept with `resume`.
+#[test]
+fn expert_buffers_rise_from_random_to_the_expert() {
+    use native::data::expert::{self, ExpertConfig};
+    use native::data::format::{read_task_data_for, task_path};
+    use native::envs::EnvName;
+
+    // bin-picking, door-lock, door-unlock: test classes whose experts succeed in 150 steps.
+    let mut config = ExpertConfig::default_for(vec![45, 48, 49]);
+    config.episodes_per_task = 9;
+    let dir = std::env::temp_dir().join(format!("macaw-mw-data-{}", std::process::id()));
+    let files = expert::collect_command(&config, &dir, false, Some(2)).unwrap();
+    assert_eq!(files.len(), 3);
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("metaworld-ml45").join(expert::REPORT_FILE)).unwrap(),
+    )
+    .unwrap();
+    let records: Vec<expert::TaskRecord> = serde_json::from_value(report["tasks"].clone()).unwrap();
+    let (mut first, mut last, mut ret_first, mut ret_last) = (0.0, 0.0, 0.0, 0.0);
+    for r in &records {
+        let (s0, r0) = expert::summary(r, 0, 3);
+        let (s1, r1) = expert::summary(r, 6, 9);
+        first += s0 / 3.0;
+        last += s1 / 3.0;
+        ret_first += r0 / 3.0;
+        ret_last += r1 / 3.0;
+        assert_eq!(r.episodes[0].skill, 0.0);
+        assert_eq!(r.episodes[8].skill, 1.0);
+    }
+    assert!(first <= 0.34, "random actions succeeded too often: {first}");
+    assert!(last >= 0.66, "the expert end succeeded too rarely: {last}");
+    assert!(
+        ret_last > 2.0 * ret_first,
+        "returns {ret_first} -> {ret_last}"
+    );
+
+    let data = read_task_data_for(
+        &task_path(&dir, EnvName::MetaWorldMl45, 48),
+        EnvName::MetaWorldMl45,
+    )
+    .unwrap();
+    assert_eq!(data.len(), 9 * EPISODE_LEN);
+    assert_eq!(data.trajectories(), 9);
+    assert_eq!(data.buffer.obs_dim, OBS_DIM);
+    assert!(data.buffer.actions.iter().all(|a| (-1.0..=1.0).contains(a)));
+    assert!(data.train_step.windows(2).all(|w| w[1] == w[0] + 1));
+    assert_eq!(data.meta.algo, expert::ALGO);
+    let returns = data.trajectory_returns();
+    assert!((returns[8] - records[1].episodes[8].ret).abs() < 1e-2 * returns[8].abs().max(1.0));
+
+    // Written once: a second run refuses, and --resume keeps the files.
+    let err = expert::collect_command(&config, &dir, false, Some(1)).unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+    assert!(expert::collect_command(&config, &dir, true, Some(1))
+        .unwrap()
+        .is_empty());
+    std::fs::remove_dir_all(&dir).ok();
+
+    // The same seed gives the same buffer, whichever tasks share the run.
+    let mut one = ExpertConfig::default_for(vec![48]);
+    one.episodes_per_task = 9;
+    let mut mw = pool(1, 1);
+    let again = expert::collect(&one, &mut mw, |_, _| {}).unwrap();
+    assert_eq!(again[0].0.buffer, data.buffer);
+}

@@ -200,6 +200,9 @@ fn style() -> ProgressStyle {
 
 /// `native collect`.
 pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataError> {
+    if a.env == EnvName::MetaWorldMl45 {
+        return collect_metaworld(a);
+    }
     let configs = run_configs(a)?;
     if a.jobs > 1 && configs.len() > 1 {
         return collect_parallel(models_dir, a, &configs);
@@ -497,5 +500,52 @@ fn info(path: &Path) -> Result<(), DataError> {
     for l in info_lines(&files) {
         println!("{l}");
     }
+    Ok(())
+}
+
+/// `collect --env metaworld-ml45`: the scripted-expert buffers of [`super::expert`].
+fn collect_metaworld(a: &CollectArgs) -> Result<(), DataError> {
+    let unused = [
+        ("--mode", a.mode.is_some()),
+        ("--algo", a.algo.is_some()),
+        ("--random-steps", a.random_steps.is_some()),
+        ("--updates-per-step", a.updates_per_step.is_some()),
+        ("--lr", a.lr.is_some()),
+        ("--checkpoint-every", a.checkpoint_every.is_some()),
+        ("--single-task-check", a.single_task_check),
+        ("--eval-every", a.eval_every > 0),
+    ];
+    if let Some((flag, _)) = unused.iter().find(|(_, set)| *set) {
+        return Err(DataError::Config(format!(
+            "{flag} does not apply to metaworld-ml45, whose buffers come from the scripted experts"
+        )));
+    }
+    if a.preset == Preset::Paper {
+        return Err(DataError::Config(
+            "--preset paper (SAC per class for 5M steps, as the paper) is not available for \
+             metaworld-ml45: its SAC collection through the workers is not built; the default \
+             builds scripted-expert buffers"
+                .into(),
+        ));
+    }
+    let env = EnvName::MetaWorldMl45;
+    let tasks = a
+        .tasks
+        .clone()
+        .unwrap_or_else(|| (0..env.num_tasks()).collect());
+    let mut config = super::expert::ExpertConfig::default_for(tasks);
+    config.seed = a.seed;
+    if let Some(steps) = a.steps {
+        let len = env.episode_len() as u64;
+        if steps == 0 || !steps.is_multiple_of(len) {
+            return Err(DataError::Config(format!(
+                "--steps for metaworld-ml45 must be a positive multiple of its {len}-step \
+                 episodes, got {steps}"
+            )));
+        }
+        config.episodes_per_task = (steps / len) as usize;
+    }
+    let workers = (a.jobs > 1).then_some(a.jobs);
+    super::expert::collect_command(&config, &a.out, a.resume, workers)?;
     Ok(())
 }

@@ -165,7 +165,7 @@ impl RunConfig {
 
 /// What the conditioned agent sees of a task (appended to its observation): Cheetah-Vel the
 /// goal velocity, Cheetah-Dir the direction, Ant-Dir (cos, sin) of the angle, Walker-Params
-/// the log of every multiplier.
+/// the log of every multiplier, Meta-World the class one-hot.
 pub fn task_features(params: &TaskParams) -> Vec<f32> {
     match params {
         TaskParams::Velocity { goal_velocity } => vec![*goal_velocity as f32],
@@ -180,6 +180,12 @@ pub fn task_features(params: &TaskParams) -> Vec<f32> {
             .chain(s.geom_friction.iter().flatten().copied())
             .map(|m| m.ln() as f32)
             .collect(),
+        TaskParams::Class { index, .. } => {
+            let n = EnvName::MetaWorldMl45.num_tasks();
+            let mut one_hot = vec![0.0; n];
+            one_hot[(*index).min(n - 1)] = 1.0;
+            one_hot
+        }
     }
 }
 

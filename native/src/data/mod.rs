@@ -1,11 +1,12 @@
-//! Offline data for MACAW: the RL agents that gather it (SAC, TD3), the collector, and the
-//! per-task dataset file.
+//! Offline data for MACAW: the RL agents that gather it (SAC, TD3), the collector, Meta-World's
+//! scripted-expert buffers, and the per-task dataset file.
 //!
 //! See native/README.md, section "Offline data", for the commands, budgets and measurements.
 
 pub mod agent;
 pub mod cli;
 pub mod collect;
+pub mod expert;
 pub mod format;
 #[cfg(feature = "hdf5")]
 pub mod hdf5_import;
@@ -70,4 +71,6 @@ pub enum DataError {
     Config(String),
     #[error(transparent)]
     Env(#[from] EnvError),
+    #[error(transparent)]
+    MetaWorld(#[from] crate::envs::metaworld::MetaWorldError),
 }

@@ -1,7 +1,8 @@
 //! The MACAW task families on MuJoCo: Cheetah-Dir, Cheetah-Vel (and its out-of-distribution
-//! split), Ant-Dir and Walker-Params.
+//! split), Ant-Dir and Walker-Params; and Meta-World ML45, whose environments run in Python
+//! workers ([`metaworld`]).
 //!
-//! Every family implements [`Env`]: tasks are numbered `0..num_tasks()`, [`Env::split`]
+//! Every MuJoCo family implements [`Env`]: tasks are numbered `0..num_tasks()`, [`Env::split`]
 //! gives the train/test task ids, [`Env::reset`] starts an episode from a seed,
 //! [`Env::step`] advances one environment step (frame skip physics steps) and reports the
 //! reward and whether the episode ended (`terminated` by the family's rule or `truncated`
@@ -41,16 +42,43 @@ pub enum EnvName {
     CheetahVelOod,
     AntDir,
     WalkerParams,
+    /// Meta-World ML45 (appendix C.3), through the `metaworld` package ([`metaworld`]).
+    #[serde(rename = "metaworld-ml45")]
+    MetaWorldMl45,
 }
 
 impl EnvName {
-    pub const ALL: [EnvName; 5] = [
+    /// Every family.
+    pub const ALL: [EnvName; 6] = [
+        EnvName::CheetahDir,
+        EnvName::CheetahVel,
+        EnvName::CheetahVelOod,
+        EnvName::AntDir,
+        EnvName::WalkerParams,
+        EnvName::MetaWorldMl45,
+    ];
+
+    /// The families simulated here on MuJoCo (those [`make`] builds).
+    pub const MUJOCO: [EnvName; 5] = [
         EnvName::CheetahDir,
         EnvName::CheetahVel,
         EnvName::CheetahVelOod,
         EnvName::AntDir,
         EnvName::WalkerParams,
     ];
+
+    /// Whether [`make`] builds this family (everything but Meta-World).
+    pub fn is_mujoco(self) -> bool {
+        self != EnvName::MetaWorldMl45
+    }
+
+    /// Steps per episode: [`EPISODE_LEN`], Meta-World's 150.
+    pub fn episode_len(self) -> usize {
+        match self {
+            EnvName::MetaWorldMl45 => metaworld::EPISODE_LEN,
+            _ => EPISODE_LEN,
+        }
+    }
 
     pub fn as_str(self) -> &'static str {
         match self {
@@ -59,6 +87,7 @@ impl EnvName {
             EnvName::CheetahVelOod => "cheetah-vel-ood",
             EnvName::AntDir => "ant-dir",
             EnvName::WalkerParams => "walker-params",
+            EnvName::MetaWorldMl45 => "metaworld-ml45",
         }
     }
 
@@ -71,7 +100,7 @@ impl EnvName {
         }
     }
 
-    /// The MJCF file in `models/mjcf`.
+    /// The MJCF file in `models/mjcf` (Meta-World's models ship with its package).
     pub fn model_file(self) -> &'static str {
         match self {
             EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => {
@@ -79,6 +108,7 @@ impl EnvName {
             }
             EnvName::AntDir => "ant.xml",
             EnvName::WalkerParams => "walker2d.xml",
+            EnvName::MetaWorldMl45 => "(in the metaworld package)",
         }
     }
 
@@ -87,12 +117,14 @@ impl EnvName {
             EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => 20,
             EnvName::AntDir => 27,
             EnvName::WalkerParams => 17,
+            EnvName::MetaWorldMl45 => metaworld::OBS_DIM,
         }
     }
 
     pub fn act_dim(self) -> usize {
         match self {
             EnvName::AntDir => 8,
+            EnvName::MetaWorldMl45 => metaworld::ACT_DIM,
             _ => 6,
         }
     }
@@ -107,6 +139,7 @@ impl EnvName {
             EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::NUM_VEL_TASKS,
             EnvName::AntDir => ant::NUM_TASKS,
             EnvName::WalkerParams => walker::NUM_TASKS,
+            EnvName::MetaWorldMl45 => metaworld::TRAIN_CLASSES + metaworld::TEST_CLASSES,
         }
     }
 
@@ -126,6 +159,7 @@ impl EnvName {
             },
             EnvName::AntDir => TaskSplit::complement(ant::NUM_TASKS, &ant::TEST_TASKS),
             EnvName::WalkerParams => TaskSplit::complement(walker::NUM_TASKS, &walker::TEST_TASKS),
+            EnvName::MetaWorldMl45 => metaworld::split(),
         }
     }
 
@@ -188,6 +222,8 @@ pub enum TaskParams {
     Angle { angle: f64 },
     /// Walker-Params: element-wise multipliers of the model's parameters.
     Physics(PhysicsScales),
+    /// Meta-World: one manipulation class (its setups vary from episode to episode).
+    Class { index: usize, name: String },
 }
 
 /// Multipliers applied element-wise to the base model's parameters (Walker-Params).
@@ -208,7 +244,7 @@ pub struct PhysicsScales {
 pub enum EnvError {
     #[error(
         "unknown environment '{0}' (known: cheetah-dir, cheetah-vel, cheetah-vel-ood, \
-         ant-dir, walker-params)"
+         ant-dir, walker-params, metaworld-ml45)"
     )]
     UnknownEnv(String),
     #[error("{env} has no task {task}: its tasks are 0..{count}")]
@@ -242,6 +278,11 @@ pub enum EnvError {
     Batch(String),
     #[error(transparent)]
     Mujoco(#[from] MujocoError),
+    #[error(
+        "{0} is not simulated here on MuJoCo: its environments run in Python workers \
+         (native::envs::metaworld)"
+    )]
+    NotMujoco(EnvName),
 }
 
 /// Result of one environment step; `obs` is the observation after the step.
@@ -356,6 +397,9 @@ pub(crate) fn sum_sq(a: &[f32]) -> f64 {
 
 /// Loads a family's model from `models_dir` and makes an environment on `task`.
 pub fn make(name: EnvName, models_dir: &Path, task: usize) -> Result<Box<dyn Env>, EnvError> {
+    if !name.is_mujoco() {
+        return Err(EnvError::NotMujoco(name));
+    }
     name.check_task(task)?;
     let model = mujoco::load_model(&models_dir.join(name.model_file()))?;
     make_from_model(name, model, task)
@@ -374,6 +418,7 @@ pub fn make_from_model(
         }
         EnvName::AntDir => Box::new(AntDir::new(model, task)?),
         EnvName::WalkerParams => Box::new(WalkerParams::new(model, task)?),
+        EnvName::MetaWorldMl45 => return Err(EnvError::NotMujoco(name)),
     })
 }
 
