@@ -120,6 +120,23 @@ pub struct InnerConfig {
     pub learn_step_sizes: bool,
     /// Transitions in one adaptation batch.
     pub batch_size: usize,
+    /// Initial value of the value function's step sizes, if not `step_size_init`
+    /// (Meta-World: 1e-4).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub value_step_size_init: Option<f64>,
+    /// Initial value of the policy's step sizes, if not `step_size_init` (Meta-World: 1e-2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_step_size_init: Option<f64>,
+}
+
+impl InnerConfig {
+    /// The initial step sizes of the value function and of the policy.
+    pub fn step_size_inits(&self) -> (f64, f64) {
+        (
+            self.value_step_size_init.unwrap_or(self.step_size_init),
+            self.policy_step_size_init.unwrap_or(self.step_size_init),
+        )
+    }
 }
 
 impl Default for InnerConfig {
@@ -129,6 +146,8 @@ impl Default for InnerConfig {
             step_size_init: 1e-3,
             learn_step_sizes: true,
             batch_size: 256,
+            value_step_size_init: None,
+            policy_step_size_init: None,
         }
     }
 }
@@ -252,6 +271,11 @@ impl MacawConfig {
             ("loss.awr_max_weight", self.loss.awr_max_weight),
             ("loss.adv_coef_init", self.loss.adv_coef_init),
             ("inner.step_size_init", self.inner.step_size_init),
+            ("inner.value_step_size_init", self.inner.step_size_inits().0),
+            (
+                "inner.policy_step_size_init",
+                self.inner.step_size_inits().1,
+            ),
             ("outer.value_lr", self.outer.value_lr),
             ("outer.policy_lr", self.outer.policy_lr),
             ("outer.adaptation_lr", self.outer.adaptation_lr),

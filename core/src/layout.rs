@@ -193,25 +193,27 @@ pub fn inverse_softplus(x: f64) -> f64 {
 }
 
 impl ModelLayout {
-    /// The layout for a network configuration and environment sizes. `step_size_init` and
-    /// `adv_coef_init` are the initial values of softplus(raw) for the step sizes and for c;
-    /// the raw values are initialised as their natural logarithms, as in the reference.
+    /// The layout for a network configuration and environment sizes. `step_size_inits` (of
+    /// the value function, of the policy) and `adv_coef_init` are the initial values of
+    /// softplus(raw) for the step sizes and for c; the raw values are initialised as their
+    /// natural logarithms, as in the reference.
     pub fn new(
         net: &NetConfig,
         obs_dim: usize,
         act_dim: usize,
-        step_size_init: f64,
+        step_size_inits: (f64, f64),
         adv_coef_init: f64,
     ) -> Self {
         let mut b = Builder {
             net,
-            step_init_raw: step_size_init.ln(),
+            step_init_raw: step_size_inits.0.ln(),
             tensors: Vec::new(),
         };
         let mut value_widths = vec![obs_dim];
         value_widths.extend(&net.hidden);
         value_widths.push(1);
         let value = b.mlp("value", Group::Value, &value_widths);
+        b.step_init_raw = step_size_inits.1.ln();
         let mut policy_widths = vec![obs_dim];
         policy_widths.extend(&net.hidden);
         policy_widths.push(act_dim);

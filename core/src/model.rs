@@ -106,7 +106,7 @@ pub fn layout_for(config: &MacawConfig, obs_dim: usize, act_dim: usize) -> Model
         &config.net,
         obs_dim,
         act_dim,
-        config.inner.step_size_init,
+        config.inner.step_size_inits(),
         config.loss.adv_coef_init,
     )
 }

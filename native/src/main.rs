@@ -82,6 +82,21 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// What the Meta-World worker protocol costs: environment steps per second through the
+    /// pool and in one Python process without it (needs scripts/setup-metaworld.sh).
+    BenchMetaworld {
+        /// Environments (train classes 0..envs).
+        #[arg(long, default_value_t = 8)]
+        envs: usize,
+        /// Worker processes (1 isolates the protocol's overhead).
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        /// Steps per environment (at most 150).
+        #[arg(long, default_value_t = 150)]
+        steps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Offline data: train SAC/TD3 agents and save their whole replay history per task.
     Collect(native::data::cli::CollectArgs),
     /// Inspect offline data files.
@@ -153,6 +168,12 @@ fn main() -> ExitCode {
             gym,
             json,
         } => bench_envs(&models_dir, seconds, threads, repeat, env, gym, json),
+        Command::BenchMetaworld {
+            envs,
+            workers,
+            steps,
+            json,
+        } => bench_metaworld(envs, workers, steps, json),
         Command::Collect(args) => {
             native::data::cli::collect_command(&models_dir, &args).map_err(Into::into)
         }
@@ -207,6 +228,25 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn bench_metaworld(envs: usize, workers: usize, steps: usize, json: bool) -> Result<(), AnyError> {
+    let b = native::envs::metaworld::bench::bench(envs, workers, steps)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!(
+            "{} environments x {} steps: {:.0} steps/s through {} worker(s), {:.0} steps/s in \
+             one Python process without the protocol; overhead {:.0} us per step",
+            b.envs,
+            b.steps,
+            b.pool_steps_per_s,
+            b.workers,
+            b.python_steps_per_s,
+            b.overhead_us_per_step
+        );
+    }
+    Ok(())
 }
 
 fn env_info(dir: &Path, only: Option<EnvName>, tasks: bool, json: bool) -> Result<(), AnyError> {

@@ -325,3 +325,53 @@ fn expert_buffers_rise_from_random_to_the_expert() {
     let again = expert::collect(&one, &mut mw, |_, _| {}).unwrap();
     assert_eq!(again[0].0.buffer, data.buffer);
 }
+
+/// Meta-training on Meta-World uses the Meta-World column of Tables 4 and 5, and its
+/// evaluations report success rates; MT+FT runs as well.
+#[test]
+fn meta_training_on_metaworld_reports_success_rates() {
+    use native::data::expert::{self, ExpertConfig};
+    use native::envs::EnvName;
+    use native::train::{self, Preset, TrainConfig, Variant};
+
+    let dir = std::env::temp_dir().join(format!("macaw-mw-train-{}", std::process::id()));
+    let mut config = ExpertConfig::default_for(vec![0, 1, 48]);
+    config.episodes_per_task = 3;
+    expert::collect_command(&config, &dir, false, Some(2)).unwrap();
+    let models = native::mujoco::default_models_dir();
+    for variant in [Variant::Macaw, Variant::MtFt] {
+        let mut c = TrainConfig::new(
+            EnvName::MetaWorldMl45,
+            Preset::Smoke,
+            variant,
+            dir.clone(),
+            0,
+        )
+        .with_tasks(vec![0, 1], vec![48]);
+        assert_eq!(c.macaw.net.hidden, [300, 300, 300]);
+        assert_eq!(c.macaw.outer.value_lr, 1e-6);
+        if variant == Variant::Macaw {
+            assert_eq!(c.macaw.inner.step_size_inits(), (1e-4, 1e-2));
+            assert_eq!(c.macaw.loss.adv_coef_init, 1e-3);
+            // Ten tasks per step in the paper; capped at the two training tasks here.
+            assert_eq!(c.macaw.outer.tasks_per_step, 2);
+        } else {
+            assert_eq!(c.fine_tune.value_lr, 1e-6);
+        }
+        c.steps = 2;
+        c.fine_tune.steps = 2;
+        let run = dir.join(format!("run-{variant:?}"));
+        let out = train::run(&c, &run, &models, false, true).unwrap();
+        assert_eq!(out.evals.len(), 2);
+        for e in &out.evals {
+            for s in [e.adapted_success, e.unadapted_success] {
+                let s = s.expect("a success rate on Meta-World");
+                assert!((0.0..=1.0).contains(&s), "{s}");
+            }
+            assert!(e.adapted.is_finite() && e.unadapted.is_finite());
+        }
+        let csv = std::fs::read_to_string(run.join("eval.csv")).unwrap();
+        assert!(csv.starts_with("step,adapted,unadapted,adapted_success,unadapted_success"));
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

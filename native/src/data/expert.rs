@@ -293,17 +293,27 @@ pub fn collect_command(
         .expect("valid template"),
     );
     let t0 = std::time::Instant::now();
+    // Progress bars are hidden when stderr is not a terminal (nohup, CI): plain lines then.
+    let plain_log = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let results = collect(&todo, &mut pool, |e, records| {
         let succ = records
             .iter()
             .filter(|r| r.episodes.last().is_some_and(|x| x.success))
             .count();
-        bar.set_position(e as u64);
-        bar.set_message(format!(
-            "| success {succ}/{} at skill {:.2}",
+        let message = format!(
+            "success {succ}/{} at skill {:.2}",
             records.len(),
             skill(e - 1, todo.episodes_per_task)
-        ));
+        );
+        if plain_log && (e % 10 == 0 || e == todo.episodes_per_task) {
+            eprintln!(
+                "episode {e}/{} of each task ({:.0} s): {message}",
+                todo.episodes_per_task,
+                t0.elapsed().as_secs_f64()
+            );
+        }
+        bar.set_position(e as u64);
+        bar.set_message(format!("| {message}"));
     })?;
     bar.finish();
     pool.close()?;

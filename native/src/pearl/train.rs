@@ -78,6 +78,13 @@ impl PearlTrainConfig {
         };
         let split = env.split();
         let mut pearl = PearlConfig::default();
+        if env == EnvName::MetaWorldMl45 {
+            // Table 3's Meta-World column.
+            pearl.tasks_per_step = 16;
+            pearl.context_size = 750;
+            pearl.hidden = vec![512; 3];
+            pearl.z_dim = 8;
+        }
         pearl.tasks_per_step = pearl.tasks_per_step.min(split.train.len());
         Self {
             env: env.as_str().into(),
@@ -284,11 +291,8 @@ pub fn run(
         };
         Ok(eval::evaluate_with(env, models_dir, &agent, &config.test_tasks, &test, opts)?.0)
     };
-    let row = |learner: &PearlLearner<PearlBackend>, r: &EvalResult| EvalRow {
-        step: learner.steps(),
-        adapted: r.adapted,
-        unadapted: r.unadapted,
-    };
+    let row =
+        |learner: &PearlLearner<PearlBackend>, r: &EvalResult| EvalRow::new(learner.steps(), r);
     if start == 0 && eval_rows.is_empty() {
         eval_rows.push(row(&learner, &evaluate(&learner, 1)?));
     }

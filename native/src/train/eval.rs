@@ -26,6 +26,18 @@ pub struct EvalResult {
     pub adapted_per_task: Vec<f64>,
     /// Unadapted return per task (mean over its rollouts).
     pub unadapted_per_task: Vec<f64>,
+    /// Meta-World: success rate of the adapted policy over the tasks (and rollouts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adapted_success: Option<f64>,
+    /// Meta-World: success rate of the unadapted policy.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unadapted_success: Option<f64>,
+    /// Meta-World: adapted success rate per task.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub adapted_success_per_task: Vec<f64>,
+    /// Meta-World: unadapted success rate per task.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unadapted_success_per_task: Vec<f64>,
 }
 
 /// A trained model that turns a task's offline batch into a policy.
@@ -175,6 +187,13 @@ pub fn evaluate_with(
         buffers.len()
     );
     anyhow::ensure!(opts.rollouts > 0, "at least one rollout per task");
+    if env == EnvName::MetaWorldMl45 {
+        anyhow::ensure!(!opts.record, "recording rollouts needs a MuJoCo family");
+        return Ok((
+            evaluate_metaworld(policy, tasks, buffers, opts)?,
+            Vec::new(),
+        ));
+    }
     let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
     let mut meta = policy.unadapted()?;
     let mut out = EvalResult::default();
@@ -223,6 +242,100 @@ pub fn evaluate_with(
     out.adapted = out.adapted_per_task.iter().sum::<f64>() / n;
     out.unadapted = out.unadapted_per_task.iter().sum::<f64>() / n;
     Ok((out, recordings))
+}
+
+/// The protocol on Meta-World: the same draws of adaptation batches as [`evaluate_with`],
+/// and the rollouts of all tasks stepped together on a pool of workers (one slot per task).
+/// Rollout `r` uses the setup `49 - r mod 50` of each class (the default buffers hold
+/// setups from 0 up) and reset seed `seed + r`; an episode succeeds when the task's success
+/// test holds at some step.
+fn evaluate_metaworld(
+    policy: &dyn Adaptable,
+    tasks: &[usize],
+    buffers: &[TaskBuffer],
+    opts: EvalOptions,
+) -> Result<EvalResult> {
+    use crate::envs::metaworld::{EpisodeStart, MetaWorld, MetaWorldStep, PoolConfig, OBS_DIM};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
+    // The draws in the order of evaluate_with: task by task, rollout by rollout.
+    let mut draws = Vec::with_capacity(tasks.len());
+    for (&task, buf) in tasks.iter().zip(buffers) {
+        anyhow::ensure!(!buf.is_empty(), "the buffer of task {task} is empty");
+        draws.push(
+            (0..opts.rollouts)
+                .map(|_| buf.uniform_indices(opts.batch_size, &mut rng))
+                .collect::<Vec<_>>(),
+        );
+    }
+    let mut pool = MetaWorld::start(&PoolConfig::new(tasks.len()))?;
+    let n = tasks.len();
+    let (mut returns, mut successes) = (vec![[0.0f64; 2]; n], vec![[0.0f64; 2]; n]);
+    let mut out = MetaWorldStep::default();
+    let act_dim = crate::envs::metaworld::ACT_DIM;
+    let mut actions = vec![0.0f32; n * act_dim];
+    let mut obs = vec![0.0f32; OBS_DIM];
+    // By rollout, then task.
+    let rounds: Vec<Vec<&Vec<usize>>> = (0..opts.rollouts)
+        .map(|r| draws.iter().map(|d| &d[r]).collect())
+        .collect();
+    for (r, round) in rounds.iter().enumerate() {
+        let setups = pool.setups_per_class();
+        let starts: Vec<EpisodeStart> = tasks
+            .iter()
+            .map(|&task| EpisodeStart {
+                task,
+                setup: setups - 1 - r % setups,
+                seed: opts.seed.wrapping_add(r as u64),
+            })
+            .collect();
+        for (kind, adapted) in [(0, true), (1, false)] {
+            let mut actors = Vec::with_capacity(n);
+            for (i, &task) in tasks.iter().enumerate() {
+                actors.push(if adapted {
+                    policy
+                        .adapted(&buffers[i], round[i])
+                        .with_context(|| format!("adapting on task {task}"))?
+                } else {
+                    policy.unadapted()?
+                });
+            }
+            pool.reset(&starts, &mut out)?;
+            let mut succeeded = vec![false; n];
+            while !out.truncated {
+                for (i, actor) in actors.iter_mut().enumerate() {
+                    out.obs_f32(i, &mut obs);
+                    let a = &mut actions[i * act_dim..][..act_dim];
+                    actor.act_into(&obs, a)?;
+                    a.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
+                }
+                pool.step(&actions, &mut out)?;
+                for i in 0..n {
+                    returns[i][kind] += out.rewards[i];
+                    succeeded[i] |= out.success[i];
+                }
+            }
+            for i in 0..n {
+                successes[i][kind] += f64::from(u8::from(succeeded[i]));
+            }
+        }
+    }
+    pool.close()?;
+    let per_task = |v: &[[f64; 2]], kind: usize| -> Vec<f64> {
+        v.iter().map(|x| x[kind] / opts.rollouts as f64).collect()
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (ad, un) = (per_task(&returns, 0), per_task(&returns, 1));
+    let (ads, uns) = (per_task(&successes, 0), per_task(&successes, 1));
+    Ok(EvalResult {
+        adapted: mean(&ad),
+        unadapted: mean(&un),
+        adapted_per_task: ad,
+        unadapted_per_task: un,
+        adapted_success: Some(mean(&ads)),
+        unadapted_success: Some(mean(&uns)),
+        adapted_success_per_task: ads,
+        unadapted_success_per_task: uns,
+    })
 }
 
 /// The protocol as meta-training uses it: one rollout per task, nothing recorded.

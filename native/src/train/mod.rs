@@ -191,6 +191,10 @@ impl TrainConfig {
             Variant::MtFt if env == EnvName::WalkerParams => macaw.outer.value_lr = 1e-5,
             Variant::Macaw | Variant::MetaBc | Variant::MtFt => {}
         }
+        let mut fine_tune = FineTuneConfig::default();
+        if env == EnvName::MetaWorldMl45 {
+            metaworld_config(variant, &mut macaw, &mut fine_tune);
+        }
         let (steps, eval_every, checkpoint_every, log_every) = match preset {
             Preset::Default => (10_000, 1_000, 1_000, 50),
             Preset::Paper => (1_000_000, 10_000, 10_000, 100),
@@ -212,7 +216,7 @@ impl TrainConfig {
             test_tasks: split.test.clone(),
             seed,
             adaptation_window: None,
-            fine_tune: FineTuneConfig::default(),
+            fine_tune,
         }
     }
 
@@ -279,6 +283,23 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+}
+
+/// The Meta-World column of the paper's Tables 4 and 5: MACAW with 3 x 300 networks, 10 tasks
+/// per step, advantage coefficient 1e-3, outer value learning rate 1e-6 and inner step sizes
+/// starting at 1e-2 (policy) and 1e-4 (value); MT+FT with 3 x 300 networks and value learning
+/// rates 1e-6 in training and fine-tuning.
+fn metaworld_config(variant: Variant, macaw: &mut MacawConfig, fine_tune: &mut FineTuneConfig) {
+    macaw.net.hidden = vec![300; 3];
+    macaw.outer.value_lr = 1e-6;
+    if variant == Variant::MtFt {
+        fine_tune.value_lr = 1e-6;
+    } else {
+        macaw.outer.tasks_per_step = 10;
+        macaw.loss.adv_coef_init = 1e-3;
+        macaw.inner.policy_step_size_init = Some(1e-2);
+        macaw.inner.value_step_size_init = Some(1e-4);
     }
 }
 
@@ -366,6 +387,33 @@ pub struct EvalRow {
     pub adapted: f64,
     /// Mean unadapted return over test tasks.
     pub unadapted: f64,
+    /// Meta-World: adapted success rate over test tasks (empty for the MuJoCo families).
+    #[serde(default)]
+    pub adapted_success: Option<f64>,
+    /// Meta-World: unadapted success rate over test tasks.
+    #[serde(default)]
+    pub unadapted_success: Option<f64>,
+}
+
+impl EvalRow {
+    /// The row of an evaluation at `step`.
+    pub fn new(step: u64, r: &eval::EvalResult) -> Self {
+        EvalRow {
+            step,
+            adapted: r.adapted,
+            unadapted: r.unadapted,
+            adapted_success: r.adapted_success,
+            unadapted_success: r.unadapted_success,
+        }
+    }
+
+    /// `" (success rate adapted a, unadapted u)"` on Meta-World, empty otherwise.
+    pub fn success_note(&self) -> String {
+        match (self.adapted_success, self.unadapted_success) {
+            (Some(a), Some(u)) => format!(" (success rate adapted {a:.2}, unadapted {u:.2})"),
+            _ => String::new(),
+        }
+    }
 }
 
 /// Reads the rows written by [`write_rows`] (none when the file does not exist).
@@ -571,11 +619,7 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
             n_in,
             config.seed ^ 0xe7a1,
         )?;
-        Ok(EvalRow {
-            step: learner.steps(),
-            adapted: r.adapted,
-            unadapted: r.unadapted,
-        })
+        Ok(EvalRow::new(learner.steps(), &r))
     };
     if start == 0 && eval_rows.is_empty() {
         eval_rows.push(evaluate(&learner)?);
@@ -605,10 +649,11 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
                 // Progress bars are hidden when stderr is not a terminal (nohup, CI): say
                 // where the run is at every evaluation instead.
                 eprintln!(
-                    "step {done}/{}: test return adapted {:.1}, unadapted {:.1}; value loss {:.4}, policy loss {:.4}; {:.2} steps/s",
+                    "step {done}/{}: test return adapted {:.1}, unadapted {:.1}{}; value loss {:.4}, policy loss {:.4}; {:.2} steps/s",
                     config.steps,
                     row.adapted,
                     row.unadapted,
+                    row.success_note(),
                     report.value_outer,
                     report.policy_outer,
                     (done - start) as f64 / t0.elapsed().as_secs_f64()
@@ -879,13 +924,40 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
     export(&outcome.model, &config, &export_dir, config.seed)?;
     if let Some(last) = outcome.evals.last() {
         println!(
-            "step {}: mean test return adapted {:.1}, unadapted {:.1}; run folder {}, model in {}",
+            "step {}: mean test return adapted {:.1}, unadapted {:.1}{}; run folder {}, model in {}",
             last.step,
             last.adapted,
             last.unadapted,
+            last.success_note(),
             run_dir.display(),
             export_dir.display()
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An `eval.csv` written before the success columns existed still resumes.
+    #[test]
+    fn eval_rows_without_success_columns_read_back() {
+        let dir = std::env::temp_dir().join(format!("macaw-evalrows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let old = dir.join("old.csv");
+        std::fs::write(&old, "step,adapted,unadapted\n0,-1.5,-2.5\n").unwrap();
+        let rows: Vec<EvalRow> = read_rows(&old).unwrap();
+        assert_eq!(rows[0].adapted_success, None);
+        assert_eq!(rows[0].unadapted, -2.5);
+        let new = dir.join("new.csv");
+        let mut row = rows[0].clone();
+        row.adapted_success = Some(0.4);
+        write_rows(&new, &[rows[0].clone(), row.clone()]).unwrap();
+        assert_eq!(
+            read_rows::<EvalRow>(&new).unwrap(),
+            vec![rows[0].clone(), row]
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

@@ -158,6 +158,16 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
             println!("{t:>4}  {ad:>7.1}  {un:>9.1}");
         }
         println!("mean  {:>7.1}  {:>9.1}", result.adapted, result.unadapted);
+        if let (Some(ad), Some(un)) = (result.adapted_success, result.unadapted_success) {
+            println!("success rate: adapted {ad:.2}, unadapted {un:.2}");
+            for ((t, a), u) in tasks
+                .iter()
+                .zip(&result.adapted_success_per_task)
+                .zip(&result.unadapted_success_per_task)
+            {
+                println!("{t:>4}  {a:>7.2}  {u:>9.2}");
+            }
+        }
         if let Some(dir) = &a.record {
             println!("rollouts recorded in {}", dir.display());
         }

@@ -11,6 +11,7 @@
 //! The paper used Meta-World v1, whose rewards spanned five orders of magnitude; this uses
 //! the current release's (v3) rewards, which lie in [0, 10] per step.
 
+pub mod bench;
 pub mod pool;
 pub mod protocol;
 
