@@ -267,8 +267,8 @@ fn expert_buffers_rise_from_random_to_the_expert() {
     use native::data::format::{read_task_data_for, task_path};
     use native::envs::EnvName;
 
-    // bin-picking, door-lock, door-unlock: test classes whose experts succeed in 150 steps.
-    let mut config = ExpertConfig::default_for(vec![45, 48, 49]);
+    // reach (whose expert needs the goal the observations hide), door-lock, door-unlock.
+    let mut config = ExpertConfig::default_for(vec![39, 48, 49]);
     config.episodes_per_task = 9;
     let dir = std::env::temp_dir().join(format!("macaw-mw-data-{}", std::process::id()));
     let files = expert::collect_command(&config, &dir, false, Some(2)).unwrap();
@@ -282,6 +282,7 @@ fn expert_buffers_rise_from_random_to_the_expert() {
     for r in &records {
         let (s0, r0) = expert::summary(r, 0, 3);
         let (s1, r1) = expert::summary(r, 6, 9);
+        assert!(s1 >= 0.66, "{}: the expert end succeeded in {s1} of its episodes", r.class);
         first += s0 / 3.0;
         last += s1 / 3.0;
         ret_first += r0 / 3.0;

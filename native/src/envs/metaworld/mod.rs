@@ -8,6 +8,9 @@
 //! [`EPISODE_LEN`] steps. One offline buffer per class, as in the paper, then holds
 //! episodes of many setups: the continuous randomisation within a task of appendix C.3.
 //!
+//! As in ML45, observations hide the goal position (their last three numbers are zero): a
+//! task's goal is to be inferred from its rewards. Only the scripted experts see it.
+//!
 //! The paper used Meta-World v1, whose rewards spanned five orders of magnitude; this uses
 //! the current release's (v3) rewards, which lie in [0, 10] per step.
 

@@ -343,7 +343,8 @@ impl MetaWorld {
         Ok(())
     }
 
-    /// The scripted expert's action for each slot's current observation (not clipped).
+    /// The scripted expert's action for each slot's current state (not clipped); the expert
+    /// sees the goal, which the observations hide.
     pub fn expert_actions(&mut self, out: &mut Vec<f32>) -> Result<(), MetaWorldError> {
         if !self.started {
             return Err(MetaWorldError::Usage(

@@ -16,8 +16,8 @@ Ops:
               -> per slot: observation (obs_dim f64)
   STEP (2):   per slot: action (act_dim f32)
               -> per slot: observation (obs_dim f64), reward f64, success f64
-  EXPERT (3): -> per slot: the scripted expert's action for the current observation
-                 (act_dim f64, not clipped)
+  EXPERT (3): -> per slot: the scripted expert's action for the current observation with
+                 the goal filled in (ML45 hides it from the agent), act_dim f64, not clipped
   ECHO (4):   any number of f32 -> the same numbers as f64 (tests the codec)
   CLOSE (5):  -> empty; the worker exits
 
@@ -86,6 +86,13 @@ class Slot:
         self.env = None
         self.expert = None
         self.obs = None
+
+    def expert_action(self):
+        # ML45 hides the goal from the agent (the last 3 numbers are zero): the task is to
+        # be inferred from rewards. The scripted experts need it, so they see it.
+        full = self.obs.copy()
+        full[36:39] = self.env._get_pos_goal()
+        return self.expert.get_action(full)
 
     def reset(self, name, task, seed):
         if name not in self.envs:
@@ -157,7 +164,7 @@ def main():
                     rows.append(np.concatenate([o, [r, info["success"]]]))
                 send(out, 0, np.asarray(rows, dtype="<f8").tobytes())
             elif op == EXPERT:
-                acts = [s.expert.get_action(s.obs) for s in slots]
+                acts = [s.expert_action() for s in slots]
                 send(out, 0, np.asarray(acts, dtype="<f8").tobytes())
             elif op == ECHO:
                 send(out, 0, np.frombuffer(payload, dtype="<f4").astype("<f8").tobytes())
