@@ -230,6 +230,9 @@ fn a_killed_worker_is_an_error_not_a_hang() {
         "{err}"
     );
     assert!(err.to_string().contains("signal: 9"), "{err}");
+    // The other worker's answer was read; the pool refuses further work instead of hanging.
+    let again = mw.reset(&starts, &mut out).unwrap_err().to_string();
+    assert!(again.contains("start a new one"), "{again}");
 }
 
 #[test]
@@ -282,7 +285,11 @@ fn expert_buffers_rise_from_random_to_the_expert() {
     for r in &records {
         let (s0, r0) = expert::summary(r, 0, 3);
         let (s1, r1) = expert::summary(r, 6, 9);
-        assert!(s1 >= 0.66, "{}: the expert end succeeded in {s1} of its episodes", r.class);
+        assert!(
+            s1 >= 0.66,
+            "{}: the expert end succeeded in {s1} of its episodes",
+            r.class
+        );
         first += s0 / 3.0;
         last += s1 / 3.0;
         ret_first += r0 / 3.0;

@@ -177,7 +177,7 @@ pub struct MetaWorld {
     setups: usize,
     elapsed: usize,
     started: bool,
-    payload: Vec<u8>,
+    broken: bool,
 }
 
 impl MetaWorld {
@@ -238,7 +238,7 @@ impl MetaWorld {
             setups: setups as usize,
             elapsed: 0,
             started: false,
-            payload: Vec::new(),
+            broken: false,
         })
     }
 
@@ -280,21 +280,17 @@ impl MetaWorld {
                 )));
             }
         }
+        let mut payloads = Vec::with_capacity(self.workers.len());
         let mut first = 0;
-        for i in 0..self.workers.len() {
-            let n = self.workers[i].slots;
-            self.payload.clear();
-            for s in &starts[first..first + n] {
-                protocol::put_reset(&mut self.payload, s.task as u32, s.setup as u32, s.seed);
+        for w in &self.workers {
+            let mut payload = Vec::with_capacity(16 * w.slots);
+            for s in &starts[first..first + w.slots] {
+                protocol::put_reset(&mut payload, s.task as u32, s.setup as u32, s.seed);
             }
-            self.workers[i].send(i, Op::Reset, &self.payload)?;
-            first += n;
+            payloads.push(payload);
+            first += w.slots;
         }
-        out.obs.clear();
-        for i in 0..self.workers.len() {
-            let values = self.receive_f64s(i, self.workers[i].slots * OBS_DIM)?;
-            out.obs.extend_from_slice(&values);
-        }
+        out.obs = self.exchange(Op::Reset, &payloads, OBS_DIM)?;
         let n = self.num_envs();
         out.rewards = vec![0.0; n];
         out.success = vec![false; n];
@@ -319,24 +315,23 @@ impl MetaWorld {
                 self.elapsed
             )));
         }
+        let mut payloads = Vec::with_capacity(self.workers.len());
         let mut first = 0;
-        for i in 0..self.workers.len() {
-            let n = self.workers[i].slots * ACT_DIM;
-            self.payload.clear();
-            protocol::put_f32s(&mut self.payload, &actions[first..first + n]);
-            self.workers[i].send(i, Op::Step, &self.payload)?;
+        for w in &self.workers {
+            let n = w.slots * ACT_DIM;
+            let mut payload = Vec::with_capacity(4 * n);
+            protocol::put_f32s(&mut payload, &actions[first..first + n]);
+            payloads.push(payload);
             first += n;
         }
+        let values = self.exchange(Op::Step, &payloads, OBS_DIM + 2)?;
         out.obs.clear();
         out.rewards.clear();
         out.success.clear();
-        for i in 0..self.workers.len() {
-            let values = self.receive_f64s(i, self.workers[i].slots * (OBS_DIM + 2))?;
-            for row in values.chunks_exact(OBS_DIM + 2) {
-                out.obs.extend_from_slice(&row[..OBS_DIM]);
-                out.rewards.push(row[OBS_DIM]);
-                out.success.push(row[OBS_DIM + 1] > 0.5);
-            }
+        for row in values.chunks_exact(OBS_DIM + 2) {
+            out.obs.extend_from_slice(&row[..OBS_DIM]);
+            out.rewards.push(row[OBS_DIM]);
+            out.success.push(row[OBS_DIM + 1] > 0.5);
         }
         self.elapsed += 1;
         out.truncated = self.elapsed >= EPISODE_LEN;
@@ -351,23 +346,28 @@ impl MetaWorld {
                 "the expert needs an observation: reset first".into(),
             ));
         }
-        for i in 0..self.workers.len() {
-            self.workers[i].send(i, Op::Expert, &[])?;
-        }
+        let values = self.exchange(Op::Expert, &[], ACT_DIM)?;
         out.clear();
-        for i in 0..self.workers.len() {
-            let values = self.receive_f64s(i, self.workers[i].slots * ACT_DIM)?;
-            out.extend(values.iter().map(|&v| v as f32));
-        }
+        out.extend(values.iter().map(|&v| v as f32));
         Ok(())
     }
 
     /// Sends f32 numbers to worker 0 and returns what it decoded, as f64 (codec check).
     pub fn echo(&mut self, values: &[f32]) -> Result<Vec<f64>, MetaWorldError> {
-        self.payload.clear();
-        protocol::put_f32s(&mut self.payload, values);
-        self.workers[0].send(0, Op::Echo, &self.payload)?;
-        self.receive_f64s(0, values.len())
+        self.check_usable()?;
+        let mut payload = Vec::with_capacity(4 * values.len());
+        protocol::put_f32s(&mut payload, values);
+        let answer = self.workers[0]
+            .send(0, Op::Echo, &payload)
+            .and_then(|()| self.workers[0].receive(0))
+            .and_then(|p| decode_f64s(0, &p, values.len()));
+        if matches!(
+            answer,
+            Err(MetaWorldError::WorkerDied { .. } | MetaWorldError::Protocol { .. })
+        ) {
+            self.broken = true;
+        }
+        answer
     }
 
     /// The process ids of the workers (to watch or stop them).
@@ -397,15 +397,72 @@ impl MetaWorld {
         Ok(())
     }
 
-    fn receive_f64s(&mut self, i: usize, n: usize) -> Result<Vec<f64>, MetaWorldError> {
-        let payload = self.workers[i].receive(i)?;
-        match protocol::f64s(&payload) {
-            Some(v) if v.len() == n => Ok(v),
-            _ => Err(MetaWorldError::Protocol {
-                worker: i,
-                what: format!("expected {n} f64 numbers, got {} bytes", payload.len()),
-            }),
+    fn check_usable(&self) -> Result<(), MetaWorldError> {
+        if self.broken {
+            return Err(MetaWorldError::Usage(
+                "this Meta-World pool stopped after an earlier error (a worker died or \
+                 answered out of protocol): start a new one"
+                    .into(),
+            ));
         }
+        Ok(())
+    }
+
+    /// Sends `op` with `payloads[i]` (none: empty) to every worker i first, then reads every
+    /// answer: `per_slot` f64 numbers per slot, concatenated in slot order. Every worker's
+    /// answer is read even after an error, so the workers stay in step with the pool; a dead
+    /// worker or a malformed answer breaks the pool, and later calls are refused.
+    fn exchange(
+        &mut self,
+        op: Op,
+        payloads: &[Vec<u8>],
+        per_slot: usize,
+    ) -> Result<Vec<f64>, MetaWorldError> {
+        self.check_usable()?;
+        let mut error = None;
+        let mut sent = vec![false; self.workers.len()];
+        for (i, w) in self.workers.iter_mut().enumerate() {
+            let payload = payloads.get(i).map_or(&[][..], Vec::as_slice);
+            match w.send(i, op, payload) {
+                Ok(()) => sent[i] = true,
+                Err(e) => {
+                    error.get_or_insert(e);
+                }
+            }
+        }
+        let mut values = Vec::with_capacity(self.num_envs() * per_slot);
+        for (i, w) in self.workers.iter_mut().enumerate() {
+            if !sent[i] {
+                continue;
+            }
+            let n = w.slots * per_slot;
+            match w.receive(i).and_then(|p| decode_f64s(i, &p, n)) {
+                Ok(v) => values.extend_from_slice(&v),
+                Err(e) => {
+                    error.get_or_insert(e);
+                }
+            }
+        }
+        match error {
+            None => Ok(values),
+            Some(e) => {
+                if !matches!(e, MetaWorldError::Worker { .. }) {
+                    self.broken = true;
+                }
+                Err(e)
+            }
+        }
+    }
+}
+
+/// `n` f64 numbers from worker `i`'s answer.
+fn decode_f64s(i: usize, payload: &[u8], n: usize) -> Result<Vec<f64>, MetaWorldError> {
+    match protocol::f64s(payload) {
+        Some(v) if v.len() == n => Ok(v),
+        _ => Err(MetaWorldError::Protocol {
+            worker: i,
+            what: format!("expected {n} f64 numbers, got {} bytes", payload.len()),
+        }),
     }
 }
 
