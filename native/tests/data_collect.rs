@@ -168,12 +168,12 @@ fn resume_continues_exactly() {
         let out = out_dir("resumed");
         let dir = mujoco::default_models_dir();
         let mut env = envs::make(c.env, &dir, 1).unwrap();
-        let mut s = RunState::<DefaultBackend>::new(c.clone(), env.as_ref()).unwrap();
-        s.run_episode(env.as_mut()).unwrap();
-        s.run_episode(env.as_mut()).unwrap();
+        let mut s = RunState::<DefaultBackend>::new(c.clone(), &env).unwrap();
+        s.run_episode(&mut env).unwrap();
+        s.run_episode(&mut env).unwrap();
         s.save_checkpoint(&collect::checkpoint_path(&out, &c))
             .unwrap();
-        s.run_episode(env.as_mut()).unwrap();
+        s.run_episode(&mut env).unwrap();
         drop(s);
         // Without --resume an existing checkpoint is refused.
         let refused = collect::run::<DefaultBackend>(c.clone(), &dir, &out, RunOptions::default());
@@ -199,13 +199,13 @@ fn resume_continues_exactly() {
             "{algo:?}: resumed data equals an uninterrupted run"
         );
         // A checkpoint of other settings is refused.
-        let mut s = RunState::<DefaultBackend>::new(c.clone(), env.as_ref()).unwrap();
-        s.run_episode(env.as_mut()).unwrap();
+        let mut s = RunState::<DefaultBackend>::new(c.clone(), &env).unwrap();
+        s.run_episode(&mut env).unwrap();
         let p = collect::checkpoint_path(&out, &c);
         s.save_checkpoint(&p).unwrap();
         let mut c3 = c.clone();
         c3.seed += 1;
-        let mut s3 = RunState::<DefaultBackend>::new(c3, env.as_ref()).unwrap();
+        let mut s3 = RunState::<DefaultBackend>::new(c3, &env).unwrap();
         assert!(s3.load_checkpoint(&p).is_err());
     }
 }

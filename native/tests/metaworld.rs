@@ -383,3 +383,73 @@ fn meta_training_on_metaworld_reports_success_rates() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// SAC collects through a worker like on MuJoCo: 150-step episodes over successive setups,
+/// the class in the metadata, and a resumed run equals an uninterrupted one.
+#[test]
+fn sac_collection_through_a_worker_resumes_exactly() {
+    use native::data::collect::{
+        self, Algo, DefaultBackend, Mode, RunConfig, RunOptions, RunState,
+    };
+    use native::data::collect_env::MetaWorldEpisodes;
+    use native::data::read_task_data;
+    use native::envs::{EnvName, TaskParams};
+
+    let mut c = RunConfig::new(
+        EnvName::MetaWorldMl45,
+        vec![48],
+        Mode::PerTask,
+        Algo::Sac,
+        3,
+    );
+    c.steps_per_task = 3 * EPISODE_LEN as u64;
+    c.random_steps = 150;
+    c.update_after = 100;
+    c.batch_size = 16;
+    c.checkpoint_every = 0;
+    c.sac.hidden = vec![16, 16];
+    let models = native::mujoco::default_models_dir();
+    let dir = std::env::temp_dir().join(format!("macaw-mw-sac-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |out: &std::path::Path, resume: bool| {
+        let opts = RunOptions {
+            resume,
+            ..Default::default()
+        };
+        let o = collect::run::<DefaultBackend>(c.clone(), &models, out, opts).unwrap();
+        assert_eq!(o.files.len(), 1);
+        read_task_data(&o.files[0]).unwrap()
+    };
+    let whole = run(&dir.join("whole"), false);
+    assert_eq!(whole.len(), 3 * EPISODE_LEN);
+    assert_eq!(whole.trajectories(), 3);
+    assert!(whole.buffer.terminals.iter().all(|&t| t == 0.0));
+    assert_eq!(whole.meta.algo, "sac");
+    assert_eq!(
+        whole.meta.task_params,
+        Some(TaskParams::Class {
+            index: 48,
+            name: "door-lock-v3".into()
+        })
+    );
+    // Successive episodes use successive setups: the door starts elsewhere.
+    let first_obs = |e: usize| &whole.buffer.obs[e * EPISODE_LEN * OBS_DIM..][..OBS_DIM];
+    assert_ne!(first_obs(0)[4..7], first_obs(1)[4..7]);
+
+    // Interrupted after a checkpoint at one episode; the second is lost with the "kill".
+    let out = dir.join("resumed");
+    let mut env = MetaWorldEpisodes::start().unwrap();
+    let mut s = RunState::<DefaultBackend>::new(c.clone(), &env).unwrap();
+    let p = s.run_episode(&mut env).unwrap();
+    assert!(p.success.is_some(), "Meta-World episodes report success");
+    s.save_checkpoint(&collect::checkpoint_path(&out, &c))
+        .unwrap();
+    s.run_episode(&mut env).unwrap();
+    drop(s);
+    assert_eq!(
+        run(&out, true),
+        whole,
+        "resumed data equals an uninterrupted run"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -21,7 +21,8 @@ pub const CHECK_RETURN: f64 = -60.0;
 pub enum Preset {
     /// This repository's budget: finishes on a 2-core machine (see native/README.md).
     Default,
-    /// The paper's sizes: per-task agents, 2.5M steps (Cheetah), 2M (Ant), 1M (Walker).
+    /// The paper's sizes: per-task agents, 2.5M steps (Cheetah), 2M (Ant), 1M (Walker), 5M
+    /// (Meta-World, SAC).
     Paper,
 }
 
@@ -120,6 +121,7 @@ fn parse_env(s: &str) -> Result<EnvName, String> {
 pub fn preset_steps(preset: Preset, env: EnvName, mode: Mode) -> u64 {
     match (preset, mode) {
         (Preset::Paper, _) => match env {
+            EnvName::MetaWorldMl45 => 5_000_000,
             EnvName::AntDir => 2_000_000,
             EnvName::WalkerParams => 1_000_000,
             _ => 2_500_000,
@@ -200,7 +202,7 @@ fn style() -> ProgressStyle {
 
 /// `native collect`.
 pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataError> {
-    if a.env == EnvName::MetaWorldMl45 {
+    if a.env == EnvName::MetaWorldMl45 && a.preset == Preset::Default && a.algo.is_none() {
         return collect_metaworld(a);
     }
     let configs = run_configs(a)?;
@@ -229,8 +231,12 @@ pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataErr
                 bar.set_prefix(name.clone());
                 Box::new(move |p| {
                     bar.set_position(p.env_steps.min(total));
+                    let success = match p.success {
+                        Some(true) => " (success)",
+                        _ => "",
+                    };
                     bar.set_message(format!(
-                        "updates {} | task {} return {:.1}",
+                        "updates {} | task {} return {:.1}{success}",
                         p.updates, p.task, p.episode_return
                     ));
                     if p.env_steps >= total {
@@ -266,7 +272,11 @@ pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataErr
         for (step, ret) in &out.evals {
             println!("  eval at {step:>8} steps: return {ret:.1}");
         }
-        let stats = serde_json::json!({"config": config, "stats": s, "evals": out.evals, "final_eval": out.final_eval});
+        if let Some((k, n)) = out.recent_success {
+            println!("  success in {k} of the last {n} episodes");
+        }
+        let stats = serde_json::json!({"config": config, "stats": s, "evals": out.evals,
+            "final_eval": out.final_eval, "recent_success": out.recent_success});
         let stats_path = a
             .out
             .join(config.env.as_str())
@@ -346,6 +356,9 @@ fn collect_parallel(
                 .stderr(log);
             if a.resume {
                 cmd.arg("--resume");
+            }
+            if let Some(lr) = a.lr {
+                cmd.args(["--lr", &lr.to_string()]);
             }
             let child = cmd
                 .spawn()
@@ -517,16 +530,9 @@ fn collect_metaworld(a: &CollectArgs) -> Result<(), DataError> {
     ];
     if let Some((flag, _)) = unused.iter().find(|(_, set)| *set) {
         return Err(DataError::Config(format!(
-            "{flag} does not apply to metaworld-ml45, whose buffers come from the scripted experts"
+            "{flag} does not apply to metaworld-ml45's default buffers, which come from the \
+             scripted experts; add --algo sac (or --preset paper) to collect with an RL agent"
         )));
-    }
-    if a.preset == Preset::Paper {
-        return Err(DataError::Config(
-            "--preset paper (SAC per class for 5M steps, as the paper) is not available for \
-             metaworld-ml45: its SAC collection through the workers is not built; the default \
-             builds scripted-expert buffers"
-                .into(),
-        ));
     }
     let env = EnvName::MetaWorldMl45;
     let tasks = a

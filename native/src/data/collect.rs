@@ -1,5 +1,6 @@
 //! The collector: trains an RL agent from scratch and keeps its whole replay history, in
-//! order, as the offline data of each task (MACAW appendix D.2).
+//! order, as the offline data of each task (MACAW appendix D.2), on a MuJoCo family or on
+//! Meta-World through one Python worker ([`super::collect_env`]).
 //!
 //! Two modes:
 //! - **per-task** (the paper): one agent per task, trained on that task alone; its replay
@@ -31,11 +32,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::agent::{pack, unpack, Agent, Minibatch};
+use super::collect_env::{self, CollectEnv};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
 use super::sac::{Sac, SacConfig};
 use super::td3::{Td3, Td3Config};
 use super::DataError;
-use crate::envs::{self, Env, EnvName, TaskParams, EPISODE_LEN};
+use crate::envs::{EnvName, TaskParams};
 
 /// The default backend of the collectors.
 pub type DefaultBackend = burn::backend::Autodiff<burn_flex::Flex>;
@@ -200,6 +202,10 @@ pub fn reset_seed(seed: u64, task: usize, episode: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The episode number evaluation `e` passes to the environment is `EVAL_EPISODE - e`: on
+/// Meta-World the setups 49, 48, ..., which the collection reaches last.
+const EVAL_EPISODE: u64 = 49;
+
 /// The agent's generator seed of a run.
 fn agent_seed(c: &RunConfig) -> u64 {
     reset_seed(
@@ -360,6 +366,8 @@ pub struct Progress {
     pub updates: u64,
     pub episode: u64,
     pub episode_return: f64,
+    /// Whether the episode met the task's success test (Meta-World).
+    pub success: Option<bool>,
     pub task: usize,
 }
 
@@ -375,7 +383,7 @@ pub struct RunStats {
 
 impl<B: AutodiffBackend> RunState<B> {
     /// A fresh run.
-    pub fn new(config: RunConfig, env: &dyn Env) -> Result<Self, DataError> {
+    pub fn new(config: RunConfig, env: &dyn CollectEnv) -> Result<Self, DataError> {
         config.check()?;
         let task_params: Vec<TaskParams> = config
             .tasks
@@ -472,17 +480,18 @@ impl<B: AutodiffBackend> RunState<B> {
     }
 
     /// Collects one episode (with the updates that go with its steps).
-    pub fn run_episode(&mut self, env: &mut dyn Env) -> Result<Progress, DataError> {
+    pub fn run_episode(&mut self, env: &mut dyn CollectEnv) -> Result<Progress, DataError> {
         let slot = self.next_slot();
         let task = self.config.tasks[slot];
-        env.set_task(task)?;
-        let mut obs = env
-            .reset(reset_seed(self.config.seed, task, self.episodes_done))
-            .to_vec();
+        let seed = reset_seed(self.config.seed, task, self.episodes_done);
+        // The task's own episode count picks Meta-World's setup (exact there: its episodes
+        // never end early; the MuJoCo families ignore it).
+        let task_episode = self.task_steps[slot] / self.config.env.episode_len() as u64;
+        let mut obs = env.reset(task, task_episode, seed)?.to_vec();
         let (o, a) = (self.replay.obs_dim, self.replay.act_dim);
         let mut ret = 0.0;
         let episode = self.episodes_done as u32;
-        for _ in 0..EPISODE_LEN {
+        for _ in 0..self.config.env.episode_len() {
             let action: Vec<f32> = if self.env_steps < self.config.random_steps {
                 (0..a)
                     .map(|_| self.rng.random_range(-1.0f32..1.0))
@@ -527,6 +536,7 @@ impl<B: AutodiffBackend> RunState<B> {
             updates: self.agent.updates(),
             episode: self.episodes_done,
             episode_return: ret,
+            success: env.episode_success(),
             task,
         })
     }
@@ -535,17 +545,19 @@ impl<B: AutodiffBackend> RunState<B> {
     /// seeds apart from the collection's; the run's generator is not touched).
     pub fn evaluate(
         &self,
-        env: &mut dyn Env,
+        env: &mut dyn CollectEnv,
         slot: usize,
         episodes: u64,
     ) -> Result<f64, DataError> {
         let task = self.config.tasks[slot];
-        env.set_task(task)?;
         let mut dummy = ChaCha8Rng::seed_from_u64(0);
         let mut total = 0.0;
         for e in 0..episodes {
-            let mut obs = env.reset(reset_seed(!self.config.seed, task, e)).to_vec();
-            for _ in 0..EPISODE_LEN {
+            let seed = reset_seed(!self.config.seed, task, e);
+            let mut obs = env
+                .reset(task, EVAL_EPISODE.saturating_sub(e), seed)?
+                .to_vec();
+            for _ in 0..self.config.env.episode_len() {
                 let x = self.agent_obs(&obs, slot);
                 let action = self.agent.act(&x, false, &mut dummy);
                 let s = env.step(&action)?;
@@ -683,7 +695,13 @@ pub struct RunOutput {
     /// (env steps, mean deterministic return) pairs.
     pub evals: Vec<(u64, f64)>,
     pub final_eval: Option<f64>,
+    /// (successes, episodes) among the last [`RECENT_EPISODES`] episodes this process
+    /// collected, on families with a success test (Meta-World).
+    pub recent_success: Option<(usize, usize)>,
 }
+
+/// Episodes [`RunOutput::recent_success`] counts.
+pub const RECENT_EPISODES: usize = 20;
 
 /// A whole run: (resume,) collect with checkpoints, write the task files, remove the
 /// checkpoint.
@@ -693,8 +711,11 @@ pub fn run<B: AutodiffBackend>(
     out: &Path,
     mut opts: RunOptions,
 ) -> Result<RunOutput, DataError> {
-    let mut env = envs::make(config.env, models_dir, config.tasks[0])?;
-    let mut eval_env = envs::make(config.env, models_dir, config.tasks[0])?;
+    let mut env = collect_env::make(config.env, models_dir, config.tasks[0])?;
+    let mut eval_env = match opts.eval_every {
+        0 => None,
+        _ => Some(collect_env::make(config.env, models_dir, config.tasks[0])?),
+    };
     let ckpt = checkpoint_path(out, &config);
     let mut state = RunState::<B>::new(config, env.as_ref())?;
     if ckpt.exists() {
@@ -709,14 +730,22 @@ pub fn run<B: AutodiffBackend>(
     let start = Instant::now();
     let (steps0, updates0) = (state.env_steps, state.agent.updates());
     let mut evals = Vec::new();
+    let mut recent = std::collections::VecDeque::new();
     let every = state.config.checkpoint_every;
     while !state.finished() {
         let before = state.env_steps;
         let p = state.run_episode(env.as_mut())?;
+        if let Some(ok) = p.success {
+            if recent.len() == RECENT_EPISODES {
+                recent.pop_front();
+            }
+            recent.push_back(ok);
+        }
         if let Some(f) = opts.on_episode.as_mut() {
             f(&p);
         }
         if opts.eval_every > 0 && before / opts.eval_every != state.env_steps / opts.eval_every {
+            let eval_env = eval_env.as_mut().expect("made when evaluating");
             let ret = state.evaluate(eval_env.as_mut(), 0, 1)?;
             evals.push((state.env_steps, ret));
             if let Some(f) = opts.on_eval.as_mut() {
@@ -730,6 +759,7 @@ pub fn run<B: AutodiffBackend>(
     let seconds = start.elapsed().as_secs_f64();
     let (steps, updates) = (state.env_steps - steps0, state.agent.updates() - updates0);
     let final_eval = if opts.eval_every > 0 {
+        let eval_env = eval_env.as_mut().expect("made when evaluating");
         Some(state.evaluate(eval_env.as_mut(), 0, 5)?)
     } else {
         None
@@ -754,5 +784,7 @@ pub fn run<B: AutodiffBackend>(
         },
         evals,
         final_eval,
+        recent_success: (!recent.is_empty())
+            .then(|| (recent.iter().filter(|&&ok| ok).count(), recent.len())),
     })
 }

@@ -6,6 +6,7 @@
 pub mod agent;
 pub mod cli;
 pub mod collect;
+pub mod collect_env;
 pub mod expert;
 pub mod format;
 #[cfg(feature = "hdf5")]

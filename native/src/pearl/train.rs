@@ -328,10 +328,11 @@ pub fn run(
             let r = row(&learner, &evaluate(&learner, 1)?);
             if plain_log {
                 eprintln!(
-                    "step {done}/{}: test return after inference {:.1}, prior z {:.1}; Q loss {:.3}, KL {:.3}; {:.2} steps/s",
+                    "step {done}/{}: test return after inference {:.1}, prior z {:.1}{}; Q loss {:.3}, KL {:.3}; {:.2} steps/s",
                     config.steps,
                     r.adapted,
                     r.unadapted,
+                    r.success_note(),
                     stats.q_loss,
                     stats.kl,
                     (done - start) as f64 / t0.elapsed().as_secs_f64()
@@ -471,22 +472,28 @@ pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
     let out = run(&config, &run_dir, models_dir, args.resume, false)?;
+    let last = &out.last;
     println!(
-        "step {}: mean test return with z inferred from {} transitions {:.1}, with z = 0 {:.1} ({} rollouts per task); run folder {}",
+        "step {}: mean test return with z inferred from {} transitions {:.1}, with z = 0 {:.1}{} ({} rollouts per task); run folder {}",
         out.learner.steps(),
         config.eval_batch,
-        out.last.adapted,
-        out.last.unadapted,
+        last.adapted,
+        last.unadapted,
+        EvalRow::new(out.learner.steps(), last).success_note(),
         config.final_rollouts,
         run_dir.display()
     );
-    for (t, (a, u)) in config.test_tasks.iter().zip(
-        out.last
-            .adapted_per_task
-            .iter()
-            .zip(&out.last.unadapted_per_task),
-    ) {
-        println!("  task {t}: {a:.1} / {u:.1}");
+    for (i, t) in config.test_tasks.iter().enumerate() {
+        let (a, u) = (last.adapted_per_task[i], last.unadapted_per_task[i]);
+        match (
+            last.adapted_success_per_task.get(i),
+            last.unadapted_success_per_task.get(i),
+        ) {
+            (Some(sa), Some(su)) => {
+                println!("  task {t}: {a:.1} / {u:.1} (success {sa:.2} / {su:.2})")
+            }
+            _ => println!("  task {t}: {a:.1} / {u:.1}"),
+        }
     }
     Ok(())
 }
