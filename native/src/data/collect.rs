@@ -32,7 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::agent::{pack, unpack, Agent, Minibatch};
-use super::collect_env::{self, CollectEnv};
+use super::collect_env::{self, CollectEnv, Episode};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
 use super::sac::{Sac, SacConfig};
 use super::td3::{Td3, Td3Config};
@@ -201,10 +201,6 @@ pub fn reset_seed(seed: u64, task: usize, episode: u64) -> u64 {
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
 }
-
-/// The episode number evaluation `e` passes to the environment is `EVAL_EPISODE - e`: on
-/// Meta-World the setups 49, 48, ..., which the collection reaches last.
-const EVAL_EPISODE: u64 = 49;
 
 /// The agent's generator seed of a run.
 fn agent_seed(c: &RunConfig) -> u64 {
@@ -487,7 +483,9 @@ impl<B: AutodiffBackend> RunState<B> {
         // The task's own episode count picks Meta-World's setup (exact there: its episodes
         // never end early; the MuJoCo families ignore it).
         let task_episode = self.task_steps[slot] / self.config.env.episode_len() as u64;
-        let mut obs = env.reset(task, task_episode, seed)?.to_vec();
+        let mut obs = env
+            .reset(task, Episode::Collect(task_episode), seed)?
+            .to_vec();
         let (o, a) = (self.replay.obs_dim, self.replay.act_dim);
         let mut ret = 0.0;
         let episode = self.episodes_done as u32;
@@ -554,9 +552,7 @@ impl<B: AutodiffBackend> RunState<B> {
         let mut total = 0.0;
         for e in 0..episodes {
             let seed = reset_seed(!self.config.seed, task, e);
-            let mut obs = env
-                .reset(task, EVAL_EPISODE.saturating_sub(e), seed)?
-                .to_vec();
+            let mut obs = env.reset(task, Episode::Evaluate(e), seed)?.to_vec();
             for _ in 0..self.config.env.episode_len() {
                 let x = self.agent_obs(&obs, slot);
                 let action = self.agent.act(&x, false, &mut dummy);

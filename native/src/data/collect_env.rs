@@ -7,12 +7,22 @@ use super::DataError;
 use crate::envs::metaworld::{EpisodeStart, MetaWorld, MetaWorldStep, PoolConfig, OBS_DIM};
 use crate::envs::{self, Env, EnvName, StepResult, TaskParams};
 
+/// Which episode a reset starts: the collection's `n`-th of the task, or the `n`-th
+/// evaluation episode (Meta-World picks its setup from this; the MuJoCo families ignore it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Episode {
+    /// The task's `n`-th collected episode.
+    Collect(u64),
+    /// The `n`-th evaluation episode.
+    Evaluate(u64),
+}
+
 /// What the collector needs of an environment: episodes of one task at a time.
 pub trait CollectEnv {
     /// The parameters of a task id (written into its data file).
     fn task_params_of(&self, task: usize) -> Result<TaskParams, DataError>;
-    /// Starts episode number `episode` of `task` from the reset seed `seed`.
-    fn reset(&mut self, task: usize, episode: u64, seed: u64) -> Result<&[f32], DataError>;
+    /// Starts `episode` of `task` from the reset seed `seed`.
+    fn reset(&mut self, task: usize, episode: Episode, seed: u64) -> Result<&[f32], DataError>;
     /// One step; the result says whether the episode ended.
     fn step(&mut self, action: &[f32]) -> Result<StepResult<'_>, DataError>;
     /// Whether the task's success test held at some step of the current episode (Meta-World;
@@ -27,7 +37,7 @@ impl CollectEnv for Box<dyn Env> {
         Ok(self.as_ref().task_params_of(task)?)
     }
 
-    fn reset(&mut self, task: usize, _episode: u64, seed: u64) -> Result<&[f32], DataError> {
+    fn reset(&mut self, task: usize, _episode: Episode, seed: u64) -> Result<&[f32], DataError> {
         self.set_task(task)?;
         Ok(Env::reset(self.as_mut(), seed))
     }
@@ -37,9 +47,10 @@ impl CollectEnv for Box<dyn Env> {
     }
 }
 
-/// Meta-World ML45 on a pool of one worker with one slot. Episode `e` of a class uses the
-/// class's setup `e mod 50`, as the scripted-expert buffers do, so a buffer holds many goal
-/// and object positions; episodes end after 150 steps and never terminate.
+/// Meta-World ML45 on a pool of one worker with one slot. Collected episode `e` of a class
+/// uses the class's setup `e mod 50`, as the scripted-expert buffers do, so a buffer holds
+/// many goal and object positions; evaluation episode `r` uses [`MetaWorld::held_out_setup`],
+/// as meta-training's evaluation does. Episodes end after 150 steps and never terminate.
 pub struct MetaWorldEpisodes {
     pool: MetaWorld,
     out: MetaWorldStep,
@@ -61,18 +72,17 @@ impl MetaWorldEpisodes {
 
 impl CollectEnv for MetaWorldEpisodes {
     fn task_params_of(&self, task: usize) -> Result<TaskParams, DataError> {
-        EnvName::MetaWorldMl45.check_task(task)?;
-        Ok(TaskParams::Class {
-            index: task,
-            name: self.pool.class_names()[task].clone(),
-        })
+        Ok(self.pool.task_params(task)?)
     }
 
-    fn reset(&mut self, task: usize, episode: u64, seed: u64) -> Result<&[f32], DataError> {
-        let setups = self.pool.setups_per_class() as u64;
+    fn reset(&mut self, task: usize, episode: Episode, seed: u64) -> Result<&[f32], DataError> {
+        let setup = match episode {
+            Episode::Collect(e) => (e % self.pool.setups_per_class() as u64) as usize,
+            Episode::Evaluate(r) => self.pool.held_out_setup(r as usize),
+        };
         let start = EpisodeStart {
             task,
-            setup: (episode % setups) as usize,
+            setup,
             // gymnasium's seeds must fit a signed 64-bit integer.
             seed: seed >> 1,
         };

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use super::format::{task_path, write_atomic, write_task_data, DataMeta, TaskData};
 use super::DataError;
 use crate::envs::metaworld::{self, EpisodeStart, MetaWorld, MetaWorldStep, PoolConfig};
-use crate::envs::{EnvName, TaskParams};
+use crate::envs::EnvName;
 
 /// `algo` in the files' metadata.
 pub const ALGO: &str = "scripted-expert";
@@ -133,13 +133,10 @@ pub fn collect(
         .iter()
         .map(|&t| {
             let mut meta = DataMeta::new(env, t, config.gamma, ALGO, MODE, config.seed);
-            meta.task_params = Some(TaskParams::Class {
-                index: t,
-                name: pool.class_names()[t].clone(),
-            });
-            TaskData::new(meta)
+            meta.task_params = Some(pool.task_params(t)?);
+            Ok(TaskData::new(meta))
         })
-        .collect();
+        .collect::<Result<_, DataError>>()?;
     let mut records: Vec<TaskRecord> = config
         .tasks
         .iter()

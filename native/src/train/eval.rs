@@ -279,12 +279,11 @@ fn evaluate_metaworld(
         .map(|r| draws.iter().map(|d| &d[r]).collect())
         .collect();
     for (r, round) in rounds.iter().enumerate() {
-        let setups = pool.setups_per_class();
         let starts: Vec<EpisodeStart> = tasks
             .iter()
             .map(|&task| EpisodeStart {
                 task,
-                setup: setups - 1 - r % setups,
+                setup: pool.held_out_setup(r),
                 seed: opts.seed.wrapping_add(r as u64),
             })
             .collect();

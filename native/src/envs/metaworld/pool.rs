@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use super::protocol::{self, Op};
 use super::{MetaWorldError, ACT_DIM, EPISODE_LEN, OBS_DIM};
+use crate::envs::TaskParams;
 
 /// The worker's source, run with `python -u -c`.
 pub const WORKER_SOURCE: &str = include_str!("worker.py");
@@ -255,6 +256,26 @@ impl MetaWorld {
     /// Randomised setups per class.
     pub fn setups_per_class(&self) -> usize {
         self.setups
+    }
+
+    /// The setup of evaluation rollout `r`: the last setup first (49, 48, ...), since the
+    /// collections use setup `e mod 50` for their episode `e` and start at 0.
+    pub fn held_out_setup(&self, r: usize) -> usize {
+        self.setups - 1 - r % self.setups
+    }
+
+    /// The parameters of a task id: its class.
+    pub fn task_params(&self, task: usize) -> Result<TaskParams, MetaWorldError> {
+        let name = self.class_names.get(task).ok_or_else(|| {
+            MetaWorldError::Usage(format!(
+                "Meta-World ML45 has tasks 0..{}, got {task}",
+                self.class_names.len()
+            ))
+        })?;
+        Ok(TaskParams::Class {
+            index: task,
+            name: name.clone(),
+        })
     }
 
     /// Steps since the last reset.
