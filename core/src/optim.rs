@@ -1,7 +1,7 @@
 //! Adam with one learning rate per tensor (MACAW uses three groups), PyTorch's formula and
 //! defaults. burn's optimisers work on `Module`s with one learning rate per call; ours is a
 //! flat parameter list, and the update is one fused pass over host memory per tensor (the
-//! step is memory-bound: read p, g, m, v once, write p, m, v once), split over the cores on
+//! step is memory-bound: read p, g, m, v once, write p, m, v once), shared by the cores on
 //! native targets.
 
 use crate::config::AdamConfig;
@@ -21,34 +21,27 @@ pub struct Adam {
     pub v: Vec<Vec<f32>>,
 }
 
-/// Runs `f` on matching chunks of the slices, on several threads where there are threads.
+/// Runs `f` on matching chunks of the slices, halving them while they are large so that
+/// both cores share the work ([`crate::fast::parallel`]; elementwise, so the result does not
+/// depend on where a chunk ran).
 fn for_chunks(
     p: &mut [f32],
     g: &[f32],
     m: &mut [f32],
     v: &mut [f32],
-    f: impl Fn(&mut [f32], &[f32], &mut [f32], &mut [f32]) + Sync,
+    f: &(impl Fn(&mut [f32], &[f32], &mut [f32], &mut [f32]) + Sync),
 ) {
-    #[cfg(not(target_family = "wasm"))]
-    {
-        let threads = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .min(8);
-        if threads > 1 && p.len() >= 1 << 16 {
-            let chunk = p.len().div_ceil(threads);
-            std::thread::scope(|s| {
-                for (((p, g), m), v) in p
-                    .chunks_mut(chunk)
-                    .zip(g.chunks(chunk))
-                    .zip(m.chunks_mut(chunk))
-                    .zip(v.chunks_mut(chunk))
-                {
-                    let f = &f;
-                    s.spawn(move || f(p, g, m, v));
-                }
-            });
-            return;
-        }
+    if p.len() >= 1 << 16 {
+        let mid = p.len() / 2 / 16 * 16;
+        let (p0, p1) = p.split_at_mut(mid);
+        let (g0, g1) = g.split_at(mid);
+        let (m0, m1) = m.split_at_mut(mid);
+        let (v0, v1) = v.split_at_mut(mid);
+        crate::fast::parallel::join(
+            || for_chunks(p0, g0, m0, v0, f),
+            || for_chunks(p1, g1, m1, v1, f),
+        );
+        return;
     }
     f(p, g, m, v)
 }
@@ -68,6 +61,10 @@ impl Adam {
 
     /// One update of `params` in place with `grads` (same sizes).
     pub fn update(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
+        crate::fast::parallel::on_pool(|| self.update_here(params, grads));
+    }
+
+    fn update_here(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
         self.step += 1;
         let (b1, b2, eps) = (
             self.config.beta1 as f32,
@@ -86,7 +83,7 @@ impl Adam {
                 &grads[i],
                 &mut self.m[i],
                 &mut self.v[i],
-                |p, g, m, v| {
+                &|p, g, m, v| {
                     for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
                     {
                         *m = b1 * *m + (1.0 - b1) * g;

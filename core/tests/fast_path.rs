@@ -186,3 +186,56 @@ fn non_finite_gradients_stop_the_step_and_leave_parameters_untouched() {
         );
     }
 }
+
+/// At Cheetah sizes (standard configuration, 5 tasks of 256 transitions) the fast path's own
+/// kernels are the ones that run: the AVX2 weight-transform products and the products split
+/// over the cores. The same comparisons as above hold there.
+#[test]
+fn standard_sizes_equal_reference() {
+    let config = MacawConfig::default();
+    let (obs, act) = (20, 6);
+    let layout = layout_for(&config, obs, act);
+    let params = Params::<Cpu>::init(&layout, 3, &Default::default());
+    let inner = random_batch(21, 5, 256, obs, act);
+    let outer = random_batch(22, 5, 256, obs, act);
+    let (total, _, grads) = meta_gradient(&layout, &config, &params, &inner, &outer);
+    let host = params.to_host();
+    let fast = fast::meta_gradient(
+        &layout,
+        &config,
+        &host,
+        &HostTasks::from_task_batch(&inner),
+        &HostTasks::from_task_batch(&outer),
+    );
+    let rt = (fast.objective - total).abs() / total.abs().max(1e-6);
+    assert!(rt < 1e-4, "objective {} vs {total}", fast.objective);
+    for (spec, (a, b)) in layout
+        .tensors
+        .iter()
+        .zip(fast.grads.iter().zip(&grads.into_host()))
+    {
+        let r = rel(a, b);
+        assert!(r < 1e-3, "gradient of {} differs by {r:e}", spec.name);
+    }
+    // The same task minibatch gives bit-identical gradients again: where the parts of a
+    // product ran does not change the result.
+    let again = fast::meta_gradient(
+        &layout,
+        &config,
+        &host,
+        &HostTasks::from_task_batch(&inner),
+        &HostTasks::from_task_batch(&outer),
+    );
+    assert_eq!(again.grads, fast.grads);
+
+    let batch = random_batch(23, 1, 256, obs, act);
+    let reference = adapt(&layout, &config, &params, &batch, false, false);
+    let model = HostModel::new(layout.clone(), config.clone(), host);
+    let adapted = model.adapt(&host_batch(&batch)).unwrap();
+    let thetas = reference.policy.body.thetas();
+    for (i, (a, t)) in adapted.policy.iter().zip(thetas).enumerate() {
+        let b = t.into_data().to_vec::<f32>().unwrap();
+        let r = rel(a, &b);
+        assert!(r < 1e-4, "adapted policy layer {i} differs by {r:e}");
+    }
+}

@@ -80,8 +80,13 @@ impl HostModel {
             .collect()
     }
 
-    /// Adapts value function and policy on one task's batch.
+    /// Adapts value function and policy on one task's batch (on the pool, so that its large
+    /// kernels share the cores, see [`super::parallel`]).
     pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
+        super::parallel::on_pool(|| self.adapt_here(batch))
+    }
+
+    fn adapt_here(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
         let layout = &self.layout;
         let mut g = Graph::new(layout, &self.config, &self.params, false);

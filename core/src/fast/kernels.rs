@@ -103,6 +103,22 @@ pub enum Out<'o, R> {
     Add(&'o mut [R]),
 }
 
+impl<'o, R: Real> Out<'o, R> {
+    /// The destination split into entries `..mid` and `mid..`.
+    pub fn split_at(self, mid: usize) -> (Out<'o, R>, Out<'o, R>) {
+        match self {
+            Out::Fresh(s) => {
+                let (a, b) = s.split_at_mut(mid);
+                (Out::Fresh(a), Out::Fresh(b))
+            }
+            Out::Add(s) => {
+                let (a, b) = s.split_at_mut(mid);
+                (Out::Add(a), Out::Add(b))
+            }
+        }
+    }
+}
+
 impl<R: Real> Out<'_, R> {
     /// Entries `start..end` of the destination.
     pub fn slice(&mut self, start: usize, end: usize) -> Out<'_, R> {
@@ -147,9 +163,42 @@ pub fn fresh_vec<R: Real>(n: usize, init: impl FnOnce(Out<'_, R>)) -> Vec<R> {
     v
 }
 
-/// `dst [m, n] (+)= lhs [m, k] @ rhs [k, n]` with explicit (row, column) strides of lhs and rhs.
+/// Multiply-adds from which a product is done as two halves of its rows (see
+/// [`super::parallel`]), and the fewest rows a half has.
+const SPLIT_MACS: usize = 1 << 20;
+const SPLIT_MIN_ROWS: usize = 64;
+
+/// `dst [m, n] (+)= lhs [m, k] @ rhs [k, n]` with explicit (row, column) strides of lhs and
+/// rhs. A large product is done as two halves of the rows of dst, which the other core takes
+/// when it is free; the halves depend on the sizes alone, so the result does not depend on
+/// where they ran.
 #[allow(clippy::too_many_arguments)]
 fn gemm<R: Real>(
+    dst: Out<'_, R>,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: &[R],
+    lhs_strides: (usize, usize),
+    rhs: &[R],
+    rhs_strides: (usize, usize),
+) {
+    if m >= 2 * SPLIT_MIN_ROWS && m * n * k >= SPLIT_MACS {
+        assert!(dst.len() >= m * n, "gemm destination too small");
+        let mid = m / 2;
+        let (top, bottom) = dst.split_at(mid * n);
+        let rest = &lhs[(mid * lhs_strides.0).min(lhs.len())..];
+        super::parallel::join(
+            || gemm(top, mid, n, k, lhs, lhs_strides, rhs, rhs_strides),
+            || gemm(bottom, m - mid, n, k, rest, lhs_strides, rhs, rhs_strides),
+        );
+        return;
+    }
+    gemm_on_one_core(dst, m, n, k, lhs, lhs_strides, rhs, rhs_strides);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gemm_on_one_core<R: Real>(
     mut dst: Out<'_, R>,
     m: usize,
     n: usize,
@@ -294,6 +343,26 @@ mod tests {
             }
         }
         o
+    }
+
+    /// A product large enough to be done as two halves (on the pool, so both cores may take
+    /// one) equals the naive product, fresh and accumulating.
+    #[test]
+    fn split_products_match_naive() {
+        let (m, k, n) = (300, 70, 90);
+        let x: Vec<f64> = (0..m * k).map(|i| (i as f64 * 0.37).sin()).collect();
+        let w: Vec<f64> = (0..k * n).map(|i| (i as f64 * 0.7).sin()).collect();
+        let want = naive(&x, &w, m, k, n);
+        let o =
+            crate::fast::parallel::on_pool(|| fresh_vec(m * n, |o| times_w(o, &x, &w, m, k, n)));
+        o.iter()
+            .zip(&want)
+            .for_each(|(p, q)| assert!((p - q).abs() < 1e-9));
+        let mut acc = vec![1.0; m * n];
+        crate::fast::parallel::on_pool(|| times_w(Out::Add(&mut acc), &x, &w, m, k, n));
+        acc.iter()
+            .zip(&want)
+            .for_each(|(p, q)| assert!((p - 1.0 - q).abs() < 1e-9));
     }
 
     #[test]

@@ -1,11 +1,13 @@
 //! The meta-objective of a task minibatch and its gradient on the fast path. The value half
 //! (value adaptation and the outer value loss) and the policy half (policy adaptation and the
 //! outer AWR loss) share no parameters and meet only in the advantages, which carry no
-//! gradient; so after the value forward pass each half runs on its own thread (native) and
-//! its own tape.
+//! gradient; so each half runs on its own tape, the two as the sides of a join on the
+//! thread pool ([`super::parallel`]): one core each, and the large kernels of either on both
+//! cores when the other half is finished or waiting.
 
 use super::graph::{Advantage, Graph, HostTasks};
 use super::kernels::{self, Real};
+use super::parallel::{join, on_pool, receive};
 use super::tape::Var;
 use crate::config::MacawConfig;
 use crate::layout::ModelLayout;
@@ -101,8 +103,9 @@ pub fn meta_gradient<R: Real>(
     // function exists, and those of the outer batch after its outer forward pass.
     let (send_inner, recv_inner) = std::sync::mpsc::sync_channel::<Vec<R>>(1);
     let (send_outer, recv_outer) = std::sync::mpsc::sync_channel::<Vec<R>>(1);
-    let receive_inner = move || recv_inner.recv().expect("the value half sends advantages");
-    let receive_outer = move || recv_outer.recv().expect("the value half sends advantages");
+    // While it waits, the policy half's core takes parts of the value half's work.
+    let receive_inner = move || receive(&recv_inner).expect("the value half sends advantages");
+    let receive_outer = move || receive(&recv_outer).expect("the value half sends advantages");
     let run_value = |send_inner: SyncSender<Vec<R>>, send_outer: SyncSender<Vec<R>>| {
         let mut g = Graph::new(layout, config, params, true);
         let (bi, bo) = (g.batch(inner), g.batch(outer));
@@ -138,24 +141,12 @@ pub fn meta_gradient<R: Real>(
             receive_outer,
         )
     };
-    #[cfg(not(target_arch = "wasm32"))]
+    // The value half runs first where there is one thread (the channels hold the advantages
+    // for the policy half); with two cores the policy half starts at once on the other.
     let (
         (value_inner, value_outer, value_grads, value_finite),
         (policy_inner, policy_outer, policy_grads, policy_finite),
-    ) = std::thread::scope(|s| {
-        let policy = s.spawn(run_policy);
-        let value = run_value(send_inner, send_outer);
-        (value, policy.join().expect("policy half panicked"))
-    });
-    #[cfg(target_arch = "wasm32")]
-    let (
-        (value_inner, value_outer, value_grads, value_finite),
-        (policy_inner, policy_outer, policy_grads, policy_finite),
-    ) = {
-        // One thread: the value half first (the channel holds the advantages), then the policy.
-        let value = run_value(send_inner, send_outer);
-        (value, run_policy())
-    };
+    ) = on_pool(|| join(move || run_value(send_inner, send_outer), run_policy));
     let grads_finite = value_finite && policy_finite;
     // The halves read disjoint parameters; a tensor neither reads (none in MACAW) gets zeros.
     let grads = value_grads

@@ -6,12 +6,15 @@
 //! both give the same losses, adapted parameters and meta-gradients. What makes it faster:
 //! no per-operation dispatch or locking, matrix products with explicit strides (no
 //! transposed copies), the weight transforms as products with all tasks at once (one pass over
-//! W^wt per product), and the value and policy halves of a meta-step on two threads.
+//! W^wt per product, in kernels of their own: [`skinny`]), and the value and policy halves of
+//! a meta-step on two cores that share the large kernels by work stealing ([`parallel`]).
 
 pub mod adapt;
 pub mod graph;
 pub mod kernels;
 pub mod meta;
+pub mod parallel;
+pub mod skinny;
 pub mod tape;
 
 pub use adapt::{AdaptedThetas, HostModel};

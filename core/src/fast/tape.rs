@@ -9,6 +9,7 @@
 use std::borrow::Cow;
 
 use super::kernels::{self, Out, Real};
+use super::skinny;
 
 /// A node of a [`Tape`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -462,7 +463,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let t = self.shape(z)[0];
         assert_eq!(self.shape(z), [t, 1, c], "w_times_rows shapes");
         let (zv, wv) = (self.value(z), self.value(w));
-        let out = kernels::fresh_vec(t * p, |o| kernels::times_wt(o, zv, wv, t, p, c));
+        let out = kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, zv, wv, t, p, c));
         self.push(Arr::owned([t, 1, p], out), Op::WTimesRows { w, z }, &[w, z])
     }
 
@@ -472,7 +473,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let t = self.shape(g)[0];
         assert_eq!(self.shape(g), [t, 1, p], "g_times_w shapes");
         let (gv, wv) = (self.value(g), self.value(w));
-        let out = kernels::fresh_vec(t * c, |o| kernels::times_w(o, gv, wv, t, p, c));
+        let out = kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, gv, wv, t, p, c));
         self.push(Arr::owned([t, 1, c], out), Op::GTimesW { w, g }, &[w, g])
     }
 
@@ -513,7 +514,7 @@ impl<'a, R: Real> Tape<'a, R> {
                 rhs.extend_from_slice(&d.rhs);
                 k += d.rows;
             }
-            self.give(grads, w, |o| kernels::at_b(o, &lhs, &rhs, k, p, c));
+            self.give(grads, w, |o| skinny::outer_sum(o, &lhs, &rhs, k, p, c));
         }
     }
 
@@ -750,7 +751,7 @@ impl<'a, R: Real> Tape<'a, R> {
                 let [_, p, c] = self.shape(w);
                 let t = out_shape[0];
                 let wv = self.value(w);
-                self.give(grads, z, |o| kernels::times_w(o, g, wv, t, p, c));
+                self.give(grads, z, |o| skinny::rows_times_w(o, g, wv, t, p, c));
                 if self.nodes[w.0].grad {
                     // dW += G^T [P, t] @ Z [t, c]
                     deferred.push(Deferred {
@@ -765,7 +766,7 @@ impl<'a, R: Real> Tape<'a, R> {
                 let [_, p, c] = self.shape(w);
                 let t = out_shape[0];
                 let wv = self.value(w);
-                self.give(grads, gin, |o| kernels::times_wt(o, g, wv, t, p, c));
+                self.give(grads, gin, |o| skinny::rows_times_wt(o, g, wv, t, p, c));
                 if self.nodes[w.0].grad {
                     // dW += g^T [P, t] @ G [t, c]
                     deferred.push(Deferred {
