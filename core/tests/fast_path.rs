@@ -42,6 +42,21 @@ fn configs() -> Vec<(&'static str, MacawConfig)> {
     ]
 }
 
+/// The fast path's meta-gradient of a task minibatch given as tensors.
+fn fast_meta_gradient(
+    layout: &macaw_core::ModelLayout,
+    config: &MacawConfig,
+    host: &[Vec<f32>],
+    inner: &macaw_core::TaskBatch<Cpu>,
+    outer: &macaw_core::TaskBatch<Cpu>,
+) -> fast::FastMetaGradient<f32> {
+    let (inner, outer) = (
+        HostTasks::from_task_batch(inner),
+        HostTasks::from_task_batch(outer),
+    );
+    fast::meta_gradient(layout, config, host, &inner, &outer)
+}
+
 #[test]
 fn meta_gradient_equals_reference() {
     for (name, config) in configs() {
@@ -50,14 +65,7 @@ fn meta_gradient_equals_reference() {
         let inner = random_batch(3, 3, 17, OBS, ACT);
         let outer = random_batch(4, 3, 13, OBS, ACT);
         let (total, terms, grads) = meta_gradient(&layout, &config, &params, &inner, &outer);
-        let host = params.to_host();
-        let fast = fast::meta_gradient(
-            &layout,
-            &config,
-            &host,
-            &HostTasks::from_task_batch(&inner),
-            &HostTasks::from_task_batch(&outer),
-        );
+        let fast = fast_meta_gradient(&layout, &config, &params.to_host(), &inner, &outer);
         let rt = (fast.objective - total).abs() / total.abs().max(1e-6);
         assert!(rt < 1e-5, "{name}: objective {} vs {total}", fast.objective);
         let t32 = |t: burn::tensor::Tensor<Cpu, 1>| t.into_data().to_vec::<f32>().unwrap();
@@ -200,13 +208,7 @@ fn standard_sizes_equal_reference() {
     let outer = random_batch(22, 5, 256, obs, act);
     let (total, _, grads) = meta_gradient(&layout, &config, &params, &inner, &outer);
     let host = params.to_host();
-    let fast = fast::meta_gradient(
-        &layout,
-        &config,
-        &host,
-        &HostTasks::from_task_batch(&inner),
-        &HostTasks::from_task_batch(&outer),
-    );
+    let fast = fast_meta_gradient(&layout, &config, &host, &inner, &outer);
     let rt = (fast.objective - total).abs() / total.abs().max(1e-6);
     assert!(rt < 1e-4, "objective {} vs {total}", fast.objective);
     for (spec, (a, b)) in layout
@@ -219,13 +221,7 @@ fn standard_sizes_equal_reference() {
     }
     // The same task minibatch gives bit-identical gradients again: where the parts of a
     // product ran does not change the result.
-    let again = fast::meta_gradient(
-        &layout,
-        &config,
-        &host,
-        &HostTasks::from_task_batch(&inner),
-        &HostTasks::from_task_batch(&outer),
-    );
+    let again = fast_meta_gradient(&layout, &config, &host, &inner, &outer);
     assert_eq!(again.grads, fast.grads);
 
     let batch = random_batch(23, 1, 256, obs, act);

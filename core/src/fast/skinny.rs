@@ -13,47 +13,28 @@ use super::kernels::{self, Out, Real};
 
 /// `out [t, P] (+)= z [t, c] @ W^T` for `W [P, c]`: `out[j, q] = z_j . W_q`.
 pub fn rows_times_wt<R: Real>(out: Out<'_, R>, z: &[R], w: &[R], t: usize, p: usize, c: usize) {
-    check(
-        z.len(),
-        t * c,
-        w.len(),
-        p * c,
-        out_len(&out),
-        t * p,
-        "rows_times_wt",
-    );
+    let sizes = [(z.len(), t * c), (w.len(), p * c), (out_len(&out), t * p)];
+    check("rows_times_wt", sizes);
     #[cfg(target_arch = "x86_64")]
-    let mut out = out;
-    #[cfg(target_arch = "x86_64")]
-    if let Some((dst, add)) = f32_out(&mut out) {
-        if avx2::available() && t > 0 && p > 0 && c > 0 {
-            let (z, w) = (as_f32(z), as_f32(w));
-            let dst = SendPtr(dst);
-            // SAFETY: the CPU has AVX2 and FMA; `check` bounded every index the kernel reads
-            // and writes; R is f32 (f32_out), so the casts reinterpret f32 data as f32; the
-            // parts write disjoint rows of the result.
-            on_parts(p, |rows| unsafe {
-                avx2::rows_times_wt(dst.get(), add, z, w, t, p, c, rows)
-            });
-            return;
-        }
-    }
+    let Some(out) = by_rows_on_avx2(out, p, t * p * c > 0, |dst, add, rows| {
+        // SAFETY: the CPU has AVX2 and FMA; `check` bounded every index the kernel reads and
+        // writes; R is f32 (by_rows_on_avx2), so the casts reinterpret f32 data as f32; the
+        // parts write disjoint rows of the result.
+        unsafe { avx2::rows_times_wt(dst.get(), add, as_f32(z), as_f32(w), t, p, c, rows) }
+    }) else {
+        return;
+    };
     kernels::times_wt(out, z, w, t, p, c);
 }
 
 /// `out [t, c] (+)= g [t, P] @ W` for `W [P, c]`: `out_j = sum_q g[j, q] W_q`.
 pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usize, c: usize) {
     check(
-        g.len(),
-        t * p,
-        w.len(),
-        p * c,
-        out_len(&out),
-        t * c,
         "rows_times_w",
+        [(g.len(), t * p), (w.len(), p * c), (out_len(&out), t * c)],
     );
     #[cfg(target_arch = "x86_64")]
-    if TypeId::of::<R>() == TypeId::of::<f32>() && avx2::available() && t > 0 && p > 0 && c > 0 {
+    if TypeId::of::<R>() == TypeId::of::<f32>() && avx2::available() && t * p * c > 0 {
         let (gf, wf) = (as_f32(g), as_f32(w));
         let stride = c.div_ceil(8) * 8;
         let part = |rows: (usize, usize)| {
@@ -62,6 +43,7 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
             unsafe { avx2::rows_times_w(&mut acc, gf, wf, t, p, c, rows) };
             acc
         };
+        // The parts' partial sums, added in order.
         let sums = collect_parts(p, part);
         let mut out = out;
         out.put(|i| {
@@ -76,29 +58,19 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
 /// `out [P, c] (+)= lhs^T @ rhs` for `lhs [k, P]`, `rhs [k, c]`: the sum of k outer products
 /// (the gradient of W from k rows).
 pub fn outer_sum<R: Real>(out: Out<'_, R>, lhs: &[R], rhs: &[R], k: usize, p: usize, c: usize) {
-    check(
-        lhs.len(),
-        k * p,
-        rhs.len(),
-        k * c,
-        out_len(&out),
-        p * c,
-        "outer_sum",
-    );
+    let sizes = [
+        (lhs.len(), k * p),
+        (rhs.len(), k * c),
+        (out_len(&out), p * c),
+    ];
+    check("outer_sum", sizes);
     #[cfg(target_arch = "x86_64")]
-    let mut out = out;
-    #[cfg(target_arch = "x86_64")]
-    if let Some((dst, add)) = f32_out(&mut out) {
-        if avx2::available() && k > 0 && p > 0 && c > 0 {
-            let (l, r) = (as_f32(lhs), as_f32(rhs));
-            let dst = SendPtr(dst);
-            // SAFETY: as in rows_times_wt.
-            on_parts(p, |rows| unsafe {
-                avx2::outer_sum(dst.get(), add, l, r, k, p, c, rows)
-            });
-            return;
-        }
-    }
+    let Some(out) = by_rows_on_avx2(out, p, k * p * c > 0, |dst, add, rows| {
+        // SAFETY: as in rows_times_wt.
+        unsafe { avx2::outer_sum(dst.get(), add, as_f32(lhs), as_f32(rhs), k, p, c, rows) }
+    }) else {
+        return;
+    };
     kernels::at_b(out, lhs, rhs, k, p, c);
 }
 
@@ -149,12 +121,32 @@ fn out_len<R>(out: &Out<'_, R>) -> usize {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn check(a: usize, want_a: usize, b: usize, want_b: usize, o: usize, want_o: usize, what: &str) {
+/// Asserts that each `(have, need)` pair of sizes (operands, then destination) has enough.
+fn check(what: &str, sizes: [(usize, usize); 3]) {
     assert!(
-        a >= want_a && b >= want_b && o >= want_o,
-        "{what}: operands of {a} and {b} values and {o} outputs, need {want_a}, {want_b}, {want_o}"
+        sizes.iter().all(|&(have, need)| have >= need),
+        "{what}: sizes (have, need) of the operands and the destination: {sizes:?}"
     );
+}
+
+/// Runs an AVX2 kernel that writes rows `rows.0..rows.1` (of W's side) of the destination, on
+/// the row parts of the product, when R is f32, the CPU has AVX2 and FMA, and `nonempty`;
+/// otherwise hands the destination back for `gemm`.
+#[cfg(target_arch = "x86_64")]
+fn by_rows_on_avx2<'o, R: Real>(
+    mut out: Out<'o, R>,
+    p: usize,
+    nonempty: bool,
+    kernel: impl Fn(SendPtr, bool, (usize, usize)) + Sync,
+) -> Option<Out<'o, R>> {
+    if nonempty && avx2::available() {
+        if let Some((dst, add)) = f32_out(&mut out) {
+            let dst = SendPtr(dst);
+            on_parts(p, |rows| kernel(dst, add, rows));
+            return None;
+        }
+    }
+    Some(out)
 }
 
 /// The destination as f32 storage and whether it is added to, when R is f32.
