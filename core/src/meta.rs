@@ -331,7 +331,9 @@ impl<B: Backend> MetaLearner<B> {
         inner: &crate::fast::HostTasks<f32>,
         outer: &crate::fast::HostTasks<f32>,
     ) -> Result<MetaReport, MacawError> {
-        let r = crate::fast::meta_gradient(&self.layout, &self.config, &self.host, inner, outer);
+        // The W^wt gradients stay factors: Adam forms their rows as it goes.
+        let (layout, config) = (&self.layout, &self.config);
+        let r = crate::fast::meta_gradient_factored(layout, config, &self.host, inner, outer);
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let terms = [
             mean(&r.value_inner),
@@ -339,15 +341,18 @@ impl<B: Backend> MetaLearner<B> {
             mean(&r.value_outer),
             mean(&r.policy_outer),
         ];
-        self.apply(r.objective, &r.grads, r.grads_finite, terms)
+        self.apply(r.objective, r.grads_finite, terms, |adam, host| {
+            adam.update_with(host, &r.grads)
+        })
     }
 
+    /// Checks the objective and the gradients, then updates the parameters with `update`.
     fn apply(
         &mut self,
         total: f64,
-        grads: &[Vec<f32>],
         grads_finite: bool,
         terms: [f64; 4],
+        update: impl FnOnce(&mut Adam, &mut [Vec<f32>]),
     ) -> Result<MetaReport, MacawError> {
         if !total.is_finite() || !grads_finite {
             return Err(MacawError::NonFinite(format!(
@@ -355,7 +360,7 @@ impl<B: Backend> MetaLearner<B> {
                 self.optimizer.step + 1
             )));
         }
-        self.optimizer.update(&mut self.host, grads);
+        update(&mut self.optimizer, &mut self.host);
         Ok(MetaReport {
             step: self.optimizer.step,
             value_inner: terms[0],
@@ -388,7 +393,7 @@ impl<B: Backend> MetaLearner<B> {
             mean_of(terms.policy_outer),
         ];
         let finite = grads.iter().all(|g| crate::fast::kernels::all_finite(g));
-        self.apply(total, &grads, finite, terms)
+        self.apply(total, finite, terms, |adam, host| adam.update(host, &grads))
     }
 }
 

@@ -5,6 +5,9 @@
 //! native targets.
 
 use crate::config::AdamConfig;
+use crate::fast::kernels::fresh_vec;
+use crate::fast::tape::Factors;
+use crate::fast::TensorGrad;
 
 /// Adam's moments and step count, in host memory.
 #[derive(Clone, Debug, PartialEq)]
@@ -61,10 +64,22 @@ impl Adam {
 
     /// One update of `params` in place with `grads` (same sizes).
     pub fn update(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
-        crate::fast::parallel::on_pool(|| self.update_here(params, grads));
+        crate::fast::parallel::on_pool(|| self.update_here(params, |i| Grad::Values(&grads[i])));
     }
 
-    fn update_here(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
+    /// One update with gradients as values or, for the W^wt, as factors whose rows are formed
+    /// block by block as the pass goes (the same values as written out, so the same update as
+    /// [`Adam::update`] with the written-out gradients).
+    pub fn update_with(&mut self, params: &mut [Vec<f32>], grads: &[TensorGrad<f32>]) {
+        crate::fast::parallel::on_pool(|| {
+            self.update_here(params, |i| match &grads[i] {
+                TensorGrad::Dense(v) => Grad::Values(v),
+                TensorGrad::Factored(f) => Grad::Factors(f),
+            })
+        });
+    }
+
+    fn update_here<'g>(&mut self, params: &mut [Vec<f32>], grad: impl Fn(usize) -> Grad<'g>) {
         self.step += 1;
         let (b1, b2, eps) = (
             self.config.beta1 as f32,
@@ -78,20 +93,101 @@ impl Adam {
             // A frozen tensor (lr 0) keeps its values: p - 0 * finite = p. No branch in the
             // loop, so it vectorises.
             let step = (lr / bias1) as f32;
-            for_chunks(
-                p,
-                &grads[i],
-                &mut self.m[i],
-                &mut self.v[i],
-                &|p, g, m, v| {
-                    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
-                    {
-                        *m = b1 * *m + (1.0 - b1) * g;
-                        *v = b2 * *v + (1.0 - b2) * g * g;
-                        *p -= step * *m / (v.sqrt() / bias2_sqrt + eps);
-                    }
-                },
-            );
+            let adam = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    *m = b1 * *m + (1.0 - b1) * g;
+                    *v = b2 * *v + (1.0 - b2) * g * g;
+                    *p -= step * *m / (v.sqrt() / bias2_sqrt + eps);
+                }
+            };
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            match grad(i) {
+                Grad::Values(g) => for_chunks(p, g, m, v, &adam),
+                Grad::Factors(f) => for_rows(p, f, m, v, 0, &adam),
+            }
         }
+    }
+}
+
+/// A gradient as [`Adam::update_here`] reads it.
+enum Grad<'g> {
+    Values(&'g [f32]),
+    Factors(&'g Factors<f32>),
+}
+
+/// Runs `f` on blocks of rows of a tensor whose gradient is given as factors (its rows from
+/// `row0` on), forming each block's gradient rows in a small buffer first; halves the rows
+/// while they are many, as [`for_chunks`] does.
+fn for_rows(
+    p: &mut [f32],
+    grad: &Factors<f32>,
+    m: &mut [f32],
+    v: &mut [f32],
+    row0: usize,
+    f: &(impl Fn(&mut [f32], &[f32], &mut [f32], &mut [f32]) + Sync),
+) {
+    let c = grad.c;
+    let rows = p.len() / c;
+    if p.len() >= 1 << 16 {
+        let mid = rows / 2;
+        let (p0, p1) = p.split_at_mut(mid * c);
+        let (m0, m1) = m.split_at_mut(mid * c);
+        let (v0, v1) = v.split_at_mut(mid * c);
+        crate::fast::parallel::join(
+            || for_rows(p0, grad, m0, v0, row0, f),
+            || for_rows(p1, grad, m1, v1, row0 + mid, f),
+        );
+        return;
+    }
+    const BLOCK: usize = 64;
+    let mut q = 0;
+    while q < rows {
+        let n = (rows - q).min(BLOCK);
+        let g = fresh_vec(n * c, |o| grad.rows_into(o, (row0 + q, row0 + q + n)));
+        let range = q * c..(q + n) * c;
+        f(
+            &mut p[range.clone()],
+            &g,
+            &mut m[range.clone()],
+            &mut v[range],
+        );
+        q += n;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Adam with a W^wt gradient given as factors takes the same step as with the gradient
+    /// written out (large enough to be halved over the cores and to span several blocks).
+    #[test]
+    fn factored_gradients_give_the_same_update() {
+        let (k, p, c) = (7, 1500, 45);
+        let wave = |n: usize, s: f32| (0..n).map(|i| (i as f32 * s).sin()).collect::<Vec<f32>>();
+        let factors = Factors {
+            lhs: wave(k * p, 0.37),
+            rhs: wave(k * c, 0.11),
+            k,
+            p,
+            c,
+        };
+        let small = wave(30, 0.5);
+        let params = vec![wave(p * c, 0.01), wave(30, 0.2)];
+        let config = AdamConfig::default();
+        let mut dense = Adam::new(&[p * c, 30], vec![1e-3, 1e-2], config);
+        let mut factored = dense.clone();
+        let (mut a, mut b) = (params.clone(), params);
+        for _ in 0..2 {
+            dense.update(&mut a, &[factors.dense(), small.clone()]);
+            let grads = [
+                TensorGrad::Factored(factors.clone()),
+                TensorGrad::Dense(small.clone()),
+            ];
+            factored.update_with(&mut b, &grads);
+        }
+        assert_eq!(a, b);
+        assert_eq!(dense, factored);
+        assert_ne!(a[0], wave(p * c, 0.01), "the step moved the parameters");
     }
 }

@@ -49,7 +49,7 @@ fn fast_meta_gradient(
     host: &[Vec<f32>],
     inner: &macaw_core::TaskBatch<Cpu>,
     outer: &macaw_core::TaskBatch<Cpu>,
-) -> fast::FastMetaGradient<f32> {
+) -> fast::FastMetaGradient<Vec<f32>> {
     let (inner, outer) = (
         HostTasks::from_task_batch(inner),
         HostTasks::from_task_batch(outer),

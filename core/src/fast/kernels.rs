@@ -50,6 +50,8 @@ pub trait Real:
     fn ln(self) -> Self;
     /// Neither infinite nor NaN.
     fn finite(self) -> bool;
+    /// The largest finite value, as f64.
+    fn max_finite() -> f64;
 }
 
 /// Whether every value is finite (chunks of branch-free checks, which vectorise).
@@ -87,6 +89,9 @@ macro_rules! real {
             }
             fn finite(self) -> bool {
                 self.is_finite()
+            }
+            fn max_finite() -> f64 {
+                <$t>::MAX as f64
             }
         }
     };
@@ -261,6 +266,23 @@ pub fn times_w<R: Real>(out: Out<'_, R>, x: &[R], w: &[R], m: usize, a: usize, b
 /// `out [a, b] (+)= x^T @ y` for `x [m, a]`, `y [m, b]`.
 pub fn at_b<R: Real>(out: Out<'_, R>, x: &[R], y: &[R], m: usize, a: usize, b: usize) {
     gemm(out, a, b, m, x, (1, a), y, (b, 1));
+}
+
+/// Rows `rows.0..rows.1` of `x^T @ y` (`x [m, a]`, `y [m, b]`) into `out`.
+pub fn at_b_rows<R: Real>(
+    out: Out<'_, R>,
+    x: &[R],
+    y: &[R],
+    m: usize,
+    a: usize,
+    b: usize,
+    rows: (usize, usize),
+) {
+    let (q0, q1) = rows;
+    if q0 == q1 {
+        return;
+    }
+    gemm(out, q1 - q0, b, m, &x[q0..], (1, a), y, (b, 1));
 }
 
 /// `out [m, d_out] (+)= h [m, d_in] @ W + b` for theta = `[W (d_in x d_out) ; b]`.

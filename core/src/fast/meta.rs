@@ -8,15 +8,44 @@
 use super::graph::{Advantage, Graph, HostTasks};
 use super::kernels::{self, Real};
 use super::parallel::{join, on_pool, receive};
-use super::tape::Var;
+use super::tape::{Factors, Var};
 use crate::config::MacawConfig;
 use crate::layout::ModelLayout;
 use std::sync::mpsc::SyncSender;
 
+/// The gradient of one parameter tensor: its values, or (a W^wt) the factors it is the sum
+/// of, which the optimiser turns into rows as it goes ([`crate::optim::Adam::update_with`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum TensorGrad<R> {
+    /// Every value, in the tensor's layout.
+    Dense(Vec<R>),
+    /// `lhs^T rhs`, `[P, c]`.
+    Factored(Factors<R>),
+}
+
+impl<R: Real> TensorGrad<R> {
+    /// The values, written out.
+    pub fn into_dense(self) -> Vec<R> {
+        match self {
+            TensorGrad::Dense(v) => v,
+            TensorGrad::Factored(f) => f.dense(),
+        }
+    }
+
+    /// Whether every value is finite.
+    pub fn finite(&self) -> bool {
+        match self {
+            TensorGrad::Dense(v) => kernels::all_finite(v),
+            TensorGrad::Factored(f) => f.finite(),
+        }
+    }
+}
+
 /// The meta-objective, its terms (means over tasks, and per task), and the gradient of every
-/// parameter tensor (layout order).
+/// parameter tensor (layout order): `G` is the values (`Vec<R>`) from [`meta_gradient`], a
+/// [`TensorGrad`] from [`meta_gradient_factored`].
 #[derive(Clone, Debug)]
-pub struct FastMetaGradient<R> {
+pub struct FastMetaGradient<G> {
     /// `(sum_t value_outer + policy_outer) / T`.
     pub objective: f64,
     /// Inner value loss before the first step, per task.
@@ -28,7 +57,7 @@ pub struct FastMetaGradient<R> {
     /// Outer AWR loss, per task.
     pub policy_outer: Vec<f64>,
     /// Gradient of the objective with respect to every parameter tensor.
-    pub grads: Vec<Vec<R>>,
+    pub grads: Vec<G>,
     /// Whether every gradient value is finite (checked by each half on its own thread).
     pub grads_finite: bool,
 }
@@ -37,12 +66,25 @@ fn values<R: Real>(g: &Graph<'_, R>, v: Var) -> Vec<f64> {
     g.tape.value(v).iter().map(|x| x.to_f64()).collect()
 }
 
-/// The gradients a tape holds for its leaves, by layout index (`None` where none arrived).
-fn collect<R: Real>(g: &Graph<'_, R>, objective: Var) -> Vec<Option<Vec<R>>> {
-    let mut grads = g.tape.backward(objective);
+/// One half's gradients, by layout index (`None` where none arrived).
+type HalfGrads<R> = Vec<Option<TensorGrad<R>>>;
+
+/// The gradients a tape holds for its leaves, by layout index; W^wt gradients as factors when
+/// `factored`.
+fn collect<R: Real>(g: &Graph<'_, R>, objective: Var, factored: bool) -> HalfGrads<R> {
+    let mut grads = if factored {
+        g.tape.backward_factored(objective)
+    } else {
+        g.tape.backward(objective)
+    };
     g.leaves()
         .iter()
-        .map(|leaf| leaf.and_then(|v| grads.take(v)))
+        .map(|leaf| {
+            leaf.and_then(|v| match grads.take_factors(v) {
+                Some(f) => Some(TensorGrad::Factored(f)),
+                None => grads.take(v).map(TensorGrad::Dense),
+            })
+        })
         .collect()
 }
 
@@ -52,11 +94,12 @@ fn half_gradient<R: Real>(
     g: &mut Graph<'_, R>,
     loss: Var,
     tasks: usize,
-) -> (Vec<f64>, Vec<Option<Vec<R>>>, bool) {
+    factored: bool,
+) -> (Vec<f64>, HalfGrads<R>, bool) {
     let total = g.tape.sum_all(loss);
     let objective = g.tape.scale(total, 1.0 / tasks as f64);
-    let grads = collect(g, objective);
-    let finite = grads.iter().flatten().all(|v| kernels::all_finite(v));
+    let grads = collect(g, objective, factored);
+    let finite = grads.iter().flatten().all(TensorGrad::finite);
     (values(g, loss), grads, finite)
 }
 
@@ -64,7 +107,7 @@ fn half_gradient<R: Real>(
 /// policy on the outer batch. `adv_inner` and `adv_outer` deliver the advantages of the two
 /// batches when they are needed (the value half computes them on another thread). Returns
 /// (policy_inner, policy_outer, gradients).
-#[allow(clippy::type_complexity)]
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
 fn policy_half<R: Real>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -73,7 +116,8 @@ fn policy_half<R: Real>(
     outer: &HostTasks<R>,
     adv_inner: impl FnOnce() -> Vec<R> + Send,
     adv_outer: impl FnOnce() -> Vec<R>,
-) -> (Vec<f64>, Vec<f64>, Vec<Option<Vec<R>>>, bool) {
+    factored: bool,
+) -> (Vec<f64>, Vec<f64>, HalfGrads<R>, bool) {
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
     let body0 = g.initial_mlp(&layout.policy, None);
@@ -85,7 +129,7 @@ fn policy_half<R: Real>(
     let thetas = g.thetas(&body1, false);
     let (mean, _) = g.policy_mean(&thetas, bo.obs);
     let loss = g.awr(mean, bo.actions, weights);
-    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks);
+    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks, factored);
     (values(&g, losses[0]), outer_loss, grads, finite)
 }
 
@@ -97,7 +141,39 @@ pub fn meta_gradient<R: Real>(
     params: &[Vec<R>],
     inner: &HostTasks<R>,
     outer: &HostTasks<R>,
-) -> FastMetaGradient<R> {
+) -> FastMetaGradient<Vec<R>> {
+    let r = meta_gradient_with(layout, config, params, inner, outer, false);
+    FastMetaGradient {
+        objective: r.objective,
+        value_inner: r.value_inner,
+        policy_inner: r.policy_inner,
+        value_outer: r.value_outer,
+        policy_outer: r.policy_outer,
+        grads: r.grads.into_iter().map(TensorGrad::into_dense).collect(),
+        grads_finite: r.grads_finite,
+    }
+}
+
+/// [`meta_gradient`] with the W^wt gradients as their factors, for the optimiser: it never
+/// writes them out (which saves two passes over every W^wt and the check of them).
+pub fn meta_gradient_factored<R: Real>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &[Vec<R>],
+    inner: &HostTasks<R>,
+    outer: &HostTasks<R>,
+) -> FastMetaGradient<TensorGrad<R>> {
+    meta_gradient_with(layout, config, params, inner, outer, true)
+}
+
+fn meta_gradient_with<R: Real>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &[Vec<R>],
+    inner: &HostTasks<R>,
+    outer: &HostTasks<R>,
+    factored: bool,
+) -> FastMetaGradient<TensorGrad<R>> {
     let tasks = inner.tasks;
     // The value half sends the advantages of the inner batch as soon as the adapted value
     // function exists, and those of the outer batch after its outer forward pass.
@@ -127,7 +203,7 @@ pub fn meta_gradient<R: Real>(
         let y = g.bootstrapped_return(&target_thetas, &bo);
         let y = g.tape.detach(y);
         let loss = g.mse(v_outer, y);
-        let (outer_loss, grads, finite) = half_gradient(&mut g, loss, tasks);
+        let (outer_loss, grads, finite) = half_gradient(&mut g, loss, tasks, factored);
         (values(&g, value_losses[0]), outer_loss, grads, finite)
     };
     let run_policy = || {
@@ -139,6 +215,7 @@ pub fn meta_gradient<R: Real>(
             outer,
             receive_inner,
             receive_outer,
+            factored,
         )
     };
     // The value half runs first where there is one thread (the channels hold the advantages
@@ -154,12 +231,13 @@ pub fn meta_gradient<R: Real>(
         .zip(policy_grads)
         .zip(params)
         .map(|((a, b), p)| match (a, b) {
-            (Some(mut a), Some(b)) => {
-                a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-                a
+            (Some(a), Some(b)) => {
+                let mut a = a.into_dense();
+                a.iter_mut().zip(b.into_dense()).for_each(|(x, y)| *x += y);
+                TensorGrad::Dense(a)
             }
             (Some(a), None) | (None, Some(a)) => a,
-            (None, None) => vec![R::zero(); p.len()],
+            (None, None) => TensorGrad::Dense(vec![R::zero(); p.len()]),
         })
         .collect();
     let objective =

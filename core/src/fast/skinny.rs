@@ -58,20 +58,52 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
 /// `out [P, c] (+)= lhs^T @ rhs` for `lhs [k, P]`, `rhs [k, c]`: the sum of k outer products
 /// (the gradient of W from k rows).
 pub fn outer_sum<R: Real>(out: Out<'_, R>, lhs: &[R], rhs: &[R], k: usize, p: usize, c: usize) {
+    outer_sum_rows(out, lhs, rhs, k, p, c, (0, p));
+}
+
+/// Rows `rows.0..rows.1` of [`outer_sum`] into `out` (`(rows.1 - rows.0) x c` values); each
+/// row has the same value as in the whole product.
+pub fn outer_sum_rows<R: Real>(
+    out: Out<'_, R>,
+    lhs: &[R],
+    rhs: &[R],
+    k: usize,
+    p: usize,
+    c: usize,
+    rows: (usize, usize),
+) {
+    assert!(
+        rows.0 <= rows.1 && rows.1 <= p,
+        "outer_sum rows {rows:?} of {p}"
+    );
+    let n = rows.1 - rows.0;
     let sizes = [
         (lhs.len(), k * p),
         (rhs.len(), k * c),
-        (out_len(&out), p * c),
+        (out_len(&out), n * c),
     ];
     check("outer_sum", sizes);
     #[cfg(target_arch = "x86_64")]
-    let Some(out) = by_rows_on_avx2(out, p, k * p * c > 0, |dst, add, rows| {
-        // SAFETY: as in rows_times_wt.
-        unsafe { avx2::outer_sum(dst.get(), add, as_f32(lhs), as_f32(rhs), k, p, c, rows) }
+    let Some(out) = by_rows_on_avx2(out, n, k * n * c > 0, |dst, add, part| {
+        let part = (rows.0 + part.0, rows.0 + part.1);
+        // SAFETY: as in rows_times_wt; the kernel writes row q at row q - rows.0 of out.
+        unsafe {
+            avx2::outer_sum(
+                dst.get(),
+                add,
+                as_f32(lhs),
+                as_f32(rhs),
+                k,
+                p,
+                c,
+                part,
+                rows.0,
+            )
+        }
     }) else {
         return;
     };
-    kernels::at_b(out, lhs, rhs, k, p, c);
+    kernels::at_b_rows(out, lhs, rhs, k, p, c, rows);
 }
 
 /// Rows of W from which a product is done in two parts (see [`super::parallel`]).
@@ -420,8 +452,9 @@ mod avx2 {
         }
     }
 
-    /// Rows `q..q + RB` of `lhs^T rhs` for column vectors `v0..v0 + NV` (rhs padded to
-    /// `stride` columns; the vector past column c is stored partially).
+    /// Rows `q..q + RB` of `lhs^T rhs` for column vectors `v0..v0 + NV` into the rows of
+    /// `out` from its start (rhs padded to `stride` columns; the vector past column c is
+    /// stored partially).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -454,7 +487,7 @@ mod avx2 {
         for r in 0..RB {
             for v in 0..NV {
                 let col = (v0 + v) * 8;
-                let dst = out.add((q + r) * c + col);
+                let dst = out.add(r * c + col);
                 let n = (c - col).min(8);
                 if n == 8 {
                     let val = if add {
@@ -490,7 +523,9 @@ mod avx2 {
         q: usize,
         p: usize,
         c: usize,
+        row0: usize,
     ) {
+        let out = out.add((q - row0) * c);
         let nvec = stride / 8;
         let mut v0 = 0;
         while v0 + 4 <= nvec {
@@ -503,8 +538,8 @@ mod avx2 {
         }
     }
 
-    /// See [`super::outer_sum`], for the rows `rows.0..rows.1` of the result; `out` holds
-    /// `p * c` values (uninitialised unless `add`).
+    /// See [`super::outer_sum`], for the rows `rows.0..rows.1` of the result, row q written
+    /// at row `q - row0` of `out` (uninitialised unless `add`).
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
     pub unsafe fn outer_sum(
@@ -516,6 +551,7 @@ mod avx2 {
         p: usize,
         c: usize,
         rows: (usize, usize),
+        row0: usize,
     ) {
         let stride = c.div_ceil(8) * 8;
         let mut padded = vec![0.0f32; k * stride];
@@ -525,11 +561,11 @@ mod avx2 {
         let (l, r) = (lhs.as_ptr(), padded.as_ptr());
         let mut q = rows.0;
         while q + 2 <= rows.1 {
-            outer_rows::<2>(out, add, l, r, stride, k, q, p, c);
+            outer_rows::<2>(out, add, l, r, stride, k, q, p, c, row0);
             q += 2;
         }
         if q < rows.1 {
-            outer_rows::<1>(out, add, l, r, stride, k, q, p, c);
+            outer_rows::<1>(out, add, l, r, stride, k, q, p, c, row0);
         }
     }
 }
@@ -548,6 +584,15 @@ mod tests {
         for (x, y) in a.iter().zip(b) {
             assert!((x - y).abs() < 1e-4 * (1.0 + y.abs()), "{x} vs {y}");
         }
+    }
+
+    /// `kernel` writing fresh storage gives `want`; adding to storage of `base` gives
+    /// `want + base`.
+    fn fresh_and_added(want: &[f32], base: f32, kernel: impl Fn(Out<'_, f32>)) {
+        close(&fresh_vec(want.len(), &kernel), want);
+        let mut acc = vec![base; want.len()];
+        kernel(Out::Add(&mut acc));
+        close(&acc, &want.iter().map(|v| v + base).collect::<Vec<_>>());
     }
 
     /// The kernels against `gemm` (the reference products), fresh and accumulating, at sizes
@@ -569,28 +614,18 @@ mod tests {
             let g = data(t * p, 0.91);
             let w = data(p * c, 0.13);
             let want = fresh_vec(t * p, |o| kernels::times_wt(o, &z, &w, t, p, c));
-            close(
-                &fresh_vec(t * p, |o| rows_times_wt(o, &z, &w, t, p, c)),
-                &want,
-            );
-            let mut acc = vec![1.0; t * p];
-            rows_times_wt(Out::Add(&mut acc), &z, &w, t, p, c);
-            close(&acc, &want.iter().map(|v| v + 1.0).collect::<Vec<_>>());
-
+            fresh_and_added(&want, 1.0, |o| rows_times_wt(o, &z, &w, t, p, c));
             let want = fresh_vec(t * c, |o| kernels::times_w(o, &g, &w, t, p, c));
-            close(
-                &fresh_vec(t * c, |o| rows_times_w(o, &g, &w, t, p, c)),
-                &want,
-            );
-            let mut acc = vec![2.0; t * c];
-            rows_times_w(Out::Add(&mut acc), &g, &w, t, p, c);
-            close(&acc, &want.iter().map(|v| v + 2.0).collect::<Vec<_>>());
-
+            fresh_and_added(&want, 2.0, |o| rows_times_w(o, &g, &w, t, p, c));
             let want = fresh_vec(p * c, |o| kernels::at_b(o, &g, &z, t, p, c));
-            close(&fresh_vec(p * c, |o| outer_sum(o, &g, &z, t, p, c)), &want);
-            let mut acc = vec![-1.0; p * c];
-            outer_sum(Out::Add(&mut acc), &g, &z, t, p, c);
-            close(&acc, &want.iter().map(|v| v - 1.0).collect::<Vec<_>>());
+            fresh_and_added(&want, -1.0, |o| outer_sum(o, &g, &z, t, p, c));
+            // A range of rows has the values of those rows of the whole product.
+            let whole = fresh_vec(p * c, |o| outer_sum(o, &g, &z, t, p, c));
+            let rows = (p / 3, p - p / 4);
+            let part = fresh_vec((rows.1 - rows.0) * c, |o| {
+                outer_sum_rows(o, &g, &z, t, p, c, rows)
+            });
+            assert_eq!(part, whole[rows.0 * c..rows.1 * c]);
         }
     }
 }

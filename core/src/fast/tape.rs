@@ -137,6 +137,7 @@ impl<R: Real> Default for Tape<'_, R> {
 /// Gradients of one backward pass, by node.
 pub struct Grads<R: Real> {
     grads: Vec<Option<Vec<R>>>,
+    factors: Vec<Option<Factors<R>>>,
 }
 
 impl<R: Real> Grads<R> {
@@ -144,6 +145,51 @@ impl<R: Real> Grads<R> {
     /// inner nodes are dropped during the backward pass).
     pub fn take(&mut self, v: Var) -> Option<Vec<R>> {
         self.grads[v.0].take()
+    }
+
+    /// Takes the gradient of a W^wt leaf out as its factors (only from
+    /// [`Tape::backward_factored`]).
+    pub fn take_factors(&mut self, v: Var) -> Option<Factors<R>> {
+        self.factors.get_mut(v.0).and_then(Option::take)
+    }
+}
+
+/// The gradient of a W^wt `[P, c]` as the sum of its stacked rank-one contributions:
+/// `lhs^T rhs` for `lhs [k, P]`, `rhs [k, c]`. Written out it costs a pass over P x c values
+/// that the optimiser then reads again; the optimiser can form its rows as it goes instead.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Factors<R> {
+    /// `[k, P]`.
+    pub lhs: Vec<R>,
+    /// `[k, c]`.
+    pub rhs: Vec<R>,
+    /// Contributions k.
+    pub k: usize,
+    /// Rows P of the gradient.
+    pub p: usize,
+    /// Columns c of the gradient.
+    pub c: usize,
+}
+
+impl<R: Real> Factors<R> {
+    /// The gradient written out, `[P, c]` row-major.
+    pub fn dense(&self) -> Vec<R> {
+        kernels::fresh_vec(self.p * self.c, |o| self.rows_into(o, (0, self.p)))
+    }
+
+    /// Rows `rows.0..rows.1` of the gradient into `out` (fresh or added to), the same values
+    /// as those rows of [`Factors::dense`].
+    pub fn rows_into(&self, out: Out<'_, R>, rows: (usize, usize)) {
+        skinny::outer_sum_rows(out, &self.lhs, &self.rhs, self.k, self.p, self.c, rows);
+    }
+
+    /// Whether every entry of the gradient is finite: the factors are finite and small enough
+    /// that no sum of k products can overflow.
+    pub fn finite(&self) -> bool {
+        let max = |v: &[R]| v.iter().fold(0.0f64, |m, x| m.max(x.to_f64().abs()));
+        kernels::all_finite(&self.lhs)
+            && kernels::all_finite(&self.rhs)
+            && (self.k as f64) * max(&self.lhs) * max(&self.rhs) < R::max_finite() / 2.0
     }
 }
 
@@ -479,6 +525,16 @@ impl<'a, R: Real> Tape<'a, R> {
 
     /// Gradients of the scalar `out` (`[1, 1, 1]`) with respect to every node.
     pub fn backward(&self, out: Var) -> Grads<R> {
+        self.backward_with(out, false)
+    }
+
+    /// As [`Tape::backward`], with the gradients of the W^wt leaves that only the W^wt
+    /// products reach kept as [`Factors`].
+    pub fn backward_factored(&self, out: Var) -> Grads<R> {
+        self.backward_with(out, true)
+    }
+
+    fn backward_with(&self, out: Var, factored: bool) -> Grads<R> {
         assert_eq!(self.shape(out), [1, 1, 1], "backward from a scalar");
         let mut grads: Vec<Option<Vec<R>>> = (0..self.nodes.len()).map(|_| None).collect();
         grads[out.0] = Some(vec![R::one()]);
@@ -493,13 +549,23 @@ impl<'a, R: Real> Tape<'a, R> {
             // Only leaves' gradients are read afterwards.
             drop(g);
         }
-        self.flush_deferred(deferred, &mut grads);
-        Grads { grads }
+        let mut factors = Vec::new();
+        if factored {
+            factors = (0..self.nodes.len()).map(|_| None).collect();
+        }
+        self.flush_deferred(deferred, &mut grads, &mut factors);
+        Grads { grads, factors }
     }
 
     /// The W^wt gradients, each one product of all its stacked contributions: `dW += sum_i
-    /// L_i^T R_i` as one pass over dW instead of one per contribution.
-    fn flush_deferred(&self, deferred: Vec<Deferred<R>>, grads: &mut [Option<Vec<R>>]) {
+    /// L_i^T R_i` as one pass over dW instead of one per contribution; kept as factors where
+    /// `factors` has a slot for the leaf and no other gradient reached it.
+    fn flush_deferred(
+        &self,
+        deferred: Vec<Deferred<R>>,
+        grads: &mut [Option<Vec<R>>],
+        factors: &mut [Option<Factors<R>>],
+    ) {
         let mut order: Vec<Var> = Vec::new();
         for d in &deferred {
             if !order.contains(&d.w) {
@@ -514,7 +580,11 @@ impl<'a, R: Real> Tape<'a, R> {
                 rhs.extend_from_slice(&d.rhs);
                 k += d.rows;
             }
-            self.give(grads, w, |o| skinny::outer_sum(o, &lhs, &rhs, k, p, c));
+            let f = Factors { lhs, rhs, k, p, c };
+            match factors.get_mut(w.0) {
+                Some(slot) if grads[w.0].is_none() => *slot = Some(f),
+                _ => self.give(grads, w, |o| f.rows_into(o, (0, p))),
+            }
         }
     }
 
