@@ -1,8 +1,9 @@
 //! Adam with one learning rate per tensor (MACAW uses three groups), PyTorch's formula and
 //! defaults. burn's optimisers work on `Module`s with one learning rate per call; ours is a
 //! flat parameter list, and the update is one fused pass over host memory per tensor (the
-//! step is memory-bound: read p, g, m, v once, write p, m, v once), shared by the cores on
-//! native targets.
+//! step is memory-bound: read p, g, m, v once, write p, m, v once; a W^wt gradient given as
+//! factors is formed row block by row block instead of read), shared by the cores on native
+//! targets.
 
 use crate::config::AdamConfig;
 use crate::fast::kernels::fresh_vec;

@@ -133,7 +133,8 @@ impl<R: Real> Out<'_, R> {
         }
     }
 
-    fn len(&self) -> usize {
+    /// Entries of the destination.
+    pub(crate) fn len(&self) -> usize {
         match self {
             Out::Fresh(s) => s.len(),
             Out::Add(s) => s.len(),

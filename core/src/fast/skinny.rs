@@ -13,7 +13,7 @@ use super::kernels::{self, Out, Real};
 
 /// `out [t, P] (+)= z [t, c] @ W^T` for `W [P, c]`: `out[j, q] = z_j . W_q`.
 pub fn rows_times_wt<R: Real>(out: Out<'_, R>, z: &[R], w: &[R], t: usize, p: usize, c: usize) {
-    let sizes = [(z.len(), t * c), (w.len(), p * c), (out_len(&out), t * p)];
+    let sizes = [(z.len(), t * c), (w.len(), p * c), (out.len(), t * p)];
     check("rows_times_wt", sizes);
     #[cfg(target_arch = "x86_64")]
     let Some(out) = by_rows_on_avx2(out, p, t * p * c > 0, |dst, add, rows| {
@@ -31,7 +31,7 @@ pub fn rows_times_wt<R: Real>(out: Out<'_, R>, z: &[R], w: &[R], t: usize, p: us
 pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usize, c: usize) {
     check(
         "rows_times_w",
-        [(g.len(), t * p), (w.len(), p * c), (out_len(&out), t * c)],
+        [(g.len(), t * p), (w.len(), p * c), (out.len(), t * c)],
     );
     #[cfg(target_arch = "x86_64")]
     if TypeId::of::<R>() == TypeId::of::<f32>() && avx2::available() && t * p * c > 0 {
@@ -55,14 +55,9 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
     kernels::times_w(out, g, w, t, p, c);
 }
 
-/// `out [P, c] (+)= lhs^T @ rhs` for `lhs [k, P]`, `rhs [k, c]`: the sum of k outer products
-/// (the gradient of W from k rows).
-pub fn outer_sum<R: Real>(out: Out<'_, R>, lhs: &[R], rhs: &[R], k: usize, p: usize, c: usize) {
-    outer_sum_rows(out, lhs, rhs, k, p, c, (0, p));
-}
-
-/// Rows `rows.0..rows.1` of [`outer_sum`] into `out` (`(rows.1 - rows.0) x c` values); each
-/// row has the same value as in the whole product.
+/// Rows `rows.0..rows.1` of `lhs^T @ rhs [P, c]` for `lhs [k, P]`, `rhs [k, c]` (the sum of
+/// k outer products: the gradient of W from k rows) into `out` (`(rows.1 - rows.0) x c`
+/// values); each row has the same value whichever range it is computed in.
 pub fn outer_sum_rows<R: Real>(
     out: Out<'_, R>,
     lhs: &[R],
@@ -74,15 +69,11 @@ pub fn outer_sum_rows<R: Real>(
 ) {
     assert!(
         rows.0 <= rows.1 && rows.1 <= p,
-        "outer_sum rows {rows:?} of {p}"
+        "outer_sum_rows: rows {rows:?} of {p}"
     );
     let n = rows.1 - rows.0;
-    let sizes = [
-        (lhs.len(), k * p),
-        (rhs.len(), k * c),
-        (out_len(&out), n * c),
-    ];
-    check("outer_sum", sizes);
+    let sizes = [(lhs.len(), k * p), (rhs.len(), k * c), (out.len(), n * c)];
+    check("outer_sum_rows", sizes);
     #[cfg(target_arch = "x86_64")]
     let Some(out) = by_rows_on_avx2(out, n, k * n * c > 0, |dst, add, part| {
         let part = (rows.0 + part.0, rows.0 + part.1);
@@ -143,13 +134,6 @@ unsafe impl Sync for SendPtr {}
 impl SendPtr {
     fn get(self) -> *mut f32 {
         self.0
-    }
-}
-
-fn out_len<R>(out: &Out<'_, R>) -> usize {
-    match out {
-        Out::Fresh(s) => s.len(),
-        Out::Add(s) => s.len(),
     }
 }
 
@@ -538,7 +522,7 @@ mod avx2 {
         }
     }
 
-    /// See [`super::outer_sum`], for the rows `rows.0..rows.1` of the result, row q written
+    /// See [`super::outer_sum_rows`], for the rows `rows.0..rows.1` of the result, row q written
     /// at row `q - row0` of `out` (uninitialised unless `add`).
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -618,9 +602,9 @@ mod tests {
             let want = fresh_vec(t * c, |o| kernels::times_w(o, &g, &w, t, p, c));
             fresh_and_added(&want, 2.0, |o| rows_times_w(o, &g, &w, t, p, c));
             let want = fresh_vec(p * c, |o| kernels::at_b(o, &g, &z, t, p, c));
-            fresh_and_added(&want, -1.0, |o| outer_sum(o, &g, &z, t, p, c));
+            fresh_and_added(&want, -1.0, |o| outer_sum_rows(o, &g, &z, t, p, c, (0, p)));
             // A range of rows has the values of those rows of the whole product.
-            let whole = fresh_vec(p * c, |o| outer_sum(o, &g, &z, t, p, c));
+            let whole = fresh_vec(p * c, |o| outer_sum_rows(o, &g, &z, t, p, c, (0, p)));
             let rows = (p / 3, p - p / 4);
             let part = fresh_vec((rows.1 - rows.0) * c, |o| {
                 outer_sum_rows(o, &g, &z, t, p, c, rows)
