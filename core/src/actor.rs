@@ -39,8 +39,20 @@ fn dense_body(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
     }
 }
 
-/// [`dense_body`] compiled for AVX-512 or AVX2 when the CPU has them (checked at run time).
-fn dense(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
+/// `y = x W + b` (then ReLU with `relu`) into `out[..d_out]`; `out` has room for d_out
+/// rounded up to 8. On the AVX2 kernel of [`crate::fast::skinny`] where the CPU has AVX2 and
+/// FMA (the output row stays in registers while W streams past), else [`dense_body`]
+/// compiled for AVX-512 or AVX2 when the CPU has them (checked at run time).
+fn dense(l: &Dense, x: &[f32], out: &mut [f32], relu: bool) {
+    let padded = &mut out[..l.d_out.div_ceil(8) * 8];
+    padded[..l.d_out].copy_from_slice(&l.b);
+    if crate::fast::skinny::row_times_w_padded(padded, x, &l.w, l.d_out) {
+        if relu {
+            padded[..l.d_out].iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        return;
+    }
+    let y = &mut out[..l.d_out];
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f")]
@@ -155,7 +167,11 @@ impl Actor {
             layers,
             obs_mean: None,
             obs_std: None,
-            buf: [vec![0.0; width], vec![0.0; width]],
+            // Room for whole vectors past the widest layer (see `dense`).
+            buf: [
+                vec![0.0; width.div_ceil(8) * 8],
+                vec![0.0; width.div_ceil(8) * 8],
+            ],
         }
     }
 
@@ -250,8 +266,7 @@ impl Actor {
         let (mut cur, mut next) = (a, b);
         let n = self.layers.len();
         for (li, l) in self.layers.iter().enumerate() {
-            let y = &mut next[..l.d_out];
-            dense(l, &cur[..l.d_in], y, li + 1 < n);
+            dense(l, &cur[..l.d_in], next, li + 1 < n);
             std::mem::swap(&mut cur, &mut next);
         }
         for (o, v) in out.iter_mut().zip(&cur[..act_dim]) {
@@ -454,5 +469,45 @@ mod tests {
         assert!(chain.is_err(), "3 outputs into 2 inputs");
         let nan = Actor::from_dense(vec![(1, 1, vec![f32::NAN], vec![0.0])]);
         assert!(nan.unwrap_err().to_string().contains("finite"));
+    }
+
+    /// At widths that are not multiples of the vector width (and one of 100, as at Cheetah
+    /// sizes), the actor's kernel gives the plain f64 forward pass, and acting twice gives
+    /// the same action.
+    #[test]
+    fn act_matches_the_plain_forward_pass_at_awkward_widths() {
+        let widths = [7usize, 13, 100, 9, 3];
+        let wave = |n: usize, s: f32| (0..n).map(|i| (i as f32 * s).sin() * 0.3).collect();
+        let layers: Vec<(usize, usize, Vec<f32>, Vec<f32>)> = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let s = 0.37 + i as f32 * 0.11;
+                (w[0], w[1], wave(w[0] * w[1], s), wave(w[1], s * 2.0))
+            })
+            .collect();
+        let obs: Vec<f32> = wave(widths[0], 1.3);
+        let mut x: Vec<f64> = obs.iter().map(|&v| v as f64).collect();
+        for (i, (d_in, d_out, w, b)) in layers.iter().enumerate() {
+            let mut y: Vec<f64> = b.iter().map(|&v| v as f64).collect();
+            for (p, xp) in x.iter().enumerate().take(*d_in) {
+                for (j, yj) in y.iter_mut().enumerate() {
+                    *yj += xp * w[p * d_out + j] as f64;
+                }
+            }
+            if i + 2 < widths.len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            x = y;
+        }
+        let mut actor = Actor::from_dense(layers).unwrap();
+        let a = actor.act(&obs).unwrap();
+        for (j, (&have, want)) in a.iter().zip(&x).enumerate() {
+            assert!(
+                (have as f64 - want.tanh()).abs() < 1e-5,
+                "action {j}: {have} vs {want}"
+            );
+        }
+        assert_eq!(actor.act(&obs).unwrap(), a);
     }
 }

@@ -55,6 +55,27 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
     kernels::times_w(out, g, w, t, p, c);
 }
 
+/// `y += x @ W` for one row `x [p]` and `W [p, c]` (a layer of an actor), with the row held
+/// in registers while W streams past; `y` holds c values rounded up to a multiple of 8 (the
+/// kernel stores whole vectors; the values past c are not meaningful). Returns false, having
+/// written nothing, where the AVX2 kernels do not run (then `gemm` or a plain loop does it).
+pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool {
+    let p = x.len();
+    check(
+        "row_times_w_padded",
+        [(x.len(), p), (w.len(), p * c), (y.len(), c.div_ceil(8) * 8)],
+    );
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() && p * c > 0 {
+        // SAFETY: the CPU has AVX2 and FMA; `check` bounded every index the kernel reads
+        // (p rows of W, p values of x) and writes (c rounded up to 8 values of y); y is a
+        // unique borrow, so it overlaps neither operand.
+        unsafe { avx2::axpy_task(y.as_mut_ptr(), x.as_ptr(), w.as_ptr(), 0, p, c) };
+        return true;
+    }
+    false
+}
+
 /// Rows `rows.0..rows.1` of `lhs^T @ rhs [P, c]` for `lhs [k, P]`, `rhs [k, c]` (the sum of
 /// k outer products: the gradient of W from k rows) into `out` (`(rows.1 - rows.0) x c`
 /// values); each row has the same value whichever range it is computed in.
@@ -372,7 +393,7 @@ mod avx2 {
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn axpy_task(
+    pub unsafe fn axpy_task(
         acc: *mut f32,
         g: *const f32,
         w: *const f32,
