@@ -54,6 +54,28 @@ pub trait Real:
     fn max_finite() -> f64;
 }
 
+/// Runs `f` compiled for AVX2 and FMA where the CPU has them (checked at run time; the crate
+/// itself is compiled for baseline x86-64, SSE2), so that the elementwise loops it inlines
+/// work on eight f32 values at a time instead of four. Every operation is the same IEEE
+/// operation either way (the compiler does not fuse a multiply and an add on its own), so the
+/// results are the same.
+#[inline(always)]
+pub fn wide<T>(f: impl FnOnce() -> T) -> T {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn on_avx2<T>(f: impl FnOnce() -> T) -> T {
+            f()
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { on_avx2(f) };
+        }
+    }
+    f()
+}
+
 /// Whether every value is finite (chunks of branch-free checks, which vectorise).
 pub fn all_finite<R: Real>(v: &[R]) -> bool {
     v.chunks(256)

@@ -211,7 +211,37 @@ fn bstrides(shape: [usize; 3]) -> [usize; 3] {
     [0, 1, 2].map(|i| if shape[i] == 1 { 0 } else { full[i] })
 }
 
+/// `f(a, b)` elementwise over the broadcast shape `out` (strides of 0 where a dimension is
+/// broadcast), the last dimension in contiguous runs.
+#[inline(always)]
+fn broadcast<R: Real>(
+    out: [usize; 3],
+    (ta, tb): ([usize; 3], [usize; 3]),
+    (av, bv): (&[R], &[R]),
+    f: impl Fn(R, R) -> R,
+) -> Vec<R> {
+    let mut v = Vec::with_capacity(out.iter().product());
+    for i in 0..out[0] {
+        for j in 0..out[1] {
+            let (ba, bb) = (i * ta[0] + j * ta[1], i * tb[0] + j * tb[1]);
+            match (ta[2], tb[2]) {
+                (1, 1) => v.extend(
+                    av[ba..ba + out[2]]
+                        .iter()
+                        .zip(&bv[bb..bb + out[2]])
+                        .map(|(&x, &y)| f(x, y)),
+                ),
+                (1, 0) => v.extend(av[ba..ba + out[2]].iter().map(|&x| f(x, bv[bb]))),
+                (0, 1) => v.extend(bv[bb..bb + out[2]].iter().map(|&y| f(av[ba], y))),
+                _ => v.extend((0..out[2]).map(|_| f(av[ba], bv[bb]))),
+            }
+        }
+    }
+    v
+}
+
 /// Adds `g` (of broadcast shape `out`) into `acc` (of shape `shape`), summing broadcast dims.
+#[inline(always)]
 fn reduce_into<R: Real>(acc: &mut [R], shape: [usize; 3], g: &[R], out: [usize; 3], sign: R) {
     let s = bstrides(shape);
     let mut i = 0;
@@ -345,7 +375,11 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     fn unary(&mut self, x: Var, op: Op, f: impl Fn(R) -> R) -> Var {
-        let v: Vec<R> = self.value(x).iter().map(|&a| f(a)).collect();
+        let xv = self.value(x);
+        let v: Vec<R> = kernels::wide(
+            #[inline(always)]
+            || xv.iter().map(|&a| f(a)).collect(),
+        );
         let shape = self.shape(x);
         self.push(Arr::owned(shape, v), op, &[x])
     }
@@ -388,12 +422,16 @@ impl<'a, R: Real> Tape<'a, R> {
     /// `x` where `p > 0`, else 0; `p` is read as a constant.
     pub fn mask_pos(&mut self, x: Var, p: Var) -> Var {
         assert_eq!(self.shape(x), self.shape(p), "mask shapes");
-        let v: Vec<R> = self
-            .value(x)
-            .iter()
-            .zip(self.value(p))
-            .map(|(&a, &q)| if q > R::zero() { a } else { R::zero() })
-            .collect();
+        let (xv, pv) = (self.value(x), self.value(p));
+        let v: Vec<R> = kernels::wide(
+            #[inline(always)]
+            || {
+                xv.iter()
+                    .zip(pv)
+                    .map(|(&a, &q)| if q > R::zero() { a } else { R::zero() })
+                    .collect()
+            },
+        );
         let shape = self.shape(x);
         self.push(Arr::owned(shape, v), Op::MaskPos { x, p }, &[x])
     }
@@ -404,28 +442,14 @@ impl<'a, R: Real> Tape<'a, R> {
         let out = bshape(sa, sb);
         let (ta, tb) = (bstrides(sa), bstrides(sb));
         let (av, bv) = (self.value(a), self.value(b));
-        let mut v = Vec::with_capacity(out.iter().product());
-        let f = match op {
-            BinOp::Add => |x: R, y: R| x + y,
-            BinOp::Sub => |x: R, y: R| x - y,
-            BinOp::Mul => |x: R, y: R| x * y,
-        };
-        for i in 0..out[0] {
-            for j in 0..out[1] {
-                let (ba, bb) = (i * ta[0] + j * ta[1], i * tb[0] + j * tb[1]);
-                match (ta[2], tb[2]) {
-                    (1, 1) => v.extend(
-                        av[ba..ba + out[2]]
-                            .iter()
-                            .zip(&bv[bb..bb + out[2]])
-                            .map(|(&x, &y)| f(x, y)),
-                    ),
-                    (1, 0) => v.extend(av[ba..ba + out[2]].iter().map(|&x| f(x, bv[bb]))),
-                    (0, 1) => v.extend(bv[bb..bb + out[2]].iter().map(|&y| f(av[ba], y))),
-                    _ => v.extend((0..out[2]).map(|_| f(av[ba], bv[bb]))),
-                }
-            }
-        }
+        let v = kernels::wide(
+            #[inline(always)]
+            || match op {
+                BinOp::Add => broadcast(out, (ta, tb), (av, bv), |x: R, y: R| x + y),
+                BinOp::Sub => broadcast(out, (ta, tb), (av, bv), |x: R, y: R| x - y),
+                BinOp::Mul => broadcast(out, (ta, tb), (av, bv), |x: R, y: R| x * y),
+            },
+        );
         self.push(Arr::owned(out, v), Op::Bin(op, a, b), &[a, b])
     }
 
@@ -539,16 +563,22 @@ impl<'a, R: Real> Tape<'a, R> {
         let mut grads: Vec<Option<Vec<R>>> = (0..self.nodes.len()).map(|_| None).collect();
         grads[out.0] = Some(vec![R::one()]);
         let mut deferred = Vec::new();
-        for i in (0..=out.0).rev() {
-            let node = &self.nodes[i];
-            if !node.grad || matches!(node.op, Op::Leaf) {
-                continue;
-            }
-            let Some(g) = grads[i].take() else { continue };
-            self.backward_node(node, &g, &mut grads, &mut deferred);
-            // Only leaves' gradients are read afterwards.
-            drop(g);
-        }
+        // The elementwise loops of the backward pass on AVX2 where the CPU has it.
+        kernels::wide(
+            #[inline(always)]
+            || {
+                for i in (0..=out.0).rev() {
+                    let node = &self.nodes[i];
+                    if !node.grad || matches!(node.op, Op::Leaf) {
+                        continue;
+                    }
+                    let Some(g) = grads[i].take() else { continue };
+                    self.backward_node(node, &g, &mut grads, &mut deferred);
+                    // Only leaves' gradients are read afterwards.
+                    drop(g);
+                }
+            },
+        );
         let mut factors = Vec::new();
         if factored {
             factors = (0..self.nodes.len()).map(|_| None).collect();
@@ -589,6 +619,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// Adds a contribution to the gradient of `v` through a kernel that writes an [`Out`].
+    #[inline(always)]
     fn give(&self, grads: &mut [Option<Vec<R>>], v: Var, f: impl FnOnce(Out<'_, R>)) {
         if !self.nodes[v.0].grad {
             return;
@@ -603,6 +634,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// Adds an elementwise contribution (one value per entry of `v`).
+    #[inline(always)]
     fn give_iter(&self, grads: &mut [Option<Vec<R>>], v: Var, it: impl Iterator<Item = R>) {
         if !self.nodes[v.0].grad {
             return;
@@ -621,6 +653,7 @@ impl<'a, R: Real> Tape<'a, R> {
         Some(grads[v.0].get_or_insert_with(|| vec![R::zero(); n]))
     }
 
+    #[inline(always)]
     fn backward_node(
         &self,
         node: &Node<'a, R>,
@@ -957,6 +990,7 @@ fn param_grad_into<R: Real>(
 }
 
 /// `g * y` where `y` (of shape `sy`) broadcasts to `out`.
+#[inline(always)]
 fn broadcast_mul<R: Real>(g: &[R], out: [usize; 3], y: &[R], sy: [usize; 3]) -> Vec<R> {
     let s = bstrides(sy);
     let mut v = Vec::with_capacity(g.len());
