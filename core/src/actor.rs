@@ -20,11 +20,10 @@ struct Dense {
     b: Vec<f32>,
 }
 
-/// `y = x W + b` (then ReLU with `relu`), skipping the rows of W where x is 0 (after a ReLU,
-/// about half of them).
-#[inline(always)]
-fn dense_body(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
-    y.copy_from_slice(&l.b);
+/// `y += x W`, skipping the rows of W where x is 0 (after a ReLU, about half of them): the
+/// layers of an actor where the AVX2 kernel of [`crate::fast::skinny`] does not run (CPUs
+/// without AVX2 and FMA, wasm).
+fn add_x_w(l: &Dense, x: &[f32], y: &mut [f32]) {
     for (&xi, row) in x.iter().zip(l.w.chunks_exact(l.d_out)) {
         if xi != 0.0 {
             for (yj, wj) in y.iter_mut().zip(row) {
@@ -32,48 +31,20 @@ fn dense_body(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
             }
         }
     }
-    if relu {
-        for v in y.iter_mut() {
-            *v = v.max(0.0);
-        }
-    }
 }
 
 /// `y = x W + b` (then ReLU with `relu`) into `out[..d_out]`; `out` has room for d_out
 /// rounded up to 8. On the AVX2 kernel of [`crate::fast::skinny`] where the CPU has AVX2 and
-/// FMA (the output row stays in registers while W streams past), else [`dense_body`]
-/// compiled for AVX-512 or AVX2 when the CPU has them (checked at run time).
+/// FMA (the output row stays in registers while W streams past), else [`add_x_w`].
 fn dense(l: &Dense, x: &[f32], out: &mut [f32], relu: bool) {
     let padded = &mut out[..l.d_out.div_ceil(8) * 8];
     padded[..l.d_out].copy_from_slice(&l.b);
-    if crate::fast::skinny::row_times_w_padded(padded, x, &l.w, l.d_out) {
-        if relu {
-            padded[..l.d_out].iter_mut().for_each(|v| *v = v.max(0.0));
-        }
-        return;
+    if !crate::fast::skinny::row_times_w_padded(padded, x, &l.w, l.d_out) {
+        add_x_w(l, x, &mut padded[..l.d_out]);
     }
-    let y = &mut out[..l.d_out];
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx512f")]
-        unsafe fn v4(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
-            dense_body(l, x, y, relu)
-        }
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn v3(l: &Dense, x: &[f32], y: &mut [f32], relu: bool) {
-            dense_body(l, x, y, relu)
-        }
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { v4(l, x, y, relu) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: as above.
-            return unsafe { v3(l, x, y, relu) };
-        }
+    if relu {
+        padded[..l.d_out].iter_mut().for_each(|v| *v = v.max(0.0));
     }
-    dense_body(l, x, y, relu)
 }
 
 /// A deterministic policy ready to act.
