@@ -1,5 +1,6 @@
 //! Adapts a Cheetah-size model in a loop on the fast path (and, first, on the burn reference)
-//! and prints the time of each, for a profiler: `perf record target/release/examples/adapt_loop 300`.
+//! and prints the time of each, for a profiler: `perf record target/release/examples/adapt_loop 300`
+//! (only the fast path with a second argument `fast`).
 use macaw_core::{Adapter, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 
@@ -21,8 +22,9 @@ fn main() {
     let initial = macaw_core::adapt::InitialStates::new(&model.layout, &model.params);
     let tb =
         macaw_core::TaskBatch::<Cpu>::from_host(std::slice::from_ref(&batch), &device).unwrap();
+    let reference = std::env::args().nth(2).as_deref() != Some("fast");
     let t0 = std::time::Instant::now();
-    for _ in 0..n {
+    for _ in 0..if reference { n } else { 0 } {
         let a = macaw_core::adapt::adapt_from(
             &model.layout,
             model.config(),
@@ -38,10 +40,12 @@ fn main() {
             0,
         ));
     }
-    eprintln!(
-        "{:.2} ms per adaptation (burn reference)",
-        t0.elapsed().as_secs_f64() * 1e3 / n as f64
-    );
+    if reference {
+        eprintln!(
+            "{:.2} ms per adaptation (burn reference)",
+            t0.elapsed().as_secs_f64() * 1e3 / n as f64
+        );
+    }
     let t0 = std::time::Instant::now();
     for _ in 0..n {
         std::hint::black_box(adapter.adapt(&batch, &device).unwrap());

@@ -2,7 +2,9 @@
 //! computed once, so an adaptation is the forward and backward passes on the batch plus two
 //! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it).
 
-use super::graph::{Graph, HostTasks};
+use super::graph::{Advantage, Graph, HostTasks};
+use super::parallel::{join, on_pool, receive};
+use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
 use crate::layout::{MlpSpec, ModelLayout};
@@ -81,34 +83,46 @@ impl HostModel {
     }
 
     /// Adapts value function and policy on one task's batch (on the pool, so that its large
-    /// kernels share the cores, see [`super::parallel`]).
+    /// kernels share the cores, see [`super::parallel`]). As in a meta-step, the value half
+    /// and the policy half run on their own tapes, one core each: the policy half runs its
+    /// forward passes while the value function adapts, then waits for the advantages (taking
+    /// parts of the value half's work meanwhile). On one thread the value half runs first.
     pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
-        super::parallel::on_pool(|| self.adapt_here(batch))
-    }
-
-    fn adapt_here(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
         let layout = &self.layout;
-        let mut g = Graph::new(layout, &self.config, &self.params, false);
-        let b = g.batch(&tasks);
-        let v0 = g.initial_mlp(&layout.value, self.cached(0));
-        let (v1, _) = g.adapt_value(&v0, &b);
-        let v1_thetas = g.thetas(&v1, false);
-        let adv = g.advantages(&v1_thetas, &b);
-        let body0 = g.initial_mlp(&layout.policy, self.cached(1));
-        let head0 = layout
-            .head
-            .as_ref()
-            .map(|h| g.initial_mlp(h, self.cached(2)));
-        let mut adv = super::graph::Advantage::Ready(adv);
-        let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
-        let read = |g: &Graph<'_, f32>, vs: &[crate::fast::tape::Var]| {
-            vs.iter().map(|&v| g.tape.value(v).to_vec()).collect()
+        let (send, recv) = std::sync::mpsc::sync_channel::<Vec<f32>>(1);
+        let tasks = &tasks;
+        let run_value = move || {
+            let mut g = Graph::new(layout, &self.config, &self.params, false);
+            let b = g.batch(tasks);
+            let v0 = g.initial_mlp(&layout.value, self.cached(0));
+            let (v1, _) = g.adapt_value(&v0, &b);
+            let v1_thetas = g.thetas(&v1, false);
+            let adv = g.advantages(&v1_thetas, &b);
+            // A closed channel means the policy half ended early.
+            let _ = send.send(g.tape.value(adv).to_vec());
+            read(&g, &v1_thetas)
         };
-        let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
-        Ok(AdaptedThetas {
-            value: read(&g, &v1_thetas),
-            policy: read(&g, &policy),
-        })
+        let run_policy = || {
+            let mut g = Graph::new(layout, &self.config, &self.params, false);
+            let b = g.batch(tasks);
+            let body0 = g.initial_mlp(&layout.policy, self.cached(1));
+            let head0 = layout
+                .head
+                .as_ref()
+                .map(|h| g.initial_mlp(h, self.cached(2)));
+            let receive = move || receive(&recv).expect("the value half sends advantages");
+            let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(receive));
+            let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
+            let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
+            read(&g, &policy)
+        };
+        let (value, policy) = on_pool(|| join(run_value, run_policy));
+        Ok(AdaptedThetas { value, policy })
     }
+}
+
+/// The values of some nodes of a tape.
+fn read(g: &Graph<'_, f32>, vs: &[Var]) -> Vec<Vec<f32>> {
+    vs.iter().map(|&v| g.tape.value(v).to_vec()).collect()
 }
