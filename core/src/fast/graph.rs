@@ -340,7 +340,15 @@ impl<'a, R: Real> Graph<'a, R> {
                     z: z_old,
                     coef: a_w,
                 });
-                let wz = self.tape.w_times_rows(w, z_new);
+                let wz = if first_order {
+                    // W z' = W z - a_z W dz with dz a constant: the backward pass then needs no
+                    // product with W for z' (the sum over tasks reaches z through W z).
+                    let wdz = self.tape.w_times_rows(w, dz);
+                    let s = self.tape.mul(wdz, a_z);
+                    self.tape.sub(layer.wz.expect("wz"), s)
+                } else {
+                    self.tape.w_times_rows(w, z_new)
+                };
                 let theta = self.assemble(wz, z_new, b_new, &corrections);
                 Layer {
                     theta,
