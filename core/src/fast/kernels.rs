@@ -192,9 +192,11 @@ pub fn fresh_vec<R: Real>(n: usize, init: impl FnOnce(Out<'_, R>)) -> Vec<R> {
 }
 
 /// Multiply-adds from which a product is done as two halves of its rows (see
-/// [`super::parallel`]), and the fewest rows a half has.
+/// [`super::parallel`]), and the fewest rows a half has: 48, so that the weight gradient
+/// `x^T dp` of a layer 100 wide (100 rows) is done as two halves of 50 (in adaptation the
+/// other core is otherwise idle while it runs).
 const SPLIT_MACS: usize = 1 << 20;
-const SPLIT_MIN_ROWS: usize = 64;
+const SPLIT_MIN_ROWS: usize = 48;
 
 /// `dst [m, n] (+)= lhs [m, k] @ rhs [k, n]` with explicit (row, column) strides of lhs and
 /// rhs. A large product is done as two halves of the rows of dst, which the other core takes
