@@ -265,6 +265,9 @@ pub struct MetaLearner<B: Backend> {
     /// Which implementation computes the meta-gradient.
     pub engine: Engine,
     device: B::Device,
+    /// W^wt z of every weight-transform layer for the current parameters, where the last
+    /// update computed it (empty vectors elsewhere).
+    cached_wz: crate::fast::CachedWz<f32>,
 }
 
 impl<B: Backend> MetaLearner<B> {
@@ -287,6 +290,7 @@ impl<B: Backend> MetaLearner<B> {
             optimizer,
             engine: Engine::default(),
             device,
+            cached_wz: Default::default(),
         })
     }
 
@@ -333,7 +337,9 @@ impl<B: Backend> MetaLearner<B> {
     ) -> Result<MetaReport, MacawError> {
         // The W^wt gradients stay factors: Adam forms their rows as it goes.
         let (layout, config) = (&self.layout, &self.config);
-        let r = crate::fast::meta_gradient_factored(layout, config, &self.host, inner, outer);
+        let cached = Some(&self.cached_wz);
+        let r =
+            crate::fast::meta_gradient_factored(layout, config, &self.host, inner, outer, cached);
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let terms = [
             mean(&r.value_inner),
@@ -341,9 +347,20 @@ impl<B: Backend> MetaLearner<B> {
             mean(&r.value_outer),
             mean(&r.policy_outer),
         ];
-        self.apply(r.objective, r.grads_finite, terms, |adam, host| {
-            adam.update_with(host, &r.grads)
-        })
+        // Adam also computes the next step's W^wt z as it updates each block of W^wt.
+        let layers = weight_transform_layers(layout);
+        let pairs: Vec<(usize, usize)> = layers.iter().map(|l| (l.2, l.3)).collect();
+        let mut cached_wz = crate::fast::CachedWz::default();
+        let report = self.apply(r.objective, r.grads_finite, terms, |adam, host| {
+            let products = adam.update_with_products(host, &r.grads, &pairs);
+            for (&(mlp, layer, _, _), wz) in layers.iter().zip(products) {
+                let per_layer = &mut cached_wz[mlp];
+                per_layer.resize(per_layer.len().max(layer + 1), Vec::new());
+                per_layer[layer] = wz.unwrap_or_default();
+            }
+        })?;
+        self.cached_wz = cached_wz;
+        Ok(report)
     }
 
     /// Checks the objective and the gradients, then updates the parameters with `update`.
@@ -393,8 +410,29 @@ impl<B: Backend> MetaLearner<B> {
             mean_of(terms.policy_outer),
         ];
         let finite = grads.iter().all(|g| crate::fast::kernels::all_finite(g));
-        self.apply(total, finite, terms, |adam, host| adam.update(host, &grads))
+        let report = self.apply(total, finite, terms, |adam, host| adam.update(host, &grads))?;
+        self.cached_wz = Default::default();
+        Ok(report)
     }
+}
+
+/// `(MLP, layer, W^wt index, z index)` of every weight-transform layer, the MLPs numbered as
+/// in [`crate::fast::CachedWz`].
+fn weight_transform_layers(layout: &ModelLayout) -> Vec<(usize, usize, usize, usize)> {
+    let mlps = [
+        Some(&layout.value),
+        Some(&layout.policy),
+        layout.head.as_ref(),
+    ];
+    let mut out = Vec::new();
+    for (m, mlp) in mlps.iter().enumerate() {
+        for (i, l) in mlp.iter().flat_map(|s| s.layers.iter()).enumerate() {
+            if let (crate::LayerKind::WeightTransform, Some(z)) = (l.kind, l.z) {
+                out.push((m, i, l.w, z));
+            }
+        }
+    }
+    out
 }
 
 /// Learning rate of every tensor from its group (step sizes frozen when not learned).

@@ -243,19 +243,20 @@ impl<'a, R: Real> Graph<'a, R> {
         self.tape.sum_last(m)
     }
 
-    /// The layer state of the meta-parameters; `cached_theta` is theta = W^wt z + b^wt
-    /// computed beforehand (`[1, 1, P]`), which saves a pass over W^wt.
+    /// The layer state of the meta-parameters; `cached_wz` is W^wt z computed beforehand
+    /// (`[P]`; empty for none), which saves a pass over W^wt.
     pub fn initial_layer(&mut self, spec: &LayerSpec, cached_wz: Option<&'a [R]>) -> Layer {
         let w = self.param(spec.w);
         let b = self.param(spec.b);
         match spec.kind {
             LayerKind::WeightTransform => {
                 let z = self.param(spec.z.expect("weight-transform layer has z"));
-                let wz = match cached_wz {
+                let wz = match cached_wz.filter(|v| !v.is_empty()) {
                     Some(v) if !self.grad => {
                         self.tape.leaf(Arr::borrowed([1, 1, v.len()], v), false)
                     }
-                    _ => self.tape.w_times_rows(w, z),
+                    Some(v) => self.tape.w_times_row_known(w, z, v),
+                    None => self.tape.w_times_rows(w, z),
                 };
                 let theta = self.tape.add(wz, b);
                 Layer {
@@ -273,13 +274,17 @@ impl<'a, R: Real> Graph<'a, R> {
         }
     }
 
-    /// The meta-parameters' state of an MLP.
+    /// The meta-parameters' state of an MLP; `cached_wz` as in [`Graph::initial_layer`], per
+    /// layer.
     pub fn initial_mlp(&mut self, spec: &MlpSpec, cached_wz: Option<&'a [Vec<R>]>) -> Mlp {
         let layers = spec
             .layers
             .iter()
             .enumerate()
-            .map(|(i, l)| self.initial_layer(l, cached_wz.map(|c| c[i].as_slice())))
+            .map(|(i, l)| {
+                let cached = cached_wz.and_then(|c| c.get(i)).map(Vec::as_slice);
+                self.initial_layer(l, cached)
+            })
             .collect();
         Mlp { layers }
     }

@@ -66,6 +66,11 @@ fn values<R: Real>(g: &Graph<'_, R>, v: Var) -> Vec<f64> {
     g.tape.value(v).iter().map(|x| x.to_f64()).collect()
 }
 
+/// W^wt z of the weight-transform layers computed beforehand (by the optimiser, see
+/// [`crate::optim::Adam::update_with_products`]), per MLP (value, policy body, advantage head)
+/// and layer; an empty vector where there is none.
+pub type CachedWz<R> = [Vec<Vec<R>>; 3];
+
 /// One half's gradients, by layout index (`None` where none arrived).
 type HalfGrads<R> = Vec<Option<TensorGrad<R>>>;
 
@@ -117,11 +122,15 @@ fn policy_half<R: Real>(
     adv_inner: impl FnOnce() -> Vec<R> + Send,
     adv_outer: impl FnOnce() -> Vec<R>,
     factored: bool,
+    cached: Option<&CachedWz<R>>,
 ) -> (Vec<f64>, Vec<f64>, HalfGrads<R>, bool) {
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
-    let body0 = g.initial_mlp(&layout.policy, None);
-    let head0 = layout.head.as_ref().map(|h| g.initial_mlp(h, None));
+    let body0 = g.initial_mlp(&layout.policy, cached.map(|c| c[1].as_slice()));
+    let head0 = layout
+        .head
+        .as_ref()
+        .map(|h| g.initial_mlp(h, cached.map(|c| c[2].as_slice())));
     let mut adv_inner = Advantage::Later([inner.tasks, inner.len, 1], Box::new(adv_inner));
     let (body1, _, losses) = g.adapt_policy(&body0, head0.as_ref(), &mut adv_inner, &bi, false);
     let adv_outer = g.tape.constant([outer.tasks, outer.len, 1], adv_outer());
@@ -142,7 +151,7 @@ pub fn meta_gradient<R: Real>(
     inner: &HostTasks<R>,
     outer: &HostTasks<R>,
 ) -> FastMetaGradient<Vec<R>> {
-    let r = meta_gradient_with(layout, config, params, inner, outer, false);
+    let r = meta_gradient_with(layout, config, params, inner, outer, false, None);
     FastMetaGradient {
         objective: r.objective,
         value_inner: r.value_inner,
@@ -155,15 +164,17 @@ pub fn meta_gradient<R: Real>(
 }
 
 /// [`meta_gradient`] with the W^wt gradients as their factors, for the optimiser: it never
-/// writes them out (which saves two passes over every W^wt and the check of them).
+/// writes them out (which saves two passes over every W^wt and the check of them). `cached`
+/// holds W^wt z of the layers where it is known already (one pass over each fewer).
 pub fn meta_gradient_factored<R: Real>(
     layout: &ModelLayout,
     config: &MacawConfig,
     params: &[Vec<R>],
     inner: &HostTasks<R>,
     outer: &HostTasks<R>,
+    cached: Option<&CachedWz<R>>,
 ) -> FastMetaGradient<TensorGrad<R>> {
-    meta_gradient_with(layout, config, params, inner, outer, true)
+    meta_gradient_with(layout, config, params, inner, outer, true, cached)
 }
 
 fn meta_gradient_with<R: Real>(
@@ -173,6 +184,7 @@ fn meta_gradient_with<R: Real>(
     inner: &HostTasks<R>,
     outer: &HostTasks<R>,
     factored: bool,
+    cached: Option<&CachedWz<R>>,
 ) -> FastMetaGradient<TensorGrad<R>> {
     let tasks = inner.tasks;
     // The value half sends the advantages of the inner batch as soon as the adapted value
@@ -185,7 +197,7 @@ fn meta_gradient_with<R: Real>(
     let run_value = |send_inner: SyncSender<Vec<R>>, send_outer: SyncSender<Vec<R>>| {
         let mut g = Graph::new(layout, config, params, true);
         let (bi, bo) = (g.batch(inner), g.batch(outer));
-        let v0 = g.initial_mlp(&layout.value, None);
+        let v0 = g.initial_mlp(&layout.value, cached.map(|c| c[0].as_slice()));
         let (v1, value_losses) = g.adapt_value(&v0, &bi);
         let v1_thetas = g.thetas(&v1, false);
         // Advantages (no gradient): inner from the adapted V, outer bootstrapped from it. A
@@ -216,6 +228,7 @@ fn meta_gradient_with<R: Real>(
             receive_inner,
             receive_outer,
             factored,
+            cached,
         )
     };
     // The value half runs first where there is one thread (the channels hold the advantages

@@ -19,4 +19,4 @@ pub mod tape;
 
 pub use adapt::{AdaptedThetas, HostModel};
 pub use graph::HostTasks;
-pub use meta::{meta_gradient, meta_gradient_factored, FastMetaGradient, TensorGrad};
+pub use meta::{meta_gradient, meta_gradient_factored, CachedWz, FastMetaGradient, TensorGrad};

@@ -76,6 +76,15 @@ pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool
     false
 }
 
+/// Whether [`rows_times_wt`] (f32) gives every row of its result the same value whichever
+/// rows of W it is given with: so on its AVX2 kernel, which computes each row on its own.
+pub fn rows_are_exact_blockwise() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return avx2::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// Rows `rows.0..rows.1` of `lhs^T @ rhs [P, c]` for `lhs [k, P]`, `rhs [k, c]` (the sum of
 /// k outer products: the gradient of W from k rows) into `out` (`(rows.1 - rows.0) x c`
 /// values); each row has the same value whichever range it is computed in.

@@ -537,6 +537,15 @@ impl<'a, R: Real> Tape<'a, R> {
         self.push(Arr::owned([t, 1, p], out), Op::WTimesRows { w, z }, &[w, z])
     }
 
+    /// [`Tape::w_times_rows`] for one row `z [1, 1, c]` whose product `W z` (`[P]`) is
+    /// already known: the node takes `wz` as its value, and its backward pass is the same.
+    pub fn w_times_row_known(&mut self, w: Var, z: Var, wz: &'a [R]) -> Var {
+        let [_, p, c] = self.shape(w);
+        assert_eq!(self.shape(z), [1, 1, c], "w_times_row_known shapes");
+        let value = Arr::borrowed([1, 1, p], wz);
+        self.push(value, Op::WTimesRows { w, z }, &[w, z])
+    }
+
     /// `g W` for `W [1, P, c]` and rows `g [t, 1, P]`: `[t, 1, c]`.
     pub fn g_times_w(&mut self, w: Var, g: Var) -> Var {
         let [_, p, c] = self.shape(w);
