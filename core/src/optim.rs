@@ -227,19 +227,27 @@ fn for_rows(
 mod tests {
     use super::*;
 
-    /// Adam with a W^wt gradient given as factors takes the same step as with the gradient
-    /// written out (large enough to be halved over the cores and to span several blocks).
-    #[test]
-    fn factored_gradients_give_the_same_update() {
-        let (k, p, c) = (7, 1500, 45);
-        let wave = |n: usize, s: f32| (0..n).map(|i| (i as f32 * s).sin()).collect::<Vec<f32>>();
-        let factors = Factors {
+    fn wave(n: usize, s: f32) -> Vec<f32> {
+        (0..n).map(|i| (i as f32 * s).sin()).collect()
+    }
+
+    /// A gradient `[p, c]` as the factors of k rank-one contributions.
+    fn factors(k: usize, p: usize, c: usize) -> Factors<f32> {
+        Factors {
             lhs: wave(k * p, 0.37),
             rhs: wave(k * c, 0.11),
             k,
             p,
             c,
-        };
+        }
+    }
+
+    /// Adam with a W^wt gradient given as factors takes the same step as with the gradient
+    /// written out (large enough to be halved over the cores and to span several blocks).
+    #[test]
+    fn factored_gradients_give_the_same_update() {
+        let (p, c) = (1500, 45);
+        let factors = factors(7, p, c);
         let small = wave(30, 0.5);
         let params = vec![wave(p * c, 0.01), wave(30, 0.2)];
         let config = AdamConfig::default();
@@ -263,19 +271,11 @@ mod tests {
     /// of the whole W^wt computes them; the update itself is the same as without them.
     #[test]
     fn products_after_an_update_equal_the_product_of_the_new_values() {
-        let (k, p, c) = (5, 2100, 100);
-        let wave = |n: usize, s: f32| (0..n).map(|i| (i as f32 * s).sin()).collect::<Vec<f32>>();
-        let factors = Factors {
-            lhs: wave(k * p, 0.37),
-            rhs: wave(k * c, 0.11),
-            k,
-            p,
-            c,
-        };
+        let (p, c) = (2100, 100);
         let params = vec![wave(c, 0.3), wave(p * c, 0.01)];
         let grads = [
             TensorGrad::Dense(wave(c, 0.7)),
-            TensorGrad::Factored(factors),
+            TensorGrad::Factored(factors(5, p, c)),
         ];
         let mut plain = Adam::new(&[c, p * c], vec![1e-2, 1e-3], AdamConfig::default());
         let mut fused = plain.clone();
