@@ -67,13 +67,19 @@ pub fn wide<T>(f: impl FnOnce() -> T) -> T {
         unsafe fn on_avx2<T>(f: impl FnOnce() -> T) -> T {
             f()
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if has_avx2_fma() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { on_avx2(f) };
         }
     }
     f()
+}
+
+/// Whether the CPU has AVX2 and FMA (cached by the standard library): where [`wide`] and
+/// the kernels of [`super::skinny`] run on them.
+#[cfg(target_arch = "x86_64")]
+pub fn has_avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
 
 /// Whether every value is finite (chunks of branch-free checks, which vectorise).

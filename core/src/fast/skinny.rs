@@ -34,7 +34,7 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
         [(g.len(), t * p), (w.len(), p * c), (out.len(), t * c)],
     );
     #[cfg(target_arch = "x86_64")]
-    if TypeId::of::<R>() == TypeId::of::<f32>() && avx2::available() && t * p * c > 0 {
+    if TypeId::of::<R>() == TypeId::of::<f32>() && kernels::has_avx2_fma() && t * p * c > 0 {
         let (gf, wf) = (as_f32(g), as_f32(w));
         let stride = c.div_ceil(8) * 8;
         let part = |rows: (usize, usize)| {
@@ -66,7 +66,7 @@ pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool
         [(x.len(), p), (w.len(), p * c), (y.len(), c.div_ceil(8) * 8)],
     );
     #[cfg(target_arch = "x86_64")]
-    if avx2::available() && p * c > 0 {
+    if kernels::has_avx2_fma() && p * c > 0 {
         // SAFETY: the CPU has AVX2 and FMA; `check` bounded every index the kernel reads
         // (p rows of W, p values of x) and writes (c rounded up to 8 values of y); y is a
         // unique borrow, so it overlaps neither operand.
@@ -80,7 +80,7 @@ pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool
 /// rows of W it is given with: so on its AVX2 kernel, which computes each row on its own.
 pub fn rows_are_exact_blockwise() -> bool {
     #[cfg(target_arch = "x86_64")]
-    return avx2::available();
+    return kernels::has_avx2_fma();
     #[cfg(not(target_arch = "x86_64"))]
     false
 }
@@ -185,7 +185,7 @@ fn by_rows_on_avx2<'o, R: Real>(
     nonempty: bool,
     kernel: impl Fn(SendPtr, bool, (usize, usize)) + Sync,
 ) -> Option<Out<'o, R>> {
-    if nonempty && avx2::available() {
+    if nonempty && kernels::has_avx2_fma() {
         if let Some((dst, add)) = f32_out(&mut out) {
             let dst = SendPtr(dst);
             on_parts(p, |rows| kernel(dst, add, rows));
@@ -221,11 +221,6 @@ fn as_f32<R: Real>(x: &[R]) -> &[f32] {
 #[allow(clippy::needless_range_loop)]
 mod avx2 {
     use std::arch::x86_64::*;
-
-    /// Whether the CPU has AVX2 and FMA (cached by the standard library).
-    pub fn available() -> bool {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
 
     /// Lanes `0..n` set (n in 1..=8).
     #[inline]
