@@ -127,8 +127,9 @@ impl Adam {
         let bias1 = 1.0 - self.config.beta1.powi(self.step as i32);
         let bias2_sqrt = ((1.0 - self.config.beta2.powi(self.step as i32)).sqrt()) as f32;
         let mut products: Vec<Option<Vec<f32>>> = vec![None; params.len()];
-        let with_product = |i: &usize| fused.get(*i).copied().flatten().is_some();
-        let (later, first): (Vec<usize>, Vec<usize>) = (0..params.len()).partition(with_product);
+        let partner = |i: usize| fused.get(i).copied().flatten();
+        let (later, first): (Vec<usize>, Vec<usize>) =
+            (0..params.len()).partition(|&i| partner(i).is_some());
         for i in first.into_iter().chain(later) {
             let lr = self.lrs[i];
             // A frozen tensor (lr 0) keeps its values: p - 0 * finite = p. No branch in the
@@ -142,7 +143,7 @@ impl Adam {
                 }
             };
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            match (grad(i), fused.get(i).copied().flatten()) {
+            match (grad(i), partner(i)) {
                 (Grad::Values(g), _) => for_chunks(&mut params[i], g, m, v, &adam),
                 (Grad::Factors(f), None) => for_rows(&mut params[i], f, m, v, 0, None, &adam),
                 (Grad::Factors(f), Some(j)) => {

@@ -17,7 +17,7 @@ pub struct HostModel {
     config: MacawConfig,
     params: Vec<Vec<f32>>,
     /// W^wt z per layer (empty for plain layers): value, policy body, head.
-    wz: [Vec<Vec<f32>>; 3],
+    wz: super::CachedWz<f32>,
 }
 
 /// Adapted effective parameters theta = (W*, b*) of every layer, one task.
@@ -67,9 +67,9 @@ impl HostModel {
         }
     }
 
+    /// W^wt z of MLP `i` (value, policy body, head), per layer (empty for a plain layer).
     fn cached(&self, i: usize) -> Option<&[Vec<f32>]> {
-        let c = &self.wz[i];
-        (!c.is_empty() && c.iter().all(|v| !v.is_empty())).then_some(c.as_slice())
+        Some(&self.wz[i])
     }
 
     /// The meta-parameters' policy body thetas.
