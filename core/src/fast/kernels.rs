@@ -355,11 +355,16 @@ pub fn param_grad<R: Real>(
     let nw = d_in * d_out;
     at_b(out.slice(0, nw), h, dp, m, d_in, d_out);
     let mut sums = vec![R::zero(); d_out];
-    for row in dp.chunks_exact(d_out).take(m) {
-        for (o, &v) in sums.iter_mut().zip(row) {
-            *o += v;
-        }
-    }
+    wide(
+        #[inline(always)]
+        || {
+            for row in dp.chunks_exact(d_out).take(m) {
+                for (o, &v) in sums.iter_mut().zip(row) {
+                    *o += v;
+                }
+            }
+        },
+    );
     out.slice(nw, nw + d_out).put(|i| sums[i]);
 }
 

@@ -496,11 +496,10 @@ impl<'a, R: Real> Tape<'a, R> {
     pub fn narrow(&mut self, x: Var, start: usize, len: usize) -> Var {
         let [t, r, c] = self.shape(x);
         assert!(start + len <= c, "narrow {start}+{len} of {c}");
-        let v: Vec<R> = self
-            .value(x)
-            .chunks(c)
-            .flat_map(|row| row[start..start + len].iter().copied())
-            .collect();
+        let mut v = Vec::with_capacity(t * r * len);
+        for row in self.value(x).chunks_exact(c) {
+            v.extend_from_slice(&row[start..start + len]);
+        }
         self.push(Arr::owned([t, r, len], v), Op::Narrow { x, start }, &[x])
     }
 
@@ -650,7 +649,13 @@ impl<'a, R: Real> Tape<'a, R> {
         }
         match &mut grads[v.0] {
             Some(buf) => buf.iter_mut().zip(it).for_each(|(d, x)| *d += x),
-            slot @ None => *slot = Some(it.collect()),
+            slot @ None => {
+                // Sized up front: the iterators are often flattened, whose `collect` would
+                // grow the vector step by step.
+                let mut buf = Vec::with_capacity(self.nodes[v.0].value.data.len());
+                it.for_each(|x| buf.push(x));
+                *slot = Some(buf);
+            }
         }
     }
 
