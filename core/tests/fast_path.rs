@@ -99,10 +99,9 @@ fn meta_gradient_equals_reference() {
 
 #[test]
 fn adaptation_equals_reference() {
+    // With a first-order meta-gradient the fast path writes W z' in its first-order form:
+    // the same adapted parameters.
     for (name, config) in configs() {
-        if config.outer.meta_gradient == MetaGradient::FirstOrder {
-            continue; // adaptation does not depend on the meta-gradient
-        }
         let layout = layout_for(&config, OBS, ACT);
         let params = Params::<Cpu>::init(&layout, 5, &Default::default());
         let batch = random_batch(9, 1, 31, OBS, ACT);
@@ -233,5 +232,56 @@ fn standard_sizes_equal_reference() {
         let b = t.into_data().to_vec::<f32>().unwrap();
         let r = rel(a, &b);
         assert!(r < 1e-4, "adapted policy layer {i} differs by {r:e}");
+    }
+}
+
+/// The parts of adaptation computed outside the tape (`fast::direct`: a layer's first step,
+/// the advantages) give exactly the values of the tape operations they replace.
+#[test]
+fn parts_outside_the_tape_equal_the_tape_exactly() {
+    for (name, config) in configs() {
+        let layout = layout_for(&config, OBS, ACT);
+        let params = Params::<Cpu>::init(&layout, 7, &Default::default()).to_host();
+        let batch = host_batch(&random_batch(5, 1, 64, OBS, ACT));
+        let tasks = HostTasks::from_batches(std::slice::from_ref(&batch)).unwrap();
+        let mut g = fast::graph::Graph::new(&layout, &config, &params, false);
+        let b = g.batch(&tasks);
+        let spec = &layout.value;
+        let start = g.initial_mlp(spec, None);
+        let grads: Vec<_> = start
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let p = g.tape.shape(l.theta)[2];
+                let v = (0..p).map(|k| ((k * 7 + i) as f32 * 0.37).sin()).collect();
+                g.tape.constant([1, 1, p], v)
+            })
+            .collect();
+        let stepped = g.step_mlp(spec, &start, &grads);
+        for (i, ((s, l), &gr)) in spec
+            .layers
+            .iter()
+            .zip(&start.layers)
+            .zip(&grads)
+            .enumerate()
+        {
+            let on_tape = g.step_layer(s, l, gr);
+            assert_eq!(
+                g.tape.value(stepped.layers[i].theta),
+                g.tape.value(on_tape.theta),
+                "{name}: stepped layer {i}"
+            );
+        }
+        let thetas = g.thetas(&stepped, false);
+        let adv = g.advantages(&thetas, &b);
+        let r = g.bootstrapped_return(&thetas, &b);
+        let v = g.value(&thetas, b.obs);
+        let on_tape = g.tape.sub(r, v);
+        assert_eq!(
+            g.tape.value(adv),
+            g.tape.value(on_tape),
+            "{name}: advantages"
+        );
     }
 }

@@ -85,8 +85,9 @@ impl HostModel {
     /// Adapts value function and policy on one task's batch (on the pool, so that its large
     /// kernels share the cores, see [`super::parallel`]). As in a meta-step, the value half
     /// and the policy half run on their own tapes, one core each: the policy half runs its
-    /// forward passes while the value function adapts, then waits for the advantages (taking
-    /// parts of the value half's work meanwhile). On one thread the value half runs first.
+    /// forward passes and most of its backward pass while the value function adapts, then
+    /// waits for the advantages (taking parts of the value half's work meanwhile). On one
+    /// thread the value half runs first.
     pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
         let layout = &self.layout;

@@ -3,6 +3,7 @@
 //! operation, on host arrays. The burn implementation stays the reference; the tests check
 //! that both agree.
 
+use super::direct::{self, StepInputs};
 use super::kernels::Real;
 use super::tape::{Arr, Tape, Var};
 use crate::config::{LayerKind, LossConfig, MacawConfig, PolicyLoss};
@@ -377,6 +378,9 @@ impl<'a, R: Real> Graph<'a, R> {
 
     /// One SGD step of every layer of an MLP.
     pub fn step_mlp(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: &[Var]) -> Mlp {
+        if !self.grad {
+            return self.step_mlp_values(spec, mlp, grads);
+        }
         let layers = spec
             .layers
             .iter()
@@ -385,6 +389,73 @@ impl<'a, R: Real> Graph<'a, R> {
             .map(|((s, l), &g)| self.step_layer(s, l, g))
             .collect();
         Mlp { layers }
+    }
+
+    /// [`Graph::step_mlp`] on a tape without gradients (adaptation). The first step of a
+    /// weight-transform layer (no corrections yet) is computed outside the tape
+    /// ([`direct::step_values`]), layer by layer as parts that the cores share, so that the
+    /// passes over different W^wt run side by side; other layers step on the tape.
+    fn step_mlp_values(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: &[Var]) -> Mlp {
+        let mut layers: Vec<Option<Layer>> = vec![None; spec.layers.len()];
+        let mut jobs = Vec::new();
+        for (i, ((s, l), &g)) in spec.layers.iter().zip(&mlp.layers).zip(grads).enumerate() {
+            match (s.kind, l.corrections.is_empty()) {
+                (LayerKind::WeightTransform, true) => {
+                    let steps = self.step_sizes(s);
+                    let w = self.param(s.w);
+                    jobs.push((i, w, g, steps));
+                }
+                _ => layers[i] = Some(self.step_layer(s, l, g)),
+            }
+        }
+        let first_order = self.first_order();
+        let tape = &self.tape;
+        let inputs: Vec<StepInputs<'_, R>> = jobs
+            .iter()
+            .map(|&(i, w, g, ref steps)| {
+                let l = &mlp.layers[i];
+                let var = |v: Option<Var>| {
+                    let v = v.expect("a weight-transform layer's state");
+                    (tape.value(v), tape.shape(v)[0])
+                };
+                let step = |k: usize| tape.value(steps[k])[0];
+                StepInputs {
+                    w: tape.value(w),
+                    p: tape.shape(w)[1],
+                    g: tape.value(g),
+                    z: var(l.z),
+                    b: var(l.b),
+                    wz: var(l.wz),
+                    steps: [step(0), step(1), step(2)],
+                    first_order,
+                }
+            })
+            .collect();
+        let costs: Vec<usize> = inputs.iter().map(|s| s.w.len()).collect();
+        let outs = super::parallel::map_largest_first(&inputs, &costs, direct::step_values);
+        for ((i, _, g, steps), out) in jobs.into_iter().zip(outs) {
+            let old = &mlp.layers[i];
+            let [t, _, p] = self.tape.shape(g);
+            let c = out.z.len() / t;
+            let mut put = |v: Vec<R>, width: usize| self.tape.constant([t, 1, width], v);
+            layers[i] = Some(Layer {
+                theta: put(out.theta, p),
+                z: Some(put(out.z, c)),
+                b: Some(put(out.b, p)),
+                wz: Some(put(out.wz, p)),
+                corrections: vec![Correction {
+                    g,
+                    z: old.z.expect("z"),
+                    coef: steps[1],
+                }],
+            });
+        }
+        Mlp {
+            layers: layers
+                .into_iter()
+                .map(|l| l.expect("every layer"))
+                .collect(),
+        }
     }
 
     fn lerp(&mut self, a: Var, b: Var, tau: f64) -> Var {
@@ -471,31 +542,71 @@ impl<'a, R: Real> Graph<'a, R> {
         extra: Option<(usize, Var)>,
         input_grad: bool,
     ) -> (Vec<Var>, Option<Var>) {
-        let n = spec.layers.len();
-        let mut grads = vec![None; n];
-        let mut d_pre = d_out;
-        let mut d_in = None;
-        for i in (0..n).rev() {
+        let mut grads = vec![None; spec.layers.len()];
+        let top = spec.layers.len() - 1;
+        let d_in = self.chain(
+            spec,
+            thetas,
+            trace,
+            (top, d_out),
+            extra,
+            input_grad,
+            |g, i, dp| {
+                grads[i] = Some(g.tape.param_grad(trace.inputs[i], dp));
+            },
+        );
+        (
+            grads.into_iter().map(|g| g.expect("visited")).collect(),
+            d_in,
+        )
+    }
+
+    /// The backward chain through layers `top.0` down to 0, from the gradient `top.1` of layer
+    /// `top.0`'s pre-activation: calls `each(self, i, dp_i)` with the gradient of each layer's
+    /// pre-activation (`extra` added at its layer), and returns dL/d(input) with `input_grad`.
+    #[allow(clippy::too_many_arguments)]
+    fn chain(
+        &mut self,
+        spec: &MlpSpec,
+        thetas: &[Var],
+        trace: &Trace,
+        (top, mut d_pre): (usize, Var),
+        extra: Option<(usize, Var)>,
+        input_grad: bool,
+        mut each: impl FnMut(&mut Self, usize, Var),
+    ) -> Option<Var> {
+        for i in (0..=top).rev() {
             let l = &spec.layers[i];
             if let Some((j, g)) = extra {
                 if j == i {
                     d_pre = self.tape.add(d_pre, g);
                 }
             }
-            grads[i] = Some(self.tape.param_grad(trace.inputs[i], d_pre));
+            each(self, i, d_pre);
             if i == 0 {
-                if input_grad {
-                    d_in = Some(self.tape.back_w(d_pre, thetas[i], l.d_in, l.d_out));
-                }
-                break;
+                return input_grad.then(|| self.tape.back_w(d_pre, thetas[i], l.d_in, l.d_out));
             }
             let d_h = self.tape.back_w(d_pre, thetas[i], l.d_in, l.d_out);
             d_pre = self.tape.mask_pos(d_h, trace.pre[i - 1]);
         }
-        (
-            grads.into_iter().map(|g| g.expect("visited")).collect(),
-            d_in,
-        )
+        None
+    }
+
+    /// The pre-activation gradients of layers `top.0` down to 0 (indexed by layer; `None`
+    /// above `top.0`) and, with `input_grad`, the input's, as in [`Graph::chain`].
+    fn chain_dps(
+        &mut self,
+        spec: &MlpSpec,
+        thetas: &[Var],
+        trace: &Trace,
+        top: (usize, Var),
+        input_grad: bool,
+    ) -> (Vec<Option<Var>>, Option<Var>) {
+        let mut dps = vec![None; spec.layers.len()];
+        let d_in = self.chain(spec, thetas, trace, top, None, input_grad, |_, i, dp| {
+            dps[i] = Some(dp);
+        });
+        (dps, d_in)
     }
 
     /// Value V(obs) `[T, N, 1]`.
@@ -550,13 +661,27 @@ impl<'a, R: Real> Graph<'a, R> {
         self.tape.constant(shape, w)
     }
 
-    /// A = R + terminal_discount V(terminal_obs) - V(obs), constant.
+    /// A = R + terminal_discount V(terminal_obs) - V(obs), constant. No gradient flows
+    /// through the advantages, so the two forward passes run outside the tape, as two parts
+    /// that the other core takes when it is free (the policy half waits for them).
     pub fn advantages(&mut self, value: &[Var], batch: &BatchVars) -> Var {
-        let value: Vec<Var> = value.iter().map(|&v| self.tape.detach(v)).collect();
-        let r = self.bootstrapped_return(&value, batch);
-        let v_s = self.value(&value, batch.obs);
-        let a = self.tape.sub(r, v_s);
-        self.tape.detach(a)
+        let spec = &self.layout.value;
+        let [t, n, _] = self.tape.shape(batch.obs);
+        let tape = &self.tape;
+        let thetas: Vec<(&[R], usize)> = value
+            .iter()
+            .map(|&v| (tape.value(v), tape.shape(v)[0]))
+            .collect();
+        let v = |x: Var| direct::forward_values(spec, &thetas, tape.value(x), t, n);
+        let (v_s, v_term) = super::parallel::join(|| v(batch.obs), || v(batch.terminal_obs));
+        let (r, d) = (
+            tape.value(batch.mc_return),
+            tape.value(batch.terminal_discount),
+        );
+        let a = (0..t * n)
+            .map(|i| (r[i] + d[i] * v_term[i]) - v_s[i])
+            .collect();
+        self.tape.constant([t, n, 1], a)
     }
 
     /// R + terminal_discount V(terminal_obs) with the given value thetas: `[T, N, 1]`.
@@ -616,6 +741,9 @@ impl<'a, R: Real> Graph<'a, R> {
             }
             _ => None,
         };
+        if !self.grad {
+            return self.policy_grads_by_rows(mean, &body_t, &trace, head_fwd, adv, batch);
+        }
         let adv = self.resolve(adv);
         let weights = self.awr_weights(adv);
         let mut loss = self.awr(mean, batch.actions, weights);
@@ -647,6 +775,116 @@ impl<'a, R: Real> Graph<'a, R> {
         }
         let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
         (loss, body_grads, head_grads)
+    }
+
+    /// The inner policy loss and gradients as [`Graph::policy_inner_grads`] computes them,
+    /// for a tape without gradients (adaptation), with most of the backward pass done before
+    /// the advantages are read. Each term of the loss has one factor per row that depends on
+    /// the advantages: the AWR weight `w_i`, and `out_i - A_i` in the head's regression. The
+    /// backward pass through fixed activations acts on each row alone and is linear, so the
+    /// pre-activation gradients are computed for unit factors first (for the head: through
+    /// the head and on into the body below the layer it reads) and scaled row by row when the
+    /// advantages arrive. Only the weight gradients `x^T dp` wait for them.
+    fn policy_grads_by_rows(
+        &mut self,
+        mean: Var,
+        body_t: &[Var],
+        trace: &Trace,
+        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, Vec<Var>, Option<Vec<Var>>) {
+        let layout = self.layout;
+        let cfg = &self.config.loss;
+        let n = self.tape.shape(mean)[1] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        // AWR, per unit weight: (mean - a) (1 - mean^2) / (n var).
+        let d = self.tape.sub(mean, batch.actions);
+        let d = self.tape.scale(d, 1.0 / (n * var));
+        let dm = self.tape.one_minus_sq(mean);
+        let unit = self.tape.mul(d, dm);
+        let top = layout.policy.layers.len() - 1;
+        let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
+        // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
+        let src = top - 1;
+        let head = match (head_fwd, layout.adv_coef) {
+            (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) => {
+                let out = *head_trace.pre.last().expect("a layer");
+                let raw = self.param(coef_idx);
+                let coef = self.tape.softplus(raw);
+                let shape = self.tape.shape(out);
+                let ones = vec![R::from_f64(2.0 / n); shape.iter().product()];
+                let ones = self.tape.constant(shape, ones);
+                let unit = self.tape.mul(ones, coef);
+                let head_top = (spec.layers.len() - 1, unit);
+                let (head_dps, d_input) =
+                    self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+                let d_input_pre = self
+                    .tape
+                    .mask_pos(d_input.expect("input gradient"), input_pre);
+                let width = layout.policy.layers[src].d_out;
+                let e = self.tape.narrow(d_input_pre, 0, width);
+                let (body_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (src, e), false);
+                Some((out, coef, head_trace, head_dps, body_dps))
+            }
+            _ => None,
+        };
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let factor = head.as_ref().map(|(out, ..)| self.tape.sub(*out, adv));
+        // The weight gradients: one job per layer (body, then head).
+        let mut jobs: Vec<(Var, Vec<(Var, Var)>)> = Vec::new();
+        for (i, &dp) in awr_dps.iter().enumerate() {
+            let mut terms = vec![(dp.expect("every layer"), weights)];
+            if let (Some((.., body_dps)), Some(f)) = (&head, factor) {
+                if i <= src {
+                    terms.push((body_dps[i].expect("a layer below the head's source"), f));
+                }
+            }
+            jobs.push((trace.inputs[i], terms));
+        }
+        if let (Some((_, _, head_trace, head_dps, _)), Some(f)) = (&head, factor) {
+            for (i, dp) in head_dps.iter().enumerate() {
+                jobs.push((head_trace.inputs[i], vec![(dp.expect("every layer"), f)]));
+            }
+        }
+        let grads = self.weight_grads(&jobs);
+        let mut grads = grads.into_iter();
+        let body_grads: Vec<Var> = grads.by_ref().take(top + 1).collect();
+        let mut head_grads = None;
+        if let (Some((out, coef, ..)), Some(_)) = (head, factor) {
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            head_grads = Some(grads.collect());
+        }
+        (loss, body_grads, head_grads)
+    }
+
+    /// The weight gradients `[x^T dp ; sum dp]` of layers with inputs `x` and `dp = sum_k f_k
+    /// d_k` (each row of `d_k` `[T, N, d]` scaled by its factor in `f_k` `[T, N, 1]`), as
+    /// constants (only on a tape without gradients), layer by layer as parts that the cores
+    /// share (see [`super::parallel::map_largest_first`]).
+    fn weight_grads(&mut self, jobs: &[(Var, Vec<(Var, Var)>)]) -> Vec<Var> {
+        assert!(!self.grad, "weight_grads makes constants");
+        let tape = &self.tape;
+        let [t, n, _] = tape.shape(jobs[0].0);
+        let cost = |j: &(Var, Vec<(Var, Var)>)| tape.value(j.0).len() * tape.shape(j.1[0].0)[2];
+        let costs: Vec<usize> = jobs.iter().map(cost).collect();
+        let values = super::parallel::map_largest_first(jobs, &costs, |(x, terms)| {
+            let terms: Vec<(&[R], &[R])> = terms
+                .iter()
+                .map(|&(d, f)| (tape.value(d), tape.value(f)))
+                .collect();
+            let dp = direct::rows_scaled(&terms);
+            let d_in = tape.shape(*x)[2];
+            super::tape::param_grad_values(tape.value(*x), &dp, t, n, d_in)
+        });
+        values
+            .into_iter()
+            .map(|v| self.tape.constant([t, 1, v.len() / t], v))
+            .collect()
     }
 
     /// The advantages as a node, waiting for them if they are still being computed.

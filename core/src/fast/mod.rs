@@ -7,9 +7,13 @@
 //! no per-operation dispatch or locking, matrix products with explicit strides (no
 //! transposed copies), the weight transforms as products with all tasks at once (one pass over
 //! W^wt per product, in kernels of their own: [`skinny`]), and the value and policy halves of
-//! a meta-step on two cores that share the large kernels by work stealing ([`parallel`]).
+//! a meta-step on two cores that share the large kernels by work stealing ([`parallel`]). In
+//! adaptation, which needs no gradients, the parts that wait for nothing else (each layer's
+//! step, the weight gradients, the two forward passes of the advantages) run outside the tape
+//! as whole parts for either core ([`direct`]).
 
 pub mod adapt;
+pub mod direct;
 pub mod graph;
 pub mod kernels;
 pub mod meta;

@@ -32,6 +32,41 @@ pub fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     f()
 }
 
+/// `f` of every item, in order, computed as parts that the cores share: the items are taken
+/// largest first (by `costs`), the first on the caller's core and the rest where another core
+/// is free, so that each core works through whole items. Each item is computed the same way
+/// wherever it runs.
+pub fn map_largest_first<T: Sync, U: Send>(
+    items: &[T],
+    costs: &[usize],
+    f: impl Fn(&T) -> U + Sync,
+) -> Vec<U> {
+    assert_eq!(items.len(), costs.len(), "one cost per item");
+    let mut order: Vec<usize> = (0..items.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(costs[i]));
+    let mut results: Vec<Option<U>> = (0..items.len()).map(|_| None).collect();
+    for (i, u) in map_in_turn(&order, &|&i| (i, f(&items[i]))) {
+        results[i] = Some(u);
+    }
+    results
+        .into_iter()
+        .map(|u| u.expect("every item computed"))
+        .collect()
+}
+
+/// `f` of every item: the first here, the rest as one part for another core.
+fn map_in_turn<T: Sync, U: Send>(items: &[T], f: &(impl Fn(&T) -> U + Sync)) -> Vec<U> {
+    match items {
+        [] => Vec::new(),
+        [one] => vec![f(one)],
+        [first, rest @ ..] => {
+            let (a, mut b) = join(|| f(first), || map_in_turn(rest, f));
+            b.insert(0, a);
+            b
+        }
+    }
+}
+
 /// Receives from `rx`, running other parts of the pool's work while nothing has arrived.
 /// `None` when the sender is gone.
 pub fn receive<T>(rx: &std::sync::mpsc::Receiver<T>) -> Option<T> {
@@ -72,5 +107,14 @@ mod tests {
         let (tx, rx) = std::sync::mpsc::sync_channel::<i32>(1);
         drop(tx);
         assert_eq!(on_pool(move || receive(&rx)), None);
+    }
+
+    #[test]
+    fn map_largest_first_gives_every_result_in_order() {
+        let items: Vec<usize> = (0..7).collect();
+        let costs = [3, 9, 1, 4, 4, 0, 7];
+        let squares = on_pool(|| map_largest_first(&items, &costs, |&i| i * i));
+        assert_eq!(squares, vec![0, 1, 4, 9, 16, 25, 36]);
+        assert!(map_largest_first(&[] as &[usize], &[], |&i| i).is_empty());
     }
 }

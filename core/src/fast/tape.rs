@@ -978,6 +978,16 @@ fn back_w_into<R: Real>(
     }
 }
 
+/// `[h^T dp ; sum dp]` per task (`[t, 1, P]` values) for `h [t, n, d_in]`, `dp [t, n, d_out]`,
+/// as [`Tape::param_grad`] computes it.
+pub fn param_grad_values<R: Real>(h: &[R], dp: &[R], t: usize, n: usize, d_in: usize) -> Vec<R> {
+    let d_out = dp.len() / (t * n).max(1);
+    assert_eq!(h.len(), t * n * d_in, "param_grad_values input");
+    assert_eq!(dp.len(), t * n * d_out, "param_grad_values gradient");
+    let p = d_in * d_out + d_out;
+    kernels::fresh_vec(t * p, |o| param_grad_into(o, h, dp, t, t, n, d_in, d_out))
+}
+
 /// `out [tt, 1, P] (+)= [h^T dp ; sum dp]` per task, summed over tasks when `tt == 1`.
 #[allow(clippy::too_many_arguments)]
 fn param_grad_into<R: Real>(
