@@ -653,7 +653,7 @@ impl<'a, R: Real> Tape<'a, R> {
                 // Sized up front: the iterators are often flattened, whose `collect` would
                 // grow the vector step by step.
                 let mut buf = Vec::with_capacity(self.nodes[v.0].value.data.len());
-                it.for_each(|x| buf.push(x));
+                buf.extend(it);
                 *slot = Some(buf);
             }
         }
