@@ -195,9 +195,9 @@ impl Actor {
 
     /// Whether every weight is finite.
     pub fn is_finite(&self) -> bool {
-        self.layers
-            .iter()
-            .all(|l| l.w.iter().chain(&l.b).all(|v| v.is_finite()))
+        self.layers.iter().all(|l| {
+            crate::fast::kernels::all_finite(&l.w) && crate::fast::kernels::all_finite(&l.b)
+        })
     }
 
     /// Observation size.
