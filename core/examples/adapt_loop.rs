@@ -9,7 +9,7 @@ mod support;
 use support::{random_buffer, ACT, OBS};
 
 fn main() {
-    macaw_core::keep_freed_memory();
+    macaw_core::tune_allocator();
     let n: usize = std::env::args()
         .nth(1)
         .map_or(300, |s| s.parse().expect("count"));

@@ -109,7 +109,7 @@ fn bench<B: Backend>(name: &str, reps: usize) -> serde_json::Value {
 }
 
 fn main() {
-    macaw_core::keep_freed_memory();
+    macaw_core::tune_allocator();
     let args: Vec<String> = std::env::args().collect();
     let arg = |flag: &str| {
         args.iter()

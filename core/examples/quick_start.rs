@@ -2,7 +2,7 @@
 use macaw_core::synthetic::QuickStart;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    macaw_core::keep_freed_memory();
+    macaw_core::tune_allocator();
     let mut qs = QuickStart::default();
     if let Some(steps) = std::env::args().nth(1) {
         qs.meta_steps = steps.parse()?;

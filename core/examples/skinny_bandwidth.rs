@@ -42,7 +42,10 @@ fn main() {
             };
             let times: Vec<f64> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..cores).map(|k| s.spawn(move || run(k))).collect();
-                handles.into_iter().map(|h| h.join().expect("a pass")).collect()
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("a pass"))
+                    .collect()
             });
             let slowest = times.iter().cloned().fold(0.0, f64::max);
             println!(

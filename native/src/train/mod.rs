@@ -837,7 +837,7 @@ pub fn default_export_dir(config: &TrainConfig, run_dir: &Path) -> PathBuf {
 
 /// `native meta-train`.
 pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
-    macaw_core::keep_freed_memory();
+    macaw_core::tune_allocator();
     let env: EnvName = args.env.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut config = match &args.config {
         Some(path) => serde_json::from_slice(
