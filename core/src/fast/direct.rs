@@ -141,16 +141,13 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
     }
     let wz = if s.first_order {
         let wdz = kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &dz, s.w, t, p, c));
-        (0..t)
-            .flat_map(|j| {
-                let wz = &s.wz.0[row(s.wz, j, p)];
-                let wdz = &wdz[j * p..(j + 1) * p];
-                wz.iter()
-                    .zip(wdz)
-                    .map(|(&a, &d)| a - d * a_z)
-                    .collect::<Vec<_>>()
-            })
-            .collect()
+        let mut wz = Vec::with_capacity(t * p);
+        for j in 0..t {
+            let old = &s.wz.0[row(s.wz, j, p)];
+            let wdz = &wdz[j * p..(j + 1) * p];
+            wz.extend(old.iter().zip(wdz).map(|(&a, &d)| a - d * a_z));
+        }
+        wz
     } else {
         kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &z, s.w, t, p, c))
     };
