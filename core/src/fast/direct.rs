@@ -41,24 +41,10 @@ pub fn forward_values<R: Real>(
     t: usize,
     n: usize,
 ) -> Vec<R> {
-    let mut h = x.to_vec();
+    let mut h = Vec::new();
     for (i, (l, &(theta, tt))) in spec.layers.iter().zip(thetas).enumerate() {
-        let p = l.d_in * l.d_out + l.d_out;
-        assert!(tt == 1 || tt == t, "forward_values task dims {t} and {tt}");
-        assert_eq!(h.len(), t * n * l.d_in, "forward_values input of layer {i}");
-        let mut out = kernels::fresh_vec(t * n * l.d_out, |mut o| {
-            let (blocks, rows) = if tt == 1 { (1, t * n) } else { (t, n) };
-            for b in 0..blocks {
-                kernels::affine(
-                    o.slice(b * rows * l.d_out, (b + 1) * rows * l.d_out),
-                    &h[b * rows * l.d_in..(b + 1) * rows * l.d_in],
-                    &theta[b * p..(b + 1) * p],
-                    rows,
-                    l.d_in,
-                    l.d_out,
-                );
-            }
-        });
+        let input = if i == 0 { x } else { &h };
+        let mut out = super::tape::affine_values(input, theta, [t, tt, n], l.d_in, l.d_out);
         if i + 1 < spec.layers.len() {
             kernels::wide(
                 #[inline(always)]

@@ -318,20 +318,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let tt = self.shape(theta)[0];
         assert_eq!(k, d_in, "affine input width");
         assert!(tt == 1 || tt == t, "affine task dims {t} and {tt}");
-        let (hv, th) = (self.value(h), self.value(theta));
-        let p = d_in * d_out + d_out;
-        let out = kernels::fresh_vec(t * n * d_out, |mut o| {
-            for b in Block::all(t, tt) {
-                kernels::affine(
-                    b.out(&mut o, n * d_out),
-                    b.of(hv, n * d_in),
-                    b.param(th, p),
-                    b.tasks * n,
-                    d_in,
-                    d_out,
-                );
-            }
-        });
+        let out = affine_values(self.value(h), self.value(theta), [t, tt, n], d_in, d_out);
         let op = Op::Affine {
             h,
             theta,
@@ -347,8 +334,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let d_out = self.shape(dp)[2];
         assert_eq!(self.shape(dp), [t, n, d_out], "param_grad shapes");
         let p = d_in * d_out + d_out;
-        let (hv, dv) = (self.value(h), self.value(dp));
-        let out = kernels::fresh_vec(t * p, |o| param_grad_into(o, hv, dv, t, t, n, d_in, d_out));
+        let out = param_grad_values(self.value(h), self.value(dp), t, n, d_in);
         self.push(
             Arr::owned([t, 1, p], out),
             Op::ParamGrad { h, dp },
@@ -976,6 +962,33 @@ fn back_w_into<R: Real>(
             d_out,
         );
     }
+}
+
+/// `h @ W_t + b_t` (`[t, n, d_out]` values) of an affine layer for `h [t, n, d_in]` and
+/// thetas `[tt, 1, P]` (`tt` 1, shared by the tasks, or t), as [`Tape::affine`] computes it.
+pub fn affine_values<R: Real>(
+    h: &[R],
+    theta: &[R],
+    [t, tt, n]: [usize; 3],
+    d_in: usize,
+    d_out: usize,
+) -> Vec<R> {
+    let p = d_in * d_out + d_out;
+    assert!(tt == 1 || tt == t, "affine task dims {t} and {tt}");
+    assert_eq!(h.len(), t * n * d_in, "affine input");
+    assert_eq!(theta.len(), tt * p, "affine parameters");
+    kernels::fresh_vec(t * n * d_out, |mut o| {
+        for b in Block::all(t, tt) {
+            kernels::affine(
+                b.out(&mut o, n * d_out),
+                b.of(h, n * d_in),
+                b.param(theta, p),
+                b.tasks * n,
+                d_in,
+                d_out,
+            );
+        }
+    })
 }
 
 /// `[h^T dp ; sum dp]` per task (`[t, 1, P]` values) for `h [t, n, d_in]`, `dp [t, n, d_out]`,
