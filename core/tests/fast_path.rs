@@ -259,6 +259,7 @@ fn parts_outside_the_tape_equal_the_tape_exactly() {
             })
             .collect();
         let stepped = g.step_mlp(spec, &start, &grads);
+        let mut on_tape = Vec::new();
         for (i, ((s, l), &gr)) in spec
             .layers
             .iter()
@@ -266,11 +267,30 @@ fn parts_outside_the_tape_equal_the_tape_exactly() {
             .zip(&grads)
             .enumerate()
         {
-            let on_tape = g.step_layer(s, l, gr);
+            let theta = g.step_layer(s, l, gr).theta;
+            on_tape.push(g.tape.value(theta).to_vec());
             assert_eq!(
                 g.tape.value(stepped.layers[i].theta),
-                g.tape.value(on_tape.theta),
+                on_tape[i],
                 "{name}: stepped layer {i}"
+            );
+        }
+        // With W^wt by blocks of columns the step sums in another order: the same values up
+        // to rounding.
+        let blocks = fast::column_blocks::of_model(&layout, &params);
+        let mut gb =
+            fast::graph::Graph::new(&layout, &config, &params, false).with_column_blocks(&blocks);
+        let start_b = gb.initial_mlp(spec, None);
+        let grads_b: Vec<_> = grads
+            .iter()
+            .map(|&v| gb.tape.constant(g.tape.shape(v), g.tape.value(v).to_vec()))
+            .collect();
+        let stepped_b = gb.step_mlp(spec, &start_b, &grads_b);
+        for (i, l) in stepped_b.layers.iter().enumerate() {
+            let r = rel(gb.tape.value(l.theta), &on_tape[i]);
+            assert!(
+                r < 1e-6,
+                "{name}: layer {i} stepped by column blocks differs by {r:e}"
             );
         }
         let thetas = g.thetas(&stepped, false);

@@ -2,6 +2,7 @@
 //! computed once, so an adaptation is the forward and backward passes on the batch plus two
 //! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it).
 
+use super::column_blocks::{self, ColumnBlocks};
 use super::graph::{Advantage, Graph, HostTasks};
 use super::parallel::{join, on_pool, receive};
 use super::tape::Var;
@@ -18,6 +19,9 @@ pub struct HostModel {
     params: Vec<Vec<f32>>,
     /// W^wt z per layer (empty for plain layers): value, policy body, head.
     wz: super::CachedWz<f32>,
+    /// Every W^wt also by blocks of columns, by parameter index (where that makes the step
+    /// faster: [`column_blocks::worthwhile`]; `None` elsewhere).
+    column_blocks: Vec<Option<ColumnBlocks<f32>>>,
 }
 
 /// Adapted effective parameters theta = (W*, b*) of every layer, one task.
@@ -59,17 +63,29 @@ impl HostModel {
             Some(h) => layer_wz(&layout, &config, &params, h),
             None => Vec::new(),
         };
+        let column_blocks = if column_blocks::worthwhile() {
+            column_blocks::of_model(&layout, &params)
+        } else {
+            vec![None; params.len()]
+        };
         Self {
             layout,
             config,
             params,
             wz: [value, policy, head],
+            column_blocks,
         }
     }
 
     /// W^wt z of MLP `i` (value, policy body, head), per layer (empty for a plain layer).
     fn cached(&self, i: usize) -> Option<&[Vec<f32>]> {
         Some(&self.wz[i])
+    }
+
+    /// A graph without gradients over the model's parameters and column blocks.
+    fn graph(&self) -> Graph<'_, f32> {
+        Graph::new(&self.layout, &self.config, &self.params, false)
+            .with_column_blocks(&self.column_blocks)
     }
 
     /// The meta-parameters' policy body thetas.
@@ -94,7 +110,7 @@ impl HostModel {
         let (send, recv) = std::sync::mpsc::sync_channel::<Vec<f32>>(1);
         let tasks = &tasks;
         let run_value = move || {
-            let mut g = Graph::new(layout, &self.config, &self.params, false);
+            let mut g = self.graph();
             let b = g.batch(tasks);
             let v0 = g.initial_mlp(&layout.value, self.cached(0));
             let (v1, _) = g.adapt_value(&v0, &b);
@@ -105,7 +121,7 @@ impl HostModel {
             read(&g, &v1_thetas)
         };
         let run_policy = || {
-            let mut g = Graph::new(layout, &self.config, &self.params, false);
+            let mut g = self.graph();
             let b = g.batch(tasks);
             let body0 = g.initial_mlp(&layout.policy, self.cached(1));
             let head0 = layout

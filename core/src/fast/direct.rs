@@ -3,6 +3,7 @@
 //! same operations can run as independent parts on both cores. Each function computes what
 //! its tape counterpart computes, in the same order of operations.
 
+use super::column_blocks::ColumnBlocks;
 use super::kernels::{self, Real};
 use super::skinny;
 use crate::layout::MlpSpec;
@@ -67,6 +68,9 @@ pub struct StepInputs<'a, R: Real> {
     pub w: &'a [R],
     /// Rows of W^wt.
     pub p: usize,
+    /// W^wt by blocks of columns, where kept: then a one-task step goes through it block by
+    /// block ([`ColumnBlocks::times_then_back`]), reading W^wt once from memory.
+    pub blocks: Option<&'a ColumnBlocks<R>>,
     /// dL/dtheta, `[t, 1, P]`.
     pub g: &'a [R],
     /// z `[1 or t, 1, c]` and its rows.
@@ -94,7 +98,9 @@ pub struct StepValues<R: Real> {
 }
 
 /// One SGD step of a weight-transform layer without corrections, as
-/// [`super::graph::Graph::step_layer`] computes it on the tape (two passes over W^wt).
+/// [`super::graph::Graph::step_layer`] computes it on the tape (two passes over W^wt). With
+/// column blocks and one task, the two passes go block by block: the same values up to the
+/// order of the sums in `g W` and `W z'`.
 pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
     let p = s.p;
     let c = s.w.len() / p.max(1);
@@ -106,7 +112,31 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
         assert!(v.len() >= (k + 1) * width, "step_values input too short");
         k * width..(k + 1) * width
     };
-    let dz = kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, s.g, s.w, t, p, c));
+    // dz = g W, z' = z - a_z dz, and W z' (first order: W z - a_z (W dz)).
+    let next_z = |z: R, d: R| z - d * a_z;
+    let (dz, w_next) = match (s.blocks, t) {
+        (Some(blocks), 1) => {
+            assert_eq!(
+                blocks.shape(),
+                (p, c),
+                "step_values: column blocks of another W"
+            );
+            let z_old = &s.z.0[row(s.z, 0, c)];
+            let v_of = |k: usize, d: R| {
+                if s.first_order {
+                    d
+                } else {
+                    next_z(z_old[k], d)
+                }
+            };
+            let (dz, w_next) = blocks.times_then_back(s.g, v_of);
+            (dz, Some(w_next))
+        }
+        _ => {
+            let dz = kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, s.g, s.w, t, p, c));
+            (dz, None)
+        }
+    };
     let mut z = Vec::with_capacity(t * c);
     let mut b = Vec::with_capacity(t * p);
     for j in 0..t {
@@ -115,7 +145,7 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
             z_old
                 .iter()
                 .zip(&dz[j * c..(j + 1) * c])
-                .map(|(&z, &d)| z - d * a_z),
+                .map(|(&z, &d)| next_z(z, d)),
         );
         let b_old = &s.b.0[row(s.b, j, p)];
         b.extend(
@@ -125,17 +155,21 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
                 .map(|(&b, &g)| b - g * a_b),
         );
     }
-    let wz = if s.first_order {
-        let wdz = kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &dz, s.w, t, p, c));
-        let mut wz = Vec::with_capacity(t * p);
-        for j in 0..t {
-            let old = &s.wz.0[row(s.wz, j, p)];
-            let wdz = &wdz[j * p..(j + 1) * p];
-            wz.extend(old.iter().zip(wdz).map(|(&a, &d)| a - d * a_z));
+    let wz = match (s.first_order, w_next) {
+        (false, Some(wz)) => wz,
+        (false, None) => kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &z, s.w, t, p, c)),
+        (true, w_dz) => {
+            let wdz = w_dz.unwrap_or_else(|| {
+                kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &dz, s.w, t, p, c))
+            });
+            let mut wz = Vec::with_capacity(t * p);
+            for j in 0..t {
+                let old = &s.wz.0[row(s.wz, j, p)];
+                let wdz = &wdz[j * p..(j + 1) * p];
+                wz.extend(old.iter().zip(wdz).map(|(&a, &d)| a - d * a_z));
+            }
+            wz
         }
-        wz
-    } else {
-        kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &z, s.w, t, p, c))
     };
     let mut theta = Vec::with_capacity(t * p);
     for j in 0..t {

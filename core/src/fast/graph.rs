@@ -3,6 +3,7 @@
 //! operation, on host arrays. The burn implementation stays the reference; the tests check
 //! that both agree.
 
+use super::column_blocks::ColumnBlocks;
 use super::direct::{self, StepInputs};
 use super::kernels::Real;
 use super::tape::{Arr, Tape, Var};
@@ -191,6 +192,7 @@ pub struct Graph<'a, R: Real> {
     /// Configuration.
     pub config: &'a MacawConfig,
     params: &'a [Vec<R>],
+    column_blocks: Option<&'a [Option<ColumnBlocks<R>>]>,
     leaves: Vec<Option<Var>>,
     grad: bool,
 }
@@ -208,9 +210,23 @@ impl<'a, R: Real> Graph<'a, R> {
             layout,
             config,
             params,
+            column_blocks: None,
             leaves: vec![None; layout.tensors.len()],
             grad,
         }
+    }
+
+    /// The graph with W^wt also by blocks of columns (indexed like the parameters; `None`
+    /// where a tensor has none), for the first step of a weight-transform layer on a graph
+    /// without gradients ([`direct::step_values`]).
+    pub fn with_column_blocks(mut self, blocks: &'a [Option<ColumnBlocks<R>>]) -> Self {
+        assert_eq!(
+            blocks.len(),
+            self.params.len(),
+            "one entry per parameter tensor"
+        );
+        self.column_blocks = Some(blocks);
+        self
     }
 
     /// The leaf of parameter tensor `i` (`[1, rows, cols]`).
@@ -403,7 +419,8 @@ impl<'a, R: Real> Graph<'a, R> {
                 (LayerKind::WeightTransform, true) => {
                     let steps = self.step_sizes(s);
                     let w = self.param(s.w);
-                    jobs.push((i, w, g, steps));
+                    let blocks = self.column_blocks.and_then(|b| b[s.w].as_ref());
+                    jobs.push((i, w, g, steps, blocks));
                 }
                 _ => layers[i] = Some(self.step_layer(s, l, g)),
             }
@@ -412,7 +429,7 @@ impl<'a, R: Real> Graph<'a, R> {
         let tape = &self.tape;
         let inputs: Vec<StepInputs<'_, R>> = jobs
             .iter()
-            .map(|&(i, w, g, ref steps)| {
+            .map(|&(i, w, g, ref steps, blocks)| {
                 let l = &mlp.layers[i];
                 let var = |v: Option<Var>| {
                     let v = v.expect("a weight-transform layer's state");
@@ -422,6 +439,7 @@ impl<'a, R: Real> Graph<'a, R> {
                 StepInputs {
                     w: tape.value(w),
                     p: tape.shape(w)[1],
+                    blocks,
                     g: tape.value(g),
                     z: var(l.z),
                     b: var(l.b),
@@ -433,7 +451,7 @@ impl<'a, R: Real> Graph<'a, R> {
             .collect();
         let costs: Vec<usize> = inputs.iter().map(|s| s.w.len()).collect();
         let outs = super::parallel::map_largest_first(&inputs, &costs, direct::step_values);
-        for ((i, _, g, steps), out) in jobs.into_iter().zip(outs) {
+        for ((i, _, g, steps, _), out) in jobs.into_iter().zip(outs) {
             let old = &mlp.layers[i];
             let [t, _, p] = self.tape.shape(g);
             let c = out.z.len() / t;

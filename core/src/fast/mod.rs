@@ -10,9 +10,11 @@
 //! a meta-step on two cores that share the large kernels by work stealing ([`parallel`]). In
 //! adaptation, which needs no gradients, the parts that wait for nothing else (each layer's
 //! step, the weight gradients, the two forward passes of the advantages) run outside the tape
-//! as whole parts for either core ([`direct`]).
+//! as whole parts for either core ([`direct`]), and a layer's step reads its W^wt once, by
+//! blocks of columns ([`column_blocks`]).
 
 pub mod adapt;
+pub mod column_blocks;
 pub mod direct;
 pub mod graph;
 pub mod kernels;

@@ -1,0 +1,289 @@
+//! A weight-transform matrix `W [P, c]` stored by blocks of its columns, for adaptation's
+//! step of one task. In that step `z' = z - a_z g W`, and the entry `k` of `g W` needs only
+//! column `k` of W. So the step can go through W one block of columns at a time: the block's
+//! part of `g W` (a pass over the block, from memory), then the block's part of `W z'` (a
+//! second pass over the same block, which a core's own cache holds: 8 columns of a 10,100 x
+//! 100 matrix are about 320 KB). Stored by rows, W must be read twice over its whole size,
+//! and the second pass comes mostly from memory as well (README, Performance).
+//!
+//! Layout: blocks of [`COLS`] columns; within a block, groups of 8 rows, each stored column
+//! by column (8 consecutive values are one column of 8 rows: an AVX2 vector). Rows and
+//! columns past P and c are zero.
+
+#[cfg(target_arch = "x86_64")]
+use std::any::TypeId;
+
+use super::kernels::{self, Real};
+use crate::config::LayerKind;
+use crate::layout::ModelLayout;
+
+/// Columns per block.
+pub const COLS: usize = 8;
+/// Rows per group (one vector of f32 lanes).
+const ROWS: usize = 8;
+
+/// `W [P, c]` by blocks of columns (see the module documentation).
+#[derive(Clone, Debug)]
+pub struct ColumnBlocks<R: Real> {
+    data: Vec<R>,
+    p: usize,
+    c: usize,
+}
+
+impl<R: Real> ColumnBlocks<R> {
+    /// The blocks of `w` (`[p, c]`, by rows).
+    pub fn new(w: &[R], p: usize, c: usize) -> Self {
+        assert_eq!(
+            w.len(),
+            p * c,
+            "ColumnBlocks: W holds {} values, not {p} x {c}",
+            w.len()
+        );
+        let groups = p.div_ceil(ROWS);
+        let mut data = vec![R::zero(); c.div_ceil(COLS) * groups * COLS * ROWS];
+        for (q, row) in w.chunks_exact(c.max(1)).enumerate().take(p) {
+            let (group, r) = (q / ROWS, q % ROWS);
+            for (k, &v) in row.iter().enumerate() {
+                let (block, col) = (k / COLS, k % COLS);
+                data[((block * groups + group) * COLS + col) * ROWS + r] = v;
+            }
+        }
+        Self { data, p, c }
+    }
+
+    /// Rows P and columns c of W.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.p, self.c)
+    }
+
+    /// `d = g W` (`[c]`, for one row `g [P]`) and `W v` (`[P]`), where `v_k = v_of(k, d_k)`:
+    /// block by block, each block's part of `W v` right after its part of `d`.
+    pub fn times_then_back(
+        &self,
+        g: &[R],
+        mut v_of: impl FnMut(usize, R) -> R,
+    ) -> (Vec<R>, Vec<R>) {
+        let (p, c) = (self.p, self.c);
+        assert_eq!(
+            g.len(),
+            p,
+            "ColumnBlocks: g holds {} values, not {p}",
+            g.len()
+        );
+        let groups = p.div_ceil(ROWS);
+        let mut padded = Vec::with_capacity(groups * ROWS);
+        padded.extend_from_slice(g);
+        padded.resize(groups * ROWS, R::zero());
+        let mut d = vec![R::zero(); c];
+        let mut wv = vec![R::zero(); groups * ROWS];
+        #[cfg(target_arch = "x86_64")]
+        if TypeId::of::<R>() == TypeId::of::<f32>() && kernels::has_avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA; R is f32 (checked), so the casts reinterpret
+            // f32 storage as f32; the sizes are those `new` and the lines above made.
+            unsafe {
+                avx2::times_then_back(
+                    as_f32(&self.data),
+                    groups,
+                    c,
+                    as_f32(&padded),
+                    &mut |k, x| to_f32(v_of(k, from_f32(x))),
+                    as_f32_mut(&mut d),
+                    as_f32_mut(&mut wv),
+                );
+            }
+            wv.truncate(p);
+            return (d, wv);
+        }
+        let block_len = groups * COLS * ROWS;
+        for (block, w) in self.data.chunks_exact(block_len.max(1)).enumerate() {
+            let cols = (c - block * COLS).min(COLS);
+            let mut acc = [[R::zero(); ROWS]; COLS];
+            for (group, gv) in w.chunks_exact(COLS * ROWS).zip(padded.chunks_exact(ROWS)) {
+                for (a, col) in acc.iter_mut().zip(group.chunks_exact(ROWS)) {
+                    for ((a, &x), &gi) in a.iter_mut().zip(col).zip(gv) {
+                        *a += gi * x;
+                    }
+                }
+            }
+            let mut v = [R::zero(); COLS];
+            for k in 0..cols {
+                let dk = kernels::sum(&acc[k]);
+                d[block * COLS + k] = dk;
+                v[k] = v_of(block * COLS + k, dk);
+            }
+            for (group, out) in w.chunks_exact(COLS * ROWS).zip(wv.chunks_exact_mut(ROWS)) {
+                for (col, &vk) in group.chunks_exact(ROWS).zip(&v) {
+                    for (o, &x) in out.iter_mut().zip(col) {
+                        *o += vk * x;
+                    }
+                }
+            }
+        }
+        wv.truncate(p);
+        (d, wv)
+    }
+}
+
+/// The column blocks of every weight-transform layer's W^wt (value, policy body and head), by
+/// parameter index (`None` for the other tensors).
+pub fn of_model<R: Real>(layout: &ModelLayout, params: &[Vec<R>]) -> Vec<Option<ColumnBlocks<R>>> {
+    let mut blocks = vec![None; params.len()];
+    let mlps = [
+        Some(&layout.value),
+        Some(&layout.policy),
+        layout.head.as_ref(),
+    ];
+    for l in mlps.into_iter().flatten().flat_map(|m| &m.layers) {
+        if l.kind == LayerKind::WeightTransform {
+            let [p, c] = layout.tensors[l.w].shape;
+            blocks[l.w] = Some(ColumnBlocks::new(&params[l.w], p, c));
+        }
+    }
+    blocks
+}
+
+/// Whether column blocks make adaptation's step faster here: where the AVX2 kernel runs
+/// (elsewhere the step reads W by rows, and no copy of W is kept).
+pub fn worthwhile() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return kernels::has_avx2_fma();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+#[cfg(target_arch = "x86_64")]
+fn as_f32<R: Real>(x: &[R]) -> &[f32] {
+    assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
+    // SAFETY: R is f32 (asserted), so the layout is the same.
+    unsafe { std::slice::from_raw_parts(x.as_ptr().cast(), x.len()) }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn as_f32_mut<R: Real>(x: &mut [R]) -> &mut [f32] {
+    assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
+    // SAFETY: R is f32 (asserted), so the layout is the same.
+    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len()) }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn to_f32<R: Real>(x: R) -> f32 {
+    x.to_f64() as f32
+}
+
+#[cfg(target_arch = "x86_64")]
+fn from_f32<R: Real>(x: f32) -> R {
+    R::from_f64(x as f64)
+}
+
+// The register blocks are arrays indexed by constant loop bounds, which the compiler unrolls
+// into registers; iterators over them would hide that.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::needless_range_loop)]
+mod avx2 {
+    use super::{COLS, ROWS};
+    use std::arch::x86_64::*;
+
+    /// See [`super::ColumnBlocks::times_then_back`]: `data` holds the blocks of `groups`
+    /// groups each, `g` and `wv` `groups * 8` values (`wv` zero), `d` c values.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn times_then_back(
+        data: &[f32],
+        groups: usize,
+        c: usize,
+        g: &[f32],
+        v_of: &mut dyn FnMut(usize, f32) -> f32,
+        d: &mut [f32],
+        wv: &mut [f32],
+    ) {
+        let block_len = groups * COLS * ROWS;
+        assert!(data.len() >= c.div_ceil(COLS) * block_len);
+        assert!(g.len() >= groups * ROWS && wv.len() >= groups * ROWS && d.len() >= c);
+        let (g, out) = (g.as_ptr(), wv.as_mut_ptr());
+        for block in 0..c.div_ceil(COLS) {
+            let w = data.as_ptr().add(block * block_len);
+            // g W for the block's columns: lane r of acc[k] sums the rows r mod 8.
+            let mut acc = [_mm256_setzero_ps(); COLS];
+            for group in 0..groups {
+                let gv = _mm256_loadu_ps(g.add(group * ROWS));
+                let at = w.add(group * COLS * ROWS);
+                for k in 0..COLS {
+                    acc[k] = _mm256_fmadd_ps(gv, _mm256_loadu_ps(at.add(k * ROWS)), acc[k]);
+                }
+            }
+            let mut v = [_mm256_setzero_ps(); COLS];
+            for k in 0..COLS.min(c - block * COLS) {
+                let dk = hsum(acc[k]);
+                d[block * COLS + k] = dk;
+                v[k] = _mm256_set1_ps(v_of(block * COLS + k, dk));
+            }
+            // W v for the block's columns, from the cache: two chains of sums per group.
+            for group in 0..groups {
+                let at = w.add(group * COLS * ROWS);
+                let mut even = _mm256_loadu_ps(out.add(group * ROWS));
+                let mut odd = _mm256_setzero_ps();
+                for k in (0..COLS).step_by(2) {
+                    even = _mm256_fmadd_ps(v[k], _mm256_loadu_ps(at.add(k * ROWS)), even);
+                    let next = _mm256_loadu_ps(at.add((k + 1) * ROWS));
+                    odd = _mm256_fmadd_ps(v[k + 1], next, odd);
+                }
+                _mm256_storeu_ps(out.add(group * ROWS), _mm256_add_ps(even, odd));
+            }
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hsum(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+        let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
+        _mm_cvtss_f32(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check<R: Real>(p: usize, c: usize, tol: f64) {
+        let w: Vec<R> = (0..p * c)
+            .map(|i| R::from_f64(((i * 37 % 101) as f64 - 50.0) * 0.01))
+            .collect();
+        let g: Vec<R> = (0..p)
+            .map(|i| R::from_f64(((i * 13) as f64).sin()))
+            .collect();
+        let z: Vec<f64> = (0..c).map(|k| (k as f64 * 0.7).cos()).collect();
+        let blocks = ColumnBlocks::new(&w, p, c);
+        let (d, wv) = blocks.times_then_back(&g, |k, dk| R::from_f64(z[k]) - dk * R::from_f64(0.5));
+        let wf = |q: usize, k: usize| w[q * c + k].to_f64();
+        let d_exact: Vec<f64> = (0..c)
+            .map(|k| (0..p).map(|q| g[q].to_f64() * wf(q, k)).sum())
+            .collect();
+        for (k, (got, exact)) in d.iter().zip(&d_exact).enumerate() {
+            let err = (got.to_f64() - exact).abs();
+            assert!(
+                err <= tol * (1.0 + exact.abs()),
+                "d[{k}] off by {err:e} ({p} x {c})"
+            );
+        }
+        let v: Vec<f64> = (0..c).map(|k| z[k] - d[k].to_f64() * 0.5).collect();
+        assert_eq!(wv.len(), p);
+        for (q, got) in wv.iter().enumerate() {
+            let exact: f64 = (0..c).map(|k| wf(q, k) * v[k]).sum();
+            let err = (got.to_f64() - exact).abs();
+            assert!(
+                err <= tol * (1.0 + exact.abs()),
+                "W v [{q}] off by {err:e} ({p} x {c})"
+            );
+        }
+    }
+
+    #[test]
+    fn times_then_back_equals_the_products_by_rows() {
+        // Sizes that fill no block or group exactly, and the Cheetah size (10,100 x 100).
+        for (p, c) in [(1, 1), (7, 3), (37, 13), (64, 16), (10_100, 100)] {
+            check::<f32>(p, c, 1e-4);
+            check::<f64>(p, c, 1e-12);
+        }
+    }
+}
