@@ -3,6 +3,8 @@
 //! operation, on host arrays. The burn implementation stays the reference; the tests check
 //! that both agree.
 
+use std::borrow::Cow;
+
 use super::column_blocks::ColumnBlocks;
 use super::direct::{self, StepInputs};
 use super::kernels::Real;
@@ -134,6 +136,48 @@ pub enum Advantage<'c, R> {
     Ready(Var),
     /// Computed when first needed.
     Later([usize; 3], Box<dyn FnOnce() -> Vec<R> + Send + 'c>),
+}
+
+/// A weight gradient still to compute (on a tape without gradients): the layer's input `x`
+/// and the terms `(d_k, f_k)` of its pre-activation gradient `dp = sum_k f_k d_k`, each row of
+/// `d_k` `[T, N, d]` scaled by its factor in `f_k` `[T, N, 1]`.
+pub type GradJob = (Var, Vec<(Var, Var)>);
+
+/// The weight gradients of an MLP's layers: nodes, or (on a tape without gradients) still to
+/// compute, so that each layer's step can start as soon as its own gradient is ready
+/// ([`Graph::step_mlp_with`]).
+pub enum LayerGrads {
+    /// On the tape.
+    Ready(Vec<Var>),
+    /// To compute, one job per layer.
+    Deferred(Vec<GradJob>),
+}
+
+/// One layer's gradient in [`Graph::step_mlp_values`].
+enum GradSource {
+    Node(Var),
+    Job(GradJob),
+}
+
+/// A first step of a weight-transform layer outside the tape: the layer's index, its W^wt,
+/// gradient, step sizes and column blocks.
+type StepJob<'b, R> = (
+    usize,
+    Var,
+    GradSource,
+    Vec<Var>,
+    Option<&'b ColumnBlocks<R>>,
+);
+
+/// The values `[x^T dp ; sum dp]` of a [`GradJob`].
+fn weight_grad_values<R: Real>(tape: &Tape<'_, R>, (x, terms): &GradJob) -> Vec<R> {
+    let [t, n, d_in] = tape.shape(*x);
+    let terms: Vec<(&[R], &[R])> = terms
+        .iter()
+        .map(|&(d, f)| (tape.value(d), tape.value(f)))
+        .collect();
+    let dp = direct::rows_scaled(&terms);
+    super::tape::param_grad_values(tape.value(*x), &dp, t, n, d_in)
 }
 
 /// One rank-one correction `-coef g^T z` of W^wt.
@@ -394,15 +438,30 @@ impl<'a, R: Real> Graph<'a, R> {
 
     /// One SGD step of every layer of an MLP.
     pub fn step_mlp(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: &[Var]) -> Mlp {
+        self.step_mlp_with(spec, mlp, LayerGrads::Ready(grads.to_vec()))
+    }
+
+    /// One SGD step of every layer of an MLP, with gradients that may still be to compute
+    /// (then each layer's step follows its own gradient in one part, see
+    /// [`Graph::step_mlp_values`]).
+    pub fn step_mlp_with(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: LayerGrads) -> Mlp {
         if !self.grad {
-            return self.step_mlp_values(spec, mlp, grads);
+            let sources = match grads {
+                LayerGrads::Ready(g) => g.into_iter().map(GradSource::Node).collect(),
+                LayerGrads::Deferred(jobs) => jobs.into_iter().map(GradSource::Job).collect(),
+            };
+            return self.step_mlp_values(spec, mlp, sources);
         }
+        let grads = match grads {
+            LayerGrads::Ready(g) => g,
+            LayerGrads::Deferred(jobs) => self.weight_grads(&jobs),
+        };
         let layers = spec
             .layers
             .iter()
             .zip(&mlp.layers)
             .zip(grads)
-            .map(|((s, l), &g)| self.step_layer(s, l, g))
+            .map(|((s, l), g)| self.step_layer(s, l, g))
             .collect();
         Mlp { layers }
     }
@@ -410,11 +469,12 @@ impl<'a, R: Real> Graph<'a, R> {
     /// [`Graph::step_mlp`] on a tape without gradients (adaptation). The first step of a
     /// weight-transform layer (no corrections yet) is computed outside the tape
     /// ([`direct::step_values`]), layer by layer as parts that the cores share, so that the
-    /// passes over different W^wt run side by side; other layers step on the tape.
-    fn step_mlp_values(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: &[Var]) -> Mlp {
+    /// passes over different W^wt run side by side; a gradient still to compute is computed
+    /// in its layer's part, right before the step. Other layers step on the tape.
+    fn step_mlp_values(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: Vec<GradSource>) -> Mlp {
         let mut layers: Vec<Option<Layer>> = vec![None; spec.layers.len()];
         let mut jobs = Vec::new();
-        for (i, ((s, l), &g)) in spec.layers.iter().zip(&mlp.layers).zip(grads).enumerate() {
+        for (i, ((s, l), g)) in spec.layers.iter().zip(&mlp.layers).zip(grads).enumerate() {
             match (s.kind, l.corrections.is_empty()) {
                 (LayerKind::WeightTransform, true) => {
                     let steps = self.step_sizes(s);
@@ -422,38 +482,60 @@ impl<'a, R: Real> Graph<'a, R> {
                     let blocks = self.column_blocks.and_then(|b| b[s.w].as_ref());
                     jobs.push((i, w, g, steps, blocks));
                 }
-                _ => layers[i] = Some(self.step_layer(s, l, g)),
+                _ => {
+                    let g = match g {
+                        GradSource::Node(v) => v,
+                        GradSource::Job(job) => self.weight_grads(&[job])[0],
+                    };
+                    layers[i] = Some(self.step_layer(s, l, g));
+                }
             }
         }
         let first_order = self.first_order();
         let tape = &self.tape;
-        let inputs: Vec<StepInputs<'_, R>> = jobs
-            .iter()
-            .map(|&(i, w, g, ref steps, blocks)| {
-                let l = &mlp.layers[i];
-                let var = |v: Option<Var>| {
-                    let v = v.expect("a weight-transform layer's state");
-                    (tape.value(v), tape.shape(v)[0])
-                };
-                let step = |k: usize| tape.value(steps[k])[0];
-                StepInputs {
-                    w: tape.value(w),
-                    p: tape.shape(w)[1],
-                    blocks,
-                    g: tape.value(g),
-                    z: var(l.z),
-                    b: var(l.b),
-                    wz: var(l.wz),
-                    steps: [step(0), step(1), step(2)],
-                    first_order,
-                }
-            })
-            .collect();
-        let costs: Vec<usize> = inputs.iter().map(|s| s.w.len()).collect();
-        let outs = super::parallel::map_largest_first(&inputs, &costs, direct::step_values);
-        for ((i, _, g, steps, _), out) in jobs.into_iter().zip(outs) {
+        let step = |&(i, w, ref g, ref steps, blocks): &StepJob<'_, R>| {
+            let g = match g {
+                GradSource::Node(v) => Cow::Borrowed(tape.value(*v)),
+                GradSource::Job(job) => Cow::Owned(weight_grad_values(tape, job)),
+            };
+            let l = &mlp.layers[i];
+            let var = |v: Option<Var>| {
+                let v = v.expect("a weight-transform layer's state");
+                (tape.value(v), tape.shape(v)[0])
+            };
+            let step = |k: usize| tape.value(steps[k])[0];
+            let inputs = StepInputs {
+                w: tape.value(w),
+                p: tape.shape(w)[1],
+                blocks,
+                g: &g,
+                z: var(l.z),
+                b: var(l.b),
+                wz: var(l.wz),
+                steps: [step(0), step(1), step(2)],
+                first_order,
+            };
+            let out = direct::step_values(&inputs);
+            // A gradient computed here becomes a node below (the step's correction needs it).
+            let computed = match g {
+                Cow::Owned(values) => Some(values),
+                Cow::Borrowed(_) => None,
+            };
+            (computed, out)
+        };
+        let costs: Vec<usize> = jobs.iter().map(|j| tape.value(j.1).len()).collect();
+        let outs = super::parallel::map_largest_first(&jobs, &costs, step);
+        for ((i, w, g, steps, _), (computed, out)) in jobs.into_iter().zip(outs) {
             let old = &mlp.layers[i];
-            let [t, _, p] = self.tape.shape(g);
+            let p = self.tape.shape(w)[1];
+            let t = out.theta.len() / p;
+            let g = match (g, computed) {
+                (GradSource::Node(v), _) => v,
+                (_, Some(values)) => self.tape.constant([t, 1, p], values),
+                (GradSource::Job(_), None) => {
+                    unreachable!("a job's gradient is computed in its part")
+                }
+            };
             let c = out.z.len() / t;
             let mut put = |v: Vec<R>, width: usize| self.tape.constant([t, 1, width], v);
             layers[i] = Some(Layer {
@@ -735,15 +817,16 @@ impl<'a, R: Real> Graph<'a, R> {
         (self.tape.tanh(out), trace)
     }
 
-    /// Inner policy loss and its gradients (body, head). The forward passes of body and head
-    /// run before the advantages are read, so a pending advantage can still be on its way.
+    /// Inner policy loss and its gradients (body, head; on a tape without gradients still to
+    /// compute, see [`LayerGrads`]). The forward passes of body and head run before the
+    /// advantages are read, so a pending advantage can still be on its way.
     pub fn policy_inner_grads(
         &mut self,
         body: &Mlp,
         head: Option<&Mlp>,
         adv: &mut Advantage<'_, R>,
         batch: &BatchVars,
-    ) -> (Var, Vec<Var>, Option<Vec<Var>>) {
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
         let first_order = self.first_order();
         let layout = self.layout;
         let body_t = self.thetas(body, first_order);
@@ -792,7 +875,8 @@ impl<'a, R: Real> Graph<'a, R> {
             head_grads = Some(grads);
         }
         let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
-        (loss, body_grads, head_grads)
+        let head_grads = head_grads.map(LayerGrads::Ready);
+        (loss, LayerGrads::Ready(body_grads), head_grads)
     }
 
     /// The inner policy loss and gradients as [`Graph::policy_inner_grads`] computes them,
@@ -802,7 +886,9 @@ impl<'a, R: Real> Graph<'a, R> {
     /// backward pass through fixed activations acts on each row alone and is linear, so the
     /// pre-activation gradients are computed for unit factors first (for the head: through
     /// the head and on into the body below the layer it reads) and scaled row by row when the
-    /// advantages arrive. Only the weight gradients `x^T dp` wait for them.
+    /// advantages arrive. Only the weight gradients `x^T dp` wait for them; they are returned
+    /// still to compute, so that each layer's step follows its own gradient, and the head's are
+    /// never computed where the head does not step.
     fn policy_grads_by_rows(
         &mut self,
         mean: Var,
@@ -811,7 +897,7 @@ impl<'a, R: Real> Graph<'a, R> {
         head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
         adv: &mut Advantage<'_, R>,
         batch: &BatchVars,
-    ) -> (Var, Vec<Var>, Option<Vec<Var>>) {
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
         let layout = self.layout;
         let cfg = &self.config.loss;
         let n = self.tape.shape(mean)[1] as f64;
@@ -851,8 +937,8 @@ impl<'a, R: Real> Graph<'a, R> {
         let weights = self.awr_weights(adv);
         let mut loss = self.awr(mean, batch.actions, weights);
         let factor = head.as_ref().map(|(out, ..)| self.tape.sub(*out, adv));
-        // The weight gradients: one job per layer (body, then head).
-        let mut jobs: Vec<(Var, Vec<(Var, Var)>)> = Vec::new();
+        // The weight gradients, still to compute: one job per layer (body, then head).
+        let mut body_jobs: Vec<GradJob> = Vec::new();
         for (i, &dp) in awr_dps.iter().enumerate() {
             let mut terms = vec![(dp.expect("every layer"), weights)];
             if let (Some((.., body_dps)), Some(f)) = (&head, factor) {
@@ -860,48 +946,40 @@ impl<'a, R: Real> Graph<'a, R> {
                     terms.push((body_dps[i].expect("a layer below the head's source"), f));
                 }
             }
-            jobs.push((trace.inputs[i], terms));
+            body_jobs.push((trace.inputs[i], terms));
         }
-        if let (Some((_, _, head_trace, head_dps, _)), Some(f)) = (&head, factor) {
-            for (i, dp) in head_dps.iter().enumerate() {
-                jobs.push((head_trace.inputs[i], vec![(dp.expect("every layer"), f)]));
-            }
-        }
-        let grads = self.weight_grads(&jobs);
-        let mut grads = grads.into_iter();
-        let body_grads: Vec<Var> = grads.by_ref().take(top + 1).collect();
+        let body_grads = LayerGrads::Deferred(body_jobs);
         let mut head_grads = None;
-        if let (Some((out, coef, ..)), Some(_)) = (head, factor) {
+        if let (Some((out, coef, head_trace, head_dps, _)), Some(f)) = (head, factor) {
             let reg = self.mse(out, adv);
             let reg = self.tape.mul(reg, coef);
             loss = self.tape.add(loss, reg);
-            head_grads = Some(grads.collect());
+            let jobs = head_dps
+                .iter()
+                .enumerate()
+                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), f)]))
+                .collect();
+            head_grads = Some(LayerGrads::Deferred(jobs));
         }
         (loss, body_grads, head_grads)
     }
 
-    /// The weight gradients `[x^T dp ; sum dp]` of layers with inputs `x` and `dp = sum_k f_k
-    /// d_k` (each row of `d_k` `[T, N, d]` scaled by its factor in `f_k` `[T, N, 1]`), as
-    /// constants (only on a tape without gradients), layer by layer as parts that the cores
-    /// share (see [`super::parallel::map_largest_first`]).
-    fn weight_grads(&mut self, jobs: &[(Var, Vec<(Var, Var)>)]) -> Vec<Var> {
+    /// The weight gradients of [`GradJob`]s as constants (only on a tape without gradients),
+    /// layer by layer as parts that the cores share (see
+    /// [`super::parallel::map_largest_first`]).
+    fn weight_grads(&mut self, jobs: &[GradJob]) -> Vec<Var> {
         assert!(!self.grad, "weight_grads makes constants");
         let tape = &self.tape;
-        let [t, n, _] = tape.shape(jobs[0].0);
-        let cost = |j: &(Var, Vec<(Var, Var)>)| tape.value(j.0).len() * tape.shape(j.1[0].0)[2];
+        let cost = |j: &GradJob| tape.value(j.0).len() * tape.shape(j.1[0].0)[2];
         let costs: Vec<usize> = jobs.iter().map(cost).collect();
-        let values = super::parallel::map_largest_first(jobs, &costs, |(x, terms)| {
-            let terms: Vec<(&[R], &[R])> = terms
-                .iter()
-                .map(|&(d, f)| (tape.value(d), tape.value(f)))
-                .collect();
-            let dp = direct::rows_scaled(&terms);
-            let d_in = tape.shape(*x)[2];
-            super::tape::param_grad_values(tape.value(*x), &dp, t, n, d_in)
-        });
-        values
-            .into_iter()
-            .map(|v| self.tape.constant([t, 1, v.len() / t], v))
+        let values =
+            super::parallel::map_largest_first(jobs, &costs, |j| weight_grad_values(tape, j));
+        jobs.iter()
+            .zip(values)
+            .map(|(j, v)| {
+                let t = self.tape.shape(j.0)[0];
+                self.tape.constant([t, 1, v.len() / t], v)
+            })
             .collect()
     }
 
@@ -933,10 +1011,10 @@ impl<'a, R: Real> Graph<'a, R> {
             let (loss, body_grads, head_grads) =
                 self.policy_inner_grads(&body, head.as_ref(), adv, batch);
             losses.push(self.tape.detach(loss));
-            let new_body = self.step_mlp(&layout.policy, &body, &body_grads);
+            let new_body = self.step_mlp_with(&layout.policy, &body, body_grads);
             head = match (&head, &layout.head, head_grads) {
                 (Some(h), Some(spec), Some(g)) if !last || adapt_head => {
-                    Some(self.step_mlp(spec, h, &g))
+                    Some(self.step_mlp_with(spec, h, g))
                 }
                 _ => None,
             };
