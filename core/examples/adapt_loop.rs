@@ -1,6 +1,9 @@
 //! Adapts a Cheetah-size model in a loop on the fast path (and, first, on the burn reference)
 //! and prints the time of each, for a profiler: `perf record target/release/examples/adapt_loop 300`
-//! (only the fast path with a second argument `fast`).
+//! (only the fast path with a second argument `fast`). A third argument pauses that many
+//! microseconds before each fast-path adaptation and prints the spread of the single
+//! adaptations (the first ones, and percentiles): adaptations that follow a pause, as in a
+//! browser or an evaluation, take longer than back-to-back ones on this machine.
 use macaw_core::{Adapter, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 
@@ -45,6 +48,28 @@ fn main() {
             "{:.2} ms per adaptation (burn reference)",
             t0.elapsed().as_secs_f64() * 1e3 / n as f64
         );
+    }
+    let pause_us: Option<u64> = std::env::args().nth(3).map(|s| s.parse().expect("pause"));
+    if let Some(pause) = pause_us {
+        let mut ms: Vec<f64> = (0..n)
+            .map(|_| {
+                std::thread::sleep(std::time::Duration::from_micros(pause));
+                let t0 = std::time::Instant::now();
+                std::hint::black_box(adapter.adapt(&batch, &device).unwrap());
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        let first: Vec<String> = ms.iter().take(8).map(|t| format!("{t:.2}")).collect();
+        ms.sort_by(f64::total_cmp);
+        let at = |q: f64| ms[((n - 1) as f64 * q) as usize];
+        eprintln!(
+            "pause {pause} us: first adaptations {} ms; p10 {:.2} / p50 {:.2} / p90 {:.2} ms",
+            first.join(" "),
+            at(0.1),
+            at(0.5),
+            at(0.9)
+        );
+        return;
     }
     let t0 = std::time::Instant::now();
     for _ in 0..n {
