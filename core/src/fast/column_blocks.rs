@@ -180,6 +180,7 @@ fn from_f32<R: Real>(x: f32) -> R {
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::needless_range_loop)]
 mod avx2 {
+    use super::super::skinny::avx2::hsum;
     use super::{COLS, ROWS};
     use std::arch::x86_64::*;
 
@@ -229,15 +230,6 @@ mod avx2 {
                 _mm256_storeu_ps(out.add(group * ROWS), _mm256_add_ps(even, odd));
             }
         }
-    }
-
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn hsum(v: __m256) -> f32 {
-        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
-        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-        let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
-        _mm_cvtss_f32(s)
     }
 }
 
