@@ -1,6 +1,8 @@
 //! Adaptation on the fast path: a model's parameters in host memory with W^wt z of every layer
 //! computed once, so an adaptation is the forward and backward passes on the batch plus two
-//! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it).
+//! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made block by block
+//! from a copy of W^wt by columns where that is faster (so that W^wt is read from memory
+//! once, see [`super::column_blocks`]).
 
 use super::column_blocks::{self, ColumnBlocks};
 use super::graph::{Advantage, Graph, HostTasks};
@@ -55,7 +57,8 @@ fn layer_wz(
 }
 
 impl HostModel {
-    /// Prepares a model (one pass over every W^wt).
+    /// Prepares a model (one pass over every W^wt, and where [`column_blocks::worthwhile`]
+    /// a copy of every W^wt by blocks of columns).
     pub fn new(layout: ModelLayout, config: MacawConfig, params: Vec<Vec<f32>>) -> Self {
         let value = layer_wz(&layout, &config, &params, &layout.value);
         let policy = layer_wz(&layout, &config, &params, &layout.policy);

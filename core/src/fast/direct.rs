@@ -1,7 +1,8 @@
 //! Parts of adaptation computed outside the tape, on plain arrays: where no gradient is wanted
 //! (a [`super::graph::Graph`] without gradients, or the advantages, which are constants), the
 //! same operations can run as independent parts on both cores. Each function computes what
-//! its tape counterpart computes, in the same order of operations.
+//! its tape counterpart computes, in the same order of operations (except a step through
+//! column blocks, which sums in another order: [`step_values`]).
 
 use super::column_blocks::ColumnBlocks;
 use super::kernels::{self, Real};
