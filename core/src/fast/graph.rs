@@ -441,9 +441,9 @@ impl<'a, R: Real> Graph<'a, R> {
         self.step_mlp_with(spec, mlp, LayerGrads::Ready(grads.to_vec()))
     }
 
-    /// One SGD step of every layer of an MLP, with gradients that may still be to compute
-    /// (then each layer's step follows its own gradient in one part, see
-    /// [`Graph::step_mlp_values`]).
+    /// One SGD step of every layer of an MLP, with gradients that may still be to compute: on
+    /// a tape without gradients, each weight-transform layer's first step then follows its
+    /// own gradient in one part that either core takes.
     pub fn step_mlp_with(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: LayerGrads) -> Mlp {
         if !self.grad {
             let sources = match grads {
