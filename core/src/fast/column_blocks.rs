@@ -14,6 +14,8 @@
 use std::any::TypeId;
 
 use super::kernels::{self, Real};
+#[cfg(target_arch = "x86_64")]
+use super::skinny::{as_f32, as_f32_mut};
 use crate::config::LayerKind;
 use crate::layout::ModelLayout;
 
@@ -149,20 +151,6 @@ pub fn worthwhile() -> bool {
     return kernels::has_avx2_fma();
     #[cfg(not(target_arch = "x86_64"))]
     false
-}
-
-#[cfg(target_arch = "x86_64")]
-fn as_f32<R: Real>(x: &[R]) -> &[f32] {
-    assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
-    // SAFETY: R is f32 (asserted), so the layout is the same.
-    unsafe { std::slice::from_raw_parts(x.as_ptr().cast(), x.len()) }
-}
-
-#[cfg(target_arch = "x86_64")]
-fn as_f32_mut<R: Real>(x: &mut [R]) -> &mut [f32] {
-    assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
-    // SAFETY: R is f32 (asserted), so the layout is the same.
-    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len()) }
 }
 
 #[cfg(target_arch = "x86_64")]

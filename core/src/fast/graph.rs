@@ -452,9 +452,8 @@ impl<'a, R: Real> Graph<'a, R> {
             };
             return self.step_mlp_values(spec, mlp, sources);
         }
-        let grads = match grads {
-            LayerGrads::Ready(g) => g,
-            LayerGrads::Deferred(jobs) => self.weight_grads(&jobs),
+        let LayerGrads::Ready(grads) = grads else {
+            unreachable!("deferred gradients come only from a tape without gradients");
         };
         let layers = spec
             .layers

@@ -209,10 +209,18 @@ fn f32_out<R: Real>(out: &mut Out<'_, R>) -> Option<(*mut f32, bool)> {
 
 /// A slice of R as f32 (only called when R is f32).
 #[cfg(target_arch = "x86_64")]
-fn as_f32<R: Real>(x: &[R]) -> &[f32] {
+pub(super) fn as_f32<R: Real>(x: &[R]) -> &[f32] {
     assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
     // SAFETY: R is f32 (asserted), so the layout is the same.
     unsafe { std::slice::from_raw_parts(x.as_ptr().cast(), x.len()) }
+}
+
+/// A mutable slice of R as f32 (only called when R is f32).
+#[cfg(target_arch = "x86_64")]
+pub(super) fn as_f32_mut<R: Real>(x: &mut [R]) -> &mut [f32] {
+    assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
+    // SAFETY: R is f32 (asserted), so the layout is the same.
+    unsafe { std::slice::from_raw_parts_mut(x.as_mut_ptr().cast(), x.len()) }
 }
 
 // The register blocks are arrays indexed by constant loop bounds, which the compiler unrolls
