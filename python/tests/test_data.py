@@ -65,7 +65,7 @@ def test_native_reader_accepts_the_python_written_file(tmp_path, native):
     done = subprocess.run([str(native), "data", "info", str(path)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
     text = done.stdout + done.stderr
-    assert "21" in text and "cheetah-vel" in text, text
+    assert "21 transitions" in text and "cheetah-vel" in text, text
     # A file the native reader must refuse: sizes that are not cheetah-vel's.
     from macaw_model.data import Trajectory, write_task_data
     bad = tmp_path / "task-5.safetensors"
