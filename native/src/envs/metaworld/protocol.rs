@@ -8,6 +8,11 @@ use std::io::{self, Read, Write};
 /// Version of the protocol; the worker reports its own in `HELLO`.
 pub const VERSION: u32 = 1;
 
+/// The largest frame payload either side accepts (64 MiB; a step of 50 slots is about
+/// 16 KiB). A larger length in a header is a corrupt stream, refused before anything is
+/// allocated for it.
+pub const MAX_FRAME: usize = 64 << 20;
+
 /// What a request asks the worker to do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
@@ -28,6 +33,12 @@ pub enum Op {
 
 /// Writes one request frame.
 pub fn write_request(w: &mut impl Write, op: Op, payload: &[u8]) -> io::Result<()> {
+    if payload.len() > MAX_FRAME {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("a request of {} bytes is over the {MAX_FRAME}-byte frame limit", payload.len()),
+        ));
+    }
     let len = u32::try_from(payload.len())
         .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "payload over 4 GiB"))?;
     let mut header = [0u8; 5];
@@ -51,6 +62,12 @@ pub fn read_response(r: &mut impl Read) -> io::Result<Option<Response>> {
         Err(e) => return Err(e),
     }
     let len = u32::from_le_bytes(header[1..].try_into().expect("4 bytes")) as usize;
+    if len > MAX_FRAME {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("the worker announced a frame of {len} bytes, over the {MAX_FRAME}-byte limit"),
+        ));
+    }
     let mut payload = vec![0u8; len];
     match r.read_exact(&mut payload) {
         Ok(()) => {}
@@ -127,5 +144,16 @@ mod tests {
         assert!(f64s(&[0; 7]).is_none());
         assert_eq!(u32s(&[1, 0, 0, 0, 2, 0, 0, 0], 2).unwrap(), [1, 2]);
         assert!(u32s(&[1, 0, 0], 1).is_none());
+    }
+
+    /// A header that announces 4 GiB is refused before anything is allocated for it.
+    #[test]
+    fn oversized_frame_is_an_error() {
+        let mut r: &[u8] = &[0, 0xff, 0xff, 0xff, 0xff, 1, 2, 3];
+        let err = read_response(&mut r).unwrap_err();
+        assert_eq!(err.kind(), io::ErrorKind::InvalidData);
+        assert!(err.to_string().contains("limit"), "{err}");
+        let big = vec![0u8; MAX_FRAME + 1];
+        assert!(write_request(&mut Vec::new(), Op::Echo, &big).is_err());
     }
 }
