@@ -336,6 +336,10 @@ fn read_floats(
     Ok(data)
 }
 
+/// The most columns a dataset of the authors' buffers may have (Meta-World's observations
+/// have 39).
+const MAX_COLUMNS: usize = 4_096;
+
 struct Matrix {
     rows: usize,
     cols: usize,
@@ -361,6 +365,17 @@ fn read_matrix(
         return Err(invalid(
             path,
             format!("'{name}' has {rows} rows, 'obs' has {n}"),
+        ));
+    }
+    // The shape is checked before the dataset is read, so a huge one is refused without
+    // reading (or allocating) it.
+    if rows as u64 >= MAX_EXACT || cols > MAX_COLUMNS {
+        return Err(invalid(
+            path,
+            format!(
+                "'{name}' has shape [{rows}, {cols}]: a task file holds fewer than {MAX_EXACT} \
+                 transitions of at most {MAX_COLUMNS} numbers each"
+            ),
         ));
     }
     let data = read_floats(path, &ds, name, cols)?;
