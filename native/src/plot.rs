@@ -1,8 +1,11 @@
 //! Line charts as PNG files (plotters, bitmap backend), for learning curves in run folders.
-//! Text needs a TrueType font: the first of a few standard system paths (Debian's
-//! `fonts-dejavu-core`) or the file named by `MACAW_PLOT_FONT`.
+//! Text needs a TrueType font: the file named by `MACAW_PLOT_FONT`, else the first of a few
+//! standard system paths (Debian's `fonts-dejavu-core`), else Noto Sans Regular, which is
+//! compiled into the binary (crate `ttf-noto-sans`), so charts are drawn on any machine.
+//! A chart that cannot be drawn is a warning, never an error that stops a run.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 
 use anyhow::{anyhow, Result};
@@ -26,24 +29,64 @@ const FONT_PATHS: [&str; 3] = [
 fn register_font() -> Result<()> {
     static DONE: OnceLock<Result<(), String>> = OnceLock::new();
     DONE.get_or_init(|| {
-        let candidates = std::env::var("MACAW_PLOT_FONT").into_iter().chain(FONT_PATHS.iter().map(|s| s.to_string()));
-        for path in candidates {
-            if let Ok(bytes) = std::fs::read(&path) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                return plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                    .map_err(|_| format!("{path} is not a usable TrueType font"));
+        let register = |bytes: &'static [u8]| {
+            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
+        };
+        if let Ok(path) = std::env::var("MACAW_PLOT_FONT") {
+            match std::fs::read(&path).map(|b| register(Box::leak(b.into_boxed_slice()))) {
+                Ok(true) => return Ok(()),
+                Ok(false) => eprintln!(
+                    "warning: MACAW_PLOT_FONT={path} is not a usable TrueType font; plots use \
+                     another font"
+                ),
+                Err(e) => eprintln!(
+                    "warning: MACAW_PLOT_FONT={path} cannot be read ({e}); plots use another font"
+                ),
             }
         }
-        Err(format!(
-            "no TrueType font for plot labels: install one (apt-get install fonts-dejavu-core) or set MACAW_PLOT_FONT; looked in {FONT_PATHS:?}"
-        ))
+        for path in FONT_PATHS {
+            if let Ok(bytes) = std::fs::read(path) {
+                if register(Box::leak(bytes.into_boxed_slice())) {
+                    return Ok(());
+                }
+            }
+        }
+        if register(ttf_noto_sans::REGULAR) {
+            Ok(())
+        } else {
+            Err(format!(
+                "no TrueType font for plot labels: install one (apt-get install fonts-dejavu-core) or set MACAW_PLOT_FONT; looked in {FONT_PATHS:?}"
+            ))
+        }
     })
     .clone()
     .map_err(|e| anyhow!(e))
 }
 
-/// Draws the series into a PNG of 900 x 500 pixels.
+/// Draws the series into a PNG of 900 x 500 pixels. Plots never stop a run: when the chart
+/// cannot be drawn (no usable font, nothing to plot, a write error) this prints one warning
+/// on stderr, the first time only, and returns `Ok`; [`try_line_chart`] returns the error.
 pub fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
+    if let Err(e) = try_line_chart(path, title, x_label, y_label, series) {
+        static WARNED: AtomicBool = AtomicBool::new(false);
+        if !WARNED.swap(true, Ordering::Relaxed) {
+            eprintln!(
+                "warning: no plot {}: {e:#} (the run goes on; later plot failures are not reported)",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// [`line_chart`] that returns the error instead of warning.
+pub fn try_line_chart(
     path: &Path,
     title: &str,
     x_label: &str,
