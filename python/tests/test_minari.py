@@ -104,3 +104,23 @@ def test_module_runs_with_python_dash_m(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     assert (out / "macaw" / "cheetah-vel-task7-v0" / "data").is_dir()
     assert not (tmp_path / "elsewhere" / "macaw").exists()
+
+
+def test_round_trip_of_natively_collected_data(tmp_path, minari_root, native):
+    """A file the native collector wrote (400 random-action steps of task 3, two 200-step
+    episodes ended by the time limit) goes through Minari unchanged."""
+    done = subprocess.run(
+        [str(native), "collect", "--env", "cheetah-vel", "--tasks", "3", "--steps", "400",
+         "--out", str(tmp_path / "data")],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    path = tmp_path / "data" / "cheetah-vel" / "task-3.safetensors"
+    data = read_task_data(path)
+    assert len(data) == 400 and data.meta["task"] == 3
+    ids = export(path.parent, out=minari_root)
+    assert ids == ["macaw/cheetah-vel-task3-v0"]
+    ds = minari.load_dataset(ids[0])
+    assert_same_episodes(ds, path)
+    assert [len(e) for e in ds.iterate_episodes()] == [len(e) for e in data.episodes()]
+    assert all(e.truncations[-1] and not e.terminations.any() for e in ds.iterate_episodes())
