@@ -136,6 +136,13 @@ fn decode_png(bytes: &[u8], name: &str) -> Result<Vec<f32>> {
     let mut reader = decoder
         .read_info()
         .with_context(|| format!("{name} is not a readable PNG"))?;
+    // The header's size, checked before the frame buffer is allocated: a small file may
+    // declare a huge image.
+    let (hw, hh) = (reader.info().width, reader.info().height);
+    let accepted = [OMNIGLOT_SIDE as u32, IMAGE_SIDE as u32];
+    if hw != hh || !accepted.contains(&hw) || hw > crate::limits::MAX_IMAGE_SIDE {
+        bail!("{name} is {hw} x {hh}; Omniglot images are {OMNIGLOT_SIDE} x {OMNIGLOT_SIDE}");
+    }
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader
         .next_frame(&mut buf)
@@ -391,11 +398,27 @@ pub fn run(args: &FewShotArgs) -> Result<()> {
     {
         bail!("--ways must be at least 2 and --shots, --meta-batch, --eval-every, --eval-episodes positive");
     }
+    use crate::limits::{count_usize, MAX_EPISODES, MAX_SHOTS, MAX_WAYS};
+    count_usize("--ways", args.ways, MAX_WAYS)?;
+    count_usize("--shots", args.shots, MAX_SHOTS)?;
+    count_usize("--meta-batch", args.meta_batch, MAX_EPISODES)?;
+    count_usize("--eval-episodes", args.eval_episodes, MAX_EPISODES)?;
+    count_usize("--steps", args.steps, crate::limits::MAX_TRAIN_STEPS as usize)?;
     let split = if args.data == "generated" {
         generated_split(args.seed)
     } else {
         load_omniglot(Path::new(&args.data), VINYALS_TRAIN_CHARACTERS)?
     };
+    let classes = split.train.len().min(split.test.len());
+    if args.ways > classes {
+        bail!(
+            "--ways {} is more than the {} classes of the smaller part of the data ({} training, {} test)",
+            args.ways,
+            classes,
+            split.train.len(),
+            split.test.len()
+        );
+    }
     let models = match args.model {
         ModelChoice::Wt => vec![FewShotModel::Wt],
         ModelChoice::Plain => vec![FewShotModel::Plain],

@@ -2,11 +2,13 @@
 //! families of MACAW (Cheetah-Dir, Cheetah-Vel, Ant-Dir, Walker-Params), batched stepping,
 //! rollout recording and the environment benchmark. See native/README.md.
 
+pub mod args;
 pub mod batch;
 pub mod bench;
 pub mod data;
 pub mod envs;
 pub mod fewshot;
+pub mod limits;
 pub mod mujoco;
 pub mod pearl;
 pub mod plot;

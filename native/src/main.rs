@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use serde_json::json;
 
+use native::args::env_parser;
 use native::bench::{self, BenchRow};
+use native::limits;
 use native::envs::{self, EnvName};
 use native::mujoco;
 use native::record::{self, Rollout, SimplePolicy};
@@ -31,54 +33,62 @@ enum Command {
     /// Print each family's dimensions, timing, tasks and train/test split.
     EnvInfo {
         /// Only this family.
-        #[arg(long, value_parser = parse_env)]
+        #[arg(long, value_parser = env_parser())]
         env: Option<EnvName>,
         /// Print the task parameters of every task too.
         #[arg(long)]
         tasks: bool,
+        /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
     /// Record one episode (qpos/qvel per step, actions, rewards) to a JSON file.
     Rollout {
-        #[arg(long, value_parser = parse_env)]
+        /// Task family (a MuJoCo one).
+        #[arg(long, value_parser = env_parser())]
         env: EnvName,
+        /// Task id within the family (see `env-info --tasks`).
         #[arg(long)]
         task: usize,
+        /// Output JSON file (the rollout format of native/src/record.rs).
         #[arg(long)]
         out: PathBuf,
         /// Reset seed (also seeds the random policy).
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// What chooses the actions: uniform random or all zeros.
         #[arg(long, value_enum, default_value_t = PolicyArg::Random)]
         policy: PolicyArg,
-        /// At most this many steps (the episode also stops when it terminates).
+        /// At most this many steps (the episode also stops when it terminates; at most
+        /// 1,000,000).
         #[arg(long, default_value_t = envs::EPISODE_LEN)]
         steps: usize,
     },
     /// Re-simulate a recorded rollout and print the largest deviation from the file.
     Replay {
+        /// Rollout file written by `rollout` or `eval --record`.
         #[arg(long)]
         file: PathBuf,
     },
     /// Environment steps per second: bare physics, one environment, a batch over all cores.
     BenchEnvs {
-        /// Seconds per measurement.
+        /// Seconds per measurement (finite, positive, at most 3,600).
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
-        /// Threads for the batch (default: one per core).
+        /// Threads for the batch (default: one per core; at most 1,024).
         #[arg(long)]
         threads: Option<usize>,
-        /// Rounds of each measurement; the best is reported.
+        /// Rounds of each measurement; the best is reported (1 to 100).
         #[arg(long, default_value_t = 3)]
         repeat: usize,
         /// Only this family (default: cheetah-vel, ant-dir, walker-params).
-        #[arg(long, value_parser = parse_env)]
+        #[arg(long, value_parser = env_parser())]
         env: Option<EnvName>,
         /// Also time gymnasium's environments through the .venv-check Python
         /// (scripts/setup-python-check.sh).
         #[arg(long)]
         gym: bool,
+        /// Print JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
@@ -94,6 +104,7 @@ enum Command {
         /// Steps per environment (at most 150).
         #[arg(long, default_value_t = 150)]
         steps: usize,
+        /// Print JSON instead of a sentence.
         #[arg(long)]
         json: bool,
     },
@@ -129,6 +140,7 @@ enum Command {
         /// Drawings per character.
         #[arg(long, default_value_t = 20)]
         drawings: usize,
+        /// Seed of the generated glyphs.
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
@@ -136,12 +148,10 @@ enum Command {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum PolicyArg {
+    /// Uniform in [-1, 1], seeded by --seed.
     Random,
+    /// All zeros.
     Zero,
-}
-
-fn parse_env(s: &str) -> Result<EnvName, String> {
-    s.parse::<EnvName>().map_err(|e| e.to_string())
 }
 
 type AnyError = Box<dyn std::error::Error>;
@@ -198,22 +208,7 @@ fn main() -> ExitCode {
             characters,
             drawings,
             seed,
-        } => {
-            let set = macaw_core::fewshot::GlyphSet::generated_at(
-                characters,
-                drawings,
-                seed,
-                native::fewshot::OMNIGLOT_SIDE,
-            );
-            let background = characters * 964 / 1623;
-            native::fewshot::write_omniglot_layout(
-                &set,
-                native::fewshot::OMNIGLOT_SIDE,
-                &out,
-                background,
-            )
-            .map_err(Into::into)
-        }
+        } => fewshot_generate(&out, characters, drawings, seed),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -228,6 +223,25 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn fewshot_generate(
+    out: &Path,
+    characters: usize,
+    drawings: usize,
+    seed: u64,
+) -> Result<(), AnyError> {
+    limits::count_usize("--characters", characters, 100_000)?;
+    limits::count_usize("--drawings", drawings, 1_000)?;
+    let set = macaw_core::fewshot::GlyphSet::generated_at(
+        characters,
+        drawings,
+        seed,
+        native::fewshot::OMNIGLOT_SIDE,
+    );
+    let background = characters * 964 / 1623;
+    native::fewshot::write_omniglot_layout(&set, native::fewshot::OMNIGLOT_SIDE, out, background)
+        .map_err(Into::into)
 }
 
 fn bench_metaworld(envs: usize, workers: usize, steps: usize, json: bool) -> Result<(), AnyError> {
@@ -315,6 +329,7 @@ fn rollout(
     policy: PolicyArg,
     steps: usize,
 ) -> Result<(), AnyError> {
+    limits::count_usize("--steps", steps, limits::MAX_ROLLOUT_STEPS)?;
     let mut env = envs::make(name, dir, task)?;
     let policy = match policy {
         PolicyArg::Random => SimplePolicy::Random,
@@ -339,6 +354,13 @@ fn replay(dir: &Path, file: &Path) -> Result<(), AnyError> {
     let name: EnvName = r.env.parse()?;
     let mut env = envs::make(name, dir, r.task)?;
     let err = r.replay_error(env.as_mut())?;
+    if !err.is_finite() {
+        return Err(format!(
+            "{}: replaying gave a non-finite deviation ({err}): the file's states are not reproducible",
+            file.display()
+        )
+        .into());
+    }
     println!(
         "{}: {} task {}, {} steps, largest deviation {:e}",
         file.display(),
@@ -359,6 +381,11 @@ fn bench_envs(
     gym: bool,
     json: bool,
 ) -> Result<(), AnyError> {
+    limits::positive_finite("--seconds", seconds, limits::MAX_BENCH_SECONDS)?;
+    limits::count_usize("--repeat", repeat, limits::MAX_BENCH_REPEAT)?;
+    if let Some(t) = threads {
+        limits::count_usize("--threads", t, limits::MAX_THREADS)?;
+    }
     let names: Vec<EnvName> = only.map_or(bench::FAMILIES.to_vec(), |e| vec![e]);
     let mut rows: Vec<BenchRow> = Vec::new();
     for &name in &names {
@@ -448,4 +475,54 @@ fn run_gym_bench(seconds: f64, repeat: usize) -> Result<serde_json::Value, AnyEr
         .into());
     }
     Ok(serde_json::from_slice(&out.stdout)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every argument of every subcommand (help and version aside) has a help text, so
+    /// `--help` explains each flag.
+    #[test]
+    fn every_argument_has_help() {
+        fn walk(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            let path = format!("{path} {}", cmd.get_name());
+            for arg in cmd.get_arguments() {
+                let id = arg.get_id().as_str();
+                if id == "help" || id == "version" || arg.is_hide_set() {
+                    continue;
+                }
+                let text = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+                if text.trim().is_empty() {
+                    missing.push(format!("{path} --{id}"));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                walk(sub, &path, missing);
+            }
+        }
+        let cmd = Cli::command();
+        cmd.clone().debug_assert();
+        let mut missing = Vec::new();
+        walk(&cmd, "", &mut missing);
+        assert!(missing.is_empty(), "arguments without help: {missing:#?}");
+        // The walk reached the subcommands' own flags.
+        let collect = cmd.find_subcommand("collect").expect("collect");
+        assert!(collect.get_arguments().any(|a| a.get_id() == "env"));
+    }
+
+    /// `--env` lists the task families in the help of the commands that take one.
+    #[test]
+    fn env_flags_list_the_families() {
+        let mut cmd = Cli::command();
+        for sub in ["collect", "meta-train", "pearl-train", "rollout", "eval"] {
+            let sub = cmd.find_subcommand_mut(sub).expect("subcommand");
+            let help = sub.render_long_help().to_string();
+            assert!(
+                help.contains("cheetah-vel-ood") && help.contains("walker-params"),
+                "{help}"
+            );
+        }
+    }
 }

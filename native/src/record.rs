@@ -37,6 +37,9 @@ use serde::{Deserialize, Serialize};
 use crate::envs::{Env, EnvError, TaskParams, EPISODE_LEN};
 use crate::mujoco::MUJOCO_VERSION;
 
+/// The largest state value a rollout may hold (MuJoCo's `mjMAXVAL`).
+pub const MAX_STATE: f64 = 1e10;
+
 pub const FORMAT: &str = "macaw-rollout";
 pub const VERSION: u32 = 1;
 
@@ -210,6 +213,12 @@ impl Rollout {
             return bad(format!("format {} v{}", self.format, self.version));
         }
         let t = self.steps;
+        if t > crate::limits::MAX_ROLLOUT_STEPS {
+            return bad(format!(
+                "{t} steps, above the limit of {}",
+                crate::limits::MAX_ROLLOUT_STEPS
+            ));
+        }
         if self.qpos.len() != t + 1 || self.qvel.len() != t + 1 {
             return bad(format!("{} steps need {} states", t, t + 1));
         }
@@ -221,6 +230,20 @@ impl Rollout {
             || self.actions.iter().any(|a| a.len() != self.act_dim)
         {
             return bad("row lengths differ from nq / nv / act_dim".into());
+        }
+        // MuJoCo treats values beyond 1e10 (mjMAXVAL) as a diverged simulation and resets
+        // the state, so a replay from them would compare against another trajectory.
+        let sane = |rows: &[Vec<f64>]| rows.iter().flatten().all(|v| v.abs() <= MAX_STATE);
+        if !sane(&self.qpos) || !sane(&self.qvel) {
+            return bad(format!(
+                "qpos or qvel holds non-finite values or values beyond {MAX_STATE:e}, which \
+                 MuJoCo cannot simulate"
+            ));
+        }
+        if !self.actions.iter().flatten().all(|v| v.is_finite())
+            || !self.rewards.iter().all(|v| v.is_finite())
+        {
+            return bad("actions or rewards hold NaN or infinite values".into());
         }
         Ok(())
     }
@@ -240,14 +263,25 @@ impl Rollout {
         }
         env.set_state(&self.qpos[0], &self.qvel[0])?;
         let mut err = 0.0f64;
+        // f64::max ignores NaN, so a NaN difference is caught here, not hidden.
+        let mut worst = |d: f64, what: &str, t: usize| {
+            if !d.is_finite() {
+                return Err(RecordError::Invalid(format!(
+                    "replaying step {t} gave a non-finite {what} deviation ({d}): the recorded \
+                     states cannot be reproduced"
+                )));
+            }
+            err = err.max(d);
+            Ok(())
+        };
         for t in 0..self.steps {
             let r = env.step(&self.actions[t])?.reward;
-            err = err.max((r - self.rewards[t]).abs());
+            worst((r - self.rewards[t]).abs(), "reward", t)?;
             for (a, b) in env.qpos().iter().zip(&self.qpos[t + 1]) {
-                err = err.max((a - b).abs());
+                worst((a - b).abs(), "qpos", t)?;
             }
             for (a, b) in env.qvel().iter().zip(&self.qvel[t + 1]) {
-                err = err.max((a - b).abs());
+                worst((a - b).abs(), "qvel", t)?;
             }
         }
         Ok(err)

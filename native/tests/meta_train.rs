@@ -169,7 +169,7 @@ fn multitask_baseline_trains_resumes_and_evaluates() {
     let export = tmp("mt-export");
     train::export(&full.model, &cfg, &export, 0).unwrap();
     let args = train::tools::EvalArgs {
-        model: export.join("model.safetensors"),
+        model: Some(export.join("model.safetensors")),
         env: None,
         tasks: Some(vec![2]),
         rollouts: 1,
@@ -248,6 +248,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     train::tools::export_command(&train::tools::ExportArgs {
         run: run_dir.clone(),
         out: Some(export.clone()),
+        force: false,
     })
     .unwrap();
     let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
@@ -256,7 +257,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     // eval --record writes the pair of rollouts the demos read.
     let rec = tmp("tools-rec");
     let args = train::tools::EvalArgs {
-        model: export.join("model.safetensors"),
+        model: Some(export.join("model.safetensors")),
         env: None,
         tasks: Some(vec![2, 3]),
         rollouts: 2,
@@ -282,7 +283,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     }
     // Errors name the problem.
     let bad = train::tools::EvalArgs {
-        model: data.join("cheetah-vel/task-0.safetensors"),
+        model: Some(data.join("cheetah-vel/task-0.safetensors")),
         ..args.clone()
     };
     let err = format!(
@@ -332,8 +333,10 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
 }
 
 #[test]
-fn only_the_standard_macaw_run_exports_to_models() {
+fn every_run_exports_into_its_run_folder() {
     let run = Path::new("runs/x");
+    // Whatever the variant or split: `<run>/export`, never the committed models/<env>/.
+    assert_eq!(train::default_export_dir(run), run.join("export"));
     let cfg = |variant| {
         TrainConfig::new(
             EnvName::CheetahVel,
@@ -343,21 +346,15 @@ fn only_the_standard_macaw_run_exports_to_models() {
             0,
         )
     };
-    assert_eq!(
-        train::default_export_dir(&cfg(Variant::Macaw), run),
-        Path::new("models/cheetah-vel")
-    );
     for v in [
+        Variant::Macaw,
         Variant::MtFt,
         Variant::MetaBc,
         Variant::NoWt,
         Variant::FirstOrder,
     ] {
-        assert_eq!(train::default_export_dir(&cfg(v), run), run.join("export"));
+        cfg(v).validate().unwrap();
     }
-    let (train_tasks, test_tasks) = train::sparse_split(5).unwrap();
-    let sparse = cfg(Variant::Macaw).with_tasks(train_tasks, test_tasks);
-    assert_eq!(train::default_export_dir(&sparse, run), run.join("export"));
     // Cheetah-Dir's two tasks fit one meta-batch; Cheetah-Vel-OOD reads Cheetah-Vel's files.
     let dir = TrainConfig::new(
         EnvName::CheetahDir,

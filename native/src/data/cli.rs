@@ -28,30 +28,40 @@ pub enum Preset {
 
 #[derive(Args, Debug, Clone)]
 pub struct CollectArgs {
-    #[arg(long, value_parser = parse_env)]
+    /// Task family to collect data for.
+    #[arg(long, value_parser = crate::args::env_parser())]
     pub env: EnvName,
     /// Comma-separated task ids (default: all tasks of the family).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// Environment steps per task (default: from the preset).
+    /// Environment steps per task (default: from the preset; at least 1, and all tasks'
+    /// steps times --updates-per-step below 2^24).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Default: from the preset.
+    /// One agent per task, or one task-conditioned agent for all (default: from the preset).
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
-    /// Default: the paper's choice (TD3 for Cheetah-Vel, SAC otherwise).
+    /// The agent (default: the paper's choice, TD3 for Cheetah-Vel, SAC otherwise).
     #[arg(long, value_enum)]
     pub algo: Option<AlgoArg>,
+    /// Data folder: files go to `<out>/<env>/task-<k>.safetensors`.
     #[arg(long, default_value = "data")]
     pub out: PathBuf,
+    /// Seed of the agents, the environments' resets and the random actions.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Per-task mode: run this many tasks at once, each in its own process.
+    /// Per-task mode: run this many tasks at once, each in its own process (1 to 1,024).
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
-    /// Continue interrupted runs from their checkpoints.
+    /// Continue interrupted runs from their checkpoints; task files that already exist
+    /// are kept and only the other tasks are collected.
     #[arg(long)]
     pub resume: bool,
+    /// Replace existing task files (without it, an existing
+    /// `<out>/<env>/task-<k>.safetensors` is an error).
+    #[arg(long)]
+    pub force: bool,
+    /// Budget: this repository's (fits a 2-core machine) or the paper's.
     #[arg(long, value_enum, default_value_t = Preset::Default)]
     pub preset: Preset,
     /// Uniform random actions for this many first steps of each agent.
@@ -80,27 +90,60 @@ pub struct CollectArgs {
     pub progress_file: Option<PathBuf>,
 }
 
+impl CollectArgs {
+    /// The arguments of `collect --env ENV --out OUT` with every other flag at its default.
+    pub fn new(env: EnvName, out: PathBuf) -> Self {
+        Self {
+            env,
+            tasks: None,
+            steps: None,
+            mode: None,
+            algo: None,
+            out,
+            seed: 0,
+            jobs: 1,
+            resume: false,
+            force: false,
+            preset: Preset::Default,
+            random_steps: None,
+            updates_per_step: None,
+            lr: None,
+            checkpoint_every: None,
+            single_task_check: false,
+            eval_every: 0,
+            progress_file: None,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ModeArg {
+    /// One agent per task (the paper).
     PerTask,
+    /// One agent for all tasks, its observation extended by the task parameters.
     Conditioned,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum AlgoArg {
+    /// Soft actor-critic.
     Sac,
+    /// Twin delayed DDPG.
     Td3,
 }
 
 #[derive(Subcommand, Debug)]
 pub enum DataCommand {
     /// Summary of a task file or of a folder of them: sizes, return per trajectory over time.
-    Info { path: PathBuf },
+    Info {
+        /// A task file, or a folder of them (`data/<env>`).
+        path: PathBuf,
+    },
     /// Import one of the MACAW authors' HDF5 buffers as `<out>/<env>/task-<task>.safetensors`.
     #[cfg(feature = "hdf5")]
     ImportHdf5 {
         /// The task family the buffer belongs to.
-        #[arg(long, value_parser = parse_env)]
+        #[arg(long, value_parser = crate::args::env_parser())]
         env: EnvName,
         /// This project's task id the buffer belongs to.
         #[arg(long)]
@@ -111,10 +154,6 @@ pub enum DataCommand {
         #[arg(long, default_value = "data")]
         out: PathBuf,
     },
-}
-
-fn parse_env(s: &str) -> Result<EnvName, String> {
-    s.parse::<EnvName>().map_err(|e| e.to_string())
 }
 
 /// Default steps per task of each preset and mode.
@@ -165,6 +204,7 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
         None => Algo::paper(env),
     };
     let steps = steps.unwrap_or_else(|| preset_steps(a.preset, env, mode));
+    check_counts(a, &tasks, steps, mode)?;
     let make = |tasks: Vec<usize>| {
         let mut c = RunConfig::new(env, tasks, mode, algo, a.seed);
         c.steps_per_task = steps;
@@ -187,10 +227,134 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
         }
         c
     };
-    Ok(match mode {
+    let configs: Vec<RunConfig> = match mode {
         Mode::PerTask => tasks.into_iter().map(|t| make(vec![t])).collect(),
         Mode::Conditioned => vec![make(tasks)],
-    })
+    };
+    for c in &configs {
+        check_run_config(c).map_err(DataError::Config)?;
+    }
+    Ok(configs)
+}
+
+/// Every number of a collection run's configuration, with named errors.
+pub fn check_run_config(c: &RunConfig) -> Result<(), String> {
+    use crate::limits::field;
+    c.sac.validate()?;
+    c.td3.validate()?;
+    field::gamma("gamma", c.gamma)?;
+    field::count("batch_size", c.batch_size, crate::limits::MAX_BATCH)?;
+    field::count("replay_capacity", c.replay_capacity, 1 << 26)?;
+    if c.replay_capacity < c.batch_size {
+        return Err(format!(
+            "replay_capacity ({}) is below batch_size ({})",
+            c.replay_capacity, c.batch_size
+        ));
+    }
+    if c.updates_per_step > 1_000 {
+        return Err(format!(
+            "--updates-per-step must be at most 1000, got {}",
+            c.updates_per_step
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses counts that are zero or beyond what the collector can do: no steps, no tasks, a
+/// task twice, more updates than `train_step` holds exactly (checked arithmetic, so a huge
+/// `--steps` cannot wrap around the limit), more jobs than threads a machine runs.
+fn check_counts(
+    a: &CollectArgs,
+    tasks: &[usize],
+    steps: u64,
+    mode: Mode,
+) -> Result<(), DataError> {
+    let config = |m: String| Err(DataError::Config(m));
+    if steps == 0 {
+        return config("--steps must be at least 1 (environment steps per task)".into());
+    }
+    if tasks.is_empty() {
+        return config("--tasks names no task".into());
+    }
+    for (i, t) in tasks.iter().enumerate() {
+        a.env.check_task(*t)?;
+        if tasks[..i].contains(t) {
+            return config(format!("--tasks names task {t} twice"));
+        }
+    }
+    if a.jobs == 0 || a.jobs > crate::limits::MAX_THREADS {
+        return config(format!(
+            "--jobs must be in 1..={}, got {}",
+            crate::limits::MAX_THREADS,
+            a.jobs
+        ));
+    }
+    if let Some(lr) = a.lr {
+        if !(lr.is_finite() && lr > 0.0 && lr <= 1.0) {
+            return config(format!("--lr must be a finite number in (0, 1], got {lr}"));
+        }
+    }
+    let per_run = match mode {
+        Mode::PerTask => 1,
+        Mode::Conditioned => tasks.len() as u64,
+    };
+    let updates = u64::from(a.updates_per_step.unwrap_or(1).max(1));
+    let limit = super::format::MAX_EXACT;
+    match steps
+        .checked_mul(per_run)
+        .and_then(|n| n.checked_mul(updates))
+    {
+        Some(n) if n < limit => Ok(()),
+        _ => config(format!(
+            "--steps {steps} x {per_run} task(s) per agent x {updates} update(s) per step is \
+             not below {limit} (2^24): train_step would not be exact in f32"
+        )),
+    }
+}
+
+/// The task files of `tasks` that already exist under `out`.
+pub fn existing_task_files(out: &Path, env: EnvName, tasks: &[usize]) -> Vec<(usize, PathBuf)> {
+    tasks
+        .iter()
+        .map(|&t| (t, super::format::task_path(out, env, t)))
+        .filter(|(_, p)| p.exists())
+        .collect()
+}
+
+/// What to do with task files that exist already: `--force` replaces them, `--resume` keeps
+/// them and drops their tasks from the runs (a run left with no task goes), otherwise they
+/// are an error that names the first file and the flags.
+fn keep_existing(a: &CollectArgs, configs: Vec<RunConfig>) -> Result<Vec<RunConfig>, DataError> {
+    if a.force {
+        return Ok(configs);
+    }
+    let all: Vec<usize> = configs.iter().flat_map(|c| c.tasks.clone()).collect();
+    let existing = existing_task_files(&a.out, a.env, &all);
+    let Some((_, first)) = existing.first() else {
+        return Ok(configs);
+    };
+    if !a.resume {
+        return Err(DataError::Config(format!(
+            "{} already exists ({} of the {} task files of this command exist): pass --force to \
+             replace them, --resume to keep them and collect only the other tasks, or choose \
+             another --out",
+            first.display(),
+            existing.len(),
+            all.len()
+        )));
+    }
+    eprintln!(
+        "keeping {} existing task file(s) under {} (--resume); collecting the other tasks",
+        existing.len(),
+        a.out.join(a.env.as_str()).display()
+    );
+    Ok(configs
+        .into_iter()
+        .filter_map(|mut c| {
+            c.tasks.retain(|t| !existing.iter().any(|(e, _)| e == t));
+            (!c.tasks.is_empty()).then_some(c)
+        })
+        .collect())
 }
 
 fn style() -> ProgressStyle {
@@ -205,7 +369,11 @@ pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataErr
     if a.env == EnvName::MetaWorldMl45 && a.preset == Preset::Default && a.algo.is_none() {
         return collect_metaworld(a);
     }
-    let configs = run_configs(a)?;
+    let configs = keep_existing(a, run_configs(a)?)?;
+    if configs.is_empty() {
+        eprintln!("every task file is already there; nothing to collect");
+        return Ok(());
+    }
     if a.jobs > 1 && configs.len() > 1 {
         return collect_parallel(models_dir, a, &configs);
     }
@@ -356,6 +524,9 @@ fn collect_parallel(
                 .stderr(log);
             if a.resume {
                 cmd.arg("--resume");
+            }
+            if a.force {
+                cmd.arg("--force");
             }
             if let Some(lr) = a.lr {
                 cmd.args(["--lr", &lr.to_string()]);

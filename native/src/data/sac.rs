@@ -22,6 +22,7 @@ use super::DataError;
 
 /// SAC's hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SacConfig {
     pub hidden: Vec<usize>,
     pub lr: f64,
@@ -42,6 +43,27 @@ impl Default for SacConfig {
             init_alpha: 1.0,
             target_entropy: None,
         }
+    }
+}
+
+impl SacConfig {
+    /// Checks every number; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::limits::field;
+        field::widths("sac.hidden", &self.hidden)?;
+        field::lr("sac.lr", self.lr)?;
+        field::gamma("sac.gamma", self.gamma)?;
+        field::unit("sac.tau", self.tau)?;
+        if !(self.init_alpha.is_finite() && self.init_alpha > 0.0) {
+            return Err(format!(
+                "sac.init_alpha must be finite and positive, got {}",
+                self.init_alpha
+            ));
+        }
+        if let Some(t) = self.target_entropy.filter(|t| !t.is_finite()) {
+            return Err(format!("sac.target_entropy must be finite, got {t}"));
+        }
+        Ok(())
     }
 }
 

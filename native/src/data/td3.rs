@@ -20,6 +20,7 @@ use super::DataError;
 
 /// TD3's hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Td3Config {
     pub hidden: Vec<usize>,
     pub lr: f64,
@@ -43,6 +44,27 @@ impl Default for Td3Config {
             exploration_noise: 0.1,
             policy_delay: 2,
         }
+    }
+}
+
+impl Td3Config {
+    /// Checks every number; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        use crate::limits::field;
+        field::widths("td3.hidden", &self.hidden)?;
+        field::lr("td3.lr", self.lr)?;
+        field::gamma("td3.gamma", self.gamma)?;
+        field::unit("td3.tau", self.tau)?;
+        field::non_negative("td3.policy_noise", self.policy_noise)?;
+        field::non_negative("td3.noise_clip", self.noise_clip)?;
+        field::non_negative("td3.exploration_noise", self.exploration_noise)?;
+        if self.policy_delay == 0 || self.policy_delay > 1_000 {
+            return Err(format!(
+                "td3.policy_delay must be in 1..=1000, got {}",
+                self.policy_delay
+            ));
+        }
+        Ok(())
     }
 }
 

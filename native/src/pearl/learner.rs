@@ -24,6 +24,7 @@ use crate::data::DataError;
 /// PEARL's hyperparameters; the defaults are the appendix's Table 3 (and PEARL's code where
 /// the table is silent).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PearlConfig {
     /// Hidden layers of the policy, Q and V networks (3 x 300).
     pub hidden: Vec<usize>,
@@ -109,6 +110,27 @@ impl PearlConfig {
                 return bad(format!(
                     "PEARL's {name} must be a finite non-negative number, not {v}"
                 ));
+            }
+        }
+        {
+            use crate::limits::{field, MAX_BATCH, MAX_WIDTH};
+            let named = || -> Result<(), String> {
+                field::widths("pearl.hidden", &self.hidden)?;
+                field::widths("pearl.encoder_hidden", &self.encoder_hidden)?;
+                field::count("pearl.z_dim", self.z_dim, MAX_WIDTH)?;
+                field::lr("pearl.lr", self.lr)?;
+                field::non_negative("pearl.reward_scale", self.reward_scale)?;
+                field::non_negative("pearl.kl_weight", self.kl_weight)?;
+                field::gamma("pearl.gamma", self.gamma)?;
+                field::unit("pearl.tau", self.tau)?;
+                field::non_negative("pearl.policy_reg", self.policy_reg)?;
+                field::count("pearl.tasks_per_step", self.tasks_per_step, 10_000)?;
+                field::count("pearl.context_size", self.context_size, MAX_BATCH)?;
+                field::count("pearl.batch_size", self.batch_size, MAX_BATCH)?;
+                Ok(())
+            };
+            if let Err(m) = named() {
+                return bad(m);
             }
         }
         Ok(())

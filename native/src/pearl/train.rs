@@ -40,6 +40,7 @@ pub type PearlBackend = Autodiff<Cpu>;
 
 /// Everything a run needs; written to the run folder as `config.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PearlTrainConfig {
     /// Task family.
     pub env: String,
@@ -125,6 +126,13 @@ impl PearlTrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.pearl.validate()?;
         let env = self.env_name()?;
+        crate::limits::count("steps", self.steps, crate::limits::MAX_TRAIN_STEPS)?;
+        crate::limits::count_usize("eval_batch", self.eval_batch, crate::limits::MAX_BATCH)?;
+        crate::limits::count_usize(
+            "final_rollouts",
+            self.final_rollouts,
+            crate::limits::MAX_ROLLOUTS,
+        )?;
         if self.eval_every == 0 || self.checkpoint_every == 0 || self.log_every == 0 {
             bail!("eval_every, checkpoint_every and log_every must be positive");
         }
@@ -404,13 +412,14 @@ fn plots(
 /// Arguments of `native pearl-train`.
 #[derive(Args, Debug, Clone)]
 pub struct PearlTrainArgs {
-    /// Task family.
-    #[arg(long, default_value = "cheetah-vel")]
-    pub env: String,
-    /// Scale.
-    #[arg(long, value_enum, default_value = "default")]
-    pub preset: Preset,
-    /// Override the number of gradient steps.
+    /// Task family (default: the --config file's, else cheetah-vel).
+    #[arg(long, value_parser = crate::args::env_name_parser())]
+    pub env: Option<String>,
+    /// Scale (default: `default`; with --config, given explicitly it replaces the file's
+    /// step counts).
+    #[arg(long, value_enum)]
+    pub preset: Option<Preset>,
+    /// Override the number of gradient steps (1 to 100,000,000).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Override the evaluation interval.
@@ -425,31 +434,64 @@ pub struct PearlTrainArgs {
     /// Only these test tasks (comma separated).
     #[arg(long, value_delimiter = ',')]
     pub test_tasks: Option<Vec<usize>>,
-    /// A JSON file with a whole PearlTrainConfig (replaces the preset).
+    /// A JSON file with a whole PearlTrainConfig (a run's config.json) to start from; flags
+    /// given on the command line override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Offline data folder (the same as meta-train's).
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
+    /// Offline data folder, the same as meta-train's (default: `data`, or the --config
+    /// file's).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
     /// Run folder (default: runs/<env>-pearl[-tasks<n>]-seed<seed>).
     #[arg(long)]
     pub run: Option<PathBuf>,
     /// Continue the run in the run folder from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
-/// `native pearl-train`.
-pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
-    let env: EnvName = args.env.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+/// The configuration of a `pearl-train` command line: the `--config` file (or the preset's)
+/// with every flag given on the command line on top; the family is the file's.
+pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
+    let parse = |n: &str| n.parse::<EnvName>().map_err(|e| anyhow::anyhow!("{e}"));
+    let asked_env = args.env.as_deref().map(parse).transpose()?;
     let mut config = match &args.config {
-        Some(path) => serde_json::from_slice(
-            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
-        )
-        .with_context(|| format!("{} is not a PearlTrainConfig", path.display()))?,
-        None => PearlTrainConfig::new(env, args.preset, args.data.clone(), args.seed),
+        Some(path) => {
+            let mut config: PearlTrainConfig = serde_json::from_slice(
+                &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("{} is not a PearlTrainConfig", path.display()))?;
+            let file_env = config.env_name()?;
+            if let Some(e) = asked_env.filter(|&e| e != file_env) {
+                bail!(
+                    "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
+                    path.display()
+                );
+            }
+            if let Some(preset) = args.preset {
+                let p = PearlTrainConfig::new(file_env, preset, PathBuf::new(), 0);
+                config.steps = p.steps;
+                config.eval_every = p.eval_every;
+                config.checkpoint_every = p.checkpoint_every;
+                config.log_every = p.log_every;
+            }
+            if let Some(d) = &args.data {
+                config.data_dir = d.clone();
+            }
+            if let Some(s) = args.seed {
+                config.seed = s;
+            }
+            config
+        }
+        None => PearlTrainConfig::new(
+            asked_env.unwrap_or(EnvName::CheetahVel),
+            args.preset.unwrap_or(Preset::Default),
+            args.data.clone().unwrap_or_else(|| "data".into()),
+            args.seed.unwrap_or(0),
+        ),
     };
     if let Some(s) = args.steps {
         config.steps = s;
@@ -467,6 +509,13 @@ pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
     if let Some(t) = args.tasks_per_step {
         config.pearl.tasks_per_step = t;
     }
+    config.validate()?;
+    Ok(config)
+}
+
+/// `native pearl-train`.
+pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
+    let config = resolve(args)?;
     let run_dir = args
         .run
         .clone()

@@ -8,6 +8,7 @@
 //! `losses.png` and `returns.png`. Every meta-step draws its task minibatch from a generator
 //! seeded by (seed, step), so a resumed run repeats exactly what the uninterrupted run does.
 
+pub mod cli_config;
 pub mod eval;
 pub mod finetune;
 pub mod learner;
@@ -76,6 +77,7 @@ pub enum WindowPart {
 /// Adaptation data (the inner loop in training and the batch at evaluation) from a window of
 /// consecutive trajectories of each buffer; the outer loop keeps the whole buffer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AdaptWindow {
     /// Where.
     pub part: WindowPart,
@@ -136,8 +138,10 @@ pub enum TrainBackend {
     Wgpu,
 }
 
-/// Everything a run needs; written to the run folder as `config.json`.
+/// Everything a run needs; written to the run folder as `config.json`. Unknown keys are
+/// errors (a misspelt key would otherwise be ignored silently).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// Task family.
     pub env: String,
@@ -263,8 +267,16 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.macaw.validate()?;
         let env = self.env_name()?;
+        crate::limits::count("steps", self.steps, crate::limits::MAX_TRAIN_STEPS)?;
         if self.eval_every == 0 || self.checkpoint_every == 0 || self.log_every == 0 {
             bail!("eval_every, checkpoint_every and log_every must be positive");
+        }
+        let max_batch = crate::limits::MAX_BATCH;
+        for (name, n) in [
+            ("macaw.inner.batch_size", self.macaw.inner.batch_size),
+            ("macaw.outer.batch_size", self.macaw.outer.batch_size),
+        ] {
+            crate::limits::count_usize(name, n, max_batch)?;
         }
         for &t in self.train_tasks.iter().chain(&self.test_tasks) {
             env.check_task(t)?;
@@ -306,16 +318,17 @@ fn metaworld_config(variant: Variant, macaw: &mut MacawConfig, fine_tune: &mut F
 /// Arguments of `native meta-train`.
 #[derive(Args, Debug, Clone)]
 pub struct MetaTrainArgs {
-    /// Task family.
-    #[arg(long, default_value = "cheetah-vel")]
-    pub env: String,
-    /// Scale.
-    #[arg(long, value_enum, default_value = "default")]
-    pub preset: Preset,
-    /// Learner variant (baselines and ablations).
-    #[arg(long, value_enum, default_value = "macaw")]
-    pub variant: Variant,
-    /// Override the number of meta-steps.
+    /// Task family (default: the --config file's, else cheetah-vel).
+    #[arg(long, value_parser = crate::args::env_name_parser())]
+    pub env: Option<String>,
+    /// Scale (default: `default`; with --config, given explicitly it replaces the file's
+    /// step counts).
+    #[arg(long, value_enum)]
+    pub preset: Option<Preset>,
+    /// Learner variant, baselines and ablations (default: `macaw`, or the --config file's).
+    #[arg(long, value_enum)]
+    pub variant: Option<Variant>,
+    /// Override the number of meta-steps (1 to 100,000,000).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Override the evaluation interval.
@@ -335,19 +348,21 @@ pub struct MetaTrainArgs {
     /// `first`, `middle` or `last`, optionally `:N` trajectories (default 500).
     #[arg(long)]
     pub adapt_window: Option<AdaptWindow>,
-    /// A JSON file with a whole TrainConfig (replaces the preset).
+    /// A JSON file with a whole TrainConfig (a run's config.json) to start from; flags
+    /// given on the command line override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Offline data folder.
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
+    /// Offline data folder (default: `data`, or the --config file's).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
     /// Run folder (default: runs/<env>-<variant>-seed<seed>).
     #[arg(long)]
     pub run: Option<PathBuf>,
     /// Continue the run in the run folder from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Where to export the final model (default: models/<env>).
+    /// Where to export the final model and its batches (default: <run>/export; a folder
+    /// that already holds a model.safetensors is refused).
     #[arg(long)]
     pub export: Option<PathBuf>,
     /// Stop with an error instead of collecting missing offline data first.
@@ -357,8 +372,9 @@ pub struct MetaTrainArgs {
     /// A run may be resumed on the other backend; the results then differ in rounding.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: TrainBackend,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 /// One logged meta-step.
@@ -820,95 +836,25 @@ pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u
     Ok(())
 }
 
-/// Where a run exports without `--export`: `models/<env>/` for MACAW on the family's standard
-/// split (the demos' model), `<run>/export/` for baselines and ablations, so that they never
-/// replace it.
-pub fn default_export_dir(config: &TrainConfig, run_dir: &Path) -> PathBuf {
-    let standard = config.env_name().is_ok_and(|env| {
-        let split = env.split();
-        config.train_tasks == split.train && config.test_tasks == split.test
-    });
-    if config.variant == Variant::Macaw && standard && config.adaptation_window.is_none() {
-        PathBuf::from("models").join(&config.env)
-    } else {
-        run_dir.join("export")
-    }
+/// Where a run exports without `--export`: `<run>/export/`, for every variant and split,
+/// so that a run never replaces a tracked model such as `models/<env>/`.
+pub fn default_export_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("export")
 }
 
 /// `native meta-train`.
 pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
     macaw_core::tune_allocator();
-    let env: EnvName = args.env.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut config = match &args.config {
-        Some(path) => serde_json::from_slice(
-            &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
-        )
-        .with_context(|| format!("{} is not a TrainConfig", path.display()))?,
-        None => TrainConfig::new(env, args.preset, args.variant, args.data.clone(), args.seed),
-    };
-    if let Some(s) = args.steps {
-        config.steps = s;
-    }
-    if let Some(e) = args.eval_every {
-        config.eval_every = e;
-    }
-    if let Some(t) = &args.train_tasks {
-        config.train_tasks = t.clone();
-    }
-    if let Some(t) = &args.test_tasks {
-        config.test_tasks = t.clone();
-    }
-    if args.train_tasks.is_some() || args.test_tasks.is_some() {
-        let (train, test) = (config.train_tasks.clone(), config.test_tasks.clone());
-        config = config.with_tasks(train, test);
-    }
-    if let Some(n) = args.sparsity {
-        if !matches!(env, EnvName::CheetahVel) {
-            bail!("--sparsity is the Cheetah-Vel ablation; use --train-tasks for {env}");
-        }
-        let (train, test) = sparse_split(n)?;
-        config = config.with_tasks(train, test);
-    }
-    if let Some(w) = args.adapt_window {
-        config.adaptation_window = Some(w);
-    }
-    let missing: Vec<usize> = config
-        .train_tasks
-        .iter()
-        .chain(&config.test_tasks)
-        .copied()
-        .filter(|&t| !task_path(&config.data_dir, env, t).exists())
-        .collect();
+    let config = cli_config::resolve(args)?;
+    let missing = cli_config::missing_tasks(&config)?;
     if !missing.is_empty() && !args.no_collect {
-        eprintln!(
-            "no offline data for {} of the tasks in {}: collecting it first (the default budget)",
-            missing.len(),
-            config.data_dir.display()
-        );
-        let mut collect_args = vec![
-            "collect".to_string(),
-            "--env".into(),
-            env.data_env().as_str().into(),
-            "--out".into(),
-        ];
-        collect_args.push(config.data_dir.display().to_string());
-        collect_args.extend([
-            "--seed".to_string(),
-            config.seed.to_string(),
-            "--resume".to_string(),
-        ]);
-        #[derive(clap::Parser)]
-        struct Wrapper {
-            #[command(flatten)]
-            collect: crate::data::cli::CollectArgs,
-        }
-        let parsed = <Wrapper as clap::Parser>::try_parse_from(collect_args)?;
-        crate::data::cli::collect_command(models_dir, &parsed.collect)?;
+        cli_config::collect_missing(models_dir, &config, &missing)?;
     }
     let run_dir = args
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
+    let export_dir = cli_config::export_dir(args, &run_dir)?;
     let outcome = run_with_backend(
         &config,
         &run_dir,
@@ -917,10 +863,6 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         false,
         args.backend,
     )?;
-    let export_dir = args
-        .export
-        .clone()
-        .unwrap_or_else(|| default_export_dir(&config, &run_dir));
     export(&outcome.model, &config, &export_dir, config.seed)?;
     if let Some(last) = outcome.evals.last() {
         println!(

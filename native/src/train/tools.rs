@@ -46,19 +46,22 @@ fn model_env(model: &MacawModel<Cpu>, asked: Option<&str>) -> Result<EnvName> {
 /// Arguments of `native eval`.
 #[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
-    /// Model file (from `meta-train` or `export`).
-    #[arg(long, default_value = "models/cheetah-vel/model.safetensors")]
-    pub model: PathBuf,
-    /// Task family (default: the model's).
+    /// Model file (from `meta-train` or `export`; default: the standard run's export
+    /// runs/cheetah-vel-macaw-seed0/export/model.safetensors when it exists, else the
+    /// committed models/cheetah-vel/model.safetensors). The model used is printed.
     #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Task family (default: the model's).
+    #[arg(long, value_parser = crate::args::env_name_parser())]
     pub env: Option<String>,
     /// Tasks (comma separated; default: the family's test split).
     #[arg(long, value_delimiter = ',')]
     pub tasks: Option<Vec<usize>>,
-    /// Rollouts per task, each adapted on a fresh draw of `--batch-size` transitions.
+    /// Rollouts per task, each adapted on a fresh draw of `--batch-size` transitions (1 to
+    /// 10,000).
     #[arg(long, default_value_t = 10)]
     pub rollouts: usize,
-    /// Transitions per adaptation batch.
+    /// Transitions per adaptation batch (1 to 1,048,576).
     #[arg(long, default_value_t = 256)]
     pub batch_size: usize,
     /// Offline data folder to draw adaptation batches from.
@@ -78,13 +81,46 @@ pub struct EvalArgs {
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Seed of the adaptation draws and the rollouts' resets.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
 
+/// The model `eval` and `finetune` use without `--model` for family `env`: the standard
+/// run's export `runs/<env>-macaw-seed0/export/model.safetensors` when it exists, else the
+/// committed `models/<env>/model.safetensors` when that exists, else the standard run's
+/// export (whose absence the error then names).
+pub fn default_model(env: &str) -> PathBuf {
+    let run = Path::new("runs")
+        .join(format!("{env}-macaw-seed0"))
+        .join("export")
+        .join("model.safetensors");
+    let committed = Path::new("models").join(env).join("model.safetensors");
+    if !run.exists() && committed.exists() {
+        committed
+    } else {
+        run
+    }
+}
+
+/// `--model` or the default, said on stderr.
+fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
+    match asked {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let p = default_model(env);
+            eprintln!("model: {} (the default; --model chooses another)", p.display());
+            p
+        }
+    }
+}
+
 /// `native eval`.
 pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
-    let model = read_model(&a.model)?;
+    crate::limits::count_usize("--rollouts", a.rollouts, crate::limits::MAX_ROLLOUTS)?;
+    crate::limits::count_usize("--batch-size", a.batch_size, crate::limits::MAX_BATCH)?;
+    let path = chosen_model(a.model.as_deref(), a.env.as_deref().unwrap_or("cheetah-vel"));
+    let model = read_model(&path)?;
     let env = model_env(&model, a.env.as_deref())?;
     let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
     for &t in &tasks {
@@ -198,9 +234,12 @@ pub struct ExportArgs {
     /// Run folder (holds `config.json` and `checkpoint.safetensors`).
     #[arg(long)]
     pub run: PathBuf,
-    /// Output folder (default: models/<env>).
+    /// Output folder (default: <run>/export).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace a model already in the output folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `native export`: the model of a run's last checkpoint and one adaptation batch per test
@@ -220,7 +259,14 @@ pub fn export_command(a: &ExportArgs) -> Result<()> {
     let out = a
         .out
         .clone()
-        .unwrap_or_else(|| super::default_export_dir(&config, &a.run));
+        .unwrap_or_else(|| super::default_export_dir(&a.run));
+    let existing = out.join("model.safetensors");
+    if existing.exists() && !a.force {
+        bail!(
+            "{} already exists: pass --force to replace it, or choose another --out",
+            existing.display()
+        );
+    }
     super::export(&learner.model(), &config, &out, config.seed)?;
     println!(
         "exported step {} of {} to {}",
@@ -251,6 +297,9 @@ pub fn conformance_command(a: &ConformanceArgs) -> Result<()> {
         std::fs::read(&a.model).with_context(|| format!("reading {}", a.model.display()))?;
     let batch =
         std::fs::read(&a.batch).with_context(|| format!("reading {}", a.batch.display()))?;
+    let sizes = read_model(&a.model)?.info;
+    check_conformance_batch(&batch, sizes.obs_dim, sizes.act_dim)
+        .with_context(|| format!("{} is not a usable batch file", a.batch.display()))?;
     let out = macaw_core::conformance::run::<Cpu>(&model, &batch, &Default::default())
         .with_context(|| {
             format!(
@@ -264,20 +313,55 @@ pub fn conformance_command(a: &ConformanceArgs) -> Result<()> {
     Ok(())
 }
 
+/// Checks a conformance batch file with the validated batch reader before the core's
+/// computation sees it: every task of `inner.*` and of `outer.*` must be a non-empty batch of
+/// finite values with the model's sizes, and there must be at least one task (an empty file
+/// would otherwise reach the matrix products).
+pub fn check_conformance_batch(bytes: &[u8], obs_dim: usize, act_dim: usize) -> Result<()> {
+    let file = TensorFile::from_bytes(bytes)?;
+    let tasks = match file.tensors.get("inner.obs").map(|t| t.shape.as_slice()) {
+        Some([t, _, _]) => *t,
+        Some(s) => bail!("inner.obs has shape {s:?}, expected [T, N, {obs_dim}]"),
+        None => bail!("it has no tensor inner.obs"),
+    };
+    if tasks == 0 {
+        bail!("it holds 0 tasks (inner.obs has shape [0, ...])");
+    }
+    // The outer batches under the inner names, for the same reader.
+    let mut outer = TensorFile::default();
+    for (name, t) in &file.tensors {
+        if let Some(field) = name.strip_prefix("outer.") {
+            outer.insert(format!("inner.{field}"), t.shape.clone(), t.data.clone());
+        }
+    }
+    for (part, f) in [("inner", &file), ("outer", &outer)] {
+        for task in 0..tasks {
+            read_batch_file(f, task, obs_dim, act_dim)
+                .with_context(|| format!("{part} batch of task {task}"))?;
+        }
+    }
+    let outer_tasks = outer.tensors.get("inner.obs").and_then(|t| t.shape.first());
+    if outer_tasks != Some(&tasks) {
+        bail!("inner and outer batches have different task counts");
+    }
+    Ok(())
+}
+
 /// Arguments of `native finetune`.
 #[derive(Args, Debug, Clone)]
 pub struct FinetuneArgs {
     /// Which learner fine-tunes: MACAW (its outer-loop losses) or PEARL (its SAC steps).
     #[arg(long, value_enum, default_value = "macaw")]
     pub algo: FinetuneAlgo,
-    /// MACAW: a model file (default: the Cheetah-Vel-OOD model of `meta-train --env
-    /// cheetah-vel-ood`); PEARL: a run's checkpoint.bin (default: that of `pearl-train --env
-    /// cheetah-vel-ood`).
+    /// MACAW: a model file (default: the export of `meta-train --env cheetah-vel-ood`,
+    /// runs/cheetah-vel-ood-macaw-seed0/export/model.safetensors, when it exists, else the
+    /// committed models/cheetah-vel-ood/model.safetensors); PEARL: a run's checkpoint.bin
+    /// (default: that of `pearl-train --env cheetah-vel-ood`). The model used is printed.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Task family (default: the model's; for PEARL, the run's config.json beside the
     /// checkpoint).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::args::env_name_parser())]
     pub env: Option<String>,
     /// Tasks (default: the family's test split).
     #[arg(long, value_delimiter = ',')]
@@ -286,7 +370,7 @@ pub struct FinetuneArgs {
     /// budget); the paper reports 0, 20000 and 200000.
     #[arg(long, value_delimiter = ',', default_value = "0,20000")]
     pub report_at: Vec<u64>,
-    /// Deterministic rollouts per reported return.
+    /// Deterministic rollouts per reported return (1 to 10,000).
     #[arg(long, default_value_t = 10)]
     pub eval_rollouts: usize,
     /// Offline data folder.
@@ -295,6 +379,7 @@ pub struct FinetuneArgs {
     /// Write the curves as CSV (task, extra_steps, return).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Seed of the offline batch, exploration and updates.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -350,11 +435,26 @@ fn pearl_env(checkpoint: &Path, asked: Option<&str>) -> Result<EnvName> {
 
 /// `native finetune`.
 pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
-    let default_model = match a.algo {
-        FinetuneAlgo::Macaw => "models/cheetah-vel-ood/model.safetensors",
-        FinetuneAlgo::Pearl => "runs/cheetah-vel-ood-pearl-seed0/checkpoint.bin",
+    crate::limits::count_usize(
+        "--eval-rollouts",
+        a.eval_rollouts,
+        crate::limits::MAX_ROLLOUTS,
+    )?;
+    if a.report_at.is_empty() {
+        bail!("--report-at names no step count");
+    }
+    let model_path = match (a.algo, &a.model) {
+        (FinetuneAlgo::Macaw, asked) => chosen_model(
+            asked.as_deref(),
+            a.env.as_deref().unwrap_or("cheetah-vel-ood"),
+        ),
+        (FinetuneAlgo::Pearl, Some(p)) => p.clone(),
+        (FinetuneAlgo::Pearl, None) => {
+            let p = PathBuf::from("runs/cheetah-vel-ood-pearl-seed0/checkpoint.bin");
+            eprintln!("model: {} (the default; --model chooses another)", p.display());
+            p
+        }
     };
-    let model_path = a.model.clone().unwrap_or_else(|| default_model.into());
     let (env, learner) = match a.algo {
         FinetuneAlgo::Macaw => {
             let model = read_model(&model_path)?;
