@@ -403,7 +403,11 @@ pub fn run(args: &FewShotArgs) -> Result<()> {
     count_usize("--shots", args.shots, MAX_SHOTS)?;
     count_usize("--meta-batch", args.meta_batch, MAX_EPISODES)?;
     count_usize("--eval-episodes", args.eval_episodes, MAX_EPISODES)?;
-    count_usize("--steps", args.steps, crate::limits::MAX_TRAIN_STEPS as usize)?;
+    count_usize(
+        "--steps",
+        args.steps,
+        crate::limits::MAX_TRAIN_STEPS as usize,
+    )?;
     let split = if args.data == "generated" {
         generated_split(args.seed)
     } else {

@@ -63,7 +63,9 @@ pub mod field {
         if v.is_finite() && v > 0.0 && v <= 1.0 {
             Ok(())
         } else {
-            Err(format!("{name} must be a finite learning rate in (0, 1], got {v}"))
+            Err(format!(
+                "{name} must be a finite learning rate in (0, 1], got {v}"
+            ))
         }
     }
 
@@ -125,7 +127,10 @@ mod tests {
         assert!(count("--steps", 1, 10).is_ok());
         assert!(count("--steps", 10, 10).is_ok());
         let zero = count("--steps", 0, 10).unwrap_err().to_string();
-        assert!(zero.contains("--steps") && zero.contains("at least 1"), "{zero}");
+        assert!(
+            zero.contains("--steps") && zero.contains("at least 1"),
+            "{zero}"
+        );
         let big = count("--steps", u64::MAX, 10).unwrap_err().to_string();
         assert!(big.contains("above the limit of 10"), "{big}");
         assert!(positive_finite("--seconds", f64::INFINITY, 5.0).is_err());

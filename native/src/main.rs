@@ -8,8 +8,8 @@ use serde_json::json;
 
 use native::args::env_parser;
 use native::bench::{self, BenchRow};
-use native::limits;
 use native::envs::{self, EnvName};
+use native::limits;
 use native::mujoco;
 use native::record::{self, Rollout, SimplePolicy};
 

@@ -56,7 +56,15 @@ fn collect_never_replaces_a_task_file_unless_forced() {
     make_data(&data, EnvName::CheetahVel, &[0]);
     let file = task_path(&data, EnvName::CheetahVel, 0);
     let before = std::fs::read(&file).unwrap();
-    let base = ["collect", "--env", "cheetah-vel", "--tasks", "0", "--out", s(&data)];
+    let base = [
+        "collect",
+        "--env",
+        "cheetah-vel",
+        "--tasks",
+        "0",
+        "--out",
+        s(&data),
+    ];
     let with = |extra: &[&str]| {
         let mut a: Vec<&str> = base.to_vec();
         a.extend_from_slice(extra);
@@ -75,7 +83,11 @@ fn collect_never_replaces_a_task_file_unless_forced() {
     // --resume keeps it (nothing else to collect here).
     let o = with(&["--steps", "10", "--resume"]);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(std::fs::read(&file).unwrap(), before, "the file is untouched");
+    assert_eq!(
+        std::fs::read(&file).unwrap(),
+        before,
+        "the file is untouched"
+    );
 
     // --resume with one more task collects only that one.
     let o = native(&[
@@ -124,7 +136,10 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             vec!["eval", "--batch-size", "10000000000"],
             "--batch-size is 10000000000, above the limit",
         ),
-        (vec!["eval", "--rollouts", "0"], "--rollouts must be at least 1"),
+        (
+            vec!["eval", "--rollouts", "0"],
+            "--rollouts must be at least 1",
+        ),
         (vec!["bench-envs", "--seconds", "inf"], "--seconds"),
         (vec!["bench-envs", "--seconds", "0"], "--seconds"),
         (vec!["bench-envs", "--repeat", "0"], "--repeat"),
@@ -133,7 +148,10 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             vec!["finetune", "--eval-rollouts", "0"],
             "--eval-rollouts must be at least 1",
         ),
-        (vec!["meta-train", "--steps", "0"], "steps must be at least 1"),
+        (
+            vec!["meta-train", "--steps", "0"],
+            "steps must be at least 1",
+        ),
         (
             vec!["pearl-train", "--steps", "0"],
             "steps must be at least 1",
@@ -195,7 +213,8 @@ fn batch_file(tasks: usize, n: usize, obs: usize, act: usize) -> Vec<u8> {
 #[test]
 fn conformance_refuses_empty_batch_files() {
     let dir = tmp("safety-conformance");
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
+    let model =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
     for (name, tasks, n) in [("no-tasks", 0, 4), ("no-transitions", 2, 0)] {
         let batch = dir.join(format!("{name}.safetensors"));
         std::fs::write(&batch, batch_file(tasks, n, 20, 6)).unwrap();
@@ -218,7 +237,11 @@ fn crc32(bytes: &[u8]) -> u32 {
     for &b in bytes {
         c ^= u32::from(b);
         for _ in 0..8 {
-            c = if c & 1 == 1 { (c >> 1) ^ 0xedb8_8320 } else { c >> 1 };
+            c = if c & 1 == 1 {
+                (c >> 1) ^ 0xedb8_8320
+            } else {
+                c >> 1
+            };
         }
     }
     !c
@@ -241,7 +264,11 @@ fn a_png_that_declares_a_huge_image_is_refused_from_its_header() {
     ihdr.extend_from_slice(&100_000u32.to_be_bytes());
     ihdr.extend_from_slice(&[8, 0, 0, 0, 0]); // 8-bit grayscale
     chunk(&mut png, b"IHDR", &ihdr);
-    chunk(&mut png, b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+    chunk(
+        &mut png,
+        b"IDAT",
+        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    );
     chunk(&mut png, b"IEND", &[]);
     assert!(png.len() < 100);
     for part in ["images_background", "images_evaluation"] {
@@ -315,7 +342,9 @@ fn config_files_and_flags_merge() {
     assert!(!c.macaw.net.advantage_head);
     assert_eq!((c.steps, c.eval_every), (4, 1));
     // The missing-data check looks at the file's family in the flag's folder.
-    assert!(native::train::cli_config::missing_tasks(&c).unwrap().is_empty());
+    assert!(native::train::cli_config::missing_tasks(&c)
+        .unwrap()
+        .is_empty());
     let nowhere = native::train::cli_config::resolve(&parse(&["--config", f])).unwrap();
     assert_eq!(
         native::train::cli_config::missing_tasks(&nowhere).unwrap(),
@@ -388,13 +417,18 @@ fn meta_train_exports_into_its_run_folder_and_survives_plot_failures() {
     fails_with(&o, "--force");
     let o = native(&["export", "--run", s(&run), "--force"]);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(std::fs::read(&model).unwrap(), before, "same checkpoint, same model");
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        before,
+        "same checkpoint, same model"
+    );
 }
 
 #[test]
 fn eval_says_which_default_model_it_uses() {
     let dir = tmp("safety-eval");
-    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
+    let committed =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
     // Neither exists: the error names the standard run's export.
     let o = native_in(Some(&dir), &["eval", "--data", "nodata"], &[]);
     fails_with(&o, "runs/cheetah-vel-macaw-seed0/export/model.safetensors");

@@ -263,12 +263,7 @@ pub fn check_run_config(c: &RunConfig) -> Result<(), String> {
 /// Refuses counts that are zero or beyond what the collector can do: no steps, no tasks, a
 /// task twice, more updates than `train_step` holds exactly (checked arithmetic, so a huge
 /// `--steps` cannot wrap around the limit), more jobs than threads a machine runs.
-fn check_counts(
-    a: &CollectArgs,
-    tasks: &[usize],
-    steps: u64,
-    mode: Mode,
-) -> Result<(), DataError> {
+fn check_counts(a: &CollectArgs, tasks: &[usize], steps: u64, mode: Mode) -> Result<(), DataError> {
     let config = |m: String| Err(DataError::Config(m));
     if steps == 0 {
         return config("--steps must be at least 1 (environment steps per task)".into());

@@ -26,7 +26,8 @@ fn parse_env(name: &str) -> Result<EnvName> {
 /// Reads a `config.json` (a whole [`TrainConfig`]; unknown keys are errors).
 pub fn read_config_file(path: &Path) -> Result<TrainConfig> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_slice(&bytes).with_context(|| format!("{} is not a TrainConfig", path.display()))
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{} is not a TrainConfig", path.display()))
 }
 
 /// The configuration of a `meta-train` command line, validated.

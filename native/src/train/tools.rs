@@ -109,7 +109,10 @@ fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
         Some(p) => p.to_path_buf(),
         None => {
             let p = default_model(env);
-            eprintln!("model: {} (the default; --model chooses another)", p.display());
+            eprintln!(
+                "model: {} (the default; --model chooses another)",
+                p.display()
+            );
             p
         }
     }
@@ -119,7 +122,10 @@ fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
 pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
     crate::limits::count_usize("--rollouts", a.rollouts, crate::limits::MAX_ROLLOUTS)?;
     crate::limits::count_usize("--batch-size", a.batch_size, crate::limits::MAX_BATCH)?;
-    let path = chosen_model(a.model.as_deref(), a.env.as_deref().unwrap_or("cheetah-vel"));
+    let path = chosen_model(
+        a.model.as_deref(),
+        a.env.as_deref().unwrap_or("cheetah-vel"),
+    );
     let model = read_model(&path)?;
     let env = model_env(&model, a.env.as_deref())?;
     let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
@@ -451,7 +457,10 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
         (FinetuneAlgo::Pearl, Some(p)) => p.clone(),
         (FinetuneAlgo::Pearl, None) => {
             let p = PathBuf::from("runs/cheetah-vel-ood-pearl-seed0/checkpoint.bin");
-            eprintln!("model: {} (the default; --model chooses another)", p.display());
+            eprintln!(
+                "model: {} (the default; --model chooses another)",
+                p.display()
+            );
             p
         }
     };

@@ -36,7 +36,10 @@ pub fn write_request(w: &mut impl Write, op: Op, payload: &[u8]) -> io::Result<(
     if payload.len() > MAX_FRAME {
         return Err(io::Error::new(
             io::ErrorKind::InvalidInput,
-            format!("a request of {} bytes is over the {MAX_FRAME}-byte frame limit", payload.len()),
+            format!(
+                "a request of {} bytes is over the {MAX_FRAME}-byte frame limit",
+                payload.len()
+            ),
         ));
     }
     let len = u32::try_from(payload.len())
