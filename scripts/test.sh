@@ -58,9 +58,23 @@ cargo clippy -p native --features hdf5,wgpu --all-targets -- -D warnings
 step "cargo test --workspace --features native/hdf5,native/wgpu"
 cargo test --workspace --features native/hdf5,native/wgpu
 
+# The main job, as a newcomer runs it, on tiny data: collection, meta-training, evaluation
+# and export must work end to end and leave every tracked file as it was (checked below).
+step "main-job smoke (collect + meta-train --preset smoke + eval on tiny data)"
+smoke="$(mktemp -d)"
+target/debug/native collect --env cheetah-vel --tasks 0,1,2,7 --steps 400 --out "$smoke/data"
+target/debug/native meta-train --preset smoke --data "$smoke/data" --train-tasks 0,1 \
+    --test-tasks 2,7 --no-collect --run "$smoke/run"
+target/debug/native eval --model "$smoke/run/export/model.safetensors" --data "$smoke/data" \
+    --tasks 2,7 --rollouts 1
+rm -rf "$smoke"
+
 step "demo/viser (pytest in .venv-viser)"
 scripts/setup-viser.sh
 scripts/test-viser.sh
+
+step "python/ (macaw_model: pytest in .venv-macaw)"
+MACAW_NATIVE="$PWD/target/debug/native" scripts/test-python.sh
 
 export PATH="$HOME/.cargo/bin:$PATH"
 step "web: tools (wasm-bindgen-cli, wasm-pack, chromium, npm ci)"
@@ -83,3 +97,15 @@ CHROMEDRIVER=/usr/bin/chromedriver WASM_BINDGEN_TEST_TIMEOUT=300 \
 step "web page end to end (dev package, headless Chromium)"
 scripts/web-build.sh --dev
 (cd web && node --test e2e/)
+
+# Nothing the tests, the smoke run or the set-up scripts did may change a tracked file or leave
+# an untracked one that .gitignore does not cover.
+step "git status --porcelain (the tree is as it was)"
+if [ -d .git ] || git rev-parse --git-dir >/dev/null 2>&1; then
+    changed="$(git status --porcelain)"
+    if [ -n "$changed" ]; then
+        echo "the test command changed the work tree:" >&2
+        echo "$changed" >&2
+        exit 1
+    fi
+fi
