@@ -8,9 +8,10 @@
   `walker2d.xml`, not `walker2d_v5.xml`): torso capsule 0.05 x 0.2 at 1.25 m, thighs
   0.05 x 0.225, legs 0.04 x 0.25, feet 0.06 x 0.1 along x; hip and knee range -150..0 deg,
   ankle +-45 deg; joint armature 0.01, damping 0.1; density 1000; friction 0.9 on body
-  and right foot, 1.9 on the left foot; motor gear 100; RK4, timestep 0.002 (the
-  environment uses frame skip 5, dt 0.01). Written for macaw by hand; visual-only parts
-  are reduced. Only MJCF features that MuJoCo 3.3.8 and 3.17.0 both accept.
+  and right foot, 1.9 on the left foot; motor gear 100; RK4, timestep 0.004 and
+  frame skip 4 (dt 0.016), as in the `rand_param_envs` commit the reference pins (its
+  walker2d.xml sets 0.004; its RandomEnv hard-codes frame skip 4). Written for macaw by
+  hand; visual-only parts are reduced. Only MJCF features that MuJoCo 3.3.8 and 3.17.0 both accept.
   native/tests/gym_reference.rs checks it against gymnasium's walker2d.xml.
 -->
 <mujoco model="walker2d">
@@ -19,7 +20,7 @@
     <joint armature="0.01" damping=".1" limited="true"/>
     <geom conaffinity="0" condim="3" contype="1" density="1000" friction=".7 .1 .1" rgba="0.8 0.6 .4 1"/>
   </default>
-  <option integrator="RK4" timestep="0.002"/>
+  <option integrator="RK4" timestep="0.004"/>
   <asset>
     <texture builtin="checker" height="100" name="texplane" rgb1="0 0 0" rgb2="0.8 0.8 0.8" type="2d" width="100"/>
     <material name="MatPlane" reflectance="0.5" shininess="1" specular="1" texrepeat="60 60" texture="texplane"/>

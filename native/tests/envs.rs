@@ -52,7 +52,7 @@ fn models_have_the_documented_sizes() {
         assert_eq!(env.observation().len(), name.obs_dim(), "{name}");
         let (nq, nv, dt) = match name {
             EnvName::AntDir => (15, 14, 0.05),
-            EnvName::WalkerParams => (9, 9, 0.01),
+            EnvName::WalkerParams => (9, 9, 0.016),
             _ => (9, 9, 0.05),
         };
         assert_eq!((env.nq(), env.nv()), (nq, nv), "{name}");

@@ -59,9 +59,9 @@ def test_pairs_side_by_side_and_timeline(viewer: Viewer) -> None:
 
 
 def test_playback_loops_and_stops(viewer: Viewer) -> None:
-    viewer.load("walker-params task 2")  # 16 and 7 steps: the shorter one holds its end
+    viewer.load("walker-params task 2")  # 11 and 5 steps: the shorter one holds its end
     viewer.set_frame(viewer.frames - 1)
-    assert viewer.views[1].frame == 7
+    assert viewer.views[1].frame == 5
     viewer.loop.value = True
     viewer.set_playing(True)
     viewer.tick()

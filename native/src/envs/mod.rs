@@ -129,8 +129,13 @@ impl EnvName {
         }
     }
 
+    /// Physics steps per environment step: 5, except Walker-Params' 4 (with its timestep
+    /// of 0.004, as the reference's `rand_param_envs`).
     pub fn frame_skip(self) -> usize {
-        5
+        match self {
+            EnvName::WalkerParams => walker::FRAME_SKIP,
+            _ => 5,
+        }
     }
 
     pub fn num_tasks(self) -> usize {

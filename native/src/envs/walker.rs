@@ -1,5 +1,6 @@
 //! Walker-Params (from the `rand_param_envs` package the reference imports) on the classic
-//! gym Walker2d model (`walker2d.xml`: RK4, timestep 0.002; frame skip 5, dt 0.01).
+//! gym Walker2d model (`walker2d.xml`: RK4, timestep 0.004; frame skip 4, dt 0.016, the
+//! timing of the `rand_param_envs` commit the reference pins: a 200-step episode is 3.2 s).
 //!
 //! - Observation (17): qpos[1..9] (8) and clip(qvel, -10, 10) (9).
 //! - Reward: (x_after - x_before) / dt + 1 - 0.001 |a|^2, x = qpos[0].
@@ -38,7 +39,8 @@ pub const QVEL_CLIP: f64 = 10.0;
 pub const HEALTHY_HEIGHT: (f64, f64) = (0.8, 2.0);
 pub const HEALTHY_ANGLE: (f64, f64) = (-1.0, 1.0);
 pub const RESET_NOISE: f64 = 0.005;
-pub const FRAME_SKIP: usize = 5;
+/// Physics steps per environment step (`rand_param_envs` hard-codes 4).
+pub const FRAME_SKIP: usize = 4;
 
 /// The 50 parameter sets for a model with `nbody` bodies, `nv` dofs and `ngeom` geoms.
 pub fn task_scales(nbody: usize, nv: usize, ngeom: usize) -> Vec<PhysicsScales> {

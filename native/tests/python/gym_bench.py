@@ -20,13 +20,18 @@ import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 
 FRAME_SKIP = 5
+# Walker-Params runs at the timing of the rand_param_envs commit the reference pins: timestep
+# 0.004 (gymnasium's walker2d.xml says 0.002) and frame skip 4, dt 0.016.
+WALKER_TIMESTEP = 0.004
+WALKER_FRAME_SKIP = 4
 EPISODE = 200
 
 
 def make(kind):
     if kind == "walker2d":
         assets = os.path.join(os.path.dirname(gym.__file__), "envs", "mujoco", "assets")
-        env = gym.make("Walker2d-v5", xml_file=os.path.join(assets, "walker2d.xml"), frame_skip=FRAME_SKIP)
+        env = gym.make("Walker2d-v5", xml_file=os.path.join(assets, "walker2d.xml"), frame_skip=WALKER_FRAME_SKIP)
+        env.unwrapped.model.opt.timestep = WALKER_TIMESTEP
     elif kind == "ant":
         env = gym.make("Ant-v5", frame_skip=FRAME_SKIP)
     else:
@@ -62,7 +67,7 @@ def bench(kind, seconds, repeat):
         mujoco.mj_resetData(m, d)
         for t in range(EPISODE):
             d.ctrl[:] = actions[(r * EPISODE + t) % 4096]
-            mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+            mujoco.mj_step(m, d, nstep=u.frame_skip)
 
     env_rate = bare_rate = 0.0
     for _ in range(max(1, repeat)):

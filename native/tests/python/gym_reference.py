@@ -1,7 +1,8 @@
 """Reference trajectories from gymnasium for native/tests/gym_reference.rs.
 
 For HalfCheetah, Ant and Walker2d (gymnasium's own model files; for Walker2d the classic
-v2-v4 `walker2d.xml`, not `walker2d_v5.xml`) at macaw's frame skip (5): start from a
+v2-v4 `walker2d.xml`, not `walker2d_v5.xml`) at macaw's timing (frame skip 5; the Walker
+with timestep 0.004 and frame skip 4, as the reference's rand_param_envs): start from a
 perturbed initial state, apply a fixed sequence of random actions with gymnasium's own
 `step` (which runs mj_step frame-skip times and then mj_rnePostConstraint), and record
 qpos/qvel after every step. From gymnasium's states it also computes, independently of the
@@ -24,6 +25,10 @@ import gymnasium as gym  # noqa: E402
 
 STEPS = 200
 FRAME_SKIP = 5
+# Walker-Params runs at the timing of the rand_param_envs commit the reference pins: timestep
+# 0.004 (gymnasium's walker2d.xml says 0.002) and frame skip 4, dt 0.016.
+WALKER_TIMESTEP = 0.004
+WALKER_FRAME_SKIP = 4
 
 
 def assets():
@@ -39,8 +44,9 @@ def make(kind):
         env = gym.make(
             "Walker2d-v5",
             xml_file=os.path.join(assets(), "walker2d.xml"),
-            frame_skip=FRAME_SKIP,
+            frame_skip=WALKER_FRAME_SKIP,
         )
+        env.unwrapped.model.opt.timestep = WALKER_TIMESTEP
     else:
         raise ValueError(kind)
     return env.unwrapped
