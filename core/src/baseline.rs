@@ -44,6 +44,33 @@ pub struct FineTuneConfig {
     pub policy_lr: f64,
 }
 
+/// Most fine-tuning steps on one test task.
+pub const MAX_FINE_TUNE_STEPS: usize = 1_000_000;
+
+impl FineTuneConfig {
+    /// Checks the numbers: `steps` at most [`MAX_FINE_TUNE_STEPS`] (0 leaves the parameters
+    /// as they are), the learning rates finite and non-negative (0 keeps that network fixed).
+    pub fn validate(&self) -> Result<(), crate::MacawError> {
+        if self.steps > MAX_FINE_TUNE_STEPS {
+            return Err(crate::MacawError::Config(format!(
+                "fine_tune.steps must be at most {MAX_FINE_TUNE_STEPS}, got {}",
+                self.steps
+            )));
+        }
+        for (name, v) in [
+            ("fine_tune.value_lr", self.value_lr),
+            ("fine_tune.policy_lr", self.policy_lr),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(crate::MacawError::Config(format!(
+                    "{name} must be non-negative and finite, got {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for FineTuneConfig {
     fn default() -> Self {
         Self {
@@ -184,6 +211,8 @@ pub fn fine_tune<B: Backend>(
     ft: &FineTuneConfig,
     device: &B::Device,
 ) -> Result<Params<B>, crate::MacawError> {
+    config.validate()?;
+    ft.validate()?;
     let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
     let mut learner =
         MultiTaskLearner::for_fine_tuning(layout.clone(), config.clone(), params.clone(), ft);
@@ -197,4 +226,54 @@ pub fn fine_tune<B: Backend>(
         }
     }
     Ok(learner.params)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fine_tune_config_numbers_are_checked_by_name() {
+        FineTuneConfig::default().validate().unwrap();
+        let zero = FineTuneConfig {
+            steps: 0,
+            value_lr: 0.0,
+            policy_lr: 0.0,
+        };
+        zero.validate().unwrap();
+        let cases = [
+            (
+                FineTuneConfig {
+                    steps: MAX_FINE_TUNE_STEPS + 1,
+                    ..Default::default()
+                },
+                "fine_tune.steps",
+            ),
+            (
+                FineTuneConfig {
+                    value_lr: -1e-4,
+                    ..Default::default()
+                },
+                "fine_tune.value_lr",
+            ),
+            (
+                FineTuneConfig {
+                    value_lr: f64::NAN,
+                    ..Default::default()
+                },
+                "fine_tune.value_lr",
+            ),
+            (
+                FineTuneConfig {
+                    policy_lr: f64::INFINITY,
+                    ..Default::default()
+                },
+                "fine_tune.policy_lr",
+            ),
+        ];
+        for (ft, needle) in cases {
+            let e = ft.validate().unwrap_err();
+            assert!(e.to_string().contains(needle), "{ft:?}: {e}");
+        }
+    }
 }

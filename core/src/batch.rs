@@ -75,6 +75,11 @@ impl TaskBuffer {
         if l == 0 {
             return bad("empty trajectory".into());
         }
+        if !(gamma > 0.0 && gamma <= 1.0) {
+            return Err(MacawError::Config(format!(
+                "the discount gamma must be in (0, 1], got {gamma}"
+            )));
+        }
         if traj.obs.len() != l || traj.actions.len() != l {
             return bad(format!(
                 "trajectory has {} observations, {} actions, {} rewards",
@@ -280,11 +285,20 @@ impl HostBatch {
     /// Checks sizes and values.
     pub fn validate(&self) -> Result<(), MacawError> {
         let (n, o, a) = (self.len, self.obs_dim, self.act_dim);
+        let too_big = || {
+            MacawError::Data(format!(
+                "a batch of {n} transitions of sizes {o}/{a} does not fit in memory"
+            ))
+        };
+        let (n_o, n_a) = (
+            n.checked_mul(o).ok_or_else(too_big)?,
+            n.checked_mul(a).ok_or_else(too_big)?,
+        );
         let sizes = [
-            ("obs", self.obs.len(), n * o),
-            ("actions", self.actions.len(), n * a),
+            ("obs", self.obs.len(), n_o),
+            ("actions", self.actions.len(), n_a),
             ("mc_return", self.mc_return.len(), n),
-            ("terminal_obs", self.terminal_obs.len(), n * o),
+            ("terminal_obs", self.terminal_obs.len(), n_o),
             ("terminal_discount", self.terminal_discount.len(), n),
         ];
         for (name, got, want) in sizes {
@@ -308,6 +322,17 @@ impl HostBatch {
         }
         if n == 0 {
             return Err(MacawError::Data("batch is empty".into()));
+        }
+        // gamma^(L - t) or 0: a discount outside [0, 1] silently gives wrong value targets.
+        if let Some((i, d)) = self
+            .terminal_discount
+            .iter()
+            .enumerate()
+            .find(|(_, d)| !(0.0..=1.0).contains(*d))
+        {
+            return Err(MacawError::Data(format!(
+                "batch field terminal_discount must be in [0, 1], got {d} at index {i}"
+            )));
         }
         Ok(())
     }
@@ -513,4 +538,64 @@ pub fn read_batch_file(
     };
     batch.validate()?;
     Ok(batch)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(n: usize) -> HostBatch {
+        HostBatch {
+            obs_dim: 2,
+            act_dim: 1,
+            len: n,
+            obs: vec![0.1; 2 * n],
+            actions: vec![0.2; n],
+            mc_return: vec![1.0; n],
+            terminal_obs: vec![0.3; 2 * n],
+            terminal_discount: vec![0.5; n],
+        }
+    }
+
+    /// A terminal discount outside [0, 1] (a discount of 50 once gave wrong value targets
+    /// without a word) and sizes whose products overflow are errors.
+    #[test]
+    fn discounts_outside_the_unit_interval_and_overflowing_sizes_are_errors() {
+        batch(3).validate().unwrap();
+        let mut b = batch(3);
+        b.terminal_discount = vec![0.0, 1.0, 0.99];
+        b.validate().unwrap();
+        for d in [50.0, 1.0001, -0.5] {
+            let mut b = batch(3);
+            b.terminal_discount[1] = d;
+            let e = b.validate().unwrap_err().to_string();
+            assert!(
+                e.contains("terminal_discount must be in [0, 1]") && e.contains("index 1"),
+                "{d}: {e}"
+            );
+        }
+        let mut b = batch(3);
+        b.obs_dim = usize::MAX / 2;
+        let e = b.validate().unwrap_err().to_string();
+        assert!(e.contains("does not fit"), "{e}");
+    }
+
+    #[test]
+    fn a_discount_outside_the_unit_interval_is_refused_when_pushing() {
+        let traj = Trajectory {
+            obs: vec![vec![0.0]; 2],
+            actions: vec![vec![0.0]; 2],
+            rewards: vec![1.0, 1.0],
+            last_obs: vec![0.0],
+            terminated: false,
+        };
+        let mut buf = TaskBuffer::new(1, 1);
+        for gamma in [0.0, 1.5, f64::NAN, -0.9] {
+            let e = buf.push(&traj, gamma).unwrap_err().to_string();
+            assert!(e.contains("gamma must be in (0, 1]"), "{gamma}: {e}");
+        }
+        assert!(buf.is_empty());
+        buf.push(&traj, 1.0).unwrap();
+        assert_eq!(buf.mc_return, vec![2.0, 1.0]);
+    }
 }

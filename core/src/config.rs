@@ -244,58 +244,330 @@ impl MacawConfig {
         c
     }
 
-    /// Checks the values that would otherwise fail deep inside a computation.
+    /// Checks every number of the configuration against its documented range (see the
+    /// limits in this module: [`MAX_WIDTH`], [`MAX_HIDDEN_LAYERS`], [`MAX_INNER_STEPS`],
+    /// [`MAX_BATCH_SIZE`], [`MAX_TASKS_PER_STEP`]) and the combinations that cannot work.
+    /// The error names the field and its value.
     pub fn validate(&self) -> Result<(), crate::MacawError> {
-        let bad = |what: &str| Err(crate::MacawError::Config(what.to_string()));
-        if self.net.hidden.is_empty() {
-            return bad("net.hidden must name at least one hidden layer");
-        }
-        if self
-            .net
-            .hidden
-            .iter()
-            .chain(&self.net.head_hidden)
-            .any(|&w| w == 0)
-        {
-            return bad("every hidden width must be positive");
-        }
-        if self.net.layer_kind == LayerKind::WeightTransform && self.net.latent_dim == 0 {
-            return bad("net.latent_dim must be positive for weight-transform layers");
-        }
-        if !(self.loss.gamma > 0.0 && self.loss.gamma <= 1.0) {
-            return bad("loss.gamma must be in (0, 1]");
-        }
-        for (name, v) in [
-            ("loss.policy_std", self.loss.policy_std),
-            ("loss.awr_temperature", self.loss.awr_temperature),
-            ("loss.awr_max_weight", self.loss.awr_max_weight),
-            ("loss.adv_coef_init", self.loss.adv_coef_init),
-            ("inner.step_size_init", self.inner.step_size_init),
-            ("inner.value_step_size_init", self.inner.step_size_inits().0),
-            (
-                "inner.policy_step_size_init",
-                self.inner.step_size_inits().1,
-            ),
-            ("outer.value_lr", self.outer.value_lr),
-            ("outer.policy_lr", self.outer.policy_lr),
-            ("outer.adaptation_lr", self.outer.adaptation_lr),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(&format!("{name} must be positive and finite, got {v}"));
-            }
-        }
-        if !(0.0..=1.0).contains(&self.loss.target_tau) {
-            return bad("loss.target_tau must be in [0, 1]");
-        }
-        if self.inner.steps == 0 || self.inner.batch_size == 0 || self.outer.batch_size == 0 {
-            return bad("inner.steps, inner.batch_size and outer.batch_size must be positive");
-        }
+        self.net.validate()?;
+        self.loss.validate()?;
+        self.inner.validate()?;
+        self.outer.validate()?;
         if self.loss.policy_loss == PolicyLoss::MaximumLikelihood && self.net.advantage_head {
-            return bad("loss.policy_loss = maximum_likelihood has no advantages to regress: set net.advantage_head = false");
-        }
-        if self.outer.tasks_per_step == 0 {
-            return bad("outer.tasks_per_step must be positive");
+            return Err(config_error(
+                "loss.policy_loss = maximum_likelihood has no advantages to regress: set net.advantage_head = false",
+            ));
         }
         Ok(())
+    }
+}
+
+/// Largest hidden width of any layer and largest latent size c.
+pub const MAX_WIDTH: usize = 65_536;
+/// Most hidden layers of one network (policy body, value function or advantage head).
+pub const MAX_HIDDEN_LAYERS: usize = 64;
+/// Most inner SGD steps of one adaptation (the paper takes 1).
+pub const MAX_INNER_STEPS: usize = 100;
+/// Most transitions of one inner or outer batch (the paper's are 256).
+pub const MAX_BATCH_SIZE: usize = 1 << 20;
+/// Most tasks of one meta-step (the paper's are 5 and 10).
+pub const MAX_TASKS_PER_STEP: usize = 1024;
+
+fn config_error(what: impl Into<String>) -> crate::MacawError {
+    crate::MacawError::Config(what.into())
+}
+
+/// `v` finite and positive, and a positive normal number as `f32` (the tensors' type).
+fn check_positive(name: &str, v: f64) -> Result<(), crate::MacawError> {
+    if v.is_finite() && v > 0.0 && (v as f32).is_normal() {
+        Ok(())
+    } else {
+        Err(config_error(format!(
+            "{name} must be positive and finite (as f32), got {v}"
+        )))
+    }
+}
+
+/// `v` finite, at least 0, and finite as `f32`.
+fn check_non_negative(name: &str, v: f64) -> Result<(), crate::MacawError> {
+    if v >= 0.0 && (v as f32).is_finite() {
+        Ok(())
+    } else {
+        Err(config_error(format!(
+            "{name} must be non-negative and finite (as f32), got {v}"
+        )))
+    }
+}
+
+/// `v` in `[lo, hi]` when `hi_inclusive`, else in `[lo, hi)` (NaN is never in range).
+fn check_unit(
+    name: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    hi_inclusive: bool,
+) -> Result<(), crate::MacawError> {
+    let ok = v >= lo && (v < hi || (hi_inclusive && v == hi));
+    if ok {
+        Ok(())
+    } else {
+        let close = if hi_inclusive { ']' } else { ')' };
+        Err(config_error(format!(
+            "{name} must be in [{lo}, {hi}{close}, got {v}"
+        )))
+    }
+}
+
+/// `v` in `1..=max`.
+pub(crate) fn check_count(name: &str, v: usize, max: usize) -> Result<(), crate::MacawError> {
+    if (1..=max).contains(&v) {
+        Ok(())
+    } else {
+        Err(config_error(format!(
+            "{name} must be between 1 and {max}, got {v}"
+        )))
+    }
+}
+
+/// A list of hidden widths: at most [`MAX_HIDDEN_LAYERS`] of them, each in `1..=MAX_WIDTH`.
+fn check_widths(name: &str, widths: &[usize]) -> Result<(), crate::MacawError> {
+    if widths.len() > MAX_HIDDEN_LAYERS {
+        return Err(config_error(format!(
+            "{name} has {} hidden layers, at most {MAX_HIDDEN_LAYERS} are allowed",
+            widths.len()
+        )));
+    }
+    for (i, &w) in widths.iter().enumerate() {
+        check_count(&format!("{name}[{i}]"), w, MAX_WIDTH)?;
+    }
+    Ok(())
+}
+
+impl NetConfig {
+    /// Checks the shapes and initialisation constants (see [`MacawConfig::validate`]).
+    pub fn validate(&self) -> Result<(), crate::MacawError> {
+        if self.hidden.is_empty() {
+            return Err(config_error(
+                "net.hidden must name at least one hidden layer",
+            ));
+        }
+        check_widths("net.hidden", &self.hidden)?;
+        check_widths("net.head_hidden", &self.head_hidden)?;
+        if self.layer_kind == LayerKind::WeightTransform || self.latent_dim != 0 {
+            check_count("net.latent_dim", self.latent_dim, MAX_WIDTH)?;
+        }
+        check_positive("net.wt_init_range", self.wt_init_range)?;
+        check_non_negative("net.z_init_scale", self.z_init_scale)
+    }
+}
+
+impl LossConfig {
+    /// Checks the loss constants (see [`MacawConfig::validate`]).
+    pub fn validate(&self) -> Result<(), crate::MacawError> {
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            return Err(config_error(format!(
+                "loss.gamma must be in (0, 1], got {}",
+                self.gamma
+            )));
+        }
+        check_positive("loss.policy_std", self.policy_std)?;
+        check_positive("loss.awr_temperature", self.awr_temperature)?;
+        check_positive("loss.awr_max_weight", self.awr_max_weight)?;
+        check_non_negative("loss.awr_std_eps", self.awr_std_eps)?;
+        check_positive("loss.adv_coef_init", self.adv_coef_init)?;
+        check_unit("loss.target_tau", self.target_tau, 0.0, 1.0, true)
+    }
+}
+
+impl InnerConfig {
+    /// Checks the inner loop's numbers (see [`MacawConfig::validate`]).
+    pub fn validate(&self) -> Result<(), crate::MacawError> {
+        check_count("inner.steps", self.steps, MAX_INNER_STEPS)?;
+        check_count("inner.batch_size", self.batch_size, MAX_BATCH_SIZE)?;
+        check_positive("inner.step_size_init", self.step_size_init)?;
+        if let Some(v) = self.value_step_size_init {
+            check_positive("inner.value_step_size_init", v)?;
+        }
+        if let Some(v) = self.policy_step_size_init {
+            check_positive("inner.policy_step_size_init", v)?;
+        }
+        Ok(())
+    }
+}
+
+impl AdamConfig {
+    /// Checks Adam's constants: `beta1` and `beta2` in [0, 1), `eps` positive and finite.
+    /// `prefix` names the struct in errors (e.g. `outer.adam`).
+    pub fn validate(&self, prefix: &str) -> Result<(), crate::MacawError> {
+        check_unit(&format!("{prefix}.beta1"), self.beta1, 0.0, 1.0, false)?;
+        check_unit(&format!("{prefix}.beta2"), self.beta2, 0.0, 1.0, false)?;
+        check_positive(&format!("{prefix}.eps"), self.eps)
+    }
+}
+
+impl OuterConfig {
+    /// Checks the outer loop's numbers (see [`MacawConfig::validate`]).
+    pub fn validate(&self) -> Result<(), crate::MacawError> {
+        check_count(
+            "outer.tasks_per_step",
+            self.tasks_per_step,
+            MAX_TASKS_PER_STEP,
+        )?;
+        check_count("outer.batch_size", self.batch_size, MAX_BATCH_SIZE)?;
+        check_positive("outer.value_lr", self.value_lr)?;
+        check_positive("outer.policy_lr", self.policy_lr)?;
+        check_positive("outer.adaptation_lr", self.adaptation_lr)?;
+        self.adam.validate("outer.adam")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each case breaks one number of the standard configuration; validation must reject it
+    /// with an error that names the field (so each case fails without its own check).
+    #[test]
+    fn every_number_is_checked_with_a_named_error() {
+        type Edit = fn(&mut MacawConfig);
+        let cases: Vec<(&str, Edit)> = vec![
+            ("net.hidden must name", |c| c.net.hidden.clear()),
+            ("net.hidden[1]", |c| c.net.hidden[1] = 0),
+            ("net.hidden[0]", |c| c.net.hidden[0] = MAX_WIDTH + 1),
+            ("net.hidden has 65", |c| c.net.hidden = vec![4; 65]),
+            ("net.head_hidden[0]", |c| c.net.head_hidden[0] = 0),
+            ("net.head_hidden[0]", |c| c.net.head_hidden[0] = usize::MAX),
+            ("net.head_hidden has 65", |c| {
+                c.net.head_hidden = vec![4; 65]
+            }),
+            ("net.latent_dim", |c| c.net.latent_dim = 0),
+            ("net.latent_dim", |c| c.net.latent_dim = MAX_WIDTH + 1),
+            ("net.latent_dim", |c| {
+                c.net.layer_kind = LayerKind::Plain;
+                c.net.latent_dim = 1 << 40;
+            }),
+            ("net.wt_init_range", |c| c.net.wt_init_range = 0.0),
+            ("net.wt_init_range", |c| c.net.wt_init_range = -0.1),
+            ("net.wt_init_range", |c| c.net.wt_init_range = f64::NAN),
+            ("net.wt_init_range", |c| c.net.wt_init_range = f64::INFINITY),
+            ("net.wt_init_range", |c| c.net.wt_init_range = 1e300),
+            ("net.z_init_scale", |c| c.net.z_init_scale = -1.0),
+            ("net.z_init_scale", |c| c.net.z_init_scale = f64::NAN),
+            ("net.z_init_scale", |c| c.net.z_init_scale = f64::INFINITY),
+            ("loss.gamma", |c| c.loss.gamma = 0.0),
+            ("loss.gamma", |c| c.loss.gamma = 1.5),
+            ("loss.gamma", |c| c.loss.gamma = f64::NAN),
+            ("loss.policy_std", |c| c.loss.policy_std = 0.0),
+            ("loss.policy_std", |c| c.loss.policy_std = f64::INFINITY),
+            ("loss.awr_temperature", |c| c.loss.awr_temperature = -1.0),
+            ("loss.awr_temperature", |c| {
+                c.loss.awr_temperature = f64::NAN
+            }),
+            ("loss.awr_max_weight", |c| c.loss.awr_max_weight = 0.0),
+            ("loss.awr_max_weight", |c| {
+                c.loss.awr_max_weight = f64::INFINITY
+            }),
+            ("loss.awr_std_eps", |c| c.loss.awr_std_eps = -1e-6),
+            ("loss.awr_std_eps", |c| c.loss.awr_std_eps = f64::NAN),
+            ("loss.awr_std_eps", |c| c.loss.awr_std_eps = f64::INFINITY),
+            ("loss.adv_coef_init", |c| c.loss.adv_coef_init = 0.0),
+            ("loss.adv_coef_init", |c| c.loss.adv_coef_init = f64::NAN),
+            ("loss.adv_coef_init", |c| c.loss.adv_coef_init = 1e-300),
+            ("loss.target_tau", |c| c.loss.target_tau = -0.1),
+            ("loss.target_tau", |c| c.loss.target_tau = 1.1),
+            ("loss.target_tau", |c| c.loss.target_tau = f64::NAN),
+            ("inner.steps", |c| c.inner.steps = 0),
+            ("inner.steps", |c| c.inner.steps = 100_000),
+            ("inner.batch_size", |c| c.inner.batch_size = 0),
+            ("inner.batch_size", |c| {
+                c.inner.batch_size = MAX_BATCH_SIZE + 1
+            }),
+            ("inner.step_size_init", |c| c.inner.step_size_init = 0.0),
+            ("inner.step_size_init", |c| {
+                c.inner.step_size_init = f64::NAN
+            }),
+            ("inner.value_step_size_init", |c| {
+                c.inner.value_step_size_init = Some(-1.0)
+            }),
+            ("inner.value_step_size_init", |c| {
+                c.inner.value_step_size_init = Some(f64::INFINITY)
+            }),
+            ("inner.policy_step_size_init", |c| {
+                c.inner.policy_step_size_init = Some(0.0)
+            }),
+            ("inner.policy_step_size_init", |c| {
+                c.inner.policy_step_size_init = Some(f64::NAN)
+            }),
+            ("outer.tasks_per_step", |c| c.outer.tasks_per_step = 0),
+            ("outer.tasks_per_step", |c| {
+                c.outer.tasks_per_step = MAX_TASKS_PER_STEP + 1
+            }),
+            ("outer.batch_size", |c| c.outer.batch_size = 0),
+            ("outer.batch_size", |c| c.outer.batch_size = usize::MAX),
+            ("outer.value_lr", |c| c.outer.value_lr = 0.0),
+            ("outer.value_lr", |c| c.outer.value_lr = f64::NAN),
+            ("outer.policy_lr", |c| c.outer.policy_lr = -1e-4),
+            ("outer.policy_lr", |c| c.outer.policy_lr = f64::INFINITY),
+            ("outer.adaptation_lr", |c| c.outer.adaptation_lr = 0.0),
+            ("outer.adaptation_lr", |c| c.outer.adaptation_lr = f64::NAN),
+            ("outer.adam.beta1", |c| c.outer.adam.beta1 = 1.0),
+            ("outer.adam.beta1", |c| c.outer.adam.beta1 = -0.1),
+            ("outer.adam.beta1", |c| c.outer.adam.beta1 = f64::NAN),
+            ("outer.adam.beta2", |c| c.outer.adam.beta2 = 1.0),
+            ("outer.adam.beta2", |c| c.outer.adam.beta2 = 2.0),
+            ("outer.adam.beta2", |c| c.outer.adam.beta2 = f64::NAN),
+            ("outer.adam.eps", |c| c.outer.adam.eps = 0.0),
+            ("outer.adam.eps", |c| c.outer.adam.eps = -1e-8),
+            ("outer.adam.eps", |c| c.outer.adam.eps = f64::INFINITY),
+            ("outer.adam.eps", |c| c.outer.adam.eps = f64::NAN),
+            ("maximum_likelihood", |c| {
+                c.loss.policy_loss = PolicyLoss::MaximumLikelihood
+            }),
+        ];
+        for (i, (needle, edit)) in cases.iter().enumerate() {
+            let mut c = MacawConfig::default();
+            edit(&mut c);
+            match c.validate() {
+                Ok(()) => panic!("case {i} ({needle}) was accepted: {c:?}"),
+                Err(e) => {
+                    assert!(matches!(e, crate::MacawError::Config(_)), "case {i}: {e}");
+                    assert!(
+                        e.to_string().contains(needle),
+                        "case {i}: {e} lacks {needle:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The standard configuration, the baselines' and the edges of every range are accepted.
+    #[test]
+    fn standard_configurations_and_range_edges_are_accepted() {
+        for c in [
+            MacawConfig::default(),
+            MacawConfig::meta_bc(),
+            MacawConfig::multitask(),
+        ] {
+            c.validate().unwrap();
+        }
+        let mut c = MacawConfig::default();
+        c.net.hidden = vec![MAX_WIDTH; 2];
+        c.net.latent_dim = MAX_WIDTH;
+        c.net.z_init_scale = 0.0;
+        c.loss.gamma = 1.0;
+        c.loss.awr_std_eps = 0.0;
+        c.loss.target_tau = 0.0;
+        c.inner.steps = MAX_INNER_STEPS;
+        c.inner.batch_size = MAX_BATCH_SIZE;
+        c.outer.batch_size = MAX_BATCH_SIZE;
+        c.outer.tasks_per_step = MAX_TASKS_PER_STEP;
+        c.outer.adam.beta1 = 0.0;
+        c.outer.adam.beta2 = 0.0;
+        c.validate().unwrap();
+        c.loss.target_tau = 1.0;
+        c.net.layer_kind = LayerKind::Plain;
+        c.net.latent_dim = 0;
+        c.net.head_hidden.clear();
+        c.validate().unwrap();
     }
 }

@@ -24,6 +24,9 @@ pub const IMAGE_SIDE: usize = 28;
 /// Pixels per image.
 pub const IMAGE_LEN: usize = IMAGE_SIDE * IMAGE_SIDE;
 
+/// Most classes per episode, and most support and query examples per class.
+pub const MAX_EPISODE_SIZE: usize = 1024;
+
 /// The three models of figure 7.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -103,6 +106,40 @@ impl FewShotConfig {
             meta_gradient: MetaGradient::SecondOrder,
             adam: AdamConfig::default(),
         }
+    }
+
+    /// Checks every number: `ways`, `shots` and `queries` in `1..=`[`MAX_EPISODE_SIZE`],
+    /// `inner_steps` in `1..=`[`crate::config::MAX_INNER_STEPS`], `meta_batch` in
+    /// `1..=`[`crate::config::MAX_TASKS_PER_STEP`], the network as in
+    /// [`NetConfig::validate`], the learning rates positive and finite (`inner_lr` also with
+    /// a finite raw value ln(e^x - 1), so below about 709) and Adam's constants.
+    pub fn validate(&self) -> Result<(), MacawError> {
+        use crate::config::{check_count, MAX_INNER_STEPS, MAX_TASKS_PER_STEP};
+        check_count("ways", self.ways, MAX_EPISODE_SIZE)?;
+        check_count("shots", self.shots, MAX_EPISODE_SIZE)?;
+        check_count("queries", self.queries, MAX_EPISODE_SIZE)?;
+        check_count("inner_steps", self.inner_steps, MAX_INNER_STEPS)?;
+        check_count("meta_batch", self.meta_batch, MAX_TASKS_PER_STEP)?;
+        self.net.validate()?;
+        for (name, v) in [
+            ("inner_lr", self.inner_lr),
+            ("outer_lr", self.outer_lr),
+            ("step_size_lr", self.step_size_lr),
+        ] {
+            if !(v.is_finite() && v > 0.0 && (v as f32).is_normal()) {
+                return Err(MacawError::Config(format!(
+                    "{name} must be positive and finite (as f32), got {}",
+                    v
+                )));
+            }
+        }
+        if !(inverse_softplus(self.inner_lr) as f32).is_finite() {
+            return Err(MacawError::Config(format!(
+                "inner_lr must be below 709 (its raw value ln(e^x - 1) overflows), got {}",
+                self.inner_lr
+            )));
+        }
+        self.adam.validate("adam")
     }
 
     /// Layer widths input -> hidden -> ways.
@@ -287,6 +324,7 @@ impl<B: Backend> Episodes<B> {
         rng: &mut impl Rng,
         device: &B::Device,
     ) -> Result<Self, MacawError> {
+        cfg.validate()?;
         if set.len() < cfg.ways {
             return Err(MacawError::Data(format!(
                 "{} classes, a {}-way episode needs more",
@@ -403,7 +441,21 @@ pub struct FewShotLearner<B: Backend> {
 
 impl<B: Backend> FewShotLearner<B> {
     /// Fresh parameters from a seed.
+    ///
+    /// # Panics
+    /// If the configuration is not valid ([`FewShotConfig::validate`]); [`Self::try_new`]
+    /// returns the error instead.
     pub fn new(config: FewShotConfig, seed: u64, device: &B::Device) -> Self {
+        Self::try_new(config, seed, device).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Fresh parameters from a seed, or the error of an invalid configuration.
+    pub fn try_new(
+        config: FewShotConfig,
+        seed: u64,
+        device: &B::Device,
+    ) -> Result<Self, MacawError> {
+        config.validate()?;
         let (specs, mlp) = config.layout();
         let params = Params::init_specs(&specs, seed, device);
         let lrs = specs
@@ -417,14 +469,14 @@ impl<B: Backend> FewShotLearner<B> {
         let sizes: Vec<usize> = specs.iter().map(TensorSpec::numel).collect();
         let optimizer = Adam::new(&sizes, lrs, config.adam.clone());
         let host = params.to_host();
-        Self {
+        Ok(Self {
             config,
             specs,
             mlp,
             params,
             host,
             optimizer,
-        }
+        })
     }
 
     /// One meta-step; returns (query loss, query accuracy) before the update.
@@ -473,5 +525,58 @@ impl<B: Backend> FewShotLearner<B> {
         let mean = accs.iter().sum::<f64>() / n;
         let var = accs.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
         Ok((mean, 1.96 * (var / n).sqrt()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each case breaks one number of a figure-7 configuration; validation names the field.
+    #[test]
+    fn every_number_is_checked_with_a_named_error() {
+        for model in [
+            FewShotModel::Wt,
+            FewShotModel::Plain,
+            FewShotModel::PlainWide,
+        ] {
+            FewShotConfig::for_model(model).validate().unwrap();
+        }
+        type Edit = fn(&mut FewShotConfig);
+        let cases: Vec<(&str, Edit)> = vec![
+            ("ways", |c| c.ways = 0),
+            ("ways", |c| c.ways = MAX_EPISODE_SIZE + 1),
+            ("shots", |c| c.shots = 0),
+            ("shots", |c| c.shots = usize::MAX),
+            ("queries", |c| c.queries = 0),
+            ("queries", |c| c.queries = MAX_EPISODE_SIZE + 1),
+            ("inner_steps", |c| c.inner_steps = 0),
+            ("inner_steps", |c| c.inner_steps = 100_000),
+            ("meta_batch", |c| c.meta_batch = 0),
+            ("meta_batch", |c| c.meta_batch = 1 << 30),
+            ("net.hidden[2]", |c| c.net.hidden[2] = 0),
+            ("net.latent_dim", |c| c.net.latent_dim = 0),
+            ("net.wt_init_range", |c| c.net.wt_init_range = 0.0),
+            ("net.z_init_scale", |c| c.net.z_init_scale = f64::NAN),
+            ("inner_lr", |c| c.inner_lr = 0.0),
+            ("inner_lr", |c| c.inner_lr = f64::NAN),
+            ("inner_lr must be below 709", |c| c.inner_lr = 1e3),
+            ("outer_lr", |c| c.outer_lr = -1.0),
+            ("step_size_lr", |c| c.step_size_lr = f64::INFINITY),
+            ("adam.beta1", |c| c.adam.beta1 = 1.0),
+            ("adam.beta2", |c| c.adam.beta2 = 1.0),
+            ("adam.eps", |c| c.adam.eps = 0.0),
+        ];
+        for (i, (needle, edit)) in cases.iter().enumerate() {
+            let mut c = FewShotConfig::default();
+            edit(&mut c);
+            let e = c.validate().expect_err(needle);
+            assert!(
+                e.to_string().contains(needle),
+                "case {i}: {e} lacks {needle:?}"
+            );
+            let learner = FewShotLearner::<crate::Cpu>::try_new(c, 0, &Default::default());
+            assert!(learner.is_err(), "case {i}: try_new accepted it");
+        }
     }
 }

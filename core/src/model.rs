@@ -127,6 +127,7 @@ impl<B: Backend> MacawModel<B> {
                 "observation and action sizes must be positive".into(),
             ));
         }
+        checked_size(&config, obs_dim, act_dim)?;
         let layout = layout_for(&config, obs_dim, act_dim);
         let params = Params::init(&layout, seed, device);
         let info = ModelInfo {

@@ -68,6 +68,41 @@ struct Header {
     info: ModelInfo,
 }
 
+/// Checks the observation normalisation of a model's metadata: `obs_mean` and `obs_std`
+/// are given together or not at all, each holds `obs_dim` values, every mean is finite and
+/// every standard deviation finite and positive (the actor divides by it).
+pub fn check_normalization(info: &ModelInfo) -> Result<(), ModelFileError> {
+    let bad = |what: String| Err(ModelFileError::BadMetadata(what));
+    match (&info.obs_mean, &info.obs_std) {
+        (None, None) => return Ok(()),
+        (Some(_), None) | (None, Some(_)) => {
+            return bad("obs_mean and obs_std must be given together".into())
+        }
+        (Some(mean), Some(std)) => {
+            for (name, v) in [("obs_mean", mean), ("obs_std", std)] {
+                if v.len() != info.obs_dim {
+                    return bad(format!(
+                        "{name} has {} values, obs_dim is {}",
+                        v.len(),
+                        info.obs_dim
+                    ));
+                }
+            }
+            if let Some((i, m)) = mean.iter().enumerate().find(|(_, m)| !m.is_finite()) {
+                return bad(format!("obs_mean[{i}] must be finite, got {m}"));
+            }
+            if let Some((i, s)) = std
+                .iter()
+                .enumerate()
+                .find(|(_, s)| !(s.is_finite() && **s > 0.0))
+            {
+                return bad(format!("obs_std[{i}] must be positive and finite, got {s}"));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Serialises a model to bytes.
 pub fn to_bytes<B: Backend>(model: &MacawModel<B>) -> Vec<u8> {
     to_tensor_file(model).to_bytes()
@@ -131,16 +166,7 @@ pub fn from_tensor_file<B: Backend>(
             info.task_one_hot, info.obs_dim
         )));
     }
-    for (name, v) in [("obs_mean", &info.obs_mean), ("obs_std", &info.obs_std)] {
-        if let Some(v) = v {
-            if v.len() != info.obs_dim || v.iter().any(|x| !x.is_finite()) {
-                return Err(ModelFileError::BadMetadata(format!(
-                    "{name} must hold {} finite values",
-                    info.obs_dim
-                )));
-            }
-        }
-    }
+    check_normalization(&info)?;
     crate::model::checked_size(&info.config, info.obs_dim, info.act_dim)
         .map_err(|e| ModelFileError::BadMetadata(e.to_string()))?;
     let layout = layout_for(&info.config, info.obs_dim, info.act_dim);

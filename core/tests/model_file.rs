@@ -176,3 +176,67 @@ fn checked_size_counts_every_scalar() {
         l.tensors.iter().map(|t| t.numel()).sum::<usize>()
     );
 }
+
+/// The observation normalisation of a model file: a standard deviation that is 0, negative
+/// or not finite, a mean that is not finite, a wrong length or only one of the two is an
+/// error that names the field; a valid one loads. (JSON has no NaN: a non-finite value comes
+/// from a number beyond f32's range, which parses as infinity.)
+#[test]
+fn bad_observation_normalisation_is_reported_by_name() {
+    let mut m = model();
+    m.info.obs_mean = Some(vec![0.5; 3]);
+    m.info.obs_std = Some(vec![0.75; 3]);
+    let ok = load(&model_file::to_bytes(&m)).unwrap();
+    assert_eq!(ok.info.obs_std, Some(vec![0.75; 3]));
+    let with = |mean: &str, std: &str| {
+        edited(|f| {
+            let json = f.metadata["macaw"].clone();
+            let mut header: serde_json::Value = serde_json::from_str(&json).unwrap();
+            header["obs_mean"] = serde_json::from_str(mean).unwrap();
+            header["obs_std"] = serde_json::from_str(std).unwrap();
+            f.metadata.insert("macaw".into(), header.to_string());
+        })
+    };
+    let mean = "[0, 0, 0]";
+    let cases = [
+        (
+            mean,
+            "[1, 0, 1]",
+            "obs_std[1] must be positive and finite, got 0",
+        ),
+        (
+            mean,
+            "[1, 1, -2]",
+            "obs_std[2] must be positive and finite, got -2",
+        ),
+        (
+            mean,
+            "[1, 1e39, 1]",
+            "obs_std[1] must be positive and finite, got inf",
+        ),
+        (
+            mean,
+            "[-1e39, 1, 1]",
+            "obs_std[0] must be positive and finite, got -inf",
+        ),
+        (
+            "[0, 1e39, 0]",
+            "[1, 1, 1]",
+            "obs_mean[1] must be finite, got inf",
+        ),
+        (mean, "[1, 1]", "obs_std has 2 values, obs_dim is 3"),
+        ("[0, 0, 0, 0]", "[1, 1, 1]", "obs_mean has 4 values"),
+        (mean, "null", "given together"),
+        ("null", "[1, 1, 1]", "given together"),
+    ];
+    for (mean, std, needle) in cases {
+        let err = with(mean, std).unwrap_err();
+        assert!(
+            matches!(err, ModelFileError::BadMetadata(_)) && err.to_string().contains(needle),
+            "{mean} / {std}: {err} lacks {needle:?}"
+        );
+    }
+    // The check is also public, for models that never were a file.
+    m.info.obs_std = Some(vec![0.75, 0.0, 0.75]);
+    assert!(model_file::check_normalization(&m.info).is_err());
+}

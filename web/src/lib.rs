@@ -84,6 +84,25 @@ fn check_finite(what: &str, values: &[f32]) -> WebResult<()> {
     }
 }
 
+/// Most transitions of one adaptation batch (typed arrays or episodes): the core's
+/// [`macaw_core::config::MAX_BATCH_SIZE`], 2^20.
+pub const MAX_TRANSITIONS: usize = macaw_core::config::MAX_BATCH_SIZE;
+/// Most inner steps [`MacawPolicy::set_inner_steps`] accepts: the core's
+/// [`macaw_core::config::MAX_INNER_STEPS`], 100.
+pub const MAX_INNER_STEPS: usize = macaw_core::config::MAX_INNER_STEPS;
+/// Most iterations of one [`MacawPolicy::bench_act`], 10^7.
+pub const MAX_BENCH_ITERATIONS: usize = 10_000_000;
+
+/// `a * b`, or an error naming `what` where it exceeds `limit` (or `usize`, 32 bits on wasm).
+fn checked_size(what: &str, a: usize, b: usize, limit: usize) -> WebResult<usize> {
+    match a.checked_mul(b) {
+        Some(p) if p <= limit => Ok(p),
+        _ => Err(WebError(format!(
+            "{what}: {a} x {b} values are more than the {limit} allowed"
+        ))),
+    }
+}
+
 /// Largest model `random_init` makes, in f32 values (1 GiB): a larger request would exhaust
 /// the wasm memory and abort the module instead of failing with an error.
 const MAX_RANDOM_PARAMS: u128 = 1 << 28;
@@ -159,16 +178,38 @@ fn episodes_batch(
         terminated,
     } = episodes;
     let (o, a) = (info.obs_dim, info.act_dim);
-    let n: usize = lengths.iter().map(|&l| l as usize).sum();
     let k = lengths.len();
     if k == 0 || lengths.contains(&0) {
         return Err(WebError::new("every episode needs at least one step"));
     }
+    // Summed in u64: the lengths are u32 and usize is 32 bits on wasm, where a plain sum wraps.
+    let total: u64 = lengths.iter().map(|&l| u64::from(l)).sum();
+    let n = match usize::try_from(total) {
+        Ok(n) if n <= MAX_TRANSITIONS => n,
+        _ => {
+            return Err(WebError(format!(
+                "episodes: {total} steps in all, more than the {MAX_TRANSITIONS} allowed"
+            )))
+        }
+    };
+    let values = usize::MAX;
     for (what, got, want) in [
-        ("obs", obs.len(), n * o),
-        ("actions", actions.len(), n * a),
+        (
+            "obs",
+            obs.len(),
+            checked_size("episodes: obs", n, o, values)?,
+        ),
+        (
+            "actions",
+            actions.len(),
+            checked_size("episodes: actions", n, a, values)?,
+        ),
         ("rewards", rewards.len(), n),
-        ("last_obs", last_obs.len(), k * o),
+        (
+            "last_obs",
+            last_obs.len(),
+            checked_size("episodes: last_obs", k, o, values)?,
+        ),
         ("terminated", terminated.len(), k),
     ] {
         if got != want {
@@ -213,6 +254,12 @@ fn episodes_batch(
 /// Checks a batch against a model: its sizes, then its values.
 fn check_batch(info: &macaw_core::model::ModelInfo, batch: &HostBatch) -> WebResult<()> {
     let (o, a) = (info.obs_dim, info.act_dim);
+    if batch.len > MAX_TRANSITIONS {
+        return Err(WebError(format!(
+            "batch has {} transitions, more than the {MAX_TRANSITIONS} allowed",
+            batch.len
+        )));
+    }
     if batch.obs_dim != o || batch.act_dim != a {
         return Err(WebError(format!(
             "batch has observation/action sizes {}/{}, the model expects {o}/{a}",
@@ -237,17 +284,24 @@ pub struct MacawPolicy {
 }
 
 impl MacawPolicy {
-    fn from_model(model: MacawModel<Cpu>, start_ms: f64) -> Self {
+    /// The policy of a loaded or initialised model; an error if its unadapted policy has
+    /// NaN or infinite weights (finite parameters can still overflow in W^wt z + b).
+    fn from_model(model: MacawModel<Cpu>, start_ms: f64) -> WebResult<Self> {
         let adapter = Adapter::new(model);
         let actor = adapter.meta_actor();
-        Self {
+        if !actor.is_finite() {
+            return Err(WebError::new(
+                "the model's unadapted policy has NaN or infinite weights",
+            ));
+        }
+        Ok(Self {
             adapter,
             actor,
             adapted: false,
             load_ms: clock::now_ms() - start_ms,
             adapt_ms: f64::NAN,
             act_us: f64::NAN,
-        }
+        })
     }
 
     fn info(&self) -> &macaw_core::model::ModelInfo {
@@ -287,7 +341,7 @@ impl MacawPolicy {
         let start = clock::now_ms();
         let model = model_file::from_bytes::<Cpu>(model_bytes, &Default::default())
             .map_err(|e| WebError(format!("cannot load model: {e}")))?;
-        Ok(Self::from_model(model, start))
+        Self::from_model(model, start)
     }
 
     /// A freshly initialised (untrained) model of the given sizes, for benchmarks and demos
@@ -308,6 +362,7 @@ impl MacawPolicy {
             Some(json) => serde_json::from_str(json)
                 .map_err(|e| WebError(format!("configuration is not valid: {e}")))?,
         };
+        config.validate()?;
         check_model_size(&config, obs_dim, act_dim)?;
         let model = MacawModel::init(
             env_id,
@@ -317,7 +372,7 @@ impl MacawPolicy {
             seed as u64,
             &Default::default(),
         )?;
-        Ok(Self::from_model(model, start))
+        Self::from_model(model, start)
     }
 
     /// The model as a model file (bytes).
@@ -394,11 +449,17 @@ impl MacawPolicy {
         serde_json::to_string(self.info()).expect("model info serialises")
     }
 
-    /// Overrides the number of value and policy steps of later adaptations (k >= 1).
+    /// Overrides the number of value and policy steps of later adaptations
+    /// (1 <= k <= [`MAX_INNER_STEPS`]).
     #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = setInnerSteps))]
     pub fn set_inner_steps(&mut self, steps: usize) -> WebResult<()> {
         if steps == 0 {
             return Err(WebError::new("inner steps must be at least 1"));
+        }
+        if steps > MAX_INNER_STEPS {
+            return Err(WebError(format!(
+                "inner steps must be at most {MAX_INNER_STEPS}, got {steps}"
+            )));
         }
         if steps != self.inner_steps() {
             let mut model = self.adapter.model().clone();
@@ -492,14 +553,20 @@ impl MacawPolicy {
             )));
         }
         self.actor.act_into(obs, out)?;
-        Ok(())
+        check_finite("action", out)
     }
 
-    /// Acts `iterations` times on `obs` and returns the mean microseconds per action (also
-    /// kept in `actUs`). Timer resolution in browsers is coarse, hence the loop.
+    /// Acts `iterations` times (0 counts as 1, at most [`MAX_BENCH_ITERATIONS`]) on `obs`
+    /// and returns the mean microseconds per action (also kept in `actUs`). Timer
+    /// resolution in browsers is coarse, hence the loop.
     #[cfg_attr(target_family = "wasm", wasm_bindgen(js_name = benchAct))]
     pub fn bench_act(&mut self, obs: &[f32], iterations: usize) -> WebResult<f64> {
         self.check_obs(obs)?;
+        if iterations > MAX_BENCH_ITERATIONS {
+            return Err(WebError(format!(
+                "benchAct: at most {MAX_BENCH_ITERATIONS} iterations, got {iterations}"
+            )));
+        }
         let n = iterations.max(1);
         let mut out = vec![0.0; self.act_dim()];
         let start = clock::now_ms();

@@ -50,6 +50,37 @@ async fn webgpu_adaptation_matches_native() {
         .err()
         .expect("NaN batch is an error");
     assert!(err.message().contains("NaN"), "{}", err.message());
+    // The promise API checks like the CPU one: lengths whose sum wraps on wasm32, NaN
+    // actions, a discount of 50 are rejections with a message, not traps.
+    let (o, a, r, last) = (
+        common::noise(10, 1),
+        common::noise(10, 2),
+        common::noise(5, 3),
+        common::noise(4, 4),
+    );
+    let rejection = |promise: js_sys::Promise| async move {
+        let err = wasm_bindgen_futures::JsFuture::from(promise)
+            .await
+            .expect_err("a bad batch is a rejection");
+        String::from(js_sys::Error::from(err).message())
+    };
+    let msg = rejection(gpu.adapt_episodes(&o, &a, &r, &last, &[u32::MAX, 2], &[0, 1])).await;
+    assert!(msg.contains("more than the 1048576 allowed"), "{msg}");
+    let mut nan = a.clone();
+    nan[3] = f32::NAN;
+    let msg = rejection(gpu.adapt_episodes(&o, &nan, &r, &last, &[3, 2], &[0, 1])).await;
+    assert!(msg.contains("actions contains NaN"), "{msg}");
+    let mut d = batch.terminal_discount.clone();
+    d[0] = 50.0;
+    let msg = rejection(gpu.adapt(
+        &batch.obs,
+        &batch.actions,
+        &batch.mc_return,
+        &batch.terminal_obs,
+        &d,
+    ))
+    .await;
+    assert!(msg.contains("terminal_discount must be in [0, 1]"), "{msg}");
     // A policy adapted from another model is refused.
     let other = macaw_web::MacawPolicy::random_init("other", 2, 2, 0, None).unwrap();
     let adapted = GpuAdapter::new(&other)

@@ -295,6 +295,135 @@ pub fn episodes_bad_inputs_are_errors() {
     );
 }
 
+/// Configurations that panicked or gave NaN deep inside the core (a zero init range, Adam's
+/// beta2 = 1, absurd sizes) are exceptions of `randomInit` that name the field.
+pub fn bad_configurations_are_errors() {
+    for (json, needle) in [
+        (
+            r#"{"net": {"wt_init_range": 0}}"#,
+            "net.wt_init_range must be positive",
+        ),
+        (r#"{"net": {"wt_init_range": -0.1}}"#, "net.wt_init_range"),
+        (
+            r#"{"outer": {"adam": {"beta2": 1}}}"#,
+            "outer.adam.beta2 must be in [0, 1)",
+        ),
+        (r#"{"outer": {"adam": {"beta1": 1.5}}}"#, "outer.adam.beta1"),
+        (r#"{"outer": {"adam": {"eps": 0}}}"#, "outer.adam.eps"),
+        (r#"{"loss": {"awr_std_eps": -1}}"#, "loss.awr_std_eps"),
+        (r#"{"loss": {"target_tau": 2}}"#, "loss.target_tau"),
+        (r#"{"loss": {"gamma": 1e39}}"#, "loss.gamma"),
+        (
+            r#"{"inner": {"steps": 100000}}"#,
+            "inner.steps must be between 1 and 100",
+        ),
+        (
+            r#"{"inner": {"batch_size": 4294967295}}"#,
+            "inner.batch_size",
+        ),
+        (
+            r#"{"outer": {"tasks_per_step": 1000000}}"#,
+            "outer.tasks_per_step",
+        ),
+        (r#"{"net": {"hidden": [4294967295]}}"#, "net.hidden[0]"),
+        (r#"{"net": {"latent_dim": 1000000}}"#, "net.latent_dim"),
+    ] {
+        expect_err(
+            MacawPolicy::random_init("x", 2, 2, 0, Some(json.into())),
+            needle,
+        );
+    }
+}
+
+/// A model whose parameters are finite but whose unadapted policy is not (W^wt z overflows)
+/// is refused at load, not found out at the first action.
+pub fn non_finite_unadapted_policy_is_an_error() {
+    let mut f = TensorFile::from_bytes(MODEL).unwrap();
+    for name in ["policy.body.0.w", "policy.body.0.z"] {
+        f.tensors.get_mut(name).unwrap().data.fill(3e38);
+    }
+    expect_err(
+        MacawPolicy::new(&f.to_bytes()),
+        "unadapted policy has NaN or infinite",
+    );
+}
+
+/// Sizes that overflow (on wasm32 the sum of the lengths [2^32 - 1, 2] wraps to 1), values
+/// that are not finite, discounts outside [0, 1] and huge counts are exceptions, and none
+/// of them changes the policy.
+pub fn hostile_inputs_are_errors() {
+    let e = expected();
+    let mut p = load();
+    let (o, a, r) = (noise(10, 1), noise(10, 2), noise(5, 3));
+    let last = noise(4, 4);
+    for lengths in [[u32::MAX, 2], [1 << 31, 1 << 31], [u32::MAX, u32::MAX]] {
+        expect_err(
+            p.adapt_episodes(&o, &a, &r, &last, &lengths, &[0, 1]),
+            "steps in all, more than the 1048576 allowed",
+        );
+    }
+    expect_err(
+        p.adapt_episodes(&o, &a, &r, &last, &[1 << 20, 1], &[0, 1]),
+        "more than the 1048576 allowed",
+    );
+    for (field, at) in [(0usize, 3usize), (1, 7), (3, 1)] {
+        let mut v = [o.clone(), a.clone(), r.clone(), last.clone()];
+        v[field][at] = if field == 3 {
+            f32::NEG_INFINITY
+        } else {
+            f32::NAN
+        };
+        let names = ["obs", "actions", "rewards", "last_obs"];
+        expect_err(
+            p.adapt_episodes(&v[0], &v[1], &v[2], &v[3], &[3, 2], &[0, 1]),
+            &format!(
+                "{} contains NaN or infinite values (first at index {at})",
+                names[field]
+            ),
+        );
+    }
+    let b = batch_file::read(BATCH, 0, 2, 2).unwrap();
+    let mut d = b.terminal_discount.clone();
+    d[3] = 50.0;
+    expect_err(
+        p.adapt(&b.obs, &b.actions, &b.mc_return, &b.terminal_obs, &d),
+        "terminal_discount must be in [0, 1], got 50 at index 3",
+    );
+    let mut t = b.terminal_obs.clone();
+    t[0] = f32::INFINITY;
+    expect_err(
+        p.adapt(&b.obs, &b.actions, &b.mc_return, &t, &b.terminal_discount),
+        "NaN or infinite",
+    );
+    expect_err(p.set_inner_steps(101), "at most 100, got 101");
+    expect_err(p.set_inner_steps(usize::MAX), "at most 100");
+    assert_eq!(p.inner_steps(), 1);
+    p.set_inner_steps(100).unwrap();
+    assert_eq!(p.inner_steps(), 100);
+    p.set_inner_steps(1).unwrap();
+    expect_err(
+        p.bench_act(&e.obs[..2], usize::MAX),
+        "at most 10000000 iterations",
+    );
+    expect_err(
+        p.bench_act(&e.obs[..2], 10_000_001),
+        "at most 10000000 iterations",
+    );
+    // Finite observations so large that the policy's output is NaN.
+    expect_err(p.act(&[f32::MAX, -f32::MAX]), "action contains NaN");
+
+    // None of that changed the policy.
+    assert!(!p.adapted());
+    assert_close(&actions(&mut p, &e.obs), &e.meta, TOL, "after errors");
+    p.adapt_batch_file(BATCH, 0).unwrap();
+    assert_close(
+        &actions(&mut p, &e.obs),
+        &e.adapted,
+        TOL,
+        "adapt after errors",
+    );
+}
+
 /// A deterministic pseudo-random sequence in [-1, 1) (no RNG crate needed in wasm tests).
 pub fn noise(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed
@@ -381,6 +510,18 @@ macro_rules! shared_tests {
         #[$attr]
         fn episodes_bad_inputs_are_errors() {
             common::episodes_bad_inputs_are_errors()
+        }
+        #[$attr]
+        fn bad_configurations_are_errors() {
+            common::bad_configurations_are_errors()
+        }
+        #[$attr]
+        fn non_finite_unadapted_policy_is_an_error() {
+            common::non_finite_unadapted_policy_is_an_error()
+        }
+        #[$attr]
+        fn hostile_inputs_are_errors() {
+            common::hostile_inputs_are_errors()
         }
     };
 }
