@@ -452,3 +452,55 @@ fn eval_says_which_default_model_it_uses() {
         text(&o)
     );
 }
+
+#[derive(Parser)]
+struct WrapPearl {
+    #[command(flatten)]
+    args: native::pearl::train::PearlTrainArgs,
+}
+
+#[test]
+fn pearl_config_files_and_flags_merge() {
+    use native::pearl::train::{resolve, PearlTrainConfig};
+    let dir = tmp("safety-pearl-config");
+    let mut cfg = PearlTrainConfig::new(
+        EnvName::CheetahDir,
+        native::train::Preset::Smoke,
+        dir.join("nowhere"),
+        3,
+    );
+    cfg.pearl.tasks_per_step = 2;
+    let file = dir.join("config.json");
+    std::fs::write(&file, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let parse = |extra: &[&str]| {
+        let mut v = vec!["pearl-train", "--config", s(&file)];
+        v.extend_from_slice(extra);
+        WrapPearl::try_parse_from(v).unwrap().args
+    };
+    assert_eq!(resolve(&parse(&[])).unwrap(), cfg);
+    let c = resolve(&parse(&[
+        "--seed",
+        "9",
+        "--data",
+        "elsewhere",
+        "--preset",
+        "default",
+    ]))
+    .unwrap();
+    assert_eq!(c.env, "cheetah-dir");
+    assert_eq!(c.seed, 9);
+    assert_eq!(c.data_dir, PathBuf::from("elsewhere"));
+    assert_eq!(c.steps, 10_000);
+    let err = resolve(&parse(&["--env", "cheetah-vel"])).unwrap_err();
+    assert!(err.to_string().contains("disagrees"), "{err}");
+    let mut v: serde_json::Value = serde_json::to_value(&cfg).unwrap();
+    v["pearl"]["lr_typo"] = serde_json::json!(1e-3);
+    std::fs::write(&file, v.to_string()).unwrap();
+    let err = resolve(&parse(&[])).unwrap_err();
+    assert!(format!("{err:#}").contains("lr_typo"), "{err:#}");
+    // A bad number is a named error.
+    cfg.pearl.lr = 0.0;
+    std::fs::write(&file, serde_json::to_string(&cfg).unwrap()).unwrap();
+    let err = resolve(&parse(&[])).unwrap_err();
+    assert!(format!("{err:#}").contains("lr"), "{err:#}");
+}

@@ -108,6 +108,9 @@ fn windows_cut_whole_trajectories() {
 fn with_tensor(d: &TaskData, name: &str, shape: Vec<usize>, data: Vec<f32>) -> Vec<u8> {
     let mut f = TensorFile::from_bytes(&task_data_bytes(d).unwrap()).unwrap();
     f.insert(name, shape, data);
+    // Sealed again, so that the reader's own checks are reached (an unsealed change is a
+    // checksum error: `reliability.rs`, `a_flipped_bit_in_a_data_file_is_an_error_naming_it`).
+    macaw_core::checkpoint::seal(&mut f);
     f.to_bytes()
 }
 
@@ -148,6 +151,7 @@ fn bad_input_gives_typed_errors() {
     // Missing tensor.
     let mut f = TensorFile::from_bytes(&bytes).unwrap();
     f.tensors.remove("terminal_obs");
+    macaw_core::checkpoint::seal(&mut f);
     assert!(
         matches!(parse(&f.to_bytes()), Err(DataError::MissingTensor { name, .. }) if name == "terminal_obs")
     );

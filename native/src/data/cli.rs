@@ -138,6 +138,14 @@ pub enum DataCommand {
     Info {
         /// A task file, or a folder of them (`data/<env>`).
         path: PathBuf,
+        /// Also the data's quality per task: the mean return of uniform random actions
+        /// (10 simulated episodes, MuJoCo families), the best and the top-10 % trajectory
+        /// returns of the buffer.
+        #[arg(long)]
+        quality: bool,
+        /// With --quality: print the quality rows as JSON instead of the tables.
+        #[arg(long, requires = "quality")]
+        json: bool,
     },
     /// Import one of the MACAW authors' HDF5 buffers as `<out>/<env>/task-<task>.safetensors`.
     #[cfg(feature = "hdf5")]
@@ -153,6 +161,9 @@ pub enum DataCommand {
         /// Data folder: the file goes to `<out>/<env>/task-<task>.safetensors`.
         #[arg(long, default_value = "data")]
         out: PathBuf,
+        /// Replace an existing task file (without it, one is an error).
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -584,14 +595,28 @@ fn collect_parallel(
 /// `native data info PATH`.
 pub fn data_command(cmd: &DataCommand) -> Result<(), DataError> {
     match cmd {
-        DataCommand::Info { path } => info(path),
+        DataCommand::Info {
+            path,
+            quality,
+            json,
+        } => info(path, *quality, *json),
         #[cfg(feature = "hdf5")]
         DataCommand::ImportHdf5 {
             env,
             task,
             input,
             out,
-        } => super::hdf5_import::import_command(input, *env, *task, out),
+            force,
+        } => {
+            let existing = super::format::task_path(out, *env, *task);
+            if existing.exists() && !force {
+                return Err(DataError::Config(format!(
+                    "{} already exists: pass --force to replace it, or choose another --out",
+                    existing.display()
+                )));
+            }
+            super::hdf5_import::import_command(input, *env, *task, out)
+        }
     }
 }
 
@@ -632,7 +657,7 @@ pub fn info_lines(files: &[(PathBuf, TaskData)]) -> Vec<String> {
     lines
 }
 
-fn info(path: &Path) -> Result<(), DataError> {
+fn info(path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
     let mut paths = Vec::new();
     if path.is_dir() {
         let rd = std::fs::read_dir(path).map_err(|source| DataError::Io {
@@ -665,6 +690,36 @@ fn info(path: &Path) -> Result<(), DataError> {
         let d = read_task_data(&p)?;
         files.push((p, d));
     }
+    if quality {
+        let models_dir = crate::mujoco::default_models_dir();
+        let mut rows = Vec::new();
+        for (p, d) in &files {
+            let q = super::quality::task_quality(&models_dir, d, super::quality::RANDOM_EPISODES)
+                .map_err(|e| DataError::Config(format!("{}: {e:#}", p.display())))?;
+            rows.push(q);
+        }
+        if json {
+            let text = serde_json::to_string_pretty(&rows)
+                .map_err(|e| DataError::Config(format!("cannot write JSON: {e}")))?;
+            println!("{text}");
+            return Ok(());
+        }
+        print_info(&files);
+        println!(
+            "quality: random = mean return of uniform random actions ({} episodes), \
+             best / top10% = the buffer's best trajectory and its best tenth:",
+            super::quality::RANDOM_EPISODES
+        );
+        for l in super::quality::quality_lines(&rows) {
+            println!("{l}");
+        }
+        return Ok(());
+    }
+    print_info(&files);
+    Ok(())
+}
+
+fn print_info(files: &[(PathBuf, TaskData)]) {
     let m = &files[0].1.meta;
     println!(
         "{} task file(s), {} transitions; algo {}, mode {}, seed {}, gamma {}",
@@ -676,10 +731,9 @@ fn info(path: &Path) -> Result<(), DataError> {
         m.gamma
     );
     println!("return per trajectory (sum of rewards), mean over the first / middle / last tenth:");
-    for l in info_lines(&files) {
+    for l in info_lines(files) {
         println!("{l}");
     }
-    Ok(())
 }
 
 /// `collect --env metaworld-ml45`: the scripted-expert buffers of [`super::expert`].

@@ -19,7 +19,12 @@
 //! optimisers, replay, generator state, counters) are written between episodes to a
 //! temporary file and renamed, so `--resume` after a kill continues exactly where the last
 //! checkpoint was, without losing or duplicating transitions (episodes after it are
-//! collected again, identically).
+//! collected again, identically). A checkpoint carries a SHA-256 of its contents
+//! ([`super::durable::seal_bytes`]) and its counters are checked against the replay and the
+//! agent's update count on loading; the evaluations and recent successes so far travel in it,
+//! so a resumed run reports the same ones as an uninterrupted run. A run holds the lock file
+//! `<out>/<env>/checkpoints/<run>.lock` while it writes (a second run of the same tasks in
+//! the same folder is refused) and removes the temporary files of killed writers there.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -33,6 +38,7 @@ use serde::{Deserialize, Serialize};
 
 use super::agent::{pack, unpack, Agent, Minibatch};
 use super::collect_env::{self, CollectEnv, Episode};
+use super::durable::{self, DirLock};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
 use super::sac::{Sac, SacConfig};
 use super::td3::{Td3, Td3Config};
@@ -338,6 +344,12 @@ struct CheckpointHeader {
     rng_seed: Vec<u8>,
     rng_stream: u64,
     rng_word_pos: String,
+    /// Evaluations so far (env steps, mean return).
+    #[serde(default)]
+    evals: Vec<(u64, f64)>,
+    /// Success of the last [`RECENT_EPISODES`] episodes (families with a success test).
+    #[serde(default)]
+    recent_success: Vec<bool>,
 }
 
 /// Where a run is.
@@ -349,6 +361,10 @@ pub struct RunState<B: AutodiffBackend> {
     pub episodes_done: u64,
     pub env_steps: u64,
     pub task_steps: Vec<u64>,
+    /// Evaluations so far: (env steps, mean deterministic return).
+    pub evals: Vec<(u64, f64)>,
+    /// Success of the last [`RECENT_EPISODES`] episodes, oldest first.
+    pub recent_success: std::collections::VecDeque<bool>,
     features: Vec<Vec<f32>>,
     task_params: Vec<TaskParams>,
     _backend: std::marker::PhantomData<B>,
@@ -422,6 +438,8 @@ impl<B: AutodiffBackend> RunState<B> {
             rng,
             episodes_done: 0,
             env_steps: 0,
+            evals: Vec::new(),
+            recent_success: Default::default(),
             features,
             task_params,
             _backend: std::marker::PhantomData,
@@ -602,12 +620,17 @@ impl<B: AutodiffBackend> RunState<B> {
             rng_seed: self.rng.get_seed().to_vec(),
             rng_stream: self.rng.get_stream(),
             rng_word_pos: self.rng.get_word_pos().to_string(),
+            evals: self.evals.clone(),
+            recent_success: self.recent_success.iter().copied().collect(),
         };
         let header =
             serde_json::to_vec(&header).map_err(|e| DataError::Checkpoint(e.to_string()))?;
         let agent = self.agent.save()?;
         let replay = self.replay.to_file().to_bytes();
-        write_atomic(path, &pack(&[&header, &agent, &replay]))
+        write_atomic(
+            path,
+            &durable::seal_bytes(&pack(&[&header, &agent, &replay])),
+        )
     }
 
     /// Restores a checkpoint of a run with this configuration.
@@ -616,15 +639,16 @@ impl<B: AutodiffBackend> RunState<B> {
             path: path.to_path_buf(),
             source,
         })?;
-        let s = unpack(&bytes)?;
+        let payload = durable::open_sealed(path, &bytes, "collector checkpoint")?;
+        let bad = |what: String| DataError::Checkpoint(format!("{}: {what}", path.display()));
+        let s = unpack(payload).map_err(|e| bad(e.to_string()))?;
         if s.len() != 3 {
             return Err(DataError::Checkpoint(format!(
                 "{}: not a collector checkpoint",
                 path.display()
             )));
         }
-        let h: CheckpointHeader =
-            serde_json::from_slice(s[0]).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        let h: CheckpointHeader = serde_json::from_slice(s[0]).map_err(|e| bad(e.to_string()))?;
         if h.config != self.config {
             return Err(DataError::Checkpoint(format!(
                 "{} was written by a run with other settings; delete it or run with the same \
@@ -651,10 +675,52 @@ impl<B: AutodiffBackend> RunState<B> {
         self.episodes_done = h.episodes_done;
         self.env_steps = h.env_steps;
         self.task_steps = h.task_steps;
-        if self.replay.len() as u64 != self.env_steps {
-            return Err(DataError::Checkpoint(
-                "replay length differs from the step count".into(),
+        self.evals = h.evals;
+        self.recent_success = h.recent_success.into_iter().collect();
+        self.check_counters().map_err(bad)
+    }
+
+    /// The counters of a restored run against its replay and agent: the replay holds
+    /// `env_steps` rows in `episodes_done` episodes, the tasks' step counts sum to
+    /// `env_steps`, and the agent made the updates that many steps make.
+    fn check_counters(&self) -> Result<(), String> {
+        let c = &self.config;
+        let n = self.replay.len() as u64;
+        if n != self.env_steps {
+            return Err(format!(
+                "the replay holds {n} steps, the header says {}",
+                self.env_steps
             ));
+        }
+        if self.task_steps.len() != c.tasks.len()
+            || self.task_steps.iter().sum::<u64>() != self.env_steps
+        {
+            return Err(format!(
+                "per-task step counts {:?} do not add up to {} steps",
+                self.task_steps, self.env_steps
+            ));
+        }
+        let episodes = self.replay.episode.last().map_or(0, |&e| u64::from(e) + 1);
+        if episodes != self.episodes_done {
+            return Err(format!(
+                "the replay holds {episodes} episodes, the header says {}",
+                self.episodes_done
+            ));
+        }
+        // Updates follow every step from max(update_after, batch_size) on.
+        let first = c.update_after.max(c.batch_size as u64).max(1);
+        let updates = (self.env_steps + 1).saturating_sub(first) * u64::from(c.updates_per_step);
+        if self.agent.updates() != updates {
+            return Err(format!(
+                "the agent made {} updates, {} steps make {updates}",
+                self.agent.updates(),
+                self.env_steps
+            ));
+        }
+        if self.evals.windows(2).any(|w| w[0].0 >= w[1].0)
+            || self.evals.last().is_some_and(|e| e.0 > self.env_steps)
+        {
+            return Err("evaluations out of order or after the checkpoint".into());
         }
         Ok(())
     }
@@ -691,8 +757,8 @@ pub struct RunOutput {
     /// (env steps, mean deterministic return) pairs.
     pub evals: Vec<(u64, f64)>,
     pub final_eval: Option<f64>,
-    /// (successes, episodes) among the last [`RECENT_EPISODES`] episodes this process
-    /// collected, on families with a success test (Meta-World).
+    /// (successes, episodes) among the last [`RECENT_EPISODES`] episodes of the run (before
+    /// and after a resume), on families with a success test (Meta-World).
     pub recent_success: Option<(usize, usize)>,
 }
 
@@ -713,6 +779,17 @@ pub fn run<B: AutodiffBackend>(
         _ => Some(collect_env::make(config.env, models_dir, config.tasks[0])?),
     };
     let ckpt = checkpoint_path(out, &config);
+    let lock = DirLock::acquire(
+        &ckpt.with_extension("lock"),
+        &format!("collection of {} in {}", config.name(), out.display()),
+    )?;
+    let data_dir = out.join(config.env.data_env().as_str());
+    for dir in [Some(data_dir.as_path()), ckpt.parent()]
+        .into_iter()
+        .flatten()
+    {
+        durable::clean_stale_tmp(dir);
+    }
     let mut state = RunState::<B>::new(config, env.as_ref())?;
     if ckpt.exists() {
         if !opts.resume {
@@ -725,17 +802,15 @@ pub fn run<B: AutodiffBackend>(
     }
     let start = Instant::now();
     let (steps0, updates0) = (state.env_steps, state.agent.updates());
-    let mut evals = Vec::new();
-    let mut recent = std::collections::VecDeque::new();
     let every = state.config.checkpoint_every;
     while !state.finished() {
         let before = state.env_steps;
         let p = state.run_episode(env.as_mut())?;
         if let Some(ok) = p.success {
-            if recent.len() == RECENT_EPISODES {
-                recent.pop_front();
+            if state.recent_success.len() == RECENT_EPISODES {
+                state.recent_success.pop_front();
             }
-            recent.push_back(ok);
+            state.recent_success.push_back(ok);
         }
         if let Some(f) = opts.on_episode.as_mut() {
             f(&p);
@@ -743,13 +818,14 @@ pub fn run<B: AutodiffBackend>(
         if opts.eval_every > 0 && before / opts.eval_every != state.env_steps / opts.eval_every {
             let eval_env = eval_env.as_mut().expect("made when evaluating");
             let ret = state.evaluate(eval_env.as_mut(), 0, 1)?;
-            evals.push((state.env_steps, ret));
+            state.evals.push((state.env_steps, ret));
             if let Some(f) = opts.on_eval.as_mut() {
                 f(state.env_steps, ret);
             }
         }
         if every > 0 && state.episodes_done.is_multiple_of(every) && !state.finished() {
             state.save_checkpoint(&ckpt)?;
+            durable::test_pause("MACAW_TEST_PAUSE_AFTER_CHECKPOINT");
         }
     }
     let seconds = start.elapsed().as_secs_f64();
@@ -767,8 +843,18 @@ pub fn run<B: AutodiffBackend>(
         files.push(path);
     }
     if ckpt.exists() {
-        std::fs::remove_file(&ckpt).map_err(|source| DataError::Io { path: ckpt, source })?;
+        std::fs::remove_file(&ckpt).map_err(|source| DataError::Io {
+            path: ckpt.clone(),
+            source,
+        })?;
     }
+    drop(lock);
+    // The checkpoint folder goes too when nothing else is in it (other runs' checkpoints or
+    // locks keep it).
+    if let Some(dir) = ckpt.parent() {
+        let _ = std::fs::remove_dir(dir);
+    }
+    let recent = &state.recent_success;
     Ok(RunOutput {
         files,
         stats: RunStats {
@@ -778,7 +864,7 @@ pub fn run<B: AutodiffBackend>(
             env_steps_per_s: steps as f64 / seconds.max(1e-9),
             updates_per_s: updates as f64 / seconds.max(1e-9),
         },
-        evals,
+        evals: state.evals.clone(),
         final_eval,
         recent_success: (!recent.is_empty())
             .then(|| (recent.iter().filter(|&&ok| ok).count(), recent.len())),

@@ -20,7 +20,10 @@
 //! `next_obs`) come from `macaw_core::TaskBuffer::push`, trajectory by trajectory.
 //! `__metadata__["macaw_data"]` is JSON ([`DataMeta`]): `format` = "macaw-task-data",
 //! `format_version` = 1, `env`, `task`, `task_params`, `gamma`, `algo`, `mode`, `seed`,
-//! `obs_dim`, `act_dim`.
+//! `obs_dim`, `act_dim`. `__metadata__["macaw_sha256"]` is the checksum of every tensor and
+//! the other metadata (`macaw_core::checkpoint::content_digest`); a file whose contents do not
+//! match it is refused with an error naming it, a file without it (written before it existed)
+//! is read as before.
 //!
 //! From Python, with only the `safetensors` package (and numpy):
 //!
@@ -234,8 +237,10 @@ pub fn task_path(dir: &Path, env: EnvName, task: usize) -> PathBuf {
         .join(format!("task-{task}.safetensors"))
 }
 
-/// Writes `bytes` to a temporary file beside `path`, syncs it and renames it into place, so
-/// `path` is either the old file or the complete new one.
+/// Writes `bytes` to a temporary file beside `path` (`<path>.tmp-<pid>`), syncs it, renames
+/// it into place and syncs the folder, so `path` is either the old file or the complete new
+/// one, and the new one survives a power loss once this returns. A temporary file left by a
+/// killed writer is removed by [`super::durable::clean_stale_tmp`] on the next run.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     let io = |source| DataError::Io {
         path: path.to_path_buf(),
@@ -256,7 +261,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
-    result.map_err(io)
+    result.map_err(io)?;
+    super::durable::sync_dir(path.parent().unwrap_or(Path::new("."))).map_err(io)
 }
 
 fn exact_ints<T: Copy + Into<u64>>(v: &[T]) -> Vec<f32> {
@@ -292,6 +298,7 @@ pub fn task_data_bytes(data: &TaskData) -> Result<Vec<u8>, DataError> {
     f.insert("episode", vec![n], exact_ints(&data.episode));
     let meta = serde_json::to_string(&data.meta).map_err(|e| DataError::Config(e.to_string()))?;
     f.metadata.insert(META_KEY.into(), meta);
+    macaw_core::checkpoint::seal(&mut f);
     Ok(f.to_bytes())
 }
 
@@ -328,6 +335,9 @@ pub fn parse_task_data(path: &Path, bytes: &[u8]) -> Result<TaskData, DataError>
     let p = || path.to_path_buf();
     let mut file =
         TensorFile::from_bytes(bytes).map_err(|source| DataError::Format { path: p(), source })?;
+    // Files without a checksum (older ones) are accepted.
+    macaw_core::checkpoint::verify_checksum(&file)
+        .map_err(|message| DataError::Invalid { path: p(), message })?;
     let meta_json = file
         .metadata
         .get(META_KEY)

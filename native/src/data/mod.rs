@@ -7,11 +7,13 @@ pub mod agent;
 pub mod cli;
 pub mod collect;
 pub mod collect_env;
+pub mod durable;
 pub mod expert;
 pub mod format;
 #[cfg(feature = "hdf5")]
 pub mod hdf5_import;
 pub mod nets;
+pub mod quality;
 pub mod sac;
 pub mod td3;
 

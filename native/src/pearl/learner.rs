@@ -396,8 +396,18 @@ impl<B: AutodiffBackend> PearlLearner<B> {
         Ok(pack(&refs))
     }
 
-    /// A learner restored from [`PearlLearner::save`]'s bytes.
+    /// A learner restored from [`PearlLearner::save`]'s bytes, or from a checkpoint file's
+    /// (those bytes sealed with their checksum, which is checked).
     pub fn load(bytes: &[u8], device: &B::Device) -> Result<Self, DataError> {
+        let bytes = match crate::data::durable::unseal(bytes) {
+            Ok(Some(payload)) => payload,
+            Ok(None) => bytes,
+            Err(e) => {
+                return Err(DataError::Checkpoint(format!(
+                    "a corrupt PEARL checkpoint: {e}"
+                )))
+            }
+        };
         let s = unpack(bytes)
             .map_err(|_| DataError::Checkpoint("a truncated or corrupt PEARL checkpoint".into()))?;
         if s.len() != 10 {

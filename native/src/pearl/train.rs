@@ -6,6 +6,12 @@
 //! a generator seeded by (seed, step), so `--resume` repeats exactly what the uninterrupted
 //! run does. No environment interaction during training.
 //!
+//! As in `meta-train`: the logs are written before each checkpoint (a resume drops rows after
+//! the checkpoint and logs them again, so they equal an uninterrupted run's but for the
+//! wall-clock `seconds`), the checkpoint carries a SHA-256 of its contents
+//! ([`crate::data::durable::seal_bytes`]) and must match `config.json` and the run's steps on
+//! resume, and the run folder is locked (`<run>/lock`) while the run writes it.
+//!
 //! Evaluation follows MACAW's protocol with the same 256 test transitions: infer z (the
 //! posterior mean) from them, roll out the mean action for one episode; "unadapted" is the
 //! policy at the prior's mean, z = 0.
@@ -26,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use super::agent::context_rows;
 use super::encoder::ContextSpec;
 use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
+use crate::data::durable::{self, open_sealed, seal_bytes};
 use crate::data::format::{select_buffer, write_atomic};
 use crate::envs::EnvName;
 use crate::plot::line_chart;
@@ -234,7 +241,7 @@ pub struct PearlStepRow {
     pub policy_loss: f64,
     /// KL of the posterior to the prior, mean over the step's tasks.
     pub kl: f64,
-    /// Seconds since the run (or its resumption) started.
+    /// Wall-clock seconds of training since the run started, summed over its processes.
     pub seconds: f64,
 }
 
@@ -265,18 +272,29 @@ pub fn run(
     let env = config.env_name()?;
     let spec = config.spec()?;
     let ckpt_path = checkpoint_path(run_dir);
-    open_run_folder(run_dir, config, &ckpt_path, resume)?;
+    let _lock = open_run_folder(run_dir, config, &ckpt_path, resume)?;
 
     let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
     let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
     let device = Default::default();
     let mut learner = if resume && ckpt_path.exists() {
-        let l = PearlLearner::<PearlBackend>::load(&std::fs::read(&ckpt_path)?, &device)
+        let bytes = std::fs::read(&ckpt_path)
+            .with_context(|| format!("reading {}", ckpt_path.display()))?;
+        let payload = open_sealed(&ckpt_path, &bytes, "PEARL checkpoint")?;
+        let l = PearlLearner::<PearlBackend>::load(payload, &device)
             .with_context(|| format!("reading {}", ckpt_path.display()))?;
         if l.config != config.pearl || l.spec != spec {
             bail!(
                 "{} holds another configuration's learner",
                 ckpt_path.display()
+            );
+        }
+        if l.steps() > config.steps {
+            bail!(
+                "{} is at step {}, beyond the run's {} steps",
+                ckpt_path.display(),
+                l.steps(),
+                config.steps
             );
         }
         l
@@ -287,8 +305,16 @@ pub fn run(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let mut step_rows = rows_until(&steps_csv, start, |r: &PearlStepRow| r.step)?;
-    let mut eval_rows = rows_until(&eval_csv, start, |r: &EvalRow| r.step)?;
+    // A fresh run starts its logs afresh; a resumed one keeps the rows up to its checkpoint.
+    let (mut step_rows, mut eval_rows) = if resume {
+        (
+            rows_until(&steps_csv, start, |r: &PearlStepRow| r.step)?,
+            rows_until(&eval_csv, start, |r: &EvalRow| r.step)?,
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
     let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
         let agent = learner.agent()?;
         let opts = EvalOptions {
@@ -329,7 +355,7 @@ pub fn run(
                 v_loss: stats.v_loss,
                 policy_loss: stats.policy_loss,
                 kl: stats.kl,
-                seconds: t0.elapsed().as_secs_f64(),
+                seconds: seconds0 + t0.elapsed().as_secs_f64(),
             });
         }
         if done % config.eval_every == 0 || done == config.steps {
@@ -355,10 +381,13 @@ pub fn run(
         ));
         bar.inc(1);
         if done % config.checkpoint_every == 0 || done == config.steps {
-            write_atomic(&ckpt_path, &learner.save()?)?;
+            // Logs first (see the module's documentation).
             write_rows(&steps_csv, &step_rows)?;
             write_rows(&eval_csv, &eval_rows)?;
             plots(run_dir, &step_rows, &eval_rows, config.eval_batch)?;
+            durable::test_pause("MACAW_TEST_PAUSE_BEFORE_CHECKPOINT");
+            write_atomic(&ckpt_path, &seal_bytes(&learner.save()?))?;
+            durable::test_pause("MACAW_TEST_PAUSE_AFTER_CHECKPOINT");
         }
     }
     bar.finish_and_clear();

@@ -7,6 +7,14 @@
 //! (returns per evaluation), `checkpoint.safetensors` (model + Adam state),
 //! `losses.png` and `returns.png`. Every meta-step draws its task minibatch from a generator
 //! seeded by (seed, step), so a resumed run repeats exactly what the uninterrupted run does.
+//!
+//! What survives a kill at any instant: the CSVs and plots are written before the checkpoint
+//! (each file atomically), so the logs always reach at least the checkpoint's step, and a
+//! resume drops the rows after it and logs them again: the logs then equal an uninterrupted
+//! run's row for row (`seconds` is wall-clock time, summed over the processes of the run).
+//! A checkpoint is only written when every parameter and Adam moment is finite; on resume it
+//! must pass its checksum and match `config.json` (configuration, sizes, steps). The folder's
+//! lock file `lock` keeps a second writer out; temporary files of killed writers are removed.
 
 pub mod cli_config;
 pub mod eval;
@@ -27,6 +35,7 @@ use macaw_core::{model_file, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+use crate::data::durable::{self, DirLock};
 use crate::data::format::{read_task_data_for, task_path, write_atomic, TaskData, Window};
 use crate::envs::EnvName;
 use crate::plot::{line_chart, Series};
@@ -390,7 +399,9 @@ pub struct StepRow {
     pub value_outer: f64,
     /// Outer policy loss.
     pub policy_outer: f64,
-    /// Seconds since the run (or its resumption) started.
+    /// Wall-clock seconds of training since the run started, summed over its processes (a
+    /// resumed run continues from the last row it keeps). The only column that differs
+    /// between a resumed and an uninterrupted run.
     pub seconds: f64,
 }
 
@@ -595,13 +606,19 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     config.validate()?;
     let env = config.env_name()?;
     let ckpt_path = run_dir.join("checkpoint.safetensors");
-    open_run_folder(run_dir, config, &ckpt_path, resume)?;
+    let _lock = open_run_folder(run_dir, config, &ckpt_path, resume)?;
 
     let (train, train_adapt) = load_split_buffers(config, &config.train_tasks)?;
     let (_, test_adapt) = load_split_buffers(config, &config.test_tasks)?;
-    let mut learner: Learner<B> = if resume && ckpt_path.exists() {
-        Learner::from_checkpoint(&std::fs::read(&ckpt_path)?)
-            .with_context(|| format!("reading {}", ckpt_path.display()))?
+    let resuming = resume && ckpt_path.exists();
+    let mut learner: Learner<B> = if resuming {
+        let bytes = std::fs::read(&ckpt_path)
+            .with_context(|| format!("reading {}", ckpt_path.display()))?;
+        let l = Learner::from_checkpoint(&bytes)
+            .with_context(|| format!("reading {}", ckpt_path.display()))?;
+        l.check_run(config)
+            .with_context(|| format!("resuming from {}", ckpt_path.display()))?;
+        l
     } else {
         let model = initial_model(config)?;
         Learner::new(model_file::from_bytes::<B>(
@@ -613,8 +630,18 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let mut step_rows = rows_until(&steps_csv, start, |r: &StepRow| r.step)?;
-    let mut eval_rows = rows_until(&eval_csv, start, |r: &EvalRow| r.step)?;
+    // A fresh run starts its logs afresh; a resumed one keeps the rows up to its checkpoint
+    // (the later ones are logged again, identically).
+    let (mut step_rows, mut eval_rows) = if resume {
+        (
+            rows_until(&steps_csv, start, |r: &StepRow| r.step)?,
+            rows_until(&eval_csv, start, |r: &EvalRow| r.step)?,
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
+    let mut last_checkpoint = resuming.then_some(start);
 
     let bar = step_bar(quiet, config.steps, start)?;
     let t0 = Instant::now();
@@ -656,10 +683,31 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
                 policy_inner: report.policy_inner,
                 value_outer: report.value_outer,
                 policy_outer: report.policy_outer,
-                seconds: t0.elapsed().as_secs_f64(),
+                seconds: seconds0 + t0.elapsed().as_secs_f64(),
             });
         }
-        if done % config.eval_every == 0 || done == config.steps {
+        let eval_now = done % config.eval_every == 0 || done == config.steps;
+        let checkpoint_now = done % config.checkpoint_every == 0 || done == config.steps;
+        if eval_now || checkpoint_now {
+            if test_step_var("MACAW_TEST_NAN_AFTER_STEP") == Some(done) {
+                learner.poison_for_test()?;
+            }
+            if !learner.is_finite() {
+                let kept = match last_checkpoint {
+                    Some(s) => format!(
+                        "the last good checkpoint {} (step {s}) is kept",
+                        ckpt_path.display()
+                    ),
+                    None => "no checkpoint was written yet".to_string(),
+                };
+                bail!(
+                    "meta-step {done}: the parameters or Adam's moments went non-finite (NaN or \
+                     infinite) after the update; stopping without a checkpoint: {kept} (a lower \
+                     learning rate may help)"
+                );
+            }
+        }
+        if eval_now {
             let row = evaluate(&learner)?;
             if plain_log {
                 // Progress bars are hidden when stderr is not a terminal (nohup, CI): say
@@ -683,11 +731,16 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
             report.value_outer, report.policy_outer, last.adapted, last.unadapted, last.step
         ));
         bar.inc(1);
-        if done % config.checkpoint_every == 0 || done == config.steps {
-            write_atomic(&ckpt_path, &learner.checkpoint())?;
+        if checkpoint_now {
+            // Logs first: a kill between them and the checkpoint leaves logs beyond the
+            // checkpoint, which the resume drops; the other order would lose rows for good.
             write_rows(&steps_csv, &step_rows)?;
             write_rows(&eval_csv, &eval_rows)?;
             plots(run_dir, &step_rows, &eval_rows)?;
+            durable::test_pause("MACAW_TEST_PAUSE_BEFORE_CHECKPOINT");
+            write_atomic(&ckpt_path, &learner.checkpoint())?;
+            last_checkpoint = Some(done);
+            durable::test_pause("MACAW_TEST_PAUSE_AFTER_CHECKPOINT");
         }
     }
     bar.finish();
@@ -697,15 +750,29 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     })
 }
 
-/// Prepares a run folder: with `resume`, checks that its `config.json` holds `config`;
-/// without, refuses a folder that already holds a `checkpoint`; then writes `config.json`.
+/// Tests only: the step number in the environment variable `var`, if any.
+fn test_step_var(var: &str) -> Option<u64> {
+    std::env::var(var).ok()?.parse().ok()
+}
+
+/// Prepares a run folder: takes its lock (`<run>/lock`; a second writer is refused with the
+/// pid of the first), removes temporary files that killed writers left, then with `resume`
+/// checks that its `config.json` holds `config`; without, refuses a folder that already
+/// holds a `checkpoint`; then writes `config.json`. The folder is the caller's while the
+/// returned lock lives.
+#[must_use = "the run folder is locked only while the returned lock lives"]
 pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
     run_dir: &Path,
     config: &C,
     checkpoint: &Path,
     resume: bool,
-) -> Result<()> {
+) -> Result<DirLock> {
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let lock = DirLock::acquire(
+        &run_dir.join("lock"),
+        &format!("run folder {}", run_dir.display()),
+    )?;
+    durable::clean_stale_tmp(run_dir);
     let config_path = run_dir.join("config.json");
     if resume {
         let saved: C = serde_json::from_slice(&std::fs::read(&config_path).with_context(|| {
@@ -738,10 +805,12 @@ pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
         &config_path,
         serde_json::to_string_pretty(config)?.as_bytes(),
     )?;
-    Ok(())
+    Ok(lock)
 }
 
-/// The rows of a run's CSV up to step `start` (what a resumed run keeps).
+/// The rows of a run's CSV up to step `start` (what a resumed run keeps: the logs are written
+/// before each checkpoint, so they may hold rows after it, which the resumed run writes
+/// again).
 pub fn rows_until<T: for<'de> Deserialize<'de>>(
     path: &Path,
     start: u64,

@@ -103,10 +103,13 @@ pub fn default_model(env: &str) -> PathBuf {
     }
 }
 
-/// `--model` or the default, said on stderr.
+/// `--model` or the default; which one is said on stderr.
 fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
     match asked {
-        Some(p) => p.to_path_buf(),
+        Some(p) => {
+            eprintln!("model: {}", p.display());
+            p.to_path_buf()
+        }
         None => {
             let p = default_model(env);
             eprintln!(
@@ -454,7 +457,10 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
             asked.as_deref(),
             a.env.as_deref().unwrap_or("cheetah-vel-ood"),
         ),
-        (FinetuneAlgo::Pearl, Some(p)) => p.clone(),
+        (FinetuneAlgo::Pearl, Some(p)) => {
+            eprintln!("model: {}", p.display());
+            p.clone()
+        }
         (FinetuneAlgo::Pearl, None) => {
             let p = PathBuf::from("runs/cheetah-vel-ood-pearl-seed0/checkpoint.bin");
             eprintln!(

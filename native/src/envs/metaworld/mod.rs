@@ -38,6 +38,12 @@ pub const TEST_CLASSES: usize = 5;
 pub const METAWORLD_VERSION: &str = "3.1.1";
 /// Environment variable naming the Python that has `metaworld`.
 pub const PYTHON_VAR: &str = "MACAW_METAWORLD_PYTHON";
+/// Environment variable: seconds to wait for a worker's answer before giving up on it
+/// (default [`DEFAULT_TIMEOUT_S`]).
+pub const TIMEOUT_VAR: &str = "MACAW_METAWORLD_TIMEOUT";
+/// Seconds a pool waits for an answer by default: far above any step or reset (the first
+/// reset of a class builds its environment in about a second).
+pub const DEFAULT_TIMEOUT_S: f64 = 120.0;
 
 /// The train and test task ids.
 pub fn split() -> TaskSplit {
@@ -75,6 +81,16 @@ pub enum MetaWorldError {
     WorkerDied {
         worker: usize,
         status: String,
+        stderr: String,
+    },
+    #[error(
+        "Meta-World worker {worker} (pid {pid}) did not answer within {seconds} s and was \
+         stopped (set {TIMEOUT_VAR} to wait longer); the end of its stderr:\n{stderr}"
+    )]
+    WorkerTimeout {
+        worker: usize,
+        pid: u32,
+        seconds: f64,
         stderr: String,
     },
     #[error("Meta-World worker {worker}: {message}{}", setup_hint(message))]

@@ -7,17 +7,22 @@
 //! episodes never end early; they are cut at [`EPISODE_LEN`] steps).
 //!
 //! A worker that dies gives [`MetaWorldError::WorkerDied`] with the end of its stderr: its
-//! pipes close, so nothing waits for an answer that cannot come.
+//! pipes close, so nothing waits for an answer that cannot come. A worker that stops
+//! answering without dying (a hang in Python or MuJoCo) gives
+//! [`MetaWorldError::WorkerTimeout`] after [`PoolConfig::timeout`] (default 120 s,
+//! `$MACAW_METAWORLD_TIMEOUT`), and is killed: each worker's answers are read by a thread of
+//! its own, and the pool waits for them with that limit.
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, BufWriter};
 use std::path::PathBuf;
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use super::protocol::{self, Op};
-use super::{MetaWorldError, ACT_DIM, EPISODE_LEN, OBS_DIM};
+use super::{MetaWorldError, ACT_DIM, DEFAULT_TIMEOUT_S, EPISODE_LEN, OBS_DIM, TIMEOUT_VAR};
 use crate::envs::TaskParams;
 
 /// The worker's source, run with `python -u -c`.
@@ -37,6 +42,19 @@ pub struct PoolConfig {
     pub envs: usize,
     /// Seed of `metaworld.ML45(seed)`, which draws every class's 50 setups.
     pub benchmark_seed: u64,
+    /// How long to wait for one answer of a worker before it counts as hung.
+    pub timeout: Duration,
+}
+
+/// The answer timeout: `$MACAW_METAWORLD_TIMEOUT` seconds when that is a positive number,
+/// otherwise [`DEFAULT_TIMEOUT_S`].
+pub fn default_timeout() -> Duration {
+    let s = std::env::var(TIMEOUT_VAR)
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .unwrap_or(DEFAULT_TIMEOUT_S);
+    Duration::from_secs_f64(s.min(1e9))
 }
 
 impl PoolConfig {
@@ -48,6 +66,7 @@ impl PoolConfig {
             workers: cores.min(envs).max(1),
             envs,
             benchmark_seed: 0,
+            timeout: default_timeout(),
         }
     }
 }
@@ -85,12 +104,18 @@ impl MetaWorldStep {
     }
 }
 
+/// What a worker's reader thread passes on: one frame, the end of the stream, or a read
+/// error.
+type Frame = std::io::Result<Option<protocol::Response>>;
+
 struct Worker {
     child: Child,
     stdin: BufWriter<ChildStdin>,
-    stdout: BufReader<ChildStdout>,
+    /// Frames read from the worker's stdout by its reader thread.
+    answers: Receiver<Frame>,
     stderr: Arc<Mutex<VecDeque<String>>>,
     slots: usize,
+    timeout: Duration,
 }
 
 impl Worker {
@@ -122,13 +147,40 @@ impl Worker {
                 tail.push_back(line);
             }
         });
+        let mut stdout = BufReader::new(child.stdout.take().expect("piped"));
+        let (tx, answers) = mpsc::channel::<Frame>();
+        std::thread::spawn(move || loop {
+            let frame = protocol::read_response(&mut stdout);
+            let last = !matches!(frame, Ok(Some(_)));
+            if tx.send(frame).is_err() || last {
+                break;
+            }
+        });
         Ok(Worker {
             stdin: BufWriter::new(child.stdin.take().expect("piped")),
-            stdout: BufReader::new(child.stdout.take().expect("piped")),
+            answers,
             child,
             stderr,
             slots,
+            timeout: config.timeout,
         })
+    }
+
+    /// The error for a worker that did not answer in time; the worker is killed (its reader
+    /// thread then ends with its pipe).
+    fn timed_out(&mut self, index: usize) -> MetaWorldError {
+        let pid = self.child.id();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        // Let the stderr thread catch up with the last lines.
+        std::thread::sleep(Duration::from_millis(50));
+        let tail = self.stderr.lock().unwrap_or_else(|e| e.into_inner());
+        MetaWorldError::WorkerTimeout {
+            worker: index,
+            pid,
+            seconds: self.timeout.as_secs_f64(),
+            stderr: tail.iter().cloned().collect::<Vec<_>>().join("\n"),
+        }
     }
 
     /// The error for a worker whose pipes closed: its exit status and stderr.
@@ -160,13 +212,14 @@ impl Worker {
     }
 
     fn receive(&mut self, index: usize) -> Result<Vec<u8>, MetaWorldError> {
-        match protocol::read_response(&mut self.stdout) {
-            Ok(Some(Ok(payload))) => Ok(payload),
-            Ok(Some(Err(message))) => Err(MetaWorldError::Worker {
+        match self.answers.recv_timeout(self.timeout) {
+            Ok(Ok(Some(Ok(payload)))) => Ok(payload),
+            Ok(Ok(Some(Err(message)))) => Err(MetaWorldError::Worker {
                 worker: index,
                 message,
             }),
-            Ok(None) | Err(_) => Err(self.died(index)),
+            Ok(Ok(None) | Err(_)) | Err(RecvTimeoutError::Disconnected) => Err(self.died(index)),
+            Err(RecvTimeoutError::Timeout) => Err(self.timed_out(index)),
         }
     }
 }
@@ -384,7 +437,9 @@ impl MetaWorld {
             .and_then(|p| decode_f64s(0, &p, values.len()));
         if matches!(
             answer,
-            Err(MetaWorldError::WorkerDied { .. } | MetaWorldError::Protocol { .. })
+            Err(MetaWorldError::WorkerDied { .. }
+                | MetaWorldError::WorkerTimeout { .. }
+                | MetaWorldError::Protocol { .. })
         ) {
             self.broken = true;
         }
@@ -487,6 +542,17 @@ fn decode_f64s(i: usize, payload: &[u8], n: usize) -> Result<Vec<f64>, MetaWorld
     }
 }
 
+impl Drop for Worker {
+    /// A worker left behind by an error (a pool that failed to start) is stopped; the pool's
+    /// own drop has closed the others gracefully before.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 impl Drop for MetaWorld {
     fn drop(&mut self) {
         for w in &mut self.workers {
@@ -499,5 +565,58 @@ impl Drop for MetaWorld {
             let _ = w.child.kill();
             let _ = w.child.wait();
         }
+    }
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use super::*;
+
+    /// A stand-in "Python" that writes a line to stderr and then never answers.
+    fn silent_worker(dir: &std::path::Path) -> PathBuf {
+        use std::os::unix::fs::PermissionsExt;
+        let path = dir.join("silent-python.sh");
+        std::fs::write(
+            &path,
+            "#!/bin/sh\necho 'loading the benchmark...' >&2\nexec sleep 600\n",
+        )
+        .unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_worker_that_never_answers_times_out_with_its_stderr() {
+        let dir = std::env::temp_dir().join(format!("macaw-pool-timeout-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut config = PoolConfig::new(2);
+        config.workers = 2;
+        config.python = silent_worker(&dir);
+        config.timeout = Duration::from_millis(1500);
+        let err = MetaWorld::start(&config).err().expect("no answer, no pool");
+        let text = err.to_string();
+        assert!(
+            matches!(err, MetaWorldError::WorkerTimeout { worker: 0, .. }),
+            "{text}"
+        );
+        assert!(
+            text.contains("worker 0") && text.contains("1.5 s"),
+            "{text}"
+        );
+        assert!(text.contains("loading the benchmark"), "{text}");
+        assert!(text.contains(TIMEOUT_VAR), "{text}");
+        if let MetaWorldError::WorkerTimeout { pid, .. } = err {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while std::path::Path::new(&format!("/proc/{pid}")).exists()
+                && Instant::now() < deadline
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            assert!(
+                !std::path::Path::new(&format!("/proc/{pid}")).exists(),
+                "the hung worker {pid} was stopped"
+            );
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
