@@ -10,7 +10,8 @@ Usage:
   scripts/save-run.py --run runs/cheetah-vel-macaw-seed0 --eval-json eval-seed0.json \
       --time-log train-seed0.err --name cheetah-vel-macaw-seed0 --method macaw \
       --commit 6446ca8 --machine "2-core AMD EPYC VM, shared with builds" \
-      --command "native meta-train --seed 0" --command "native eval --rollouts 10 --json"
+      --command "native meta-train --seed 0" --command "native eval --rollouts 10 --json" \
+      --quality-json quality.json
 """
 
 import argparse
@@ -65,18 +66,24 @@ def main():
     p.add_argument("--results", default="results", help="results folder (default: results)")
     p.add_argument("--max-rows", type=int, default=1000, help="steps.csv rows kept at most")
     p.add_argument("--force", action="store_true", help="replace an existing summary of that name")
+    p.add_argument("--quality-json", help="output of `native data info --quality --json` for the data "
+                   "(the per-test-task random and best returns of the normalised score)")
     a = p.parse_args()
 
     config = json.load(open(os.path.join(a.run, "config.json"), encoding="utf-8"))
     out = os.path.join(a.results, a.name)
     if os.path.exists(out) and not a.force:
         sys.exit(f"save-run: {out} exists: pass --force to replace it")
-    os.makedirs(out, exist_ok=True)
+    # Everything is checked before anything is written, so a bad input leaves no half summary.
+    try:
+        result = json.load(open(a.eval_json, encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        sys.exit(f"save-run: {a.eval_json} is not the JSON of `native eval --json`: {e}")
+    tasks = config["test_tasks"]
+    for key in ("adapted_per_task", "unadapted_per_task"):
+        if len(result.get(key, [])) != len(tasks):
+            sys.exit(f"save-run: {a.eval_json}: {key} should have one return per test task {tasks}")
     wall, cpu = parse_time_log(a.time_log)
-    shutil.copyfile(os.path.join(a.run, "config.json"), os.path.join(out, "config.json"))
-    shutil.copyfile(os.path.join(a.run, "eval.csv"), os.path.join(out, "eval.csv"))
-    subsample_csv(os.path.join(a.run, "steps.csv"), os.path.join(out, "steps.csv"), a.max_rows)
-    shutil.copyfile(a.eval_json, os.path.join(out, "eval.json"))
     meta = {
         "family": config["env"],
         "method": a.method,
@@ -88,6 +95,18 @@ def main():
         "wall_s": round(wall, 1),
         "cpu_s": round(cpu, 1),
     }
+    if a.quality_json:
+        rows = {q["task"]: q for q in json.load(open(a.quality_json, encoding="utf-8"))}
+        missing = [t for t in tasks if t not in rows or rows[t].get("random") is None]
+        if missing:
+            sys.exit(f"save-run: {a.quality_json} has no random and best returns for test tasks {missing}")
+        meta["random_per_task"] = [rows[t]["random"] for t in tasks]
+        meta["best_per_task"] = [rows[t]["best"] for t in tasks]
+    os.makedirs(out, exist_ok=True)
+    shutil.copyfile(os.path.join(a.run, "config.json"), os.path.join(out, "config.json"))
+    shutil.copyfile(os.path.join(a.run, "eval.csv"), os.path.join(out, "eval.csv"))
+    subsample_csv(os.path.join(a.run, "steps.csv"), os.path.join(out, "steps.csv"), a.max_rows)
+    shutil.copyfile(a.eval_json, os.path.join(out, "eval.json"))
     with open(os.path.join(out, "run.json"), "w", encoding="utf-8") as f:
         json.dump(meta, f, indent=2)
         f.write("\n")

@@ -13,6 +13,7 @@ pub mod mujoco;
 pub mod pearl;
 pub mod plot;
 pub mod record;
+pub mod report;
 pub mod train;
 
 pub use envs::{Env, EnvError, EnvName, StepResult, TaskParams, TaskSplit, EPISODE_LEN};

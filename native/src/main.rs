@@ -129,6 +129,23 @@ enum Command {
     Finetune(native::train::tools::FinetuneArgs),
     /// Few-shot classification with MAML (appendix C.1): weight-transform vs plain layers.
     Fewshot(native::fewshot::FewShotArgs),
+    /// The README's results table from the run summaries under `results/` (printed, checked
+    /// or rewritten, with one learning-curve figure per family).
+    Report {
+        /// Folder of run summaries (`<name>/run.json`, `eval.json`, `eval.csv`, ...; written
+        /// by scripts/save-run.py).
+        #[arg(long, default_value = "results")]
+        results: PathBuf,
+        /// The file holding the generated table between its marker lines.
+        #[arg(long, default_value = "README.md")]
+        readme: PathBuf,
+        /// Fail when the README's table differs from the generated one.
+        #[arg(long, conflicts_with = "write")]
+        check: bool,
+        /// Rewrite the README's table and results/figures/<family>.png.
+        #[arg(long)]
+        write: bool,
+    },
     /// Write the generated glyph set in Omniglot's folder layout (a substitute, not Omniglot).
     FewshotGenerate {
         /// Output folder (gets images_background/ and images_evaluation/).
@@ -202,6 +219,19 @@ fn main() -> ExitCode {
         Command::Finetune(args) => {
             native::train::tools::finetune_command(&models_dir, &args).map_err(Into::into)
         }
+        Command::Report {
+            results,
+            readme,
+            check,
+            write,
+        } => {
+            let mode = match (check, write) {
+                (true, _) => native::report::ReportMode::Check,
+                (_, true) => native::report::ReportMode::Write,
+                _ => native::report::ReportMode::Print,
+            };
+            native::report::report_command(&results, &readme, mode).map_err(Into::into)
+        }
         Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
         Command::FewshotGenerate {
             out,
@@ -216,7 +246,12 @@ fn main() -> ExitCode {
             let mut message = e.to_string();
             let mut source = e.source();
             while let Some(cause) = source {
-                message += &format!(": {cause}");
+                // An error whose message already ends with its cause's (thiserror's
+                // "{path}: {source}") is not told the cause twice.
+                let cause_text = cause.to_string();
+                if !message.ends_with(&cause_text) {
+                    message += &format!(": {cause_text}");
+                }
                 source = cause.source();
             }
             eprintln!("error: {message}");

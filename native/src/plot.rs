@@ -20,6 +20,16 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
+/// One curve with a shaded band around it: (x, y, half-width) points, the band spanning
+/// y - half-width .. y + half-width (a standard error over seeds, say).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Band {
+    /// Legend label.
+    pub name: String,
+    /// Points in x order.
+    pub points: Vec<(f64, f64, f64)>,
+}
+
 const FONT_PATHS: [&str; 3] = [
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
     "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
@@ -93,10 +103,33 @@ pub fn try_line_chart(
     y_label: &str,
     series: &[Series],
 ) -> Result<()> {
+    let bands: Vec<Band> = series
+        .iter()
+        .map(|s| Band {
+            name: s.name.clone(),
+            points: s.points.iter().map(|&(x, y)| (x, y, 0.0)).collect(),
+        })
+        .collect();
+    try_band_chart(path, title, x_label, y_label, &bands)
+}
+
+/// [`line_chart`] with a shaded band around each curve (drawn where a half-width is
+/// non-zero); returns the error instead of warning.
+pub fn try_band_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Band],
+) -> Result<()> {
     register_font()?;
     let all: Vec<(f64, f64)> = series
         .iter()
-        .flat_map(|s| s.points.iter().copied())
+        .flat_map(|s| {
+            s.points
+                .iter()
+                .flat_map(|&(x, y, w)| [(x, y - w.abs()), (x, y + w.abs())])
+        })
         .filter(|(x, y)| x.is_finite() && y.is_finite())
         .collect();
     if all.is_empty() {
@@ -128,9 +161,19 @@ pub fn try_line_chart(
         .map_err(|e| anyhow!("{e:?}"))?;
     for (i, s) in series.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
+        if s.points.iter().any(|p| p.2 != 0.0) {
+            let upper = s.points.iter().map(|&(x, y, w)| (x, y + w.abs()));
+            let lower = s.points.iter().rev().map(|&(x, y, w)| (x, y - w.abs()));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    color.mix(0.2).filled(),
+                )))
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
         chart
             .draw_series(LineSeries::new(
-                s.points.iter().copied(),
+                s.points.iter().map(|&(x, y, _)| (x, y)),
                 color.stroke_width(2),
             ))
             .map_err(|e| anyhow!("{e:?}"))?
@@ -148,5 +191,19 @@ pub fn try_line_chart(
         .map_err(|e| anyhow!("{e:?}"))?;
     root.present()
         .map_err(|e| anyhow!("writing {}: {e:?}", path.display()))?;
+    Ok(())
+}
+
+/// [`try_band_chart`] that warns instead of failing, as [`line_chart`].
+pub fn band_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Band],
+) -> Result<()> {
+    if let Err(e) = try_band_chart(path, title, x_label, y_label, series) {
+        eprintln!("warning: no plot {}: {e:#}", path.display());
+    }
     Ok(())
 }
