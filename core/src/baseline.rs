@@ -174,6 +174,13 @@ impl<B: Backend> MultiTaskLearner<B> {
         value + policy
     }
 
+    /// Replaces the parameters (keeping the optimiser's moments): how two learners that
+    /// update different groups hand the networks to each other.
+    pub fn set_params(&mut self, params: Params<B>) {
+        self.host = params.to_host();
+        self.params = params;
+    }
+
     /// [`Self::step`], returning the value and policy losses (means over tasks) separately.
     pub fn step_losses(&mut self, batch: &TaskBatch<B>) -> (f64, f64) {
         let leaves = Params::<Autodiff<B>>::leaves(&self.params);

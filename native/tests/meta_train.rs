@@ -311,6 +311,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         offline_batch: 16,
         eval_rollouts: 1,
         seed: 0,
+        ..Default::default()
     };
     let buffers = train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
     let curves = native::train::finetune::fine_tune_tasks(
@@ -329,6 +330,36 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     assert_ne!(
         curves[0].returns[0].1, curves[0].returns[1].1,
         "training changed the policy"
+    );
+
+    // The authors' procedure: the same offline adaptation (equal step-0 return), nothing
+    // changes during the 25 rounds of burn-in (the return after 26 trajectories, 5,200 steps,
+    // is the step-0 one), and the first round of updates comes after the 27th trajectory.
+    use native::train::finetune::{FineTuneOnline, Procedure};
+    let authors = Procedure::Authors.settings(FineTuneOnline {
+        report_at: vec![0, 5_200, 5_400],
+        eval_rollouts: 1,
+        seed: 0,
+        offline_batch: 16,
+        ..FineTuneOnline::default()
+    });
+    assert_eq!((authors.grad_steps, authors.warmup_trajectories), (100, 27));
+    let curves_authors = native::train::finetune::fine_tune_tasks(
+        EnvName::CheetahVel,
+        &models,
+        &exported,
+        &[2],
+        &buffers,
+        &authors,
+    )
+    .unwrap();
+    let r: Vec<(u64, f64)> = curves_authors[0].returns.clone();
+    assert_eq!(r.iter().map(|x| x.0).collect::<Vec<_>>(), [0, 5_200, 5_400]);
+    assert_eq!(r[0].1, curves[0].returns[0].1, "same offline adaptation");
+    assert_eq!(r[1].1, r[0].1, "no update during the burn-in");
+    assert_ne!(
+        r[2].1, r[1].1,
+        "the first round of updates changed the policy"
     );
 }
 

@@ -274,6 +274,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         offline_batch: 16,
         eval_rollouts: 1,
         seed: 0,
+        ..Default::default()
     };
     let buffers = native::train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
     let ckpt = std::fs::read(checkpoint_path(&full_dir)).unwrap();
@@ -304,12 +305,21 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         data: data.clone(),
         out: None,
         seed: 0,
+        procedure: Default::default(),
     };
     let err = native::train::tools::finetune_command(&models, &args).unwrap_err();
     assert!(
         format!("{err:#}").contains("trained on cheetah-vel"),
         "{err:#}"
     );
+    // The authors' procedure is MACAW's: asked of PEARL, an error that says so.
+    let authors = native::train::tools::FinetuneArgs {
+        env: None,
+        procedure: native::train::finetune::Procedure::Authors,
+        ..args
+    };
+    let err = native::train::tools::finetune_command(&models, &authors).unwrap_err();
+    assert!(format!("{err:#}").contains("--procedure"), "{err:#}");
     // A corrupt checkpoint is an error that says what it is.
     let err = native::pearl::finetune::fine_tune_tasks(
         EnvName::CheetahVel,

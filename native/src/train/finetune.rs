@@ -1,11 +1,22 @@
-//! Online fine-tuning after offline adaptation (the paper's appendix D.4, Table 2): adapt on
-//! 256 offline transitions of the test task, then alternate one 200-step trajectory of the
-//! current policy (Gaussian with the policy's fixed std) and 100 gradient steps of the MACAW
-//! losses (MC value regression, AWR with advantages from the current value function) on
-//! everything gathered so far, the offline batch included; no training until 5 online
-//! trajectories are in. Learning rates and batch size are those of the outer loop (value
-//! 1e-5, policy 1e-4, 256 transitions). The deterministic return is reported at the chosen
-//! numbers of extra environment steps.
+//! Online fine-tuning after offline adaptation (Table 2), in two procedures
+//! ([`Procedure`]):
+//!
+//! - `appendix` (the paper's appendix D.4): adapt on 256 offline transitions of the test
+//!   task, then alternate one 200-step trajectory of the current policy (Gaussian with the
+//!   policy's fixed std) and 100 gradient steps of the MACAW losses (MC value regression,
+//!   AWR with advantages from the current value function) on everything gathered so far,
+//!   the offline batch included; no training until 5 online trajectories are in. Learning
+//!   rates and batch size are those of the outer loop (value 1e-5, policy 1e-4, 256).
+//! - `authors` (what the authors' code runs, `eval_macaw(ft='online')`): the same offline
+//!   adaptation, then Adam 1e-5 for the value function and for the policy; per round one
+//!   exploratory trajectory, then, once more than 25 rounds are done (27 trajectories in),
+//!   100 value steps followed by 200 policy steps, each on a fresh uniform batch of 256.
+//!   Their replay buffer is built from the 256 offline transitions but its counters are
+//!   reset (`_stored_steps = 0`, `_write_location = 0`), so it samples only online
+//!   transitions: here the online pool likewise starts empty.
+//!
+//! Both report the deterministic return (mean action) at the chosen numbers of extra
+//! environment steps.
 
 use std::path::Path;
 
@@ -21,9 +32,51 @@ use serde::{Deserialize, Serialize};
 use super::eval::rollout;
 use crate::envs::{self, EnvName};
 
+/// Which online fine-tuning MACAW runs (see the module documentation).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Procedure {
+    /// The paper's appendix D.4: outer-loop learning rates, 100 steps per trajectory after
+    /// 5 trajectories, offline batch in the pool.
+    #[default]
+    Appendix,
+    /// The authors' code: Adam 1e-5 for both networks, 100 value then 200 policy steps per
+    /// trajectory after 25 rounds of burn-in, only online transitions sampled.
+    Authors,
+}
+
+/// The authors' fine-tuning learning rate, for the value function and the policy.
+pub const AUTHORS_LR: f64 = 1e-5;
+/// Rounds of the authors' burn-in: updates start in the round whose index exceeds it.
+pub const AUTHORS_BURN_IN: usize = 25;
+
+impl Procedure {
+    /// Settings of this procedure that differ from [`FineTuneOnline::default`]'s
+    /// (`grad_steps` is the number of value steps; the authors' policy takes twice as many).
+    pub fn settings(self, base: FineTuneOnline) -> FineTuneOnline {
+        match self {
+            Procedure::Appendix => FineTuneOnline {
+                procedure: self,
+                ..base
+            },
+            Procedure::Authors => FineTuneOnline {
+                procedure: self,
+                grad_steps: 100,
+                // Round i (from 0) gathers trajectory i + 1 and updates when i > 25.
+                warmup_trajectories: AUTHORS_BURN_IN + 2,
+                batch_size: 256,
+                ..base
+            },
+        }
+    }
+}
+
 /// Settings of online fine-tuning.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FineTuneOnline {
+    /// The procedure (appendix or authors').
+    #[serde(default)]
+    pub procedure: Procedure,
     /// Extra environment steps after which the return is reported (ascending; the last is
     /// the budget).
     pub report_at: Vec<u64>,
@@ -44,6 +97,7 @@ pub struct FineTuneOnline {
 impl Default for FineTuneOnline {
     fn default() -> Self {
         Self {
+            procedure: Procedure::Appendix,
             report_at: vec![0, 20_000],
             grad_steps: 100,
             warmup_trajectories: 5,
@@ -141,6 +195,14 @@ pub(crate) trait OnlineLearner {
     fn gather(&mut self, env: &mut dyn envs::Env) -> Result<u64>;
     /// One gradient step on the data gathered so far.
     fn train_step(&mut self) -> Result<()>;
+    /// The updates after one gathered trajectory: `steps` gradient steps unless the learner
+    /// says otherwise.
+    fn train_round(&mut self, steps: usize) -> Result<()> {
+        for _ in 0..steps {
+            self.train_step()?;
+        }
+        Ok(())
+    }
 }
 
 /// The appendix D.4 loop on one task: report the deterministic return whenever the number
@@ -188,9 +250,7 @@ pub(crate) fn online_loop(
         bar.inc(steps);
         trajectories += 1;
         if trajectories >= settings.warmup_trajectories {
-            for _ in 0..settings.grad_steps {
-                learner.train_step()?;
-            }
+            learner.train_round(settings.grad_steps)?;
         }
     }
     Ok(curve)
@@ -200,7 +260,12 @@ pub(crate) fn online_loop(
 /// the offline batch plus every online transition.
 struct MacawOnline {
     task: usize,
+    /// Appendix: the learner of both networks; authors': the value function's (the
+    /// policy's learning rate 0).
     learner: MultiTaskLearner<Cpu>,
+    /// Authors': the policy's learner (the value function's learning rate 0); the two hand
+    /// the parameters to each other after their steps.
+    policy_learner: Option<MultiTaskLearner<Cpu>>,
     adapted: MacawModel<Cpu>,
     pool: HostBatch,
     online: TaskBuffer,
@@ -231,11 +296,49 @@ impl OnlineLearner for MacawOnline {
     }
 
     fn train_step(&mut self) -> Result<()> {
+        let batch = self.sample()?;
+        let (v, p) = self.learner.step_losses(&batch);
+        self.check(v, p)
+    }
+
+    fn train_round(&mut self, steps: usize) -> Result<()> {
+        if self.policy_learner.is_none() {
+            for _ in 0..steps {
+                self.train_step()?;
+            }
+            return Ok(());
+        }
+        // The authors' round: value steps, then twice as many policy steps.
+        for _ in 0..steps {
+            self.train_step()?;
+        }
+        let mut policy = self.policy_learner.take().expect("checked above");
+        policy.set_params(self.learner.params.clone());
+        let result = (0..2 * steps).try_for_each(|_| {
+            let batch = self.sample()?;
+            let (v, p) = policy.step_losses(&batch);
+            self.check(v, p)
+        });
+        self.learner.set_params(policy.params.clone());
+        self.policy_learner = Some(policy);
+        result
+    }
+}
+
+impl MacawOnline {
+    /// A uniform batch of `batch_size` transitions of the pool.
+    fn sample(&mut self) -> Result<TaskBatch<Cpu>> {
+        anyhow::ensure!(self.pool.len > 0, "task {}: nothing to train on", self.task);
         let idx: Vec<usize> = (0..self.batch_size)
             .map(|_| self.rng.random_range(0..self.pool.len))
             .collect();
-        let batch = TaskBatch::<Cpu>::from_host(&[self.pool.select(&idx)], &Default::default())?;
-        let (v, p) = self.learner.step_losses(&batch);
+        Ok(TaskBatch::<Cpu>::from_host(
+            &[self.pool.select(&idx)],
+            &Default::default(),
+        )?)
+    }
+
+    fn check(&self, v: f64, p: f64) -> Result<()> {
         anyhow::ensure!(
             v.is_finite() && p.is_finite(),
             "fine-tuning losses went non-finite on task {} (value {v}, policy {p})",
@@ -274,22 +377,45 @@ pub fn fine_tune_task(
     let (initial, rng) = offline_start(offline, task, settings)?;
     let initial = offline.gather(&initial);
     let adapted = Adapter::new(model.clone()).adapt_to_plain_model(&initial, &device)?;
-    let lrs = FineTuneConfig {
-        steps: settings.grad_steps,
-        value_lr: config.outer.value_lr,
-        policy_lr: config.outer.policy_lr,
+    let learner_with = |value_lr: f64, policy_lr: f64| {
+        let lrs = FineTuneConfig {
+            steps: settings.grad_steps,
+            value_lr,
+            policy_lr,
+        };
+        MultiTaskLearner::for_fine_tuning(
+            adapted.layout.clone(),
+            adapted.info.config.clone(),
+            adapted.params.clone(),
+            &lrs,
+        )
     };
-    let learner = MultiTaskLearner::for_fine_tuning(
-        adapted.layout.clone(),
-        adapted.info.config.clone(),
-        adapted.params.clone(),
-        &lrs,
-    );
+    let (learner, policy_learner, pool) = match settings.procedure {
+        Procedure::Appendix => (
+            learner_with(config.outer.value_lr, config.outer.policy_lr),
+            None,
+            initial,
+        ),
+        Procedure::Authors => (
+            learner_with(AUTHORS_LR, 0.0),
+            Some(learner_with(0.0, AUTHORS_LR)),
+            HostBatch {
+                len: 0,
+                obs: Vec::new(),
+                actions: Vec::new(),
+                mc_return: Vec::new(),
+                terminal_obs: Vec::new(),
+                terminal_discount: Vec::new(),
+                ..initial
+            },
+        ),
+    };
     let mut online = MacawOnline {
         task,
         learner,
+        policy_learner,
         adapted,
-        pool: initial,
+        pool,
         online: TaskBuffer::new(offline.obs_dim, offline.act_dim),
         batch_size: settings.batch_size,
         policy_std: config.loss.policy_std,

@@ -391,6 +391,12 @@ pub struct FinetuneArgs {
     /// Seed of the offline batch, exploration and updates.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// MACAW's procedure: `appendix` (the paper's D.4: outer-loop learning rates, 100 steps
+    /// per trajectory after 5 trajectories) or `authors` (the authors' code: Adam 1e-5 for
+    /// both networks, 100 value and 200 policy steps per trajectory after 25 rounds of
+    /// burn-in, only online transitions sampled).
+    #[arg(long, value_enum, default_value = "appendix")]
+    pub procedure: super::finetune::Procedure,
 }
 
 /// One row of the fine-tuning CSV.
@@ -444,6 +450,9 @@ fn pearl_env(checkpoint: &Path, asked: Option<&str>) -> Result<EnvName> {
 
 /// `native finetune`.
 pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
+    if a.procedure != super::finetune::Procedure::Appendix && a.algo == FinetuneAlgo::Pearl {
+        bail!("--procedure chooses MACAW's fine-tuning; PEARL+FT has one procedure (leave it out)");
+    }
     crate::limits::count_usize(
         "--eval-rollouts",
         a.eval_rollouts,
@@ -505,12 +514,19 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     report_at.sort_unstable();
     report_at.dedup();
     let buffers = load_buffers(&a.data, env, &tasks)?;
-    let settings = FineTuneOnline {
+    let settings = a.procedure.settings(FineTuneOnline {
         report_at: report_at.clone(),
         eval_rollouts: a.eval_rollouts,
         seed: a.seed,
         ..FineTuneOnline::default()
-    };
+    });
+    eprintln!(
+        "fine-tuning procedure: {}",
+        match settings.procedure {
+            super::finetune::Procedure::Appendix => "appendix (the paper's D.4)",
+            super::finetune::Procedure::Authors => "authors (the authors' code)",
+        }
+    );
     let curves = match &learner {
         Tuned::Macaw(model) => {
             fine_tune_tasks(env, models_dir, model, &tasks, &buffers, &settings)?
