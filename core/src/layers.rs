@@ -12,7 +12,6 @@
 //! The leading dimension of every state tensor is the task: `1` for the shared meta-parameters
 //! (broadcast over tasks) and `T` once adapted.
 
-use burn::tensor::activation::softplus;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
@@ -58,9 +57,26 @@ pub struct LayerState<B: Backend> {
     corrections: Vec<Correction<B>>,
 }
 
+/// softplus(x) = ln(1 + e^x), written so that it keeps f32's relative precision: for
+/// x <= 0 `ln_1p(e^x)`, for x > 0 `x + ln_1p(e^-x)`, the value of the host engine's
+/// `fast::kernels::Real::softplus`. burn's `activation::softplus` computes `ln(e^x + 1)`,
+/// which at a trained model's raw step sizes (about -10.7, a step of 2.3e-5) is off by about
+/// 2e-3 relative because `e^x + 1` rounds. The two branches are selected by a mask rather
+/// than summed (`max(x, 0) + ln_1p(e^-|x|)` is the same value, but its gradient subtracts
+/// 0.5 from 0.5 and loses sigmoid(x) below about -15); each branch sees only its own
+/// inputs (the others set to 0), so neither overflows nor passes a NaN gradient.
+pub fn softplus<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    let positive = x.clone().greater_elem(0.0);
+    let xn = x.clone().mask_fill(positive.clone(), 0.0);
+    let xp = x.mask_fill(positive.clone().bool_not(), 0.0);
+    let below = xn.exp().log1p();
+    let above = xp.clone() + xp.neg().exp().log1p();
+    below.mask_where(positive, above)
+}
+
 /// Step sizes softplus(raw) of a layer, each `[1, 1]`: (z, W, b) or (W, b).
 fn step_sizes<B: Backend>(spec: &LayerSpec, params: &Params<B>) -> Vec<Tensor<B, 2>> {
-    let raw = softplus(params.tensors[spec.step].clone(), 1.0);
+    let raw = softplus(params.tensors[spec.step].clone());
     let n = raw.dims()[1];
     (0..n).map(|i| raw.clone().narrow(1, i, 1)).collect()
 }
@@ -270,4 +286,62 @@ pub fn split_theta<B: Backend>(
         .narrow(1, nw, spec.d_out)
         .reshape([t, 1, spec.d_out]);
     (w, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Tensor, TensorData};
+
+    use crate::CpuAutodiff;
+
+    /// softplus in f64.
+    fn softplus_f64(x: f64) -> f64 {
+        x.max(0.0) + (-x.abs()).exp().ln_1p()
+    }
+
+    fn sigmoid_f64(x: f64) -> f64 {
+        if x >= 0.0 {
+            1.0 / (1.0 + (-x).exp())
+        } else {
+            x.exp() / (1.0 + x.exp())
+        }
+    }
+
+    /// The stable softplus and its autodiff gradient agree with f64 to f32 precision at the
+    /// raw step sizes of trained models (-10 .. -20), at 0 and at positive values; burn's
+    /// `ln(e^x + 1)` does not (which is why the stable one exists).
+    #[test]
+    fn stable_softplus_and_its_gradient_match_f64() {
+        let xs: Vec<f32> = vec![
+            -40.0, -20.0, -15.0, -12.0, -10.7, -10.0, -3.0, -0.5, 0.0, 0.5, 3.0, 10.0, 20.0, 40.0,
+        ];
+        let n = xs.len();
+        let device = Default::default();
+        let x = Tensor::<CpuAutodiff, 2>::from_data(TensorData::new(xs.clone(), [1, n]), &device)
+            .require_grad();
+        let y = super::softplus(x.clone());
+        let grads = y.clone().sum().backward();
+        let values: Vec<f32> = y.inner().into_data().into_vec().unwrap();
+        let slopes: Vec<f32> = x.grad(&grads).unwrap().into_data().into_vec().unwrap();
+        let rel = |got: f32, want: f64| ((got as f64 - want) / want).abs();
+        for (i, &xi) in xs.iter().enumerate() {
+            let (v, g) = (softplus_f64(xi as f64), sigmoid_f64(xi as f64));
+            assert!(
+                rel(values[i], v) < 1e-6,
+                "softplus({xi}) = {} vs {v}",
+                values[i]
+            );
+            assert!(
+                rel(slopes[i], g) < 1e-6,
+                "softplus'({xi}) = {} vs {g}",
+                slopes[i]
+            );
+        }
+        // burn's own softplus loses about 1e-3 relative at -10.7 (and more further out).
+        let naive: Vec<f32> = burn::tensor::activation::softplus(x.inner(), 1.0)
+            .into_data()
+            .into_vec()
+            .unwrap();
+        assert!(rel(naive[4], softplus_f64(-10.7f32 as f64)) > 1e-4);
+    }
 }

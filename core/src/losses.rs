@@ -2,7 +2,6 @@
 //! loop uses the derivatives; the outer loop lets autodiff differentiate the losses).
 //! Every loss is returned per task (`[T]`): a mean over the task's batch.
 
-use burn::tensor::activation::softplus;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
@@ -74,9 +73,10 @@ pub fn awr_grad<B: Backend>(
     (mean - act).mul(weights).div_scalar(n * var)
 }
 
-/// Advantage-regression coefficient softplus(c): `[1, 1]`.
+/// Advantage-regression coefficient softplus(c): `[1, 1]` (the stable
+/// [`crate::layers::softplus`]).
 pub fn adv_coef<B: Backend>(raw: Tensor<B, 2>) -> Tensor<B, 2> {
-    softplus(raw, 1.0)
+    crate::layers::softplus(raw)
 }
 
 /// Advantage regression softplus(c) * mean (head - A)^2, with raw (unnormalised) advantages.

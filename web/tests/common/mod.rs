@@ -409,8 +409,19 @@ pub fn hostile_inputs_are_errors() {
         p.bench_act(&e.obs[..2], 10_000_001),
         "at most 10000000 iterations",
     );
-    // Finite observations so large that the policy's output is NaN.
-    expect_err(p.act(&[f32::MAX, -f32::MAX]), "action contains NaN");
+    // Finite observations so large that the policy's layers overflow: an action in
+    // [-1, 1] (tanh saturates) or an error that says the action is not finite, never NaN.
+    match p.act(&[f32::MAX, -f32::MAX]) {
+        Ok(action) => assert!(
+            action.iter().all(|v| v.is_finite() && v.abs() <= 1.0),
+            "{action:?}"
+        ),
+        Err(e) => assert!(
+            e.message().contains("action contains NaN"),
+            "{}",
+            e.message()
+        ),
+    }
 
     // None of that changed the policy.
     assert!(!p.adapted());
