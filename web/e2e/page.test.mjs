@@ -1,14 +1,21 @@
 // End-to-end: the demo page in headless Chromium.
-// - The top part loads the wasm package and a model (the exported Cheetah-Vel model, or the
-//   test fixture while there is none), adapts on a batch file, rolls out, runs the
-//   Cheetah-size benchmark and leaves web/test-results/page.png.
-// - The Cheetah-Vel part (mujoco-js, three.js) adapts the exported model on every test
-//   task's exported batch (models/cheetah-vel/batches/task-<k>.safetensors), rolls out the
-//   unadapted and the adapted policy in MuJoCo, requires the adapted return to beat the
-//   unadapted one on average over the tasks, checks the page's adapted actions against the
-//   native ones (tests/fixtures/cheetah-vel.expected.json, to 1e-4) and leaves
-//   web/test-results/cheetah.png. MACAW_CHEETAH_DIR (relative to the repository root)
-//   points it at another export folder.
+// - The landing view as a new user opens it: the meta-policy runs at once in MuJoCo, the task
+//   picker comes first, one click adapts and shows the unadapted and adapted returns and the
+//   gain, the other parts stay folded; no console error and no failed request
+//   (web/test-results/landing.png, adapted.png).
+// - The page against native: the committed Cheetah-Vel model, rolled out from native's reset
+//   states (seeds 0, 1, 2) on MuJoCo 3.17.0 in the page, gives the returns of `native eval`
+//   (e2e/fixtures/cheetah-vel-eval.json, written by e2e/native-reference.mjs; tolerances
+//   below); the page's adapted actions equal the native ones on the same batch
+//   (tests/fixtures/cheetah-vel.expected.json, to 1e-4); the adapted mean return beats the
+//   unadapted one (web/test-results/cheetah.png). MACAW_CHEETAH_DIR (relative to the
+//   repository root) points the return check at another export folder (then only the mean
+//   is checked).
+// - Your own files: the committed model and its batches through the file picker
+//   (setInputFiles) and through drag and drop give native's unadapted returns and adapt; a file that is no model
+//   (a batch file, a text file) and a batch that is no batch file are reported, naming the
+//   file, and the page keeps the model it had.
+// - The model form (URLs): load, adapt, roll out, benchmark; a corrupt model is an error.
 // - The recorded-episodes path of the Cheetah-Vel part.
 // - WebGPU (Chromium's software adapter): the same Cheetah-Vel run with adaptation on the GPU,
 //   its adapted actions against the native ones (to 1e-4), the benchmark's GPU timings; and
@@ -18,22 +25,137 @@ import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { existsSync, mkdirSync, readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
-import { ROOT, runPage } from './browser.mjs';
+import { ROOT, runPage, withPage } from './browser.mjs';
 
 const OUT = fileURLToPath(new URL('../test-results/', import.meta.url));
 const DIR = process.env.MACAW_CHEETAH_DIR ?? 'models/cheetah-vel';
 const MODEL = `${DIR}/model.safetensors`;
 const REFERENCE = 'web/tests/fixtures/cheetah-vel.expected.json';
 const TOL = 1e-4;
+const NATIVE = 'web/e2e/fixtures/cheetah-vel-eval.json';
+const native = JSON.parse(readFileSync(`${ROOT}/${NATIVE}`, 'utf8'));
+// Page against native eval (same model, start states and MuJoCo version).
+// - Unadapted: the same policy. Its actions agree with native's to about 1e-6 (wasm and native
+//   sum floats in another order), so each of the 15 rollouts must match native's: the first
+//   PREFIX_STEPS per-step rewards to PREFIX_TOL and the return to UNADAPTED_TOL (measured:
+//   at most 1.2e-5 over 200 steps).
+// - Adapted: not the same policy. `native eval --batches` adapts on 256 indices drawn with
+//   replacement from the 256-transition batch (TaskBuffer::uniform_indices, its seeded RNG),
+//   the page on the batch itself (each transition once), so the two adapted policies differ
+//   (first-step rewards by up to 1.4) and single rollouts by up to 136 (task 15, where one of
+//   them falls over). Only the mean adapted return over the 15 rollouts is compared, to
+//   ADAPTED_MEAN_TOL (measured: 0.7). Adaptation on the same batch is checked through the
+//   actions instead (cheetah-vel.expected.json, 1e-4).
+const PREFIX_STEPS = 30;
+const PREFIX_TOL = 1e-4;
+const UNADAPTED_TOL = 1e-2;
+const ADAPTED_MEAN_TOL = 10;
+// The page's displayed returns have one decimal.
+const SHOWN_TOL = 0.05 + UNADAPTED_TOL;
+// The task the page opens on (www/main.js CHEETAH.landingTask).
+const LANDING = 23;
 // Rollouts per task (start seeds 2, 3, ...); the mean over tasks and rollouts is compared.
 const ROLLOUTS = Number(process.env.MACAW_CHEETAH_ROLLOUTS ?? 3);
 
-const errorsOf = (r) => `page errors; log:\n${r.log}\nconsole:\n${r.console.join('\n')}`;
+const errorsOf = (r) => `page errors; log:\n${r.log}\nconsole:\n${r.console.join('\n')}\nfailed:\n${r.failed.join('\n')}`;
+// No console error, no page error, no failed request, no HTTP error, no request leaving the
+// local server.
+function assertClean(r) {
+  const bad = r.console.filter((m) => /^(error|pageerror):/.test(m));
+  assert.deepEqual(bad, [], `console errors:\n${bad.join('\n')}`);
+  assert.deepEqual(r.failed, [], `failed requests:\n${r.failed.join('\n')}`);
+  assert.deepEqual(r.foreign, [], `requests outside the local server:\n${r.foreign.join('\n')}`);
+}
+const nativeRun = (task, seed) => native.rollouts.find((x) => x.task === task && x.seed === seed);
+// Largest difference of the first n per-step rewards.
+const prefixDiff = (a, b, n) => Math.max(...a.slice(0, n).map((v, i) => Math.abs(v - b[i])));
+
+// Reads the page's visible state: the result boxes, the folds, the task picker, whether the
+// scene has content (distinct colours in the WebGL canvas) and the replay's step.
+async function pageState(page) {
+  return page.evaluate(() => {
+    const $ = (id) => document.getElementById(id);
+    const canvas = $('cheetah-view');
+    const copy = document.createElement('canvas');
+    copy.width = canvas.width;
+    copy.height = canvas.height;
+    const g = copy.getContext('2d');
+    g.drawImage(canvas, 0, 0);
+    const px = g.getImageData(0, 0, copy.width, copy.height).data;
+    const colours = new Set();
+    for (let i = 0; i < px.length; i += 4 * 97) colours.add((px[i] << 16) | (px[i + 1] << 8) | px[i + 2]);
+    const controls = [...document.querySelectorAll('select, input, button')];
+    return {
+      meta: $('ret-meta').textContent, adapted: $('ret-adapted').textContent, gain: $('ret-gain').textContent,
+      note: $('gain-note').textContent, status: $('status').textContent, model: $('model-name').textContent,
+      open: ['more', 'own', 'bench-fold'].filter((id) => $(id).open),
+      firstControl: controls[0].id,
+      task: $('cheetah-task').value,
+      tasks: [...$('cheetah-task').options].map((o) => Number(o.value)),
+      colours: colours.size,
+      stats: $('cheetah-stats').textContent,
+      frames: window.macaw.frames ?? 0,
+      results: JSON.parse(JSON.stringify(window.macaw)),
+    };
+  });
+}
+
+const near = (a, b, tol) => Math.abs(a - b) <= tol;
+
+test('landing: the meta-policy runs at once; one click adapts and shows the gain', async () => {
+  mkdirSync(OUT, { recursive: true });
+  const r = await withPage('', async (page, info) => {
+    await page.waitForFunction(() => window.macaw?.landing && window.macaw.frames > 5, null, { timeout: 300_000 });
+    const before = await pageState(page);
+    await page.waitForFunction((n) => window.macaw.frames > n + 3, before.frames);
+    const later = await pageState(page);
+    await page.screenshot({ path: OUT + 'landing.png' });
+    await page.click('#cheetah-run');
+    await page.waitForFunction(() => window.macaw.adaptClicks === 1, null, { timeout: 300_000 });
+    await page.waitForFunction(() => window.macaw.frames > 0);
+    const adapted = await pageState(page);
+    await page.screenshot({ path: OUT + 'adapted.png' });
+    await page.selectOption('#cheetah-task', '2');
+    await page.waitForFunction(() => window.macaw.landing.task === 2);
+    const other = await pageState(page);
+    return { ...info, before, later, adapted, other };
+  });
+  assertClean(r);
+  const { before, later, adapted, other } = r;
+  // Opens onto the simulation: picker first, folds closed, the meta-policy already running.
+  assert.equal(before.status, '', 'no error shown');
+  assert.equal(before.firstControl, 'cheetah-task', 'the test-task picker comes first');
+  assert.deepEqual(before.open, [], 'the other parts are folded');
+  assert.deepEqual(before.tasks, [2, 7, 15, 23, 26]);
+  assert.equal(before.task, String(LANDING));
+  assert.match(before.model, /models\/cheetah-vel\/model\.safetensors/);
+  assert.ok(before.colours > 20, `the scene is drawn (${before.colours} colours)`);
+  assert.notEqual(later.stats, before.stats, 'the replay runs');
+  assert.equal(before.adapted, 'press Adapt');
+  const nl = nativeRun(LANDING, 0);
+  assert.ok(near(Number(before.meta), nl.unadapted.ret, SHOWN_TOL),
+    `unadapted return ${before.meta}, native ${nl.unadapted.ret}`);
+  // One click: adapted, the returns and the gain shown; the adapted one beats the unadapted one.
+  const run = adapted.results.cheetah.runs[0];
+  assert.equal(run.task, LANDING);
+  assert.equal(adapted.adapted, run.ret.toFixed(1));
+  assert.equal(adapted.meta, run.metaRet.toFixed(1));
+  assert.equal(Number(adapted.gain), Number((run.ret - run.metaRet).toFixed(1)));
+  assert.ok(run.ret > run.metaRet + 50, `adapted ${run.ret} vs unadapted ${run.metaRet}`);
+  assert.match(adapted.note, /adapted on 256 offline transitions on the CPU/);
+  assert.ok(near(run.metaRet, nl.unadapted.ret, UNADAPTED_TOL), `unadapted ${run.metaRet}, native ${nl.unadapted.ret}`);
+  // Another task: back to the meta-policy on it.
+  assert.equal(other.adapted, 'press Adapt');
+  assert.ok(near(Number(other.meta), nativeRun(2, 0).unadapted.ret, SHOWN_TOL), `task 2: ${other.meta}`);
+  console.log(`landing: task ${LANDING} unadapted ${before.meta}, after one click adapted ${adapted.adapted} ` +
+    `(gain ${adapted.gain}); native eval ${nl.unadapted.ret.toFixed(1)} / ${nl.adapted.ret.toFixed(1)}`);
+});
 
 test('page loads a model, adapts, rolls out and benchmarks', async () => {
   mkdirSync(OUT, { recursive: true });
   const r = await runPage('auto=1&bench=1&runs=5', { screenshot: OUT + 'page.png' });
   assert.deepEqual(r.errors, [], errorsOf(r));
+  assertClean(r);
   assert.ok(r.model && r.model.obsDim > 0 && r.model.actDim > 0, 'model info');
   assert.ok(Number.isFinite(r.adaptMs) && r.adaptMs >= 0, 'adaptation time');
   if (r.model.envId === 'point-goal') {
@@ -68,7 +190,42 @@ async function pageActions(ref) {
 
 const largestDiff = (a, b) => Math.max(...a.flatMap((row, i) => row.map((v, j) => Math.abs(v - b[i][j]))));
 
-test('Cheetah-Vel: adapted on the exported test-task batches beats unadapted in MuJoCo', async () => {
+// The page's rollouts of every (task, seed) against native eval's; returns the table.
+function compareWithNative(runs, seeds) {
+  const rows = [];
+  for (const t of runs) {
+    for (const seed of seeds) {
+      const n = nativeRun(t.task, seed);
+      assert.ok(n, `no native rollout for task ${t.task}, seed ${seed}`);
+      for (const [kind, ret, rewards, nat] of [
+        ['adapted', t.rets[seed], t.rewards[seed], n.adapted],
+        ['unadapted', t.metaRets[seed], t.metaRewards[seed], n.unadapted],
+      ]) {
+        const prefix = prefixDiff(rewards, nat.rewards, PREFIX_STEPS);
+        rows.push({ task: t.task, seed, kind, ret, native: nat.ret, diff: ret - nat.ret, prefix });
+      }
+    }
+  }
+  const table = rows.map((x) => `  task ${String(x.task).padStart(2)} seed ${x.seed} ${x.kind.padEnd(9)}: ` +
+    `page ${x.ret.toFixed(3).padStart(9)}, native ${x.native.toFixed(3).padStart(9)}, ` +
+    `diff ${x.diff.toExponential(2).padStart(9)}; first ${PREFIX_STEPS} rewards within ${x.prefix.toExponential(2)}`).join('\n');
+  console.log(`page vs native eval, per rollout:\n${table}`);
+  for (const x of rows.filter((r) => r.kind === 'unadapted')) {
+    assert.ok(x.prefix <= PREFIX_TOL, `task ${x.task} seed ${x.seed} unadapted: the first ${PREFIX_STEPS} ` +
+      `rewards differ from native by ${x.prefix}\n${table}`);
+    assert.ok(Math.abs(x.diff) <= UNADAPTED_TOL, `task ${x.task} seed ${x.seed} unadapted: return ${x.ret} vs ` +
+      `native ${x.native}\n${table}`);
+  }
+  const k = rows.filter((x) => x.kind === 'adapted');
+  const d = mean(k.map((x) => x.ret)) - mean(k.map((x) => x.native));
+  console.log(`mean adapted return over ${k.length} rollouts: page ${mean(k.map((x) => x.ret)).toFixed(3)}, ` +
+    `native eval ${mean(k.map((x) => x.native)).toFixed(3)} (difference ${d.toFixed(3)}, tolerance ${ADAPTED_MEAN_TOL})`);
+  assert.ok(Math.abs(d) <= ADAPTED_MEAN_TOL, `mean adapted return differs from native by ${d}\n${table}`);
+  return rows;
+}
+const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
+
+test('Cheetah-Vel: the page gives native eval\'s returns; adapted beats unadapted', async () => {
   assert.ok(existsSync(`${ROOT}/${MODEL}`), `${MODEL} is missing: export it with \`native meta-train\``);
   const ref = JSON.parse(readFileSync(`${ROOT}/${REFERENCE}`, 'utf8'));
   assert.equal(ref.model, MODEL, `${REFERENCE} was made for ${ref.model}`);
@@ -77,6 +234,16 @@ test('Cheetah-Vel: adapted on the exported test-task batches beats unadapted in 
     `&cheetahTask=all&cheetahRollouts=${ROLLOUTS}`;
   const r = await runPage(query, { screenshot: OUT + 'cheetah.png', evaluate: [pageActions, ref] });
   assert.deepEqual(r.errors, [], errorsOf(r));
+  assertClean(r);
+  assert.equal(r.cheetahSetup.mujocoVersion, '3.17.0', 'the page runs the MuJoCo version of native');
+
+  // The page starts where native's reset starts (web/www/start-states.json).
+  const starts = JSON.parse(readFileSync(`${ROOT}/web/www/start-states.json`, 'utf8')).starts;
+  for (const seed of native.seeds) {
+    const n = native.rollouts.find((x) => x.seed === seed);
+    assert.deepEqual([starts[seed].qpos, starts[seed].qvel], [n.qpos0, n.qvel0],
+      `start state of seed ${seed} is not native's: rerun \`node web/e2e/native-reference.mjs\``);
+  }
 
   // The page's adaptation equals the native one on the same model and batch.
   const e = r.evaluated;
@@ -109,6 +276,93 @@ test('Cheetah-Vel: adapted on the exported test-task batches beats unadapted in 
     `model ${(s.modelBytes / 1048576).toFixed(1)} MiB: fetch ${s.fetchMs.toFixed(0)} ms, load ${s.loadMs.toFixed(1)} ms`);
   assert.ok(c.meanRet > c.meanMetaRet,
     `adapted mean return ${c.meanRet.toFixed(1)} does not beat unadapted ${c.meanMetaRet.toFixed(1)}:\n${table}`);
+  // The returns of native eval, rollout by rollout (only for the committed model).
+  if (DIR === 'models/cheetah-vel') {
+    assert.equal(native.modelBytes, s.modelBytes, `${NATIVE} is stale: rerun \`node web/e2e/native-reference.mjs\``);
+    compareWithNative(c.runs, native.seeds.slice(0, ROLLOUTS));
+  }
+});
+
+// Loads the committed model and batches through the file picker and checks the page then
+// behaves as with the URLs: the tasks, the returns of native eval.
+test('your own files: file picker and drag and drop', async () => {
+  const batches = [2, 7, 15, 23, 26].map((k) => `${ROOT}/models/cheetah-vel/batches/task-${k}.safetensors`);
+  const r = await withPage('', async (page, info) => {
+    await page.waitForFunction(() => window.macaw?.landing, null, { timeout: 300_000 });
+    await page.click('#own summary');
+    await page.setInputFiles('#files', [`${ROOT}/models/cheetah-vel/model.safetensors`, ...batches]);
+    await page.waitForFunction(() => window.macaw.filesLoaded === 1 || window.macaw.errors.length, null, { timeout: 120_000 });
+    await page.selectOption('#cheetah-task', '23');
+    await page.waitForFunction(() => window.macaw.landing.task === 23);
+    const picked = await pageState(page);
+    await page.click('#cheetah-run');
+    await page.waitForFunction(() => window.macaw.adaptClicks === 1, null, { timeout: 300_000 });
+    const adapted = await pageState(page);
+    // Drag and drop: the model and one batch of another name (it goes with the chosen task, 7).
+    await page.selectOption('#cheetah-task', '7');
+    await page.waitForFunction(() => window.macaw.landing.task === 7);
+    await page.evaluate(async () => {
+      const get = async (path) => new Uint8Array(await (await fetch('/' + path)).arrayBuffer());
+      const dt = new DataTransfer();
+      dt.items.add(new File([await get('models/cheetah-vel/model.safetensors')], 'my-model.safetensors'));
+      dt.items.add(new File([await get('models/cheetah-vel/batches/task-7.safetensors')], 'my-batch.safetensors'));
+      document.getElementById('drop').dispatchEvent(new DragEvent('drop', { dataTransfer: dt, bubbles: true, cancelable: true }));
+    });
+    await page.waitForFunction(() => window.macaw.filesLoaded === 2 || window.macaw.errors.length, null, { timeout: 120_000 });
+    await page.click('#cheetah-run');
+    await page.waitForFunction(() => window.macaw.adaptClicks === 2, null, { timeout: 300_000 });
+    const dropped = await pageState(page);
+    // A batch file alone is no model: reported, the page keeps working.
+    await page.setInputFiles('#files', [batches[0]]);
+    await page.waitForFunction(() => window.macaw.errors.length > 0, null, { timeout: 60_000 });
+    const bad = await pageState(page);
+    // A text file: no model either.
+    await page.setInputFiles('#files', [{ name: 'notes.txt', mimeType: 'text/plain', buffer: Buffer.from('not a model\n') }]);
+    await page.waitForFunction(() => window.macaw.errors.length > 1, null, { timeout: 60_000 });
+    const text = await pageState(page);
+    // The model with a "batch" that is no safetensors file: the error names that file.
+    await page.setInputFiles('#files', [
+      { name: 'model.safetensors', mimeType: 'application/octet-stream', buffer: readFileSync(`${ROOT}/${MODEL}`) },
+      { name: 'task-15.safetensors', mimeType: 'application/octet-stream', buffer: Buffer.from('garbage, not a batch') }]);
+    await page.waitForFunction(() => window.macaw.errors.length > 2, null, { timeout: 60_000 });
+    const badBatch = await pageState(page);
+    return { ...info, picked, adapted, dropped, bad, text, badBatch };
+  });
+  const { picked, adapted, dropped, bad, text, badBatch } = r;
+  assert.deepEqual(picked.results.errors, [], picked.status);
+  assert.deepEqual(picked.results.files, {
+    model: 'model.safetensors', envId: 'cheetah-vel',
+    batches: [2, 7, 15, 23, 26].map((k) => `task-${k}.safetensors`),
+  });
+  assert.deepEqual(picked.tasks, [2, 7, 15, 23, 26]);
+  assert.match(picked.model, /^your files/);
+  const run = adapted.results.cheetah.runs[0];
+  assert.equal(run.task, 23);
+  const n23 = nativeRun(23, 0);
+  assert.ok(near(run.metaRet, n23.unadapted.ret, UNADAPTED_TOL),
+    `task 23 from files: unadapted ${run.metaRet}, native ${n23.unadapted.ret}`);
+  assert.ok(prefixDiff(run.metaRewards[0], n23.unadapted.rewards, PREFIX_STEPS) <= PREFIX_TOL);
+  assert.ok(run.ret > run.metaRet + 50, `task 23 from files: adapted ${run.ret}, unadapted ${run.metaRet}`);
+  assert.deepEqual(dropped.tasks, [7], 'the unnamed batch goes with the chosen task');
+  assert.match(dropped.model, /my-model\.safetensors/);
+  const d = dropped.results.cheetah.runs[0];
+  assert.equal(d.task, 7);
+  assert.ok(near(d.metaRet, nativeRun(7, 0).unadapted.ret, UNADAPTED_TOL), `task 7 dropped: unadapted ${d.metaRet}`);
+  assert.ok(d.ret > d.metaRet, `task 7 dropped: adapted ${d.ret}, unadapted ${d.metaRet}`);
+  assert.equal(bad.results.errors.length, 1);
+  assert.match(bad.results.errors[0], /none of the files is a model: task-2\.safetensors: cannot load model/);
+  assert.match(bad.status, /^error: none of the files is a model/);
+  assert.deepEqual(bad.tasks, [7], 'the loaded model stays');
+  assert.match(text.results.errors[1], /^none of the files is a model: notes\.txt: cannot load model/);
+  assert.match(text.status, /^error: none of the files is a model: notes\.txt/);
+  assert.match(badBatch.results.errors[2], /^task-15\.safetensors is not a batch file \(no safetensors header\)/);
+  assert.match(badBatch.status, /^error: task-15\.safetensors is not a batch file/);
+  assert.deepEqual(badBatch.tasks, [7], 'the loaded model and its batch stay');
+  assert.match(badBatch.model, /my-model\.safetensors/);
+  assertClean(r);
+  console.log(`files: task 23 adapted ${run.ret.toFixed(2)}, unadapted ${run.metaRet.toFixed(2)} (native eval ` +
+    `${n23.adapted.ret.toFixed(2)} / ${n23.unadapted.ret.toFixed(2)}); dropped: task 7 adapted ${d.ret.toFixed(2)}, ` +
+    `unadapted ${d.metaRet.toFixed(2)}`);
 });
 
 test('Cheetah-Vel: adapt on episodes recorded in the page', async () => {

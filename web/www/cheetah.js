@@ -1,9 +1,12 @@
-// Cheetah-Vel on MuJoCo's WebAssembly build (npm mujoco-js), the same task as the native
-// environment (native/src/envs/cheetah.rs): gym's HalfCheetah model, frame skip 5 (dt 0.05),
-// observation (20) = qpos[1..9], qvel (9), torso position (3); reward
-// -|v_x - goal| - 0.05 |a|^2 with goal 0.075 (task + 1); reset noise qpos + U(-0.1, 0.1),
-// qvel + 0.1 N(0, 1); episodes of 200 steps, no termination. mujoco-js is MuJoCo 3.3.8, the
-// native build 3.17.0: rollouts agree closely, not bit for bit.
+// Cheetah-Vel on MuJoCo's official WebAssembly build (npm @mujoco/mujoco 3.17.0, the version
+// the native build links), the same task as the native environment
+// (native/src/envs/cheetah.rs): gym's HalfCheetah model, frame skip 5 (dt 0.05), observation
+// (20) = qpos[1..9], qvel (9), torso position (3); reward -|v_x - goal| - 0.05 |a|^2 with goal
+// 0.075 (task + 1); episodes of 200 steps, no termination. Start states: native's reset
+// (qpos0 + U(-0.1, 0.1), qvel 0.1 N(0, 1), drawn with Rust's ChaCha8) for seeds 0, 1, 2, read
+// from start-states.json (written by e2e/native-reference.mjs), so the page's rollouts start
+// where `native eval --seed <s>` starts; other seeds draw the same distributions with the
+// page's own generator below.
 export const OBS_DIM = 20;
 export const ACT_DIM = 6;
 export const FRAME_SKIP = 5;
@@ -14,8 +17,6 @@ export const NUM_TASKS = 40;
 // exporter writes one adaptation batch for each.
 export const TEST_TASKS = [2, 7, 15, 23, 26];
 export const goalVelocity = (task) => 0.075 * (task + 1);
-
-const MJOBJ_BODY = 1;
 
 // A small seeded generator (mulberry32) so page runs are repeatable.
 export function rng(seed) {
@@ -32,35 +33,48 @@ export function rng(seed) {
 }
 
 export class CheetahVel {
-  // `mujoco` from mujoco-js's loader, `xml` the text of models/mjcf/half_cheetah.xml.
+  // `mujoco`: the module of @mujoco/mujoco (`await loadMujoco()`); `xml`: the text of
+  // models/mjcf/half_cheetah.xml (it includes no other file, so no virtual file system is
+  // needed). `free()` releases the MuJoCo objects (they live on the wasm heap).
   constructor(mujoco, xml) {
     this.mj = mujoco;
-    try {
-      mujoco.FS.mkdir('/macaw');
-      mujoco.FS.mount(mujoco.MEMFS, { root: '.' }, '/macaw');
-    } catch {
-      // already mounted by an earlier instance
-    }
-    mujoco.FS.writeFile('/macaw/half_cheetah.xml', xml);
-    this.model = mujoco.MjModel.loadFromXML('/macaw/half_cheetah.xml');
+    this.model = mujoco.MjModel.from_xml_string(xml);
     this.data = new mujoco.MjData(this.model);
-    this.torso = mujoco.mj_name2id(this.model, MJOBJ_BODY, 'torso');
+    this.torso = mujoco.mj_name2id(this.model, mujoco.mjtObj.mjOBJ_BODY.value, 'torso');
+    if (this.torso < 0) throw new Error('half_cheetah.xml has no body "torso"');
     this.dt = this.model.opt.timestep * FRAME_SKIP;
     this.task = 0;
     this.t = 0;
   }
 
-  reset(random) {
+  // The state as native's Sim::set_state sets it: reset, qpos and qvel, forward.
+  setState(qpos, qvel) {
     const { mj, model, data } = this;
     mj.mj_resetData(model, data);
-    const qpos = data.qpos;
-    for (let i = 0; i < model.nq; i++) qpos[i] += -0.1 + 0.2 * random.uniform();
-    const qvel = data.qvel;
-    for (let i = 0; i < model.nv; i++) qvel[i] += 0.1 * random.normal();
+    data.qpos.set(qpos);
+    data.qvel.set(qvel);
     mj.mj_forward(model, data);
     this.t = 0;
   }
 
+  // Start state: `start` is { qpos, qvel } (e.g. native's), or a generator from rng() for
+  // a fresh draw of the reset noise.
+  start(start) {
+    if (start.qpos) this.setState(start.qpos, start.qvel);
+    else this.reset(start);
+  }
+
+  // Native's reset noise, drawn with the page's generator.
+  reset(random) {
+    const { model } = this;
+    const q0 = model.qpos0;
+    const qpos = Array.from({ length: model.nq }, (_, i) => q0[i] - 0.1 + 0.2 * random.uniform());
+    const qvel = Array.from({ length: model.nv }, () => 0.1 * random.normal());
+    this.setState(qpos, qvel);
+  }
+
+  // The views of data.qpos etc. point into the wasm heap and are fetched anew for each use
+  // (a view made before the heap grows would be detached).
   observe(out = new Float32Array(OBS_DIM)) {
     const { data } = this;
     const qpos = data.qpos;
@@ -76,6 +90,8 @@ export class CheetahVel {
   step(action) {
     const { mj, model, data } = this;
     const x0 = data.qpos[0];
+    // As native: the f32 action goes to ctrl (MuJoCo clamps it to ctrlrange [-1, 1]; the
+    // clamp here is the same), the control cost uses the action as given.
     const ctrl = data.ctrl;
     let sq = 0;
     for (let i = 0; i < ACT_DIM; i++) {
@@ -114,7 +130,7 @@ export function collect(env, policy, { episodes, steps, noise, random, onStep })
   const act = new Float32Array(ACT_DIM);
   let t = 0;
   for (let e = 0; e < episodes; e++) {
-    env.reset(random);
+    env.start(random);
     for (let k = 0; k < steps; k++, t++) {
       env.observe(obs);
       policy.actInto(obs, act);
@@ -130,10 +146,11 @@ export function collect(env, policy, { episodes, steps, noise, random, onStep })
   return rec;
 }
 
-// One deterministic episode; returns { ret, rewards: [...], vx: [...], x0 } (x0: the torso's
-// x after the reset); calls onStep(env, t) after each step.
-export function rollout(env, policy, { random, steps = EPISODE_LEN, onStep } = {}) {
-  env.reset(random);
+// One deterministic episode from `start` ({ qpos, qvel }, or a generator: see
+// CheetahVel.start); returns { ret, rewards: [...], vx: [...], x0 } (x0: the torso's x after
+// the reset); calls onStep(env, t) after each step.
+export function rollout(env, policy, { start, steps = EPISODE_LEN, onStep } = {}) {
+  env.start(start);
   const x0 = env.data.qpos[0];
   const obs = new Float32Array(OBS_DIM);
   const act = new Float32Array(ACT_DIM);

@@ -1,15 +1,20 @@
-// The demo page: loads the macaw-web wasm package, a model file and a batch file (URLs
-// relative to the repository root, by default under models/), adapts, acts and rolls out.
-// Query parameters: model=, batch=, task=, steps=, auto=1 (load, adapt, roll out and
-// benchmark without clicks), bench=1 (with auto: also the Cheetah-size benchmark),
-// mujoco=1 (with auto: also the Cheetah-Vel part), goal= (the point-goal task of the
-// fallback model). Cheetah-Vel: cheetah= (model URL, default
+// The demo page. It opens onto Cheetah-Vel in MuJoCo (@mujoco/mujoco, three.js): the committed
+// model's meta-policy runs at once on the chosen test task; "Adapt" adapts it on that task's
+// exported batch and shows the unadapted and adapted returns side by side. Folded below: more
+// Cheetah-Vel runs (all tasks, episodes recorded in the page, where adaptation runs), your own
+// model and batch files (file picker, drag and drop, or URLs relative to the repository root)
+// and the benchmark.
+// Query parameters: model=, batch=, task=, steps= (the model form), auto=1 (no landing view:
+// load, adapt and roll out the form's model without clicks), bench=1 (with auto: also the
+// Cheetah-size benchmark), mujoco=1 (with auto: also the Cheetah-Vel runs), goal= (the
+// point-goal task of a point-robot model). Cheetah-Vel: cheetah= (model URL, default
 // models/cheetah-vel/model.safetensors), cheetahBatches= (folder of task-<k>.safetensors,
 // default models/cheetah-vel/batches), cheetahTask= (a task, or `all`: every task with a
-// batch), cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task,
-// from consecutive start seeds; default 1), backend=cpu|webgpu (where adaptation runs; WebGPU
-// needs a package built with the `webgpu` feature and navigator.gpu, and falls back to the CPU
-// where either is missing). Results are collected in `window.macaw` for the end-to-end test.
+// batch), cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task;
+// rollout i starts from native's reset state of seed i, see cheetah.js; default 1),
+// backend=cpu|webgpu (where adaptation runs; WebGPU needs a package built with the `webgpu`
+// feature and navigator.gpu, and falls back to the CPU where either is missing). Results are
+// collected in `window.macaw` for the end-to-end test.
 import * as wasm from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 
@@ -38,6 +43,7 @@ function log(line) {
 function fail(e) {
   const msg = e instanceof Error ? e.message : String(e);
   results.errors.push(msg);
+  $('status').textContent = 'error: ' + msg;
   const el = document.createElement('div');
   el.className = 'error';
   el.textContent = 'error: ' + msg;
@@ -127,9 +133,12 @@ let policy = null;
 let metaPolicy = null; // the same model, never adapted: the baseline of the rollout
 let usingFallback = false;
 
-async function loadModel() {
-  let modelUrl = $('model-url').value.trim();
-  if (!params.has('model') && modelUrl === DEFAULTS.model && !(await exists(modelUrl))) {
+// The form's model: from its URL, or `file` ({ name, bytes }) from the file picker.
+let batchFile = null; // { name, bytes } from the file picker, used instead of the batch URL
+
+async function loadModel(file = null) {
+  let modelUrl = file ? file.name : $('model-url').value.trim();
+  if (!file && !params.has('model') && modelUrl === DEFAULTS.model && !(await exists(modelUrl))) {
     log(`${DEFAULTS.model} is not there yet; using the test fixture (point-robot goals)`);
     modelUrl = FALLBACK.model;
     $('model-url').value = modelUrl;
@@ -137,11 +146,12 @@ async function loadModel() {
   }
   usingFallback = modelUrl === FALLBACK.model;
   const t0 = performance.now();
-  const bytes = await fetchBytes(modelUrl);
+  const bytes = file ? file.bytes : await fetchBytes(modelUrl);
   const fetchMs = performance.now() - t0;
+  const fresh = new MacawPolicy(bytes); // throws for a bad model before the old one goes
   if (policy) freePolicy(policy);
   if (metaPolicy) freePolicy(metaPolicy);
-  policy = new MacawPolicy(bytes);
+  policy = fresh;
   metaPolicy = new MacawPolicy(bytes);
   const info = JSON.parse(policy.infoJson());
   $('info').textContent =
@@ -162,7 +172,7 @@ async function loadModel() {
 async function adapt() {
   const steps = $('steps').value.trim();
   if (steps !== '') policy.setInnerSteps(Number(steps));
-  const bytes = await fetchBytes($('batch-url').value.trim());
+  const bytes = batchFile ? batchFile.bytes : await fetchBytes($('batch-url').value.trim());
   const task = Number($('task').value || 0);
   const { ms, where } = await adaptOn(policy, (t) => t.adaptBatchFile(bytes, task));
   log(`adapted (${policy.innerSteps} value + ${policy.innerSteps} policy step(s)) on the ` +
@@ -173,7 +183,7 @@ async function adapt() {
 
 function rollout() {
   if (policy.envId === 'point-goal') {
-    const task = Number(params.get('goal') ?? FALLBACK.goalTask);
+    const task = Number(params.get('goal') || $('goal').value || FALLBACK.goalTask);
     report(pointGoalRollout(policy, task), pointGoalRollout(metaPolicy, task), task);
     return;
   }
@@ -182,7 +192,8 @@ function rollout() {
   g.clearRect(0, 0, $('view').width, $('view').height);
   g.fillStyle = '#555';
   g.font = '14px sans-serif';
-  g.fillText(`${policy.envId}: rollouts in the MuJoCo part below`, 16, 30);
+  g.fillText(`${policy.envId}: no rollout here`, 16, 30);
+  g.fillText('(Cheetah-Vel models: use the picker above)', 16, 52);
   const obs = new Float32Array(policy.obsDim);
   const act = policy.act(obs);
   log(`action for a zero observation: [${Array.from(act, (v) => v.toFixed(3)).join(', ')}]`);
@@ -207,6 +218,7 @@ const CHEETAH = {
   noise: 0.3, // exploration noise of the episodes recorded in the page
   tasks: 40,
   testTasks: [2, 7, 15, 23, 26], // as cheetah.js TEST_TASKS, known before it loads
+  landingTask: 23, // the task the page opens on (where it has a batch)
 };
 const cheetahModelUrl = () => params.get('cheetah') ?? CHEETAH.model;
 const cheetahBatchUrl = (task) => `${params.get('cheetahBatches') ?? CHEETAH.batches}/task-${task}.safetensors`;
@@ -223,11 +235,23 @@ function cheetahBatchTasks() {
 }
 
 // Transitions in a single-task batch file (the length of its `mc_return`), from the
-// safetensors header.
-function batchLength(bytes) {
+// safetensors header; an Error naming `name` where the bytes are no such file (too short, no
+// JSON header, no `mc_return` tensor).
+function batchLength(bytes, name = 'the batch file') {
+  const not = (why) => new Error(`${name} is not a batch file (${why}); a batch file is a task-<k>.safetensors ` +
+    'that native meta-train exports next to the model');
+  if (bytes.length < 8) throw not(`${bytes.length} bytes`);
   const n = Number(new DataView(bytes.buffer, bytes.byteOffset, 8).getBigUint64(0, true));
-  const header = JSON.parse(new TextDecoder().decode(bytes.subarray(8, 8 + n)));
-  return header.mc_return?.shape?.[0] ?? NaN;
+  if (n < 2 || 8 + n > bytes.length) throw not('no safetensors header');
+  let header;
+  try {
+    header = JSON.parse(new TextDecoder().decode(bytes.subarray(8, 8 + n)));
+  } catch {
+    throw not('its safetensors header is not JSON');
+  }
+  const len = header?.mc_return?.shape?.[0];
+  if (!Number.isInteger(len) || len < 1) throw not('no mc_return tensor');
+  return len;
 }
 
 // Adaptation (one value + one policy step on 256 transitions) and acting at Cheetah sizes with
@@ -311,83 +335,109 @@ async function bench() {
       `model to the GPU ${gpu.uploadMs.toFixed(1)} ms)` : ''));
 }
 
-// --- Cheetah-Vel in MuJoCo (mujoco-js, three.js), loaded only when asked for ---
+// --- Cheetah-Vel in MuJoCo (@mujoco/mujoco, three.js) ---
 let cheetah = null;
+let cheetahSetup = null;
 
 function clog(line) {
   $('cheetah-log').textContent += line + '\n';
 }
+const fmt = (x, d = 1) => (Number.isFinite(x) ? x.toFixed(d) : '-');
+const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
 
-async function setupCheetah() {
-  if (cheetah) return cheetah;
-  const t0 = performance.now();
-  const [{ default: loadMujoco }, env, render, plots] = await Promise.all([
-    import('mujoco-js'),
-    import('./cheetah.js'),
-    import('./render.js'),
-    import('./plot.js'),
-  ]);
-  const mujoco = await loadMujoco();
-  const xml = await (await fetch(new URL(CHEETAH.xml, ROOT))).text();
-  const sim = new env.CheetahVel(mujoco, xml);
-  const mujocoMs = performance.now() - t0;
-  const url = cheetahModelUrl();
-  let bytes;
-  let trained = false;
-  let fetchMs = NaN;
-  if (await exists(url)) {
-    const t1 = performance.now();
-    bytes = await fetchBytes(url);
-    fetchMs = performance.now() - t1;
-    trained = true;
-  } else {
-    const p = MacawPolicy.randomInit('cheetah-vel', env.OBS_DIM, env.ACT_DIM, 0, undefined);
-    bytes = p.toBytes();
+// MuJoCo, the scene, the start states and the committed model (or a random one where the
+// export is missing); once.
+function setupCheetah() {
+  cheetahSetup ??= (async () => {
+    const t0 = performance.now();
+    const [{ default: loadMujoco }, env, render, plots] = await Promise.all([
+      import('@mujoco/mujoco'),
+      import('./cheetah.js'),
+      import('./render.js'),
+      import('./plot.js'),
+    ]);
+    const mujoco = await loadMujoco();
+    const xml = await (await fetch(new URL(CHEETAH.xml, ROOT))).text();
+    const sim = new env.CheetahVel(mujoco, xml);
+    const starts = (await (await fetch(new URL('start-states.json', import.meta.url))).json()).starts;
+    const mujocoMs = performance.now() - t0;
+    const url = cheetahModelUrl();
+    let bytes;
+    let trained = false;
+    let fetchMs = NaN;
+    if (await exists(url)) {
+      const t1 = performance.now();
+      bytes = await fetchBytes(url);
+      fetchMs = performance.now() - t1;
+      trained = true;
+    } else {
+      const p = MacawPolicy.randomInit('cheetah-vel', env.OBS_DIM, env.ACT_DIM, 0, undefined);
+      bytes = p.toBytes();
+      p.free();
+    }
+    const view = render.createView($('cheetah-view'), sim.model, sim.torso, [{ ghost: true }, {}]);
+    cheetah = {
+      env, sim, view, plots, starts, mujocoMs, mujocoVersion: mujoco.mj_versionString(),
+      policy: null, metaPolicy: null, trained: false, tasks: [], batchCache: new Map(), replay: 0,
+      source: null,
+    };
+    const tasks = trained ? await cheetahBatchTasks() : [];
+    useCheetahModel(bytes, { source: trained ? url : 'random initialisation (untrained)', trained, tasks });
+    clog(`MuJoCo ${cheetah.mujocoVersion} ready in ${mujocoMs.toFixed(0)} ms; model: ` +
+      (trained
+        ? `${url} (${(bytes.length / 1048576).toFixed(1)} MiB, fetched in ${fetchMs.toFixed(0)} ms, ` +
+          `loaded in ${cheetah.policy.loadMs.toFixed(0)} ms, ${cheetah.policy.trainSteps} meta-training steps); ` +
+          `exported batches for tasks ${tasks.length ? tasks.join(', ') : 'none'}`
+        : 'random initialisation (untrained)') +
+      (view ? '' : '; no WebGL here, plots only'));
+    results.cheetahSetup = {
+      mujocoMs, mujocoVersion: cheetah.mujocoVersion, trained, webgl: Boolean(view), url,
+      modelBytes: bytes.length, fetchMs, loadMs: cheetah.policy.loadMs,
+      trainSteps: cheetah.policy.trainSteps, tasks,
+    };
+    return cheetah;
+  })();
+  return cheetahSetup;
+}
+
+// Makes `bytes` the Cheetah-Vel model of the page. `batches`: Map task -> batch file bytes
+// (files from the picker) or null (fetched from the batch folder for `tasks`).
+function useCheetahModel(bytes, { source, trained, tasks, batches = null }) {
+  const c = cheetah;
+  const p = new MacawPolicy(bytes);
+  if (p.obsDim !== c.env.OBS_DIM || p.actDim !== c.env.ACT_DIM) {
+    const sizes = `${p.obsDim}/${p.actDim}`;
     p.free();
+    throw new Error(`${source} has sizes ${sizes}, Cheetah-Vel needs ${c.env.OBS_DIM}/${c.env.ACT_DIM}`);
   }
-  const policy = new MacawPolicy(bytes);
-  if (policy.obsDim !== env.OBS_DIM || policy.actDim !== env.ACT_DIM) {
-    const sizes = `${policy.obsDim}/${policy.actDim}`;
-    policy.free();
-    throw new Error(`${url} has sizes ${sizes}, Cheetah-Vel needs ${env.OBS_DIM}/${env.ACT_DIM}`);
-  }
-  const metaPolicy = new MacawPolicy(bytes);
-  const tasks = trained ? await cheetahBatchTasks() : [];
-  // Left: the unadapted meta-policy as a grey ghost; right: the adapted policy.
-  const view = render.createView($('cheetah-view'), sim.model, sim.torso, [{ ghost: true }, {}]);
-  clog(`${mujoco.mj_versionString ? 'MuJoCo ' + mujoco.mj_versionString() : 'MuJoCo'} ` +
-    `ready in ${mujocoMs.toFixed(0)} ms; model: ` +
-    (trained
-      ? `${url} (${(bytes.length / 1048576).toFixed(1)} MiB, fetched in ${fetchMs.toFixed(0)} ms, ` +
-        `loaded in ${policy.loadMs.toFixed(0)} ms, ${policy.trainSteps} meta-training steps); ` +
-        `exported batches for tasks ${tasks.length ? tasks.join(', ') : 'none'}`
-      : 'random initialisation (untrained)') +
-    (view ? '' : '; no WebGL here, plots only'));
-  // The task choice: the tasks with an exported batch; without any, every task, adapted on
-  // episodes recorded in the page.
+  if (c.policy) freePolicy(c.policy);
+  if (c.metaPolicy) freePolicy(c.metaPolicy);
+  c.policy = p;
+  c.metaPolicy = new MacawPolicy(bytes);
+  c.trained = trained;
+  c.tasks = tasks;
+  c.source = source;
+  c.batchCache = batches ?? new Map();
+  c.metaRun = null;
+  // The task choice: the tasks with a batch; without any, every task, adapted on episodes
+  // recorded in the page.
   const select = $('cheetah-task');
   select.replaceChildren(
-    ...(tasks.length ? tasks : Array.from({ length: env.NUM_TASKS }, (_, k) => k)).map((k) => {
+    ...(tasks.length ? tasks : Array.from({ length: c.env.NUM_TASKS }, (_, k) => k)).map((k) => {
       const o = document.createElement('option');
       o.value = String(k);
-      o.textContent = `${k}: goal ${env.goalVelocity(k).toFixed(3)} m/s`;
+      o.textContent = `${k}: goal ${c.env.goalVelocity(k).toFixed(3)} m/s`;
       return o;
     }),
   );
+  // The page opens on task 23 (goal 1.8 m/s): from native's reset state of seed 0 the adapted
+  // policy gains about 265 there (on task 15 from that start it falls over; web/README.md).
   const want = params.get('cheetahTask');
-  const pick = [want, '15', select.options[0].value].find((v) => [...select.options].some((o) => o.value === v));
+  const pick = [want, String(CHEETAH.landingTask), select.options[0].value].find((v) => [...select.options].some((o) => o.value === v));
   select.value = pick;
-  const batchOption = $('cheetah-data').querySelector('option[value=batch]');
-  batchOption.disabled = tasks.length === 0;
+  $('cheetah-data').querySelector('option[value=batch]').disabled = tasks.length === 0;
   if (tasks.length === 0) $('cheetah-data').value = 'episodes';
-  cheetah = {
-    env, sim, view, plots, policy, metaPolicy, trained, tasks, mujocoMs, batchCache: new Map(), replay: 0,
-  };
-  results.cheetahSetup = {
-    mujocoMs, trained, webgl: Boolean(view), url, modelBytes: bytes.length, fetchMs,
-    loadMs: policy.loadMs, trainSteps: policy.trainSteps, tasks,
-  };
-  return cheetah;
+  $('model-name').textContent = source + (trained ? '' : ' - do not expect it to run');
 }
 
 async function cheetahBatch(c, task) {
@@ -395,16 +445,30 @@ async function cheetahBatch(c, task) {
   return c.batchCache.get(task);
 }
 
-// Adapts on one task's data and rolls out both policies `rollouts` times (start seeds
-// CHEETAH.seed + 1, + 2, ...); keeps the states of the first pair for the replay.
+// Start state of rollout i: native's reset state of seed i where the page has it, else a
+// fresh draw with the page's generator.
+const startOf = (c, i) => c.starts[i] ?? c.env.rng(CHEETAH.seed + i);
+
+function record(c, policy, i, keep) {
+  const qpos = [];
+  const r = c.env.rollout(c.sim, policy, {
+    start: startOf(c, i),
+    onStep: keep ? (sim) => qpos.push(Float64Array.from(sim.data.qpos)) : undefined,
+  });
+  return { ...r, qpos };
+}
+
+// Adapts on one task's data and rolls out both policies `rollouts` times (rollout i from
+// start i); keeps the states of the first pair for the replay.
 async function runCheetahTask(c, task, data, rollouts) {
   const goal = c.env.goalVelocity(task);
   c.sim.task = task;
   let ms;
   let where;
   let transitions;
+  c.policy.reset();
   if (data === 'batch') {
-    if (!c.tasks.includes(task)) throw new Error(`no exported batch for task ${task} (${cheetahBatchUrl(task)})`);
+    if (!c.tasks.includes(task)) throw new Error(`no batch for task ${task}`);
     const bytes = await cheetahBatch(c, task);
     ({ ms, where } = await adaptOn(c.policy, (t) => t.adaptBatchFile(bytes, 0)));
     transitions = batchLength(bytes);
@@ -417,26 +481,17 @@ async function runCheetahTask(c, task, data, rollouts) {
       t.adaptEpisodes(rec.obs, rec.actions, rec.rewards, rec.lastObs, rec.lengths, rec.terminated)));
     transitions = 2 * steps;
   }
-  const record = (policy, seed, keep) => {
-    const qpos = [];
-    const r = c.env.rollout(c.sim, policy, {
-      random: c.env.rng(seed),
-      onStep: keep ? (sim) => qpos.push(Float64Array.from(sim.data.qpos)) : undefined,
-    });
-    return { ...r, qpos };
-  };
   const t0 = performance.now();
   const pairs = [];
   for (let i = 0; i < rollouts; i++) {
-    const seed = CHEETAH.seed + 1 + i;
-    pairs.push({ meta: record(c.metaPolicy, seed, i === 0), adapted: record(c.policy, seed, i === 0) });
+    pairs.push({ meta: record(c, c.metaPolicy, i, i === 0), adapted: record(c, c.policy, i, i === 0) });
   }
   const rolloutMs = (performance.now() - t0) / (2 * rollouts);
-  const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
-  const rets = pairs.map((p) => p.adapted.ret);
-  const metaRets = pairs.map((p) => p.meta.ret);
   const out = {
-    task, goal, data, transitions, adaptMs: ms, adaptedOn: where, ret: mean(rets), metaRet: mean(metaRets), rets, metaRets,
+    task, goal, data, transitions, adaptMs: ms, adaptedOn: where,
+    ret: mean(pairs.map((p) => p.adapted.ret)), metaRet: mean(pairs.map((p) => p.meta.ret)),
+    rets: pairs.map((p) => p.adapted.ret), metaRets: pairs.map((p) => p.meta.ret),
+    rewards: pairs.map((p) => p.adapted.rewards), metaRewards: pairs.map((p) => p.meta.rewards),
     meanVx: mean(pairs.flatMap((p) => p.adapted.vx)), metaMeanVx: mean(pairs.flatMap((p) => p.meta.vx)), rolloutMs,
   };
   clog(`task ${task}, goal ${goal.toFixed(3)} m/s: adapted on ${transitions} ` +
@@ -448,6 +503,46 @@ async function runCheetahTask(c, task, data, rollouts) {
   return { out, replay: pairs[0] };
 }
 
+// The result boxes: unadapted return, adapted return (or what to press), the gain.
+function showGain(c, r) {
+  $('ret-meta').textContent = fmt(r.metaRet);
+  $('ret-adapted').textContent = r.adapted ? fmt(r.ret) : 'press Adapt';
+  const gain = r.adapted ? r.ret - r.metaRet : NaN;
+  $('ret-gain').textContent = r.adapted ? (gain >= 0 ? '+' : '') + fmt(gain) : '-';
+  $('ret-gain').className = 'big ' + (r.adapted ? (gain >= 0 ? 'good' : 'bad') : '');
+  $('gain-note').textContent = `task ${r.task} (goal ${r.goal.toFixed(3)} m/s), 200 steps (10 s) from ` +
+    `native's reset state of seed 0` +
+    (r.adapted ? `; adapted on ${r.transitions} ${r.data === 'batch' ? 'offline' : 'recorded'} transitions ` +
+      `on the ${r.adaptedOn === 'cpu' ? 'CPU' : 'GPU'} in ${fmt(r.adaptMs, 1)} ms` : '') +
+    (c.trained ? '' : ' (untrained model)');
+  $('tag-right').textContent = r.adapted ? `after adaptation on task ${r.task}'s data` : 'the meta-policy: not adapted yet';
+}
+
+// The landing view: the meta-policy on the chosen task (both lanes), replayed in a loop.
+async function showMeta() {
+  const c = await setupCheetah();
+  const task = Number($('cheetah-task').value);
+  c.policy.reset();
+  c.sim.task = task;
+  const meta = record(c, c.metaPolicy, 0, true);
+  const r = { task, goal: c.env.goalVelocity(task), adapted: false, ret: meta.ret, metaRet: meta.ret };
+  showGain(c, r);
+  results.landing = { task, metaRet: meta.ret, rewards: meta.rewards };
+  loopReplay(c, r, { meta, adapted: meta });
+}
+
+// One click: adapt on the chosen task, roll out both, show the gain, replay in a loop.
+async function adaptChosen() {
+  const c = await setupCheetah();
+  const task = Number($('cheetah-task').value);
+  const data = $('cheetah-data').value;
+  const { out, replay } = await runCheetahTask(c, task, data, 1);
+  showGain(c, { ...out, adapted: true });
+  results.cheetah = { data, rollouts: 1, trained: c.trained, runs: [out], meanRet: out.ret, meanMetaRet: out.metaRet };
+  results.adaptClicks = (results.adaptClicks ?? 0) + 1;
+  loopReplay(c, out, replay);
+}
+
 function cheetahStats(c, r, t, replay) {
   const { adapted, meta } = replay;
   const sum = (v, n) => v.slice(0, n).reduce((a, b) => a + b, 0);
@@ -456,83 +551,85 @@ function cheetahStats(c, r, t, replay) {
     `${ro.vx[t].toFixed(2).padStart(9)}${(sum(ro.vx, n) / n).toFixed(2).padStart(10)}` +
     `${(ro.qpos[t][0] - ro.x0).toFixed(1).padStart(10)}\n`;
   $('cheetah-stats').textContent =
-    `task ${r.task}: goal ${r.goal.toFixed(3)} m/s, step ${n}/${adapted.vx.length}, ` +
-    `t = ${(n * c.sim.dt).toFixed(2)} s\n` +
-    `adapted on ${r.transitions} ${r.data === 'batch' ? 'offline' : 'recorded'} transitions ` +
-    `in ${r.adaptMs.toFixed(1)} ms\n\n` +
+    `step ${n}/${adapted.vx.length}, t = ${(n * c.sim.dt).toFixed(2)} s\n` +
     `${''.padEnd(10)}${'return'.padStart(9)}${'v_x'.padStart(9)}${'mean v_x'.padStart(10)}${'dist (m)'.padStart(10)}\n` +
-    row('adapted', adapted) + row('unadapted', meta) +
+    (adapted === meta ? row('meta', meta) : row('adapted', adapted) + row('unadapted', meta)) +
     `${'goal pace'.padEnd(10)}${''.padStart(9)}${r.goal.toFixed(2).padStart(9)}${r.goal.toFixed(2).padStart(10)}` +
-    `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}` +
-    (c.trained ? '' : '\n(untrained model)');
+    `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}`;
 }
 
-// Replays one task's first rollout pair: both cheetahs in the view, velocity and return
-// plots growing along, the numbers beside them.
-async function replayCheetah(c, r, replay, realtime) {
-  const id = ++c.replay;
+// Draws step t of a rollout pair: both cheetahs, the plots, the numbers.
+function drawFrame(c, r, replay, t, ret) {
   const { adapted, meta } = replay;
   const n = adapted.qpos.length;
-  const cumulative = (v) => v.reduce((acc, x) => (acc.push((acc.at(-1) ?? 0) + x), acc), []);
-  const [retA, retM] = [cumulative(adapted.rewards), cumulative(meta.rewards)];
-  const frame = (t) => {
-    if (c.view) {
-      c.sim.data.qpos.set(meta.qpos[t]);
-      c.sim.mj.mj_forward(c.sim.model, c.sim.data);
-      c.view.place(0, c.sim.data);
-      c.sim.data.qpos.set(adapted.qpos[t]);
-      c.sim.mj.mj_forward(c.sim.model, c.sim.data);
-      c.view.place(1, c.sim.data);
-      c.view.marker(adapted.x0 + r.goal * (t + 1) * c.sim.dt);
-      c.view.render();
-    }
-    c.plots.plot($('cheetah-plot'), {
-      series: [
-        { y: meta.vx.slice(0, t + 1), color: '#8a8f99', label: 'unadapted' },
-        { y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'adapted' },
-      ],
-      hlines: [{ y: r.goal, color: '#c62828' }],
-      yLabel: 'forward velocity (m/s); dashed: goal',
-      xMax: n,
-    });
-    c.plots.plot($('cheetah-return'), {
-      series: [
-        { y: retM.slice(0, t + 1), color: '#8a8f99', label: `unadapted ${retM[t].toFixed(1)}` },
-        { y: retA.slice(0, t + 1), color: '#1565c0', label: `adapted ${retA[t].toFixed(1)}` },
-      ],
-      yLabel: 'return so far',
-      xMax: n,
-    });
-    cheetahStats(c, r, t, replay);
-  };
-  if (realtime) {
-    const dt = c.sim.dt * 1000;
-    for (let t = 0; t < n && id === c.replay; t++) {
-      frame(t);
-      await new Promise((ok) => setTimeout(ok, dt));
-    }
-  } else {
-    frame(n - 1);
+  if (c.view) {
+    const { sim } = c;
+    sim.data.qpos.set(meta.qpos[t]);
+    sim.mj.mj_forward(sim.model, sim.data);
+    c.view.place(0, sim.data);
+    sim.data.qpos.set(adapted.qpos[t]);
+    sim.mj.mj_forward(sim.model, sim.data);
+    c.view.place(1, sim.data);
+    c.view.marker(adapted.x0 + r.goal * (t + 1) * sim.dt);
+    c.view.render();
   }
+  const same = adapted === meta;
+  c.plots.plot($('cheetah-plot'), {
+    series: [
+      { y: meta.vx.slice(0, t + 1), color: '#8a8f99', label: same ? 'meta-policy' : 'unadapted' },
+      ...(same ? [] : [{ y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'adapted' }]),
+    ],
+    hlines: [{ y: r.goal, color: '#c62828' }],
+    yLabel: 'forward velocity (m/s); dashed: goal',
+    xMax: n,
+  });
+  c.plots.plot($('cheetah-return'), {
+    series: [
+      { y: ret.meta.slice(0, t + 1), color: '#8a8f99', label: `${same ? 'meta-policy' : 'unadapted'} ${ret.meta[t].toFixed(1)}` },
+      ...(same ? [] : [{ y: ret.adapted.slice(0, t + 1), color: '#1565c0', label: `adapted ${ret.adapted[t].toFixed(1)}` }]),
+    ],
+    yLabel: 'return so far',
+    xMax: n,
+  });
+  cheetahStats(c, r, t, replay);
 }
 
-// Runs the chosen task (or every task with a batch) and replays the last one.
-async function runCheetah({ all = false, realtime = false } = {}) {
+const cumulative = (v) => v.reduce((acc, x) => (acc.push((acc.at(-1) ?? 0) + x), acc), []);
+
+// Replays a rollout pair in real time, over and over (with a pause at the end), until the
+// next replay starts; the first frame is drawn before it returns.
+function loopReplay(c, r, replay) {
+  const id = ++c.replay;
+  const ret = { meta: cumulative(replay.meta.rewards), adapted: cumulative(replay.adapted.rewards) };
+  const n = replay.adapted.qpos.length;
+  const dt = c.sim.dt * 1000;
+  let t = 0;
+  const tick = () => {
+    if (id !== c.replay) return;
+    drawFrame(c, r, replay, t, ret);
+    results.frames = (results.frames ?? 0) + 1;
+    t = (t + 1) % n;
+    setTimeout(tick, t === 0 ? 1500 : dt);
+  };
+  tick();
+}
+
+// Runs the chosen task (or every task with a batch) with `rollouts` from the query; shows the
+// last one (auto=1 and the "all test tasks" button).
+async function runCheetah({ all = false } = {}) {
   const c = await setupCheetah();
-  const data = $('cheetah-data').value; // set from cheetahData= at start
+  const data = $('cheetah-data').value;
   const rollouts = Math.max(1, Number(params.get('cheetahRollouts') ?? 1));
   const tasks = all ? (data === 'batch' ? c.tasks : c.env.TEST_TASKS) : [Number($('cheetah-task').value)];
-  if (tasks.length === 0) throw new Error('no task to run: no exported batch was found');
+  if (tasks.length === 0) throw new Error('no task to run: no batch was found');
   const runs = [];
-  // Replayed: the chosen task if it was run, else the last one.
   const chosen = Number($('cheetah-task').value);
   let shown;
   for (const task of tasks) {
     const r = await runCheetahTask(c, task, data, rollouts);
     runs.push(r.out);
-    if (task === chosen || task === tasks.at(-1) && !shown) shown = r;
+    if (task === chosen || (task === tasks.at(-1) && !shown)) shown = r;
   }
-  const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
   const summary = {
     data, rollouts, trained: c.trained, runs,
     meanRet: mean(runs.map((r) => r.ret)), meanMetaRet: mean(runs.map((r) => r.metaRet)),
@@ -542,13 +639,93 @@ async function runCheetah({ all = false, realtime = false } = {}) {
       `${summary.meanMetaRet.toFixed(1)} unadapted`);
   }
   results.cheetah = summary;
-  await replayCheetah(c, shown.out, shown.replay, realtime);
+  $('cheetah-task').value = String(shown.out.task);
+  showGain(c, { ...shown.out, adapted: true });
+  loopReplay(c, shown.out, shown.replay);
+}
+
+// --- Your own files: a model and its batch files (picker or drag and drop) ---
+// A file that loads as a MACAW model is the model; the others are batch files, matched to
+// tasks by their names (`task-<k>.safetensors`, as `native meta-train` exports them; a single
+// batch of another name goes with the chosen task). A Cheetah-Vel model (obs 20, act 6)
+// replaces the page's cheetah; any other model goes to the model form below (point-robot
+// models roll out on its canvas).
+async function loadFiles(fileList) {
+  const files = await Promise.all([...fileList].map(async (f) => ({ name: f.name, bytes: new Uint8Array(await f.arrayBuffer()) })));
+  if (files.length === 0) return;
+  const models = [];
+  const batches = [];
+  const notModels = [];
+  for (const f of files) {
+    try {
+      const p = new MacawPolicy(f.bytes);
+      models.push({ ...f, envId: p.envId, obsDim: p.obsDim, actDim: p.actDim });
+      p.free();
+    } catch (e) {
+      notModels.push(`${f.name}: ${e.message}`);
+      batches.push(f);
+    }
+  }
+  if (models.length !== 1) {
+    throw new Error(models.length === 0
+      ? `none of the files is a model: ${notModels.join('; ')}`
+      : `more than one model file: ${models.map((m) => m.name).join(', ')}`);
+  }
+  const [m] = models;
+  const byTask = new Map();
+  const unnamed = [];
+  for (const b of batches) {
+    const k = /task-(\d+)\b/.exec(b.name);
+    if (k) byTask.set(Number(k[1]), b.bytes);
+    else unnamed.push(b);
+  }
+  const names = files.map((f) => f.name).join(', ');
+  results.files = { model: m.name, envId: m.envId, batches: batches.map((b) => b.name) };
+  if (m.envId === 'cheetah-vel' || m.envId === 'cheetah-vel-ood') {
+    const c = await setupCheetah();
+    if (unnamed.length > 1) throw new Error(`batch files need names task-<k>.safetensors: ${unnamed.map((b) => b.name).join(', ')}`);
+    if (unnamed.length === 1) byTask.set(Number($('cheetah-task').value), unnamed[0].bytes);
+    const tasks = [...byTask.keys()].sort((a, b) => a - b);
+    // A clear error, naming the file, for one that is no batch file.
+    for (const b of batches) batchLength(b.bytes, b.name);
+    useCheetahModel(m.bytes, { source: `your files (${names})`, trained: true, tasks, batches: byTask });
+    clog(`loaded ${m.name} (${(m.bytes.length / 1048576).toFixed(1)} MiB) with batches for tasks ${tasks.join(', ') || 'none'}`);
+    await showMeta();
+    $('cheetah').scrollIntoView?.();
+    return;
+  }
+  batchFile = batches[0] ?? null;
+  $('own').open = true;
+  if (batchFile) $('batch-url').value = `(file) ${batchFile.name}`;
+  await loadModel(m);
+  if (batchFile) await adapt();
+  rollout();
+}
+
+function setupFiles() {
+  const input = $('files');
+  input.onchange = guard(async () => {
+    await loadFiles(input.files);
+    results.filesLoaded = (results.filesLoaded ?? 0) + 1;
+  });
+  const zone = $('drop');
+  const on = (ev, f) => zone.addEventListener(ev, (e) => {
+    e.preventDefault();
+    f(e);
+  });
+  on('dragover', () => zone.classList.add('over'));
+  on('dragleave', () => zone.classList.remove('over'));
+  on('drop', guard(async (e) => {
+    zone.classList.remove('over');
+    await loadFiles(e.dataTransfer.files);
+    results.filesLoaded = (results.filesLoaded ?? 0) + 1;
+  }));
 }
 
 function guard(f) {
-  return async () => {
+  return async (...args) => {
     try {
-      await f();
+      await f(...args);
     } catch (e) {
       fail(e);
     }
@@ -558,8 +735,12 @@ function guard(f) {
 async function main() {
   $('model-url').value = params.get('model') ?? DEFAULTS.model;
   $('batch-url').value = params.get('batch') ?? DEFAULTS.batch;
+  $('batch-url').oninput = () => {
+    batchFile = null; // a typed URL replaces a batch file from the picker
+  };
   if (params.has('task')) $('task').value = params.get('task');
   if (params.has('steps')) $('steps').value = params.get('steps');
+  if (params.has('goal')) $('goal').value = params.get('goal');
   if (params.has('cheetahData')) $('cheetah-data').value = params.get('cheetahData');
   // WebGPU is offered where the browser has it and the package was built with it.
   $('backend').querySelector('option[value=webgpu]').disabled = !webgpuOffered();
@@ -571,26 +752,34 @@ async function main() {
   await init();
   results.wasmInitMs = performance.now() - t0;
   $('info').textContent = `wasm package ready in ${results.wasmInitMs.toFixed(1)} ms; press Load`;
-  $('load').onclick = guard(loadModel);
+  $('load').onclick = guard(() => {
+    batchFile = null;
+    return loadModel();
+  });
   $('adapt').onclick = guard(adapt);
   $('reset').onclick = guard(() => {
     policy.reset();
     log('back to the meta-policy');
   });
   $('rollout').onclick = guard(rollout);
-  $('bench').onclick = guard(bench);
+  $('bench').onclick = guard(async () => {
+    $('bench-fold').open = true;
+    await bench();
+  });
+  const buttons = ['cheetah-run', 'cheetah-all', 'cheetah-meta', 'cheetah-task'];
   const busy = (f) => guard(async () => {
-    for (const id of ['cheetah-run', 'cheetah-all']) $(id).disabled = true;
+    for (const id of buttons) $(id).disabled = true;
     try {
       await f();
     } finally {
-      for (const id of ['cheetah-run', 'cheetah-all']) $(id).disabled = false;
+      for (const id of buttons) $(id).disabled = false;
     }
   });
-  $('cheetah-run').onclick = busy(() => runCheetah({ realtime: $('cheetah-realtime').checked }));
-  $('cheetah-all').onclick = busy(() => runCheetah({ all: true, realtime: $('cheetah-realtime').checked }));
-  // The task list (and the model) come with MuJoCo; load them in the background.
-  const setup = params.get('auto') === '1' ? null : guard(setupCheetah)();
+  $('cheetah-run').onclick = busy(adaptChosen);
+  $('cheetah-meta').onclick = busy(showMeta);
+  $('cheetah-task').onchange = busy(showMeta);
+  $('cheetah-all').onclick = busy(() => runCheetah({ all: true }));
+  setupFiles();
   if (params.get('auto') === '1') {
     await guard(async () => {
       await loadModel();
@@ -602,8 +791,10 @@ async function main() {
         await runCheetah({ all: params.get('cheetahTask') === 'all' });
       }
     })();
+  } else {
+    // The landing view: the meta-policy runs at once on the chosen task.
+    await busy(showMeta)();
   }
-  await setup;
   results.done = true;
 }
 
