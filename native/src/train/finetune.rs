@@ -302,17 +302,14 @@ impl OnlineLearner for MacawOnline {
     }
 
     fn train_round(&mut self, steps: usize) -> Result<()> {
-        if self.policy_learner.is_none() {
-            for _ in 0..steps {
-                self.train_step()?;
-            }
-            return Ok(());
-        }
-        // The authors' round: value steps, then twice as many policy steps.
+        // Appendix: `steps` steps of both networks. Authors': `steps` value steps, then
+        // twice as many policy steps.
         for _ in 0..steps {
             self.train_step()?;
         }
-        let mut policy = self.policy_learner.take().expect("checked above");
+        let Some(mut policy) = self.policy_learner.take() else {
+            return Ok(());
+        };
         policy.set_params(self.learner.params.clone());
         let result = (0..2 * steps).try_for_each(|_| {
             let batch = self.sample()?;
@@ -399,15 +396,7 @@ pub fn fine_tune_task(
         Procedure::Authors => (
             learner_with(AUTHORS_LR, 0.0),
             Some(learner_with(0.0, AUTHORS_LR)),
-            HostBatch {
-                len: 0,
-                obs: Vec::new(),
-                actions: Vec::new(),
-                mc_return: Vec::new(),
-                terminal_obs: Vec::new(),
-                terminal_discount: Vec::new(),
-                ..initial
-            },
+            initial.select(&[]),
         ),
     };
     let mut online = MacawOnline {
