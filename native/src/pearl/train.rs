@@ -38,8 +38,8 @@ use crate::envs::EnvName;
 use crate::plot::line_chart;
 use crate::train::eval::{self, EvalOptions, EvalResult};
 use crate::train::{
-    load_buffers, open_run_folder, returns_chart, rows_until, series, step_bar, write_rows,
-    EvalRow, Preset,
+    kept_logs, load_buffers, open_run_folder, returns_chart, series, step_bar, write_rows, EvalRow,
+    Preset,
 };
 
 /// The learner's backend: burn's autodiff over the CPU backend.
@@ -305,15 +305,8 @@ pub fn run(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    // A fresh run starts its logs afresh; a resumed one keeps the rows up to its checkpoint.
-    let (mut step_rows, mut eval_rows) = if resume {
-        (
-            rows_until(&steps_csv, start, |r: &PearlStepRow| r.step)?,
-            rows_until(&eval_csv, start, |r: &EvalRow| r.step)?,
-        )
-    } else {
-        (Vec::new(), Vec::new())
-    };
+    let (mut step_rows, mut eval_rows) =
+        kept_logs(run_dir, start, resume, |r: &PearlStepRow| r.step)?;
     let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
     let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
         let agent = learner.agent()?;

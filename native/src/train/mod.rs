@@ -630,16 +630,7 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    // A fresh run starts its logs afresh; a resumed one keeps the rows up to its checkpoint
-    // (the later ones are logged again, identically).
-    let (mut step_rows, mut eval_rows) = if resume {
-        (
-            rows_until(&steps_csv, start, |r: &StepRow| r.step)?,
-            rows_until(&eval_csv, start, |r: &EvalRow| r.step)?,
-        )
-    } else {
-        (Vec::new(), Vec::new())
-    };
+    let (mut step_rows, mut eval_rows) = kept_logs(run_dir, start, resume, |r: &StepRow| r.step)?;
     let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
     let mut last_checkpoint = resuming.then_some(start);
 
@@ -808,10 +799,28 @@ pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
     Ok(lock)
 }
 
+/// The rows of `steps.csv` and `eval.csv` in `run_dir` a run starts from: none for a fresh
+/// run; for a resumed one, those up to its checkpoint's step `start` (the later ones are
+/// logged again, identically).
+pub fn kept_logs<S: for<'de> Deserialize<'de>>(
+    run_dir: &Path,
+    start: u64,
+    resume: bool,
+    step: fn(&S) -> u64,
+) -> Result<(Vec<S>, Vec<EvalRow>)> {
+    if !resume {
+        return Ok((Vec::new(), Vec::new()));
+    }
+    Ok((
+        rows_until(&run_dir.join("steps.csv"), start, step)?,
+        rows_until(&run_dir.join("eval.csv"), start, |r: &EvalRow| r.step)?,
+    ))
+}
+
 /// The rows of a run's CSV up to step `start` (what a resumed run keeps: the logs are written
 /// before each checkpoint, so they may hold rows after it, which the resumed run writes
 /// again).
-pub fn rows_until<T: for<'de> Deserialize<'de>>(
+fn rows_until<T: for<'de> Deserialize<'de>>(
     path: &Path,
     start: u64,
     step: fn(&T) -> u64,
