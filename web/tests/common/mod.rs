@@ -249,15 +249,7 @@ pub fn bad_inputs_are_errors() {
     );
 
     // None of that changed the policy or broke the module.
-    assert!(!p.adapted());
-    assert_close(&actions(&mut p, &e.obs), &e.meta, TOL, "after errors");
-    p.adapt_batch_file(BATCH, 0).unwrap();
-    assert_close(
-        &actions(&mut p, &e.obs),
-        &e.adapted,
-        TOL,
-        "adapt after errors",
-    );
+    still_unadapted_then_adapts(&mut p, &e);
 }
 
 pub fn episodes_bad_inputs_are_errors() {
@@ -424,15 +416,16 @@ pub fn hostile_inputs_are_errors() {
     }
 
     // None of that changed the policy.
+    still_unadapted_then_adapts(&mut p, &e);
+}
+
+/// After rejected calls: `p` still acts as the meta-policy, and adapting on the committed
+/// batch still gives the expected adapted actions.
+fn still_unadapted_then_adapts(p: &mut MacawPolicy, e: &Expected) {
     assert!(!p.adapted());
-    assert_close(&actions(&mut p, &e.obs), &e.meta, TOL, "after errors");
+    assert_close(&actions(p, &e.obs), &e.meta, TOL, "after errors");
     p.adapt_batch_file(BATCH, 0).unwrap();
-    assert_close(
-        &actions(&mut p, &e.obs),
-        &e.adapted,
-        TOL,
-        "adapt after errors",
-    );
+    assert_close(&actions(p, &e.obs), &e.adapted, TOL, "adapt after errors");
 }
 
 /// A deterministic pseudo-random sequence in [-1, 1) (no RNG crate needed in wasm tests).
