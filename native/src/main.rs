@@ -92,6 +92,33 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Gradient updates per second of the collectors' agents (SAC, TD3) on the host and the
+    /// tensor engine, at the collectors' sizes (2 x 256 hidden).
+    BenchAgents {
+        /// Observation size (default: Cheetah-Vel's 20 plus its conditioning feature).
+        #[arg(long, default_value_t = 21)]
+        obs: usize,
+        /// Action size.
+        #[arg(long, default_value_t = 6)]
+        act: usize,
+        /// Minibatch rows.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Updates per round (1 to 100,000).
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// Rounds; the best is reported (1 to 100).
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        /// Also time PyTorch's TD3 and SAC (bench/pytorch/agents_torch.py, 2 threads) after
+        /// each round, with `.venv-torch/bin/python` (scripts/setup-torch.sh) or
+        /// `$MACAW_TORCH_PYTHON`.
+        #[arg(long)]
+        torch: bool,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// What the Meta-World worker protocol costs: environment steps per second through the
     /// pool and in one Python process without it (needs scripts/setup-metaworld.sh).
     BenchMetaworld {
@@ -195,6 +222,15 @@ fn main() -> ExitCode {
             gym,
             json,
         } => bench_envs(&models_dir, seconds, threads, repeat, env, gym, json),
+        Command::BenchAgents {
+            obs,
+            act,
+            batch,
+            updates,
+            rounds,
+            torch,
+            json,
+        } => bench_agents(obs, act, batch, updates, rounds, torch, json),
         Command::BenchMetaworld {
             envs,
             workers,
@@ -277,6 +313,117 @@ fn fewshot_generate(
     let background = characters * 964 / 1623;
     native::fewshot::write_omniglot_layout(&set, native::fewshot::OMNIGLOT_SIDE, out, background)
         .map_err(Into::into)
+}
+
+fn bench_agents(
+    obs: usize,
+    act: usize,
+    batch: usize,
+    updates: usize,
+    rounds: usize,
+    torch: bool,
+    json: bool,
+) -> Result<(), AnyError> {
+    for (name, v, max) in [
+        ("--obs", obs, 4096),
+        ("--act", act, 4096),
+        ("--batch", batch, 65_536),
+        ("--updates", updates, 100_000),
+        ("--rounds", rounds, 100),
+    ] {
+        if v == 0 || v > max {
+            return Err(format!("{name} must be in 1..={max}, got {v}").into());
+        }
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = std::env::var_os("MACAW_TORCH_PYTHON")
+        .map_or_else(|| root.join(".venv-torch/bin/python"), PathBuf::from);
+    if torch && !python.exists() {
+        return Err(format!(
+            "--torch needs {} (run scripts/setup-torch.sh, or set MACAW_TORCH_PYTHON)",
+            python.display()
+        )
+        .into());
+    }
+    let script = root.join("bench/pytorch/agents_torch.py");
+    let mut torch_best: Vec<(String, f64)> = Vec::new();
+    let mut torch_error: Option<String> = None;
+    let mut torch_round = || {
+        if !torch || torch_error.is_some() {
+            return;
+        }
+        let out = std::process::Command::new(&python)
+            .arg(&script)
+            .args(["--obs", &obs.to_string(), "--act", &act.to_string()])
+            .args([
+                "--batch",
+                &batch.to_string(),
+                "--updates",
+                &updates.to_string(),
+            ])
+            .output();
+        let parsed = out
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))
+            .and_then(|o| {
+                if o.status.success() {
+                    serde_json::from_slice::<serde_json::Value>(&o.stdout)
+                        .map_err(|e| format!("{}: unreadable output: {e}", script.display()))
+                } else {
+                    Err(format!(
+                        "{} failed: {}",
+                        script.display(),
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    ))
+                }
+            });
+        match parsed {
+            Ok(v) => {
+                for r in v["rows"].as_array().into_iter().flatten() {
+                    let (Some(algo), Some(ms)) = (r["algo"].as_str(), r["ms_per_update"].as_f64())
+                    else {
+                        continue;
+                    };
+                    match torch_best.iter_mut().find(|(a, _)| a == algo) {
+                        Some(b) => b.1 = b.1.min(ms),
+                        None => torch_best.push((algo.to_string(), ms)),
+                    }
+                }
+            }
+            Err(e) => torch_error = Some(e),
+        }
+    };
+    let mut rows =
+        native::data::agent_bench::bench_agents(obs, act, batch, updates, rounds, &mut torch_round);
+    if let Some(e) = torch_error {
+        return Err(e.into());
+    }
+    for (algo, ms) in torch_best {
+        rows.push(native::data::agent_bench::AgentBenchRow {
+            algo,
+            engine: "pytorch".into(),
+            ms_per_update: ms,
+            updates_per_s: 1e3 / ms,
+        });
+    }
+    rows.sort_by(|a, b| a.algo.cmp(&b.algo).reverse());
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    println!("| agent | engine | ms per update | updates/s | speed vs PyTorch |");
+    println!("|---|---|---|---|---|");
+    for r in &rows {
+        let torch_ms = rows
+            .iter()
+            .find(|t| t.algo == r.algo && t.engine == "pytorch")
+            .map(|t| t.ms_per_update);
+        let ratio = torch_ms.map_or("-".to_string(), |t| format!("{:.2}x", t / r.ms_per_update));
+        println!(
+            "| {} | {} | {:.2} | {:.0} | {ratio} |",
+            r.algo, r.engine, r.ms_per_update, r.updates_per_s
+        );
+    }
+    Ok(())
 }
 
 fn bench_metaworld(envs: usize, workers: usize, steps: usize, json: bool) -> Result<(), AnyError> {

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use native::data::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions, RunState};
+use native::data::host::CollectorEngine;
 use native::data::{read_task_data, TaskData};
 use native::envs::{self, EnvName};
 use native::mujoco;
@@ -154,7 +155,13 @@ fn conditioned_mode_keeps_tasks_apart_and_is_deterministic() {
 
 #[test]
 fn resume_continues_exactly() {
-    for algo in [Algo::Sac, Algo::Td3] {
+    let runs = [
+        (Algo::Sac, CollectorEngine::Host),
+        (Algo::Td3, CollectorEngine::Host),
+        (Algo::Sac, CollectorEngine::Tensor),
+        (Algo::Td3, CollectorEngine::Tensor),
+    ];
+    for (algo, engine) in runs {
         let mut c = small(
             EnvName::CheetahVel,
             vec![1, 3],
@@ -163,6 +170,9 @@ fn resume_continues_exactly() {
             600,
         );
         c.checkpoint_every = 2;
+        c.engine = engine;
+        // 64 rows: the host engine computes each update in two halves.
+        c.batch_size = 64;
         let whole = run(&c, &out_dir("whole"));
         // Interrupted: 3 episodes, checkpoint after 2 (the third is lost with the "kill").
         let out = out_dir("resumed");
@@ -196,7 +206,7 @@ fn resume_continues_exactly() {
         let resumed: Vec<TaskData> = o.files.iter().map(|p| read_task_data(p).unwrap()).collect();
         assert_eq!(
             whole, resumed,
-            "{algo:?}: resumed data equals an uninterrupted run"
+            "{algo:?} on {engine:?}: resumed data equals an uninterrupted run"
         );
         // A checkpoint of other settings is refused.
         let mut s = RunState::<DefaultBackend>::new(c.clone(), &env).unwrap();
@@ -207,5 +217,38 @@ fn resume_continues_exactly() {
         c3.seed += 1;
         let mut s3 = RunState::<DefaultBackend>::new(c3, &env).unwrap();
         assert!(s3.load_checkpoint(&p).is_err());
+        // So is one of the other engine, by name of the settings.
+        let mut c4 = c.clone();
+        c4.engine = match engine {
+            CollectorEngine::Host => CollectorEngine::Tensor,
+            CollectorEngine::Tensor => CollectorEngine::Host,
+        };
+        let mut s4 = RunState::<DefaultBackend>::new(c4, &env).unwrap();
+        let err = s4.load_checkpoint(&p).unwrap_err().to_string();
+        assert!(err.contains("other settings"), "{err}");
+    }
+}
+
+/// The two engines collect the same kind of data: on the same seed the random-action
+/// steps are identical, and afterwards the trajectories differ only by f32 rounding, which
+/// grows with the chaotic dynamics (so only the first learned action is compared).
+#[test]
+fn host_and_tensor_engines_collect_alike() {
+    let mut c = small(EnvName::CheetahVel, vec![1], Mode::PerTask, Algo::Td3, 400);
+    c.random_steps = 250;
+    c.update_after = 100;
+    let host = run(&c, &out_dir("engine-host"));
+    c.engine = CollectorEngine::Tensor;
+    let tensor = run(&c, &out_dir("engine-tensor"));
+    let (h, t) = (&host[0].buffer, &tensor[0].buffer);
+    let (o, a) = (h.obs_dim, h.act_dim);
+    assert_eq!(h.obs[..250 * o], t.obs[..250 * o], "random-action steps");
+    let first = &h.actions[250 * a..251 * a];
+    let other = &t.actions[250 * a..251 * a];
+    for (x, y) in first.iter().zip(other) {
+        assert!(
+            (x - y).abs() < 1e-3,
+            "first learned action: {first:?} vs {other:?}"
+        );
     }
 }

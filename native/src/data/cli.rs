@@ -9,6 +9,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use super::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions};
 use super::format::{read_task_data, TaskData};
+use super::host::CollectorEngine;
 use super::DataError;
 use crate::envs::EnvName;
 
@@ -77,6 +78,10 @@ pub struct CollectArgs {
     /// Checkpoint every this many episodes.
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
+    /// The agents' implementation: the host engine (both cores on each update) or burn's
+    /// autodiff (the reference it is tested against). The data differ in f32 rounding.
+    #[arg(long, value_enum, default_value_t = CollectorEngine::Host)]
+    pub engine: CollectorEngine,
     /// The learning check: one agent on Cheetah-Vel goal 1.5 (task 19), 100k steps unless
     /// --steps says otherwise, deterministic evaluations every 5k steps; fails unless the
     /// final 200-step return is at least -60.
@@ -109,6 +114,7 @@ impl CollectArgs {
             updates_per_step: None,
             lr: None,
             checkpoint_every: None,
+            engine: CollectorEngine::Host,
             single_task_check: false,
             eval_every: 0,
             progress_file: None,
@@ -236,6 +242,7 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
         if let Some(e) = a.checkpoint_every {
             c.checkpoint_every = e;
         }
+        c.engine = a.engine;
         c
     };
     let configs: Vec<RunConfig> = match mode {
@@ -518,6 +525,7 @@ fn collect_parallel(
                 .args(["--random-steps", &c.random_steps.to_string()])
                 .args(["--updates-per-step", &c.updates_per_step.to_string()])
                 .args(["--checkpoint-every", &c.checkpoint_every.to_string()])
+                .args(["--engine", c.engine.as_str()])
                 .args(["--eval-every", &a.eval_every.to_string()])
                 .arg("--out")
                 .arg(&a.out)
@@ -745,6 +753,7 @@ fn collect_metaworld(a: &CollectArgs) -> Result<(), DataError> {
         ("--updates-per-step", a.updates_per_step.is_some()),
         ("--lr", a.lr.is_some()),
         ("--checkpoint-every", a.checkpoint_every.is_some()),
+        ("--engine", a.engine != CollectorEngine::Host),
         ("--single-task-check", a.single_task_check),
         ("--eval-every", a.eval_every > 0),
     ];

@@ -40,6 +40,7 @@ use super::agent::{pack, unpack, Agent, Minibatch};
 use super::collect_env::{self, CollectEnv, Episode};
 use super::durable::{self, DirLock};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
+use super::host::{CollectorEngine, HostSac, HostTd3};
 use super::sac::{Sac, SacConfig};
 use super::td3::{Td3, Td3Config};
 use super::DataError;
@@ -111,6 +112,10 @@ pub struct RunConfig {
     pub gamma: f64,
     pub sac: SacConfig,
     pub td3: Td3Config,
+    /// The agents' implementation (checkpoints written before the choice existed are the
+    /// tensor engine's).
+    #[serde(default = "CollectorEngine::before_the_choice")]
+    pub engine: CollectorEngine,
 }
 
 impl RunConfig {
@@ -132,6 +137,7 @@ impl RunConfig {
             gamma: 0.99,
             sac: SacConfig::default(),
             td3: Td3Config::default(),
+            engine: CollectorEngine::Host,
         }
     }
 
@@ -410,15 +416,21 @@ impl<B: AutodiffBackend> RunState<B> {
         let agent_obs = o + features[0].len();
         let mut rng = ChaCha8Rng::seed_from_u64(agent_seed(&config));
         let device = Default::default();
-        let agent: Box<dyn Agent> = match config.algo {
-            Algo::Sac => Box::new(Sac::<B>::new(
+        let agent: Box<dyn Agent> = match (config.engine, config.algo) {
+            (CollectorEngine::Host, Algo::Sac) => {
+                Box::new(HostSac::new(agent_obs, a, config.sac.clone(), &mut rng))
+            }
+            (CollectorEngine::Host, Algo::Td3) => {
+                Box::new(HostTd3::new(agent_obs, a, config.td3.clone(), &mut rng))
+            }
+            (CollectorEngine::Tensor, Algo::Sac) => Box::new(Sac::<B>::new(
                 agent_obs,
                 a,
                 config.sac.clone(),
                 &mut rng,
                 &device,
             )),
-            Algo::Td3 => Box::new(Td3::<B>::new(
+            (CollectorEngine::Tensor, Algo::Td3) => Box::new(Td3::<B>::new(
                 agent_obs,
                 a,
                 config.td3.clone(),

@@ -4,6 +4,7 @@
 //! See native/README.md, section "Offline data", for the commands, budgets and measurements.
 
 pub mod agent;
+pub mod agent_bench;
 pub mod cli;
 pub mod collect;
 pub mod collect_env;
@@ -12,6 +13,7 @@ pub mod expert;
 pub mod format;
 #[cfg(feature = "hdf5")]
 pub mod hdf5_import;
+pub mod host;
 pub mod nets;
 pub mod quality;
 pub mod sac;
