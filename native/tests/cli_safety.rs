@@ -140,6 +140,20 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             vec!["eval", "--rollouts", "0"],
             "--rollouts must be at least 1",
         ),
+        (
+            vec![
+                "collect",
+                "--env",
+                "cheetah-vel",
+                "--steps",
+                "9223372036854775808",
+            ],
+            "is not below 16777216",
+        ),
+        (
+            vec!["bench-agents", "--updates", "0"],
+            "--updates must be in 1..=100000",
+        ),
         (vec!["bench-envs", "--seconds", "inf"], "--seconds"),
         (vec!["bench-envs", "--seconds", "0"], "--seconds"),
         (vec!["bench-envs", "--repeat", "0"], "--repeat"),

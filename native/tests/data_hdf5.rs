@@ -461,3 +461,25 @@ fn truncated_missing_and_misordered_files_are_rejected() {
     assert!(e.contains("'terminals' is set at row 1"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A dataset that declares 2^24 rows (chunked, nothing written: the file stays small) is
+/// refused from its shape, before anything is read or allocated for it.
+#[test]
+fn a_huge_declared_dataset_is_refused_from_its_shape() {
+    let _g = serial();
+    let dir = tmp("huge");
+    let path = dir.join("huge.hdf5");
+    {
+        let file = h5::File::create(&path).unwrap();
+        file.new_dataset::<f32>()
+            .chunk([1024, 17])
+            .shape([1usize << 24, 17])
+            .create("obs")
+            .unwrap();
+    }
+    let size = std::fs::metadata(&path).unwrap().len();
+    assert!(size < 1 << 20, "the file itself is small ({size} bytes)");
+    let err = error_of(&path, EnvName::WalkerParams);
+    assert!(err.contains("'obs' has shape [16777216, 17]"), "{err}");
+    assert!(err.contains("fewer than"), "{err}");
+}
