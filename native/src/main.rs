@@ -240,7 +240,9 @@ fn main() -> ExitCode {
         Command::Collect(args) => {
             native::data::cli::collect_command(&models_dir, &args).map_err(Into::into)
         }
-        Command::Data(cmd) => native::data::cli::data_command(&cmd).map_err(Into::into),
+        Command::Data(cmd) => {
+            native::data::cli::data_command(&models_dir, &cmd).map_err(Into::into)
+        }
         Command::MetaTrain(args) => native::train::command(&models_dir, &args).map_err(Into::into),
         Command::PearlTrain(args) => {
             native::pearl::train::command(&models_dir, &args).map_err(Into::into)

@@ -169,5 +169,19 @@ fn data_info_quality_gives_random_and_best_returns() {
         .output()
         .unwrap();
     assert!(!out.status.success());
+    // The simulation uses --models-dir: a folder without the model files is an error that
+    // names it.
+    let empty = dir.join("no-models");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = native()
+        .arg("--models-dir")
+        .arg(&empty)
+        .args(["data", "info", "--quality"])
+        .arg(dir.join(env.to_string()))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-models"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

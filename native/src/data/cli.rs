@@ -600,14 +600,14 @@ fn collect_parallel(
     }
 }
 
-/// `native data info PATH`.
-pub fn data_command(cmd: &DataCommand) -> Result<(), DataError> {
+/// `native data ...`; `models_dir` holds the MJCF files the quality check simulates.
+pub fn data_command(models_dir: &Path, cmd: &DataCommand) -> Result<(), DataError> {
     match cmd {
         DataCommand::Info {
             path,
             quality,
             json,
-        } => info(path, *quality, *json),
+        } => info(models_dir, path, *quality, *json),
         #[cfg(feature = "hdf5")]
         DataCommand::ImportHdf5 {
             env,
@@ -665,7 +665,7 @@ pub fn info_lines(files: &[(PathBuf, TaskData)]) -> Vec<String> {
     lines
 }
 
-fn info(path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
+fn info(models_dir: &Path, path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
     let mut paths = Vec::new();
     if path.is_dir() {
         let rd = std::fs::read_dir(path).map_err(|source| DataError::Io {
@@ -699,10 +699,9 @@ fn info(path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
         files.push((p, d));
     }
     if quality {
-        let models_dir = crate::mujoco::default_models_dir();
         let mut rows = Vec::new();
         for (p, d) in &files {
-            let q = super::quality::task_quality(&models_dir, d, super::quality::RANDOM_EPISODES)
+            let q = super::quality::task_quality(models_dir, d, super::quality::RANDOM_EPISODES)
                 .map_err(|e| DataError::Config(format!("{}: {e:#}", p.display())))?;
             rows.push(q);
         }
