@@ -48,15 +48,18 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "scripts/setup-vulkan.sh (software Vulkan driver for the GPU backend's tests)"
 scripts/setup-vulkan.sh
 
-# native's optional features, in one build: `hdf5` (the authors' buffers) and `wgpu` (the GPU
-# backend, tested on lavapipe; without autotuning so the software driver compiles few kernels).
-step "cargo clippy -p native --features hdf5,wgpu (warnings denied)"
-cargo clippy -p native --features hdf5,wgpu --all-targets -- -D warnings
+# The optional features, in one build: native's `hdf5` (the authors' buffers) and `wgpu` (the
+# GPU backend, tested on lavapipe; without autotuning so the software driver compiles few
+# kernels), and macaw-core's `ndarray` (the tensor engine on burn-ndarray beside flex).
+step "cargo clippy -p native -p macaw-core --features hdf5,wgpu,ndarray (warnings denied)"
+cargo clippy -p native -p macaw-core --features native/hdf5,native/wgpu,macaw-core/ndarray \
+    --all-targets -- -D warnings
 
-# Every test of the workspace in one build, with native's features (one build of native and
-# its tests instead of two): the HDF5 import and the GPU backend's tests run among them.
-step "cargo test --workspace --features native/hdf5,native/wgpu"
-cargo test --workspace --features native/hdf5,native/wgpu
+# Every test of the workspace in one build, with the optional features (one build of native
+# and its tests instead of two): the HDF5 import, the GPU backend's tests and the tensor
+# engine on burn-ndarray (core/tests/ndarray_backend.rs) run among them.
+step "cargo test --workspace --features native/hdf5,native/wgpu,macaw-core/ndarray"
+cargo test --workspace --features native/hdf5,native/wgpu,macaw-core/ndarray
 
 # The main job, as a newcomer runs it, on tiny data: collection, meta-training, evaluation
 # and export must work end to end and leave every tracked file as it was (checked below).
