@@ -32,6 +32,10 @@ pub struct ModelInfo {
     /// multi-task baseline; 0 for MACAW). `obs_dim` includes it; at test time it is zero.
     #[serde(default)]
     pub task_one_hot: usize,
+    /// The test tasks of the run that trained the model, which `eval` and `finetune` use
+    /// when no tasks are given; `None` for models written before the field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_tasks: Option<Vec<usize>>,
     /// Configuration.
     pub config: MacawConfig,
 }
@@ -138,6 +142,7 @@ impl<B: Backend> MacawModel<B> {
             obs_std: None,
             train_steps: 0,
             task_one_hot: 0,
+            test_tasks: None,
             config,
         };
         Ok(Self {

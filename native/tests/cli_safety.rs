@@ -465,6 +465,29 @@ fn eval_says_which_default_model_it_uses() {
         "{}",
         text(&o)
     );
+    // Without --tasks: the committed model predates the field, so the family's split...
+    assert!(
+        text(&o).contains("(the family's test split; --tasks chooses others)"),
+        "{}",
+        text(&o)
+    );
+    // ... and a model that knows its run's test tasks uses those.
+    let bytes = std::fs::read(&committed).unwrap();
+    let mut model =
+        macaw_core::model_file::from_bytes::<macaw_core::Cpu>(&bytes, &Default::default()).unwrap();
+    model.info.test_tasks = Some(vec![2, 7]);
+    let own = dir.join("own.safetensors");
+    std::fs::write(&own, macaw_core::model_file::to_bytes(&model)).unwrap();
+    let o = native_in(
+        Some(&dir),
+        &["eval", "--data", "nodata", "--model", s(&own)],
+        &[],
+    );
+    assert!(
+        text(&o).contains("tasks: 2,7 (the model's test tasks; --tasks chooses others)"),
+        "{}",
+        text(&o)
+    );
 }
 
 #[derive(Parser)]

@@ -534,6 +534,7 @@ pub fn initial_model(config: &TrainConfig) -> Result<MacawModel<Cpu>> {
         &Default::default(),
     )?;
     model.info.task_one_hot = one_hot;
+    model.info.test_tasks = Some(config.test_tasks.clone());
     Ok(model)
 }
 

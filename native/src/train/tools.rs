@@ -103,6 +103,28 @@ pub fn default_model(env: &str) -> PathBuf {
     }
 }
 
+/// `--tasks`, else the test tasks of the run that trained the model, else the family's test
+/// split; which one is said on stderr when not given.
+fn default_tasks(
+    asked: Option<&[usize]>,
+    info: &macaw_core::model::ModelInfo,
+    env: EnvName,
+) -> Vec<usize> {
+    if let Some(t) = asked {
+        return t.to_vec();
+    }
+    let (tasks, whose) = match &info.test_tasks {
+        Some(t) => (t.clone(), "the model's test tasks"),
+        None => (env.split().test.clone(), "the family's test split"),
+    };
+    let list: Vec<String> = tasks.iter().map(|t| t.to_string()).collect();
+    eprintln!(
+        "tasks: {} ({whose}; --tasks chooses others)",
+        list.join(",")
+    );
+    tasks
+}
+
 /// `--model` or the default; which one is said on stderr.
 fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
     match asked {
@@ -131,7 +153,7 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
     );
     let model = read_model(&path)?;
     let env = model_env(&model, a.env.as_deref())?;
-    let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
+    let tasks = default_tasks(a.tasks.as_deref(), &model.info, env);
     for &t in &tasks {
         env.check_task(t)?;
     }
@@ -506,7 +528,10 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
             )
         }
     };
-    let tasks = a.tasks.clone().unwrap_or_else(|| env.split().test.clone());
+    let tasks = match &learner {
+        Tuned::Macaw(model) => default_tasks(a.tasks.as_deref(), &model.info, env),
+        Tuned::Pearl(_) => a.tasks.clone().unwrap_or_else(|| env.split().test.clone()),
+    };
     for &t in &tasks {
         env.check_task(t)?;
     }
