@@ -77,12 +77,18 @@ fn adaptation_is_the_same_on_ndarray_and_flex() {
         for (what, fa, na) in pairs {
             for (i, (x, y)) in fa.iter().zip(&na).enumerate() {
                 let r = rel(y, x);
-                assert!(r < 1e-5, "{name}: adapted {what} layer {i} differs by {r:e}");
+                assert!(
+                    r < 1e-5,
+                    "{name}: adapted {what} layer {i} differs by {r:e}"
+                );
             }
         }
         let meta = HostModel::new(layout.clone(), config.clone(), flex.to_host()).meta_policy();
         let adapted = host(a.policy.body.thetas());
-        assert!(rel(&adapted[0], &meta[0]) > 1e-6, "{name}: adaptation moved the policy");
+        assert!(
+            rel(&adapted[0], &meta[0]) > 1e-6,
+            "{name}: adaptation moved the policy"
+        );
     }
 }
 
@@ -105,7 +111,10 @@ fn meta_gradient_is_the_same_on_ndarray_and_flex() {
         let mut nonzero = false;
         for (i, (x, y)) in fg.iter().zip(&ng).enumerate() {
             let r = rel(y, x);
-            assert!(r < 1e-4, "{name}: meta-gradient tensor {i} differs by {r:e}");
+            assert!(
+                r < 1e-4,
+                "{name}: meta-gradient tensor {i} differs by {r:e}"
+            );
             nonzero |= x.iter().any(|v| *v != 0.0);
         }
         assert!(nonzero, "{name}: the meta-gradient is not all zero");
