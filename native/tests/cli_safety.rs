@@ -364,6 +364,14 @@ fn config_files_and_flags_merge() {
         native::train::cli_config::missing_tasks(&nowhere).unwrap(),
         vec![0, 1]
     );
+    // A whole family is missing in `collect`'s order (0, 1, ...), not training tasks first,
+    // so the main job's automatic collection is `collect --env cheetah-vel`'s.
+    let empty = dir.join("no-data");
+    let whole = native::train::cli_config::resolve(&parse(&["--data", s(&empty)])).unwrap();
+    assert_eq!(
+        native::train::cli_config::missing_tasks(&whole).unwrap(),
+        (0..40).collect::<Vec<usize>>()
+    );
     // Another --env than the file's is an error; so is an unknown key.
     let err = native::train::cli_config::resolve(&parse(&["--config", f, "--env", "ant-dir"]))
         .unwrap_err();

@@ -108,15 +108,21 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
     Ok(config)
 }
 
-/// The tasks of `config` (training and test, each once) whose data file is missing.
+/// The tasks of `config` (training and test, each once, in increasing order) whose data file
+/// is missing. The order is `collect`'s own, so that the automatic collection of a whole
+/// family gives the data `collect --env <env>` gives (a conditioned agent's episodes go
+/// round-robin in this order).
 pub fn missing_tasks(config: &TrainConfig) -> Result<Vec<usize>> {
     let env = config.env_name()?;
-    let mut missing: Vec<usize> = Vec::new();
-    for &t in config.train_tasks.iter().chain(&config.test_tasks) {
-        if !missing.contains(&t) && !task_path(&config.data_dir, env, t).exists() {
-            missing.push(t);
-        }
-    }
+    let mut missing: Vec<usize> = config
+        .train_tasks
+        .iter()
+        .chain(&config.test_tasks)
+        .copied()
+        .filter(|&t| !task_path(&config.data_dir, env, t).exists())
+        .collect();
+    missing.sort_unstable();
+    missing.dedup();
     Ok(missing)
 }
 
