@@ -52,7 +52,8 @@ pub fn batch_file<B: Backend>(inner: &TaskBatch<B>, outer: &TaskBatch<B>) -> Ten
     file
 }
 
-/// Reads inner and outer batches from a batch file, checking names, shapes and values.
+/// Reads inner and outer batches from a batch file, checking names, shapes (at least one
+/// task of at least one transition) and values.
 pub fn read_batch_file<B: Backend>(
     file: &TensorFile,
     obs_dim: usize,
@@ -78,6 +79,14 @@ pub fn read_batch_file<B: Backend>(
                     )))
                 }
             };
+            // An empty batch would reach the losses' means over zero rows (a panic) or the
+            // meta-gradient with zero tasks; a file may declare either with no data at all.
+            if tk == 0 || n == 0 {
+                return Err(MacawError::Data(format!(
+                    "{name} has shape {:?}: a batch needs at least one task and one transition",
+                    t.shape
+                )));
+            }
             if *tn.get_or_insert((tk, n)) != (tk, n) {
                 return Err(MacawError::Data(format!(
                     "{name} has shape {:?}, other {prefix} fields differ",

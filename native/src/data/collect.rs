@@ -268,20 +268,33 @@ impl Replay {
         f
     }
 
+    /// The replay of a checkpoint: every field present, each with `rows * width` values
+    /// (checked arithmetic: a file may declare any dimensions) and the same rows as the
+    /// others.
     fn from_file(mut f: TensorFile, obs_dim: usize, act_dim: usize) -> Result<Self, DataError> {
+        let mut rows: Option<usize> = None;
         let mut take = |name: &str, width: usize| -> Result<Vec<f32>, DataError> {
             let t = f
                 .tensors
                 .remove(name)
                 .ok_or_else(|| DataError::Checkpoint(format!("replay lacks '{name}'")))?;
-            if t.data.len() != t.shape.first().copied().unwrap_or(0) * width {
+            let n = t.shape.first().copied().unwrap_or(0);
+            if n.checked_mul(width) != Some(t.data.len()) {
                 return Err(DataError::Checkpoint(format!(
-                    "replay '{name}' has a bad shape"
+                    "replay '{name}' has shape {:?} and {} values, expected {width} per row",
+                    t.shape,
+                    t.data.len()
+                )));
+            }
+            if *rows.get_or_insert(n) != n {
+                return Err(DataError::Checkpoint(format!(
+                    "replay '{name}' has {n} rows, the fields before it {}",
+                    rows.unwrap_or(0)
                 )));
             }
             Ok(t.data)
         };
-        let r = Replay {
+        Ok(Replay {
             obs_dim,
             act_dim,
             obs: take("obs", obs_dim)?,
@@ -295,22 +308,7 @@ impl Replay {
                 .into_iter()
                 .map(|x| x as u64)
                 .collect(),
-        };
-        let n = r.len();
-        if [
-            r.obs.len() / obs_dim.max(1),
-            r.slot.len(),
-            r.episode.len(),
-            r.train_step.len(),
-        ]
-        .iter()
-        .any(|&l| l != n)
-        {
-            return Err(DataError::Checkpoint(
-                "replay fields differ in length".into(),
-            ));
-        }
-        Ok(r)
+        })
     }
 
     /// The trajectories of slot `slot`, in order, each with its train steps.

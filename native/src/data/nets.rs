@@ -159,16 +159,82 @@ pub fn module_bytes<B: Backend, M: Module<B>>(m: &M) -> Result<Vec<u8>, DataErro
         .map_err(|e| DataError::Checkpoint(format!("recording a network: {e}")))
 }
 
-/// Loads parameters written by [`module_bytes`] into a module of the same structure.
+/// Decodes record bytes as [`BinBytesRecorder`] writes them (bincode's standard
+/// configuration), with errors instead of burn's panics and aborts: burn 0.21's
+/// `BinBytesRecorder::load_item` unwraps bincode's error, and without a limit bincode
+/// allocates whatever a length field says (a damaged length of a metadata string asked for
+/// 5 * 10^18 bytes and aborted the process). The limit is at least 32 times the input's size,
+/// far above what a record decodes to; inputs above 16 MiB (networks of millions of
+/// parameters) are decoded without one, as before. Converting the decoded tensors may still
+/// panic inside burn on inconsistent contents: for bytes from a file that is a corrupt file
+/// too, and it is reported as one.
+fn decode_record<B: Backend, R: burn::record::Record<B>>(
+    what: &str,
+    bytes: &[u8],
+    device: &B::Device,
+) -> Result<R, DataError> {
+    use burn::record::BurnRecord;
+    type Item<B, R> = BurnRecord<<R as burn::record::Record<B>>::Item<FullPrecisionSettings>, B>;
+    fn with_limit<const LIMIT: usize, T: serde::de::DeserializeOwned>(
+        bytes: &[u8],
+    ) -> Result<T, bincode::error::DecodeError> {
+        let config = bincode::config::standard().with_limit::<LIMIT>();
+        bincode::serde::decode_from_slice(bytes, config).map(|(v, _)| v)
+    }
+    let corrupt = |why: String| DataError::Checkpoint(format!("{what}: {why}"));
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let record: Item<B, R> = match bytes.len() {
+            n if n <= 1 << 20 => with_limit::<{ 32 << 20 }, _>(bytes),
+            n if n <= 16 << 20 => with_limit::<{ 512 << 20 }, _>(bytes),
+            _ => with_limit::<{ usize::MAX }, _>(bytes),
+        }
+        .map_err(|e| corrupt(format!("the bytes are truncated or corrupt ({e})")))?;
+        Ok(R::from_item(record.item, device))
+    }))
+    .unwrap_or_else(|_| {
+        Err(corrupt(
+            "the bytes are corrupt (burn could not load them)".into(),
+        ))
+    })
+}
+
+/// The shapes of a module's float parameters, in visiting order.
+fn param_shapes<B: Backend, M: Module<B>>(m: &M) -> Vec<Vec<usize>> {
+    struct Shapes(Vec<Vec<usize>>);
+    impl<B: Backend> burn::module::ModuleVisitor<B> for Shapes {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+            self.0.push(param.val().dims().to_vec());
+        }
+    }
+    let mut v = Shapes(Vec::new());
+    m.visit(&mut v);
+    v.0
+}
+
+/// Loads parameters written by [`module_bytes`] into a module of the same structure; bytes
+/// that do not decode, or whose parameters have other shapes than `m`'s, are an error.
 pub fn load_module<B: Backend, M: Module<B>>(
     m: M,
     bytes: &[u8],
     device: &B::Device,
 ) -> Result<M, DataError> {
-    let record = BinBytesRecorder::<FullPrecisionSettings>::default()
-        .load(bytes.to_vec(), device)
-        .map_err(|e| DataError::Checkpoint(format!("loading a network: {e}")))?;
-    Ok(m.load_record(record))
+    let expected = param_shapes(&m);
+    let record: M::Record = decode_record("loading a network", bytes, device)?;
+    // burn asserts that a record has as many layers as the module (a panic otherwise).
+    let fit = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| m.load_record(record)));
+    let Ok(loaded) = fit else {
+        return Err(DataError::Checkpoint(
+            "loading a network: it has another structure than this network".into(),
+        ));
+    };
+    let found = param_shapes(&loaded);
+    if found != expected {
+        return Err(DataError::Checkpoint(format!(
+            "loading a network: its parameters have shapes {found:?}, this network's are \
+             {expected:?}"
+        )));
+    }
+    Ok(loaded)
 }
 
 /// Any burn record (an optimiser state) as bytes.
@@ -178,14 +244,12 @@ pub fn record_bytes<B: Backend, R: burn::record::Record<B>>(r: R) -> Result<Vec<
         .map_err(|e| DataError::Checkpoint(format!("recording optimiser state: {e}")))
 }
 
-/// The inverse of [`record_bytes`].
+/// The inverse of [`record_bytes`] (bytes that do not decode are an error).
 pub fn load_record<B: Backend, R: burn::record::Record<B>>(
     bytes: &[u8],
     device: &B::Device,
 ) -> Result<R, DataError> {
-    BinBytesRecorder::<FullPrecisionSettings>::default()
-        .load(bytes.to_vec(), device)
-        .map_err(|e| DataError::Checkpoint(format!("loading optimiser state: {e}")))
+    decode_record("loading optimiser state", bytes, device)
 }
 
 /// Layer widths `input -> hidden... -> output` of an MLP.

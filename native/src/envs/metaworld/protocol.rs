@@ -110,9 +110,10 @@ pub fn f64s(payload: &[u8]) -> Option<Vec<f64>> {
     )
 }
 
-/// Decodes `n` little-endian u32 numbers from the front of `payload`.
+/// Decodes `n` little-endian u32 numbers from the front of `payload` (`None` when it is
+/// shorter, or when `4 * n` bytes cannot exist).
 pub fn u32s(payload: &[u8], n: usize) -> Option<Vec<u32>> {
-    let bytes = payload.get(..4 * n)?;
+    let bytes = payload.get(..n.checked_mul(4)?)?;
     Some(
         bytes
             .chunks_exact(4)
