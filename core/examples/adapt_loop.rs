@@ -1,7 +1,7 @@
-//! Adapts a Cheetah-size model in a loop on the fast path (and, first, on the burn reference)
+//! Adapts a Cheetah-size model in a loop on the host engine (and, first, on the burn reference)
 //! and prints the time of each, for a profiler: `perf record target/release/examples/adapt_loop 300`
-//! (only the fast path with a second argument `fast`). A third argument pauses that many
-//! microseconds before each fast-path adaptation and prints the spread of the single
+//! (only the host engine with a second argument `fast`). A third argument pauses that many
+//! microseconds before each host-engine adaptation and prints the spread of the single
 //! adaptations (the first ones, and percentiles): adaptations that follow a pause, as in a
 //! browser or an evaluation, take longer than back-to-back ones on this machine.
 use macaw_core::{Adapter, Cpu, MacawConfig, MacawModel};

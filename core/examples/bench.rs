@@ -233,22 +233,22 @@ fn bench<B: Backend>(name: &str, reps: usize, torch: &mut Option<Torch>) -> serd
         (
             "meta_step_second_order",
             MetaGradient::SecondOrder,
-            Engine::Fast,
+            Engine::Host,
         ),
         (
             "meta_step_first_order",
             MetaGradient::FirstOrder,
-            Engine::Fast,
+            Engine::Host,
         ),
         (
             "meta_step_second_order_reference",
             MetaGradient::SecondOrder,
-            Engine::Reference,
+            Engine::Tensor,
         ),
         (
             "meta_step_first_order_reference",
             MetaGradient::FirstOrder,
-            Engine::Reference,
+            Engine::Tensor,
         ),
     ] {
         let mut config = MacawConfig::default();

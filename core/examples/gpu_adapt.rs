@@ -1,5 +1,5 @@
 //! Adaptation at Cheetah sizes (standard configuration, one value and one policy step on 256
-//! transitions) on each way the project runs it: the fast path on the CPU ([`Adapter`], what
+//! transitions) on each way the project runs it: the host engine on the CPU ([`Adapter`], what
 //! the page's CPU backend and evaluation use), burn's implementation on the CPU and burn's
 //! implementation on the GPU ([`TensorAdapter`], what the page's WebGPU backend uses; batch
 //! upload and read-back of the adapted policy included).
@@ -70,7 +70,7 @@ fn main() {
     let burn_gpu = TensorAdapter::new(on_gpu, &device);
     let rows = [
         (
-            "fast path, CPU",
+            "host engine, CPU",
             time_ms(reps, || {
                 fast.adapt(&batch, &Default::default()).unwrap();
             }),

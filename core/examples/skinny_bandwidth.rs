@@ -1,12 +1,12 @@
-//! How fast the kernels of `fast::skinny` make a pass over a W^wt-shaped matrix `[P, 100]`
+//! How fast the kernels of `host::skinny` make a pass over a W^wt-shaped matrix `[P, 100]`
 //! (z W^T and g W for `t` task rows), for sizes from 0.5 MB (in cache) to 32 MB (from
 //! memory), on one core or on two at once:
 //! `cargo run --release -p macaw-core --example skinny_bandwidth -- [t] [cores]`
 //! (t = 1 as in adaptation, 5 as in a meta-step; default 1; cores 1 or 2, default 1). With
 //! two cores each makes the same passes over a matrix of its own, and the rate is their sum.
 //! Called outside the thread pool, so each pass runs on its calling thread alone.
-use macaw_core::fast::kernels::Out;
-use macaw_core::fast::skinny;
+use macaw_core::host::kernels::Out;
+use macaw_core::host::skinny;
 
 fn main() {
     let arg = |i: usize, default: usize, what: &str| {

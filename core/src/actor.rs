@@ -5,7 +5,7 @@ use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
 use crate::batch::HostBatch;
-use crate::fast::{AdaptedThetas, HostModel};
+use crate::host::{AdaptedThetas, HostModel};
 use crate::layout::ModelLayout;
 use crate::model::MacawModel;
 use crate::nets::PolicyState;
@@ -21,7 +21,7 @@ struct Dense {
 }
 
 /// `y += x W`, skipping the rows of W where x is 0 (after a ReLU, about half of them): the
-/// layers of an actor where the AVX2 kernel of [`crate::fast::skinny`] does not run (CPUs
+/// layers of an actor where the AVX2 kernel of [`crate::host::skinny`] does not run (CPUs
 /// without AVX2 and FMA, wasm).
 fn add_x_w(l: &Dense, x: &[f32], y: &mut [f32]) {
     for (&xi, row) in x.iter().zip(l.w.chunks_exact(l.d_out)) {
@@ -34,12 +34,12 @@ fn add_x_w(l: &Dense, x: &[f32], y: &mut [f32]) {
 }
 
 /// `y = x W + b` (then ReLU with `relu`) into `out[..d_out]`; `out` has room for d_out
-/// rounded up to 8. On the AVX2 kernel of [`crate::fast::skinny`] where the CPU has AVX2 and
+/// rounded up to 8. On the AVX2 kernel of [`crate::host::skinny`] where the CPU has AVX2 and
 /// FMA (the output row stays in registers while W streams past), else [`add_x_w`].
 fn dense(l: &Dense, x: &[f32], out: &mut [f32], relu: bool) {
     let padded = &mut out[..l.d_out.div_ceil(8) * 8];
     padded[..l.d_out].copy_from_slice(&l.b);
-    if !crate::fast::skinny::row_times_w_padded(padded, x, &l.w, l.d_out) {
+    if !crate::host::skinny::row_times_w_padded(padded, x, &l.w, l.d_out) {
         add_x_w(l, x, &mut padded[..l.d_out]);
     }
     if relu {
@@ -196,7 +196,7 @@ impl Actor {
     /// Whether every weight is finite.
     pub fn is_finite(&self) -> bool {
         self.layers.iter().all(|l| {
-            crate::fast::kernels::all_finite(&l.w) && crate::fast::kernels::all_finite(&l.b)
+            crate::host::kernels::all_finite(&l.w) && crate::host::kernels::all_finite(&l.b)
         })
     }
 
@@ -256,7 +256,7 @@ impl Actor {
 
 /// A model ready to be adapted again and again: its parameters in host memory with W^wt z of
 /// every layer computed once, here, instead of at every adaptation; adaptation runs on the
-/// fast path ([`crate::fast::HostModel`]). Cloning copies the parameters.
+/// host engine ([`crate::host::HostModel`]). Cloning copies the parameters.
 #[derive(Clone, Debug)]
 pub struct Adapter<B: Backend> {
     model: MacawModel<B>,
@@ -335,7 +335,7 @@ impl<B: Backend> Adapter<B> {
 }
 
 /// A model adapted with burn's implementation ([`crate::adapt::adapt`]) on the model's own
-/// backend, e.g. the GPU, where [`Adapter`]'s fast path (host arrays) does not run. The initial
+/// backend, e.g. the GPU, where [`Adapter`]'s host engine (host arrays) does not run. The initial
 /// layer states (W^wt z of every layer) are computed once, here. The adapted policy is read
 /// back with [`Tensor::into_data_async`], so adaptation never blocks on the device: in a
 /// browser, WebGPU allows no other kind of read-back.

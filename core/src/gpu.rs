@@ -1,8 +1,8 @@
 //! The GPU backend (feature `wgpu`): burn-wgpu's cube backend on the adapter wgpu picks
 //! (Vulkan on Linux and Windows, Metal on macOS, WebGPU in a browser).
 //!
-//! Meta-steps on this backend run burn's implementation ([`crate::meta::Engine::Reference`]):
-//! the fast path works on host arrays only. Kernel fusion is left out on purpose: burn-fusion
+//! Meta-steps on this backend run burn's implementation ([`crate::meta::Engine::Tensor`]):
+//! the host engine works on host arrays only. Kernel fusion is left out on purpose: burn-fusion
 //! 0.21 miscomputed a one-column matrix product followed by an element-wise operation (the
 //! value head's shape) in our tests.
 //!

@@ -59,7 +59,7 @@ pub struct LayerState<B: Backend> {
 
 /// softplus(x) = ln(1 + e^x), written so that it keeps f32's relative precision: for
 /// x <= 0 `ln_1p(e^x)`, for x > 0 `x + ln_1p(e^-x)`, the value of the host engine's
-/// `fast::kernels::Real::softplus`. burn's `activation::softplus` computes `ln(e^x + 1)`,
+/// `host::kernels::Real::softplus`. burn's `activation::softplus` computes `ln(e^x + 1)`,
 /// which at a trained model's raw step sizes (about -10.7, a step of 2.3e-5) is off by about
 /// 2e-3 relative because `e^x + 1` rounds. The two branches are selected by a mask rather
 /// than summed (`max(x, 0) + ln_1p(e^-|x|)` is the same value, but its gradient subtracts

@@ -10,7 +10,7 @@
 //! [`batch`] (offline transitions) -> [`meta`] (meta-training) -> [`model_file`] (exported
 //! model) -> [`adapt`] (adaptation on a task's batch) -> [`actor`] (actions).
 //! All tensor code is generic over a burn backend `B`; the default CPU backend is
-//! [`burn_flex::Flex`]. Meta-steps and adaptation run by default on [`fast`], the same
+//! [`burn_flex::Flex`]. Meta-steps and adaptation run by default on [`host`], the same
 //! mathematics on host arrays with a small reverse-mode tape; the burn implementation stays
 //! as the reference the tests compare it with ([`meta::Engine`]).
 
@@ -21,10 +21,10 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod conformance;
-pub mod fast;
 pub mod fewshot;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
+pub mod host;
 pub mod layers;
 pub mod layout;
 pub mod losses;

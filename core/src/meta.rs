@@ -240,15 +240,16 @@ pub fn meta_gradient<B: Backend>(
     (scalar(total), terms, grads)
 }
 
-/// Which implementation computes a meta-step: the fast path ([`crate::fast`], the default) or
-/// the burn autodiff implementation of this module (the reference; any backend).
+/// Which implementation computes a meta-step: the host engine ([`crate::host`], the default) or
+/// the tensor engine, the burn autodiff implementation of this module (any backend).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Engine {
-    /// Host arrays and a small tape, two threads natively.
+    /// The host engine ([`crate::host`]): host arrays and a small tape, two threads natively.
     #[default]
-    Fast,
-    /// burn's autodiff on the learner's backend.
-    Reference,
+    Host,
+    /// The tensor engine: burn's autodiff on the learner's backend (any backend, the GPU
+    /// included).
+    Tensor,
 }
 
 /// Meta-training state: parameters and optimiser.
@@ -267,7 +268,7 @@ pub struct MetaLearner<B: Backend> {
     device: B::Device,
     /// W^wt z of every weight-transform layer for the current parameters, where the last
     /// update computed it (empty vectors elsewhere).
-    cached_wz: crate::fast::CachedWz<f32>,
+    cached_wz: crate::host::CachedWz<f32>,
 }
 
 impl<B: Backend> MetaLearner<B> {
@@ -317,12 +318,12 @@ impl<B: Backend> MetaLearner<B> {
         outer: &[crate::HostBatch],
     ) -> Result<MetaReport, MacawError> {
         match self.engine {
-            Engine::Fast => {
-                let inner = crate::fast::HostTasks::from_batches(inner)?;
-                let outer = crate::fast::HostTasks::from_batches(outer)?;
+            Engine::Host => {
+                let inner = crate::host::HostTasks::from_batches(inner)?;
+                let outer = crate::host::HostTasks::from_batches(outer)?;
                 self.step_fast(&inner, &outer)
             }
-            Engine::Reference => {
+            Engine::Tensor => {
                 let inner = TaskBatch::<B>::from_host(inner, &self.device)?;
                 let outer = TaskBatch::<B>::from_host(outer, &self.device)?;
                 self.step(&inner, &outer)
@@ -332,14 +333,14 @@ impl<B: Backend> MetaLearner<B> {
 
     fn step_fast(
         &mut self,
-        inner: &crate::fast::HostTasks<f32>,
-        outer: &crate::fast::HostTasks<f32>,
+        inner: &crate::host::HostTasks<f32>,
+        outer: &crate::host::HostTasks<f32>,
     ) -> Result<MetaReport, MacawError> {
         // The W^wt gradients stay factors: Adam forms their rows as it goes.
         let (layout, config) = (&self.layout, &self.config);
         let cached = Some(&self.cached_wz);
         let r =
-            crate::fast::meta_gradient_factored(layout, config, &self.host, inner, outer, cached);
+            crate::host::meta_gradient_factored(layout, config, &self.host, inner, outer, cached);
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let terms = [
             mean(&r.value_inner),
@@ -350,7 +351,7 @@ impl<B: Backend> MetaLearner<B> {
         // Adam also computes the next step's W^wt z as it updates each block of W^wt.
         let layers = weight_transform_layers(layout);
         let pairs: Vec<(usize, usize)> = layers.iter().map(|l| (l.2, l.3)).collect();
-        let mut cached_wz = crate::fast::CachedWz::default();
+        let mut cached_wz = crate::host::CachedWz::default();
         let report = self.apply(r.objective, r.grads_finite, terms, |adam, host| {
             let products = adam.update_with_products(host, &r.grads, &pairs);
             for (&(mlp, layer, _, _), wz) in layers.iter().zip(products) {
@@ -394,9 +395,9 @@ impl<B: Backend> MetaLearner<B> {
         inner: &TaskBatch<B>,
         outer: &TaskBatch<B>,
     ) -> Result<MetaReport, MacawError> {
-        if self.engine == Engine::Fast {
-            let inner = crate::fast::HostTasks::from_task_batch(inner);
-            let outer = crate::fast::HostTasks::from_task_batch(outer);
+        if self.engine == Engine::Host {
+            let inner = crate::host::HostTasks::from_task_batch(inner);
+            let outer = crate::host::HostTasks::from_task_batch(outer);
             return self.step_fast(&inner, &outer);
         }
         let params = self.params();
@@ -409,7 +410,7 @@ impl<B: Backend> MetaLearner<B> {
             mean_of(terms.value_outer),
             mean_of(terms.policy_outer),
         ];
-        let finite = grads.iter().all(|g| crate::fast::kernels::all_finite(g));
+        let finite = grads.iter().all(|g| crate::host::kernels::all_finite(g));
         let report = self.apply(total, finite, terms, |adam, host| adam.update(host, &grads))?;
         self.cached_wz = Default::default();
         Ok(report)
@@ -417,7 +418,7 @@ impl<B: Backend> MetaLearner<B> {
 }
 
 /// `(MLP, layer, W^wt index, z index)` of every weight-transform layer, the MLPs numbered as
-/// in [`crate::fast::CachedWz`].
+/// in [`crate::host::CachedWz`].
 fn weight_transform_layers(layout: &ModelLayout) -> Vec<(usize, usize, usize, usize)> {
     let mlps = [
         Some(&layout.value),

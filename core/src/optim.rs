@@ -8,9 +8,9 @@
 //! needs no pass over W^wt for it).
 
 use crate::config::AdamConfig;
-use crate::fast::kernels::{fresh_vec, Out};
-use crate::fast::tape::Factors;
-use crate::fast::TensorGrad;
+use crate::host::kernels::{fresh_vec, Out};
+use crate::host::tape::Factors;
+use crate::host::TensorGrad;
 use std::mem::MaybeUninit;
 
 /// Adam's moments and step count, in host memory.
@@ -29,7 +29,7 @@ pub struct Adam {
 }
 
 /// Runs `f` on matching chunks of the slices, halving them while they are large so that
-/// both cores share the work ([`crate::fast::parallel`]; elementwise, so the result does not
+/// both cores share the work ([`crate::host::parallel`]; elementwise, so the result does not
 /// depend on where a chunk ran).
 fn for_chunks(
     p: &mut [f32],
@@ -44,7 +44,7 @@ fn for_chunks(
         let (g0, g1) = g.split_at(mid);
         let (m0, m1) = m.split_at_mut(mid);
         let (v0, v1) = v.split_at_mut(mid);
-        crate::fast::parallel::join(
+        crate::host::parallel::join(
             || for_chunks(p0, g0, m0, v0, f),
             || for_chunks(p1, g1, m1, v1, f),
         );
@@ -68,7 +68,7 @@ impl Adam {
 
     /// One update of `params` in place with `grads` (same sizes).
     pub fn update(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
-        crate::fast::parallel::on_pool(|| {
+        crate::host::parallel::on_pool(|| {
             self.update_here(params, &[], |i| Grad::Values(&grads[i]))
         });
     }
@@ -83,7 +83,7 @@ impl Adam {
     /// [`Adam::update_with`], also returning `W_i z_j` (`[P]`) after the update for each pair
     /// `(i, j)` of `products` where tensor `i` (`[P, c]`) has factored gradients and `j`
     /// (`[c]`) dense ones; `None` for the other pairs, and where the blocks' products could
-    /// differ from one product of the whole (the AVX2 kernels of [`crate::fast::skinny`] give
+    /// differ from one product of the whole (the AVX2 kernels of [`crate::host::skinny`] give
     /// every row the same value either way). `j` is updated before `i`.
     pub fn update_with_products(
         &mut self,
@@ -91,7 +91,7 @@ impl Adam {
         grads: &[TensorGrad<f32>],
         products: &[(usize, usize)],
     ) -> Vec<Option<Vec<f32>>> {
-        let blockwise = crate::fast::skinny::rows_are_exact_blockwise();
+        let blockwise = crate::host::skinny::rows_are_exact_blockwise();
         let fused: Vec<Option<usize>> = (0..params.len())
             .map(|i| {
                 let &(_, j) = products.iter().find(|&&(w, _)| w == i)?;
@@ -101,7 +101,7 @@ impl Adam {
                 ok.then_some(j)
             })
             .collect();
-        let mut out = crate::fast::parallel::on_pool(|| {
+        let mut out = crate::host::parallel::on_pool(|| {
             self.update_here(params, &fused, |i| match &grads[i] {
                 TensorGrad::Dense(v) => Grad::Values(v),
                 TensorGrad::Factored(f) => Grad::Factors(f),
@@ -197,7 +197,7 @@ fn for_rows(
             }
             None => (None, None),
         };
-        crate::fast::parallel::join(
+        crate::host::parallel::join(
             || for_rows(p0, grad, m0, v0, row0, t0, f),
             || for_rows(p1, grad, m1, v1, row0 + mid, t1, f),
         );
@@ -218,7 +218,7 @@ fn for_rows(
         );
         if let Some((out, z)) = times.as_mut() {
             let dst = Out::Fresh(&mut out[q..q + n]);
-            crate::fast::skinny::rows_times_wt(dst, z, &p[range], 1, n, c);
+            crate::host::skinny::rows_times_wt(dst, z, &p[range], 1, n, c);
         }
         q += n;
     }
@@ -286,8 +286,8 @@ mod tests {
         assert_eq!((&a, &plain), (&b, &fused), "the same update");
         assert!(products[1].is_none(), "tensor 0 has no factored gradient");
         let mut whole = vec![0.0f32; p];
-        crate::fast::skinny::rows_times_wt(Out::Add(&mut whole), &b[0], &b[1], 1, p, c);
-        if crate::fast::skinny::rows_are_exact_blockwise() {
+        crate::host::skinny::rows_times_wt(Out::Add(&mut whole), &b[0], &b[1], 1, p, c);
+        if crate::host::skinny::rows_are_exact_blockwise() {
             assert_eq!(products[0].as_deref(), Some(whole.as_slice()));
         } else {
             assert!(products[0].is_none());

@@ -236,7 +236,7 @@ fn adapted_plain_model_is_the_adapted_networks() {
 
 #[test]
 fn tensor_adapter_acts_like_the_fast_adapter() {
-    // burn's adaptation (what the GPU runs) and the fast path give the same policy, also with
+    // burn's adaptation (what the GPU runs) and the host engine give the same policy, also with
     // observation normalisation and two inner steps.
     let mut config = MacawConfig::default();
     config.inner.steps = 2;

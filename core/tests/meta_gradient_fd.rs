@@ -1,12 +1,12 @@
 //! The meta-gradient equals central finite differences of the meta-objective in f64, for
-//! every parameter group, on the burn reference and on the fast path (in f64), and the
+//! every parameter group, on the burn reference and on the host engine (in f64), and the
 //! first-order variant differs from it.
 
 mod common;
 
 use common::{direction, random_batch, small_config, use_f64};
 use macaw_core::config::{LayerKind, MetaGradient};
-use macaw_core::fast::HostTasks;
+use macaw_core::host::HostTasks;
 use macaw_core::layout::Group;
 use macaw_core::meta::{meta_gradient, meta_objective_with};
 use macaw_core::model::layout_for;
@@ -22,13 +22,13 @@ fn check(config: &MacawConfig, cases: &[(Group, Option<&str>)]) {
     let inner = random_batch(1, 2, 9, OBS, ACT);
     let outer = random_batch(2, 2, 8, OBS, ACT);
     let (_, _, grads) = meta_gradient(&layout, config, &params, &inner, &outer);
-    // The fast path in f64 on the same parameters and batches (f32 values, exact in f64).
+    // The host engine in f64 on the same parameters and batches (f32 values, exact in f64).
     let host64: Vec<Vec<f64>> = params
         .tensors
         .iter()
         .map(|t| t.clone().into_data().convert::<f64>().to_vec().unwrap())
         .collect();
-    let fast = macaw_core::fast::meta_gradient(
+    let fast = macaw_core::host::meta_gradient(
         &layout,
         config,
         &host64,
@@ -56,7 +56,7 @@ fn check(config: &MacawConfig, cases: &[(Group, Option<&str>)]) {
         let fast_rel = (fast_analytic - fd).abs() / fd.abs().max(1e-8);
         assert!(
             fast_rel < 1e-5,
-            "{group:?} {filter:?}: fast path {fast_analytic} vs finite differences {fd} (rel {fast_rel:e})"
+            "{group:?} {filter:?}: host engine {fast_analytic} vs finite differences {fd} (rel {fast_rel:e})"
         );
         assert!(
             analytic.abs() > 1e-6,

@@ -11,7 +11,7 @@ use burn::tensor::Tensor;
 use common::{random_batch, rel, small_config};
 use macaw_core::adapt::adapt;
 use macaw_core::config::{LayerKind, MetaGradient};
-use macaw_core::fast::HostModel;
+use macaw_core::host::HostModel;
 use macaw_core::meta::meta_gradient;
 use macaw_core::model::layout_for;
 use macaw_core::{Cpu, MacawConfig, Params, TaskBatch};

@@ -1,5 +1,5 @@
 //! The GPU backend (feature `wgpu`): burn-wgpu computes what the CPU computes. Meta-steps of a
-//! learner on the GPU (burn's implementation) follow those of a CPU learner (the fast path),
+//! learner on the GPU (burn's implementation) follow those of a CPU learner (the host engine),
 //! adaptation on the GPU gives the CPU's adapted parameters, and `meta-train --backend wgpu`
 //! follows the CPU run and resumes exactly. In CI this runs on mesa's software Vulkan driver
 //! (lavapipe, `scripts/setup-vulkan.sh`):
@@ -16,15 +16,15 @@ use native::mujoco::default_models_dir;
 use native::train;
 use support::tiny_run::{tiny_config, tmp};
 
-/// The core's GPU backend against its CPU fast path, on random networks and batches.
+/// The core's GPU backend against its CPU host engine, on random networks and batches.
 #[cfg(feature = "wgpu")]
 mod core_backend {
     use super::core_common::{assert_same_losses, host_batch, random_batch, rel, small_config};
     use burn::tensor::Tensor;
     use macaw_core::adapt::adapt;
     use macaw_core::batch::TaskBatch;
-    use macaw_core::fast::HostModel;
     use macaw_core::gpu::{self, Gpu};
+    use macaw_core::host::HostModel;
     use macaw_core::meta::Engine;
     use macaw_core::model::layout_for;
     use macaw_core::{Cpu, MetaLearner, Params};
@@ -54,7 +54,7 @@ mod core_backend {
         let gpu_params = Params::<Gpu>::from_host(&layout, &start, &device);
         let mut gpu = MetaLearner::new(layout.clone(), config, gpu_params)
             .unwrap()
-            .with_engine(Engine::Reference);
+            .with_engine(Engine::Tensor);
         for step in 0..3 {
             let inner = random_batch(20 + step, 3, 16, OBS, ACT);
             let outer = random_batch(40 + step, 3, 16, OBS, ACT);
@@ -164,7 +164,7 @@ fn gpu_backend_follows_the_cpu_and_resumes() {
         assert!(r <= 1e-4, "{}: GPU and CPU differ by {r:e}", spec.name);
     }
     assert_ne!(c, start, "four meta-steps moved the parameters");
-    // Bitwise equality would mean the "GPU" run computed on the CPU's fast path.
+    // Bitwise equality would mean the "GPU" run computed on the CPU's host engine.
     assert_ne!(c, g, "the GPU run rounds differently from the CPU run");
 
     let part = tmp("gpu-part");

@@ -1,4 +1,4 @@
-//! Adaptation on the GPU through WebGPU (feature `webgpu`), beside the CPU fast path.
+//! Adaptation on the GPU through WebGPU (feature `webgpu`), beside the CPU host engine.
 //!
 //! [`init_webgpu`] sets up burn-wgpu on the browser's adapter once; a [`GpuAdapter`] holds a
 //! loaded [`MacawPolicy`]'s model on the GPU (with its initial layer states) and adapts it with

@@ -3,7 +3,7 @@
 
 use burn::tensor::{Tensor, TensorData};
 use macaw_core::batch::TaskBatch;
-use macaw_core::fast::HostTasks;
+use macaw_core::host::HostTasks;
 use macaw_core::layout::{Group, ModelLayout};
 use macaw_core::{Cpu, MacawConfig, Params};
 use macaw_core::{HostBatch, MetaReport};

@@ -139,7 +139,7 @@ pub fn sparse_split(n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
 /// Where meta-steps run. Evaluation, export and data collection always run on the CPU.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
 pub enum TrainBackend {
-    /// The CPU: the fast path of `macaw_core::fast` (two threads).
+    /// The CPU: the host engine of `macaw_core::host` (two threads).
     #[default]
     Cpu,
     /// A GPU through burn-wgpu (Vulkan, Metal or DX12): burn's implementation of the
@@ -555,7 +555,7 @@ pub fn run(
     resume: bool,
     quiet: bool,
 ) -> Result<RunOutcome> {
-    run_on::<Cpu>(config, run_dir, models_dir, resume, quiet, Engine::Fast)
+    run_on::<Cpu>(config, run_dir, models_dir, resume, quiet, Engine::Host)
 }
 
 /// Runs (or resumes) meta-training in `run_dir` with meta-steps on `backend`. The GPU
@@ -582,7 +582,7 @@ pub fn run_with_backend(
                 models_dir,
                 resume,
                 quiet,
-                Engine::Reference,
+                Engine::Tensor,
             )
         }
         #[cfg(not(feature = "wgpu"))]
@@ -594,8 +594,8 @@ pub fn run_with_backend(
 }
 
 /// Runs (or resumes) meta-training in `run_dir` with the learner on backend `B` (its
-/// default device), computing meta-steps with `engine` (the fast path works on host
-/// arrays, so a GPU backend needs [`Engine::Reference`]); evaluation always runs on the CPU.
+/// default device), computing meta-steps with `engine` (the host engine works on host
+/// arrays, so a GPU backend needs [`Engine::Tensor`]); evaluation always runs on the CPU.
 pub fn run_on<B: burn::tensor::backend::Backend>(
     config: &TrainConfig,
     run_dir: &Path,

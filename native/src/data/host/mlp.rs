@@ -2,7 +2,7 @@
 //! critics. Layer `l` is `theta_l = [W (d_in x d_out, row-major) ; b]`, the layout of burn's
 //! `Linear` in [`crate::data::nets::Mlp`], so both engines start from the same draws.
 
-use macaw_core::fast::kernels::{affine, fresh_vec, param_grad, times_wt, wide, Real};
+use macaw_core::host::kernels::{affine, fresh_vec, param_grad, times_wt, wide, Real};
 use rand::Rng;
 
 /// `widths[0] -> ... -> widths[last]`, ReLU between layers, none on the output.

@@ -1,5 +1,5 @@
 //! The collectors' agents on the host engine: SAC and TD3 with their networks as plain
-//! row-major slices, the matrix products of `macaw-core`'s fast path (the `gemm` crate) and
+//! row-major slices, the matrix products of `macaw-core`'s host engine (the `gemm` crate) and
 //! hand-written backward passes, each update's batch split in two halves that the two cores
 //! compute at once (the halves' gradients are summed in a fixed order, so a run does not
 //! depend on the scheduling).
@@ -136,7 +136,7 @@ pub fn by_halves<T: Send>(rows: usize, f: impl Fn(Range<usize>) -> T + Sync) -> 
         return vec![f(0..rows)];
     }
     let mid = rows / 2;
-    let (a, b) = macaw_core::fast::parallel::join(|| f(0..mid), || f(mid..rows));
+    let (a, b) = macaw_core::host::parallel::join(|| f(0..mid), || f(mid..rows));
     vec![a, b]
 }
 

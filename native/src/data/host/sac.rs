@@ -143,7 +143,7 @@ impl Agent for HostSac {
         let alpha = self.alpha();
         let gamma = self.config.gamma as f32;
         let inv_n = 1.0 / n as f32;
-        macaw_core::fast::parallel::on_pool(|| {
+        macaw_core::host::parallel::on_pool(|| {
             // Critic target y = r + gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s')),
             // a' ~ pi(.|s'), then the gradient of the sum of both MSEs.
             let parts = by_halves(n, |r| {

@@ -79,7 +79,7 @@ impl Agent for HostTd3 {
             .collect();
         let gamma = c.gamma as f32;
         let inv_n = 1.0 / n as f32;
-        macaw_core::fast::parallel::on_pool(|| {
+        macaw_core::host::parallel::on_pool(|| {
             // Target y = r + gamma (1 - d) min_i Q'_i(s', clip(pi'(s') + clip(eps), -1, 1)),
             // then the gradient of the sum of both MSEs.
             let parts = by_halves(n, |r| {

@@ -1,4 +1,4 @@
-//! The meta-objective of a task minibatch and its gradient on the fast path. The value half
+//! The meta-objective of a task minibatch and its gradient on the host engine. The value half
 //! (value adaptation and the outer value loss) and the policy half (policy adaptation and the
 //! outer AWR loss) share no parameters and meet only in the advantages, which carry no
 //! gradient; so each half runs on its own tape, the two as the sides of a join on the

@@ -1,4 +1,4 @@
-//! Dense kernels on row-major host slices: the matrix products of the fast path (through the
+//! Dense kernels on row-major host slices: the matrix products of the host engine (through the
 //! `gemm` crate, which picks AVX-512 / AVX2 / NEON / wasm SIMD kernels at run time) and the
 //! scalar type they work in.
 
@@ -6,7 +6,7 @@ use std::fmt::Debug;
 use std::mem::MaybeUninit;
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
 
-/// The floating-point types of the fast path: `f32` for training and adaptation, `f64` for
+/// The floating-point types of the host engine: `f32` for training and adaptation, `f64` for
 /// the finite-difference checks.
 pub trait Real:
     Copy
@@ -412,12 +412,12 @@ mod tests {
         let w: Vec<f64> = (0..k * n).map(|i| (i as f64 * 0.7).sin()).collect();
         let want = naive(&x, &w, m, k, n);
         let o =
-            crate::fast::parallel::on_pool(|| fresh_vec(m * n, |o| times_w(o, &x, &w, m, k, n)));
+            crate::host::parallel::on_pool(|| fresh_vec(m * n, |o| times_w(o, &x, &w, m, k, n)));
         o.iter()
             .zip(&want)
             .for_each(|(p, q)| assert!((p - q).abs() < 1e-9));
         let mut acc = vec![1.0; m * n];
-        crate::fast::parallel::on_pool(|| times_w(Out::Add(&mut acc), &x, &w, m, k, n));
+        crate::host::parallel::on_pool(|| times_w(Out::Add(&mut acc), &x, &w, m, k, n));
         acc.iter()
             .zip(&want)
             .for_each(|(p, q)| assert!((p - 1.0 - q).abs() < 1e-9));

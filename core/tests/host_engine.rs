@@ -1,4 +1,4 @@
-//! The fast path ([`macaw_core::fast`]) computes the same mathematics as the burn reference:
+//! The host engine ([`macaw_core::host`]) computes the same mathematics as the burn reference:
 //! the same losses, adapted parameters and meta-gradients (f32 tolerance) on random networks
 //! and batches, for one and two inner steps, weight-transform and plain layers, with and
 //! without the advantage head, second and first order.
@@ -8,7 +8,7 @@ mod common;
 use common::{assert_same_losses, host_batch, random_batch, rel, small_config};
 use macaw_core::adapt::adapt;
 use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
-use macaw_core::fast::{self, HostModel, HostTasks};
+use macaw_core::host::{self, HostModel, HostTasks};
 use macaw_core::meta::{meta_gradient, Engine};
 use macaw_core::model::layout_for;
 use macaw_core::{Cpu, MacawConfig, MetaLearner, Params};
@@ -42,19 +42,19 @@ fn configs() -> Vec<(&'static str, MacawConfig)> {
     ]
 }
 
-/// The fast path's meta-gradient of a task minibatch given as tensors.
+/// The host engine's meta-gradient of a task minibatch given as tensors.
 fn fast_meta_gradient(
     layout: &macaw_core::ModelLayout,
     config: &MacawConfig,
     host: &[Vec<f32>],
     inner: &macaw_core::TaskBatch<Cpu>,
     outer: &macaw_core::TaskBatch<Cpu>,
-) -> fast::FastMetaGradient<Vec<f32>> {
+) -> host::FastMetaGradient<Vec<f32>> {
     let (inner, outer) = (
         HostTasks::from_task_batch(inner),
         HostTasks::from_task_batch(outer),
     );
-    fast::meta_gradient(layout, config, host, &inner, &outer)
+    host::meta_gradient(layout, config, host, &inner, &outer)
 }
 
 #[test]
@@ -89,7 +89,7 @@ fn meta_gradient_equals_reference() {
                 b.iter().fold(0f32, |m, v| m.max(v.abs()))
             );
         }
-        // Every tensor that the reference gives a gradient gets one from the fast path too.
+        // Every tensor that the reference gives a gradient gets one from the host engine too.
         let nonzero = |g: &[f32]| g.iter().any(|v| *v != 0.0);
         for (spec, (a, b)) in layout.tensors.iter().zip(fast.grads.iter().zip(&reference)) {
             assert_eq!(nonzero(a), nonzero(b), "{name}: {} zero pattern", spec.name);
@@ -99,7 +99,7 @@ fn meta_gradient_equals_reference() {
 
 #[test]
 fn adaptation_equals_reference() {
-    // With a first-order meta-gradient the fast path writes W z' in its first-order form:
+    // With a first-order meta-gradient the host engine writes W z' in its first-order form:
     // the same adapted parameters.
     for (name, config) in configs() {
         let layout = layout_for(&config, OBS, ACT);
@@ -145,7 +145,7 @@ fn learners_of_both_engines_take_the_same_steps() {
             .unwrap()
             .with_engine(e)
     };
-    let (mut fast, mut reference) = (mk(Engine::Fast), mk(Engine::Reference));
+    let (mut fast, mut reference) = (mk(Engine::Host), mk(Engine::Tensor));
     for step in 0..3 {
         let inner = random_batch(20 + step, 3, 16, OBS, ACT);
         let outer = random_batch(40 + step, 3, 16, OBS, ACT);
@@ -171,7 +171,7 @@ fn non_finite_gradients_stop_the_step_and_leave_parameters_untouched() {
     let i = layout.index_of("policy.body.0.b").unwrap();
     host[i][0] = f32::INFINITY;
     let params = Params::<Cpu>::from_host(&layout, &host, &Default::default());
-    for engine in [Engine::Fast, Engine::Reference] {
+    for engine in [Engine::Host, Engine::Tensor] {
         let mut learner = MetaLearner::new(layout.clone(), config.clone(), params.clone())
             .unwrap()
             .with_engine(engine);
@@ -194,7 +194,7 @@ fn non_finite_gradients_stop_the_step_and_leave_parameters_untouched() {
     }
 }
 
-/// At Cheetah sizes (standard configuration, 5 tasks of 256 transitions) the fast path's own
+/// At Cheetah sizes (standard configuration, 5 tasks of 256 transitions) the host engine's own
 /// kernels are the ones that run: the AVX2 weight-transform products and the products split
 /// over the cores. The same comparisons as above hold there.
 #[test]
@@ -235,7 +235,7 @@ fn standard_sizes_equal_reference() {
     }
 }
 
-/// The parts of adaptation computed outside the tape (`fast::direct`: a layer's first step,
+/// The parts of adaptation computed outside the tape (`host::direct`: a layer's first step,
 /// the advantages) give exactly the values of the tape operations they replace.
 #[test]
 fn parts_outside_the_tape_equal_the_tape_exactly() {
@@ -244,7 +244,7 @@ fn parts_outside_the_tape_equal_the_tape_exactly() {
         let params = Params::<Cpu>::init(&layout, 7, &Default::default()).to_host();
         let batch = host_batch(&random_batch(5, 1, 64, OBS, ACT));
         let tasks = HostTasks::from_batches(std::slice::from_ref(&batch)).unwrap();
-        let mut g = fast::graph::Graph::new(&layout, &config, &params, false);
+        let mut g = host::graph::Graph::new(&layout, &config, &params, false);
         let b = g.batch(&tasks);
         let spec = &layout.value;
         let start = g.initial_mlp(spec, None);
@@ -277,9 +277,9 @@ fn parts_outside_the_tape_equal_the_tape_exactly() {
         }
         // With W^wt by blocks of columns the step sums in another order: the same values up
         // to rounding.
-        let blocks = fast::column_blocks::of_model(&layout, &params);
+        let blocks = host::column_blocks::of_model(&layout, &params);
         let mut gb =
-            fast::graph::Graph::new(&layout, &config, &params, false).with_column_blocks(&blocks);
+            host::graph::Graph::new(&layout, &config, &params, false).with_column_blocks(&blocks);
         let start_b = gb.initial_mlp(spec, None);
         let grads_b: Vec<_> = grads
             .iter()

@@ -1,4 +1,4 @@
-//! The fast path: the MACAW meta-objective, its exact meta-gradient and adaptation computed on
+//! The host engine: the MACAW meta-objective, its exact meta-gradient and adaptation computed on
 //! host arrays with a small reverse-mode tape ([`tape`]) instead of burn's autodiff.
 //!
 //! It is the same mathematics as the burn implementation ([`crate::meta`], [`crate::adapt`]),

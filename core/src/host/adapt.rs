@@ -1,4 +1,4 @@
-//! Adaptation on the fast path: a model's parameters in host memory with W^wt z of every layer
+//! Adaptation on the host engine: a model's parameters in host memory with W^wt z of every layer
 //! computed once, so an adaptation is the forward and backward passes on the batch plus two
 //! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made block by block
 //! from a copy of W^wt by columns where that is faster (so that W^wt is read from memory

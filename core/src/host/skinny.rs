@@ -591,7 +591,7 @@ pub(super) mod avx2 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fast::kernels::fresh_vec;
+    use crate::host::kernels::fresh_vec;
 
     fn data(n: usize, seed: f32) -> Vec<f32> {
         (0..n).map(|i| (i as f32 * seed).sin()).collect()
