@@ -68,6 +68,27 @@ impl Td3Config {
     }
 }
 
+impl Td3Config {
+    /// The exploring action: `a` plus N(0, exploration_noise) noise, clipped to [-1, 1].
+    pub fn explore(&self, a: Vec<f32>, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        let noise = normals(a.len(), self.exploration_noise as f32, rng);
+        a.iter()
+            .zip(noise)
+            .map(|(a, e)| (a + e).clamp(-1.0, 1.0))
+            .collect()
+    }
+
+    /// Target policy smoothing noise of `n` values: N(0, policy_noise) clipped to
+    /// +-noise_clip.
+    pub fn smoothing_noise(&self, n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        let clip = self.noise_clip as f32;
+        normals(n, self.policy_noise as f32, rng)
+            .into_iter()
+            .map(|e| e.clamp(-clip, clip))
+            .collect()
+    }
+}
+
 pub struct Td3<B: AutodiffBackend> {
     pub config: Td3Config,
     obs_dim: usize,
@@ -121,11 +142,7 @@ impl<B: AutodiffBackend> Agent for Td3<B> {
         if !explore {
             return a;
         }
-        let noise = normals(a.len(), self.config.exploration_noise as f32, rng);
-        a.iter()
-            .zip(noise)
-            .map(|(a, e)| (a + e).clamp(-1.0, 1.0))
-            .collect()
+        self.config.explore(a, rng)
     }
 
     fn update(&mut self, b: &Minibatch, rng: &mut ChaCha8Rng) -> UpdateStats {
@@ -133,11 +150,7 @@ impl<B: AutodiffBackend> Agent for Td3<B> {
         let c = &self.config;
 
         // Target: y = r + gamma (1 - d) min_i Q'_i(s', clip(pi'(s') + clip(eps), -1, 1)).
-        let clip = c.noise_clip as f32;
-        let noise: Vec<f32> = normals(n * ad, c.policy_noise as f32, rng)
-            .into_iter()
-            .map(|e| e.clamp(-clip, clip))
-            .collect();
+        let noise = c.smoothing_noise(n * ad, rng);
         let next_obs = tensor2::<B::InnerBackend>(b.next_obs.clone(), od, dev);
         let a_next = (self.target_actor.forward(next_obs.clone()).tanh()
             + tensor2::<B::InnerBackend>(noise, ad, dev))

@@ -23,7 +23,8 @@ use macaw_core::optim::Adam;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use self::mlp::{add_into, HostMlp, Tape};
+use self::mlp::{add_into, concat_cols, HostMlp, Tape};
+use super::agent::Minibatch;
 use super::nets::widths;
 use super::DataError;
 
@@ -115,6 +116,43 @@ impl HostCritics {
         opt.update(&mut all, grads);
         self.set(all);
     }
+}
+
+/// The critics' step of both agents: in each half of the minibatch the targets `y` of its
+/// rows (`targets(rows)`), then the gradient of the sum of both critics' MSEs against them;
+/// the halves' gradients summed and applied by one Adam step. Returns the loss.
+pub fn critic_step(
+    critics: &mut HostCritics,
+    opt: &mut Adam,
+    b: &Minibatch,
+    (od, ad): (usize, usize),
+    targets: impl Fn(Range<usize>) -> Vec<f32> + Sync,
+) -> f32 {
+    let inv_n = 1.0 / b.len as f32;
+    let parts = by_halves(b.len, |r| {
+        let m = r.len();
+        let y = targets(r.clone());
+        let obs = &b.obs[r.start * od..r.end * od];
+        let act = &b.actions[r.start * ad..r.end * ad];
+        let x = concat_cols(obs, od, act, ad, m);
+        let [q1, q2] = critics.forward(&x, m);
+        let (mut d1, mut d2, mut loss) = (vec![0.0; m], vec![0.0; m], [0.0f32; 2]);
+        for i in 0..m {
+            let (e1, e2) = (q1.output()[i] - y[i], q2.output()[i] - y[i]);
+            loss[0] += e1 * e1;
+            loss[1] += e2 * e2;
+            d1[i] = 2.0 * e1 * inv_n;
+            d2[i] = 2.0 * e2 * inv_n;
+        }
+        let (g1, _) = critics.q1.backward(&q1, d1, true, false);
+        let (g2, _) = critics.q2.backward(&q2, d2, true, false);
+        (g1.into_iter().chain(g2).collect::<Vec<_>>(), loss)
+    });
+    let loss = parts.iter().map(|p| p.1[0]).sum::<f32>() * inv_n
+        + parts.iter().map(|p| p.1[1]).sum::<f32>() * inv_n;
+    let grads = sum_grads(parts.into_iter().map(|p| p.0).collect());
+    critics.adam_step(opt, &grads);
+    loss
 }
 
 /// Adam as both agents use it (PyTorch's formula, beta 0.9 / 0.999, eps 1e-8), one learning

@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use super::mlp::{cols_of, concat_cols, HostMlp};
 use super::{
-    adam, adam_bytes, adam_step, by_halves, load_adam, load_critics, load_net, net_tensors,
-    sum_grads, tensor_bytes, HostCritics,
+    adam, adam_bytes, adam_step, by_halves, critic_step, load_adam, load_critics, load_net,
+    net_tensors, sum_grads, tensor_bytes, HostCritics,
 };
 use crate::data::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
 use crate::data::nets::widths;
@@ -146,36 +146,23 @@ impl Agent for HostSac {
         macaw_core::host::parallel::on_pool(|| {
             // Critic target y = r + gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s')),
             // a' ~ pi(.|s'), then the gradient of the sum of both MSEs.
-            let parts = by_halves(n, |r| {
-                let m = r.len();
-                let next = &b.next_obs[r.start * od..r.end * od];
-                let out = self.actor.apply(next, m);
-                let s = squash(&out, &eps_next[r.start * ad..r.end * ad], ad);
-                let x = concat_cols(next, od, &s.action, ad, m);
-                let [t1, t2] = self.target.forward(&x, m);
-                let obs = &b.obs[r.start * od..r.end * od];
-                let act = &b.actions[r.start * ad..r.end * ad];
-                let x = concat_cols(obs, od, act, ad, m);
-                let [q1, q2] = self.critics.forward(&x, m);
-                let (mut d1, mut d2, mut loss) = (vec![0.0; m], vec![0.0; m], [0.0f32; 2]);
-                for i in 0..m {
-                    let soft_q = t1.output()[i].min(t2.output()[i]) - s.logp[i] * alpha;
-                    let y = b.rewards[r.start + i]
-                        + (1.0 - b.terminals[r.start + i]) * (soft_q * gamma);
-                    let (e1, e2) = (q1.output()[i] - y, q2.output()[i] - y);
-                    loss[0] += e1 * e1;
-                    loss[1] += e2 * e2;
-                    d1[i] = 2.0 * e1 * inv_n;
-                    d2[i] = 2.0 * e2 * inv_n;
-                }
-                let (g1, _) = self.critics.q1.backward(&q1, d1, true, false);
-                let (g2, _) = self.critics.q2.backward(&q2, d2, true, false);
-                (g1.into_iter().chain(g2).collect::<Vec<_>>(), loss)
-            });
-            let critic_loss = parts.iter().map(|p| p.1[0]).sum::<f32>() * inv_n
-                + parts.iter().map(|p| p.1[1]).sum::<f32>() * inv_n;
-            let grads = sum_grads(parts.into_iter().map(|p| p.0).collect());
-            self.critics.adam_step(&mut self.critic_opt, &grads);
+            let (actor, target) = (&self.actor, &self.target);
+            let critic_loss =
+                critic_step(&mut self.critics, &mut self.critic_opt, b, (od, ad), |r| {
+                    let m = r.len();
+                    let next = &b.next_obs[r.start * od..r.end * od];
+                    let out = actor.apply(next, m);
+                    let s = squash(&out, &eps_next[r.start * ad..r.end * ad], ad);
+                    let x = concat_cols(next, od, &s.action, ad, m);
+                    let [t1, t2] = target.forward(&x, m);
+                    (0..m)
+                        .map(|i| {
+                            let soft_q = t1.output()[i].min(t2.output()[i]) - s.logp[i] * alpha;
+                            b.rewards[r.start + i]
+                                + (1.0 - b.terminals[r.start + i]) * (soft_q * gamma)
+                        })
+                        .collect()
+                });
 
             // Actor: minimise alpha log pi(a|s) - min_i Q_i(s, a), a = tanh(mu + sigma eps).
             let parts = by_halves(n, |r| {

@@ -6,10 +6,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::mlp::{cols_of, concat_cols, HostMlp};
 use super::{
-    adam, adam_bytes, adam_step, by_halves, load_adam, load_critics, load_net, net_tensors,
-    sum_grads, tensor_bytes, HostCritics,
+    adam, adam_bytes, adam_step, by_halves, critic_step, load_adam, load_critics, load_net,
+    net_tensors, sum_grads, tensor_bytes, HostCritics,
 };
-use crate::data::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
+use crate::data::agent::{pack, unpack, Agent, Minibatch, UpdateStats};
 use crate::data::nets::widths;
 use crate::data::td3::Td3Config;
 use crate::data::DataError;
@@ -62,61 +62,38 @@ impl Agent for HostTd3 {
         if !explore {
             return a;
         }
-        let noise = normals(a.len(), self.config.exploration_noise as f32, rng);
-        a.iter()
-            .zip(noise)
-            .map(|(a, e)| (a + e).clamp(-1.0, 1.0))
-            .collect()
+        self.config.explore(a, rng)
     }
 
     fn update(&mut self, b: &Minibatch, rng: &mut ChaCha8Rng) -> UpdateStats {
         let (n, od, ad) = (b.len, self.obs_dim, self.act_dim);
         let c = self.config.clone();
-        let clip = c.noise_clip as f32;
-        let noise: Vec<f32> = normals(n * ad, c.policy_noise as f32, rng)
-            .into_iter()
-            .map(|e| e.clamp(-clip, clip))
-            .collect();
+        let noise = c.smoothing_noise(n * ad, rng);
         let gamma = c.gamma as f32;
         let inv_n = 1.0 / n as f32;
         macaw_core::host::parallel::on_pool(|| {
             // Target y = r + gamma (1 - d) min_i Q'_i(s', clip(pi'(s') + clip(eps), -1, 1)),
             // then the gradient of the sum of both MSEs.
-            let parts = by_halves(n, |r| {
-                let m = r.len();
-                let next = &b.next_obs[r.start * od..r.end * od];
-                let a_next: Vec<f32> = self
-                    .target_actor
-                    .apply(next, m)
-                    .iter()
-                    .zip(&noise[r.start * ad..r.end * ad])
-                    .map(|(u, e)| (u.tanh() + e).clamp(-1.0, 1.0))
-                    .collect();
-                let x = concat_cols(next, od, &a_next, ad, m);
-                let [t1, t2] = self.target_critics.forward(&x, m);
-                let obs = &b.obs[r.start * od..r.end * od];
-                let act = &b.actions[r.start * ad..r.end * ad];
-                let x = concat_cols(obs, od, act, ad, m);
-                let [q1, q2] = self.critics.forward(&x, m);
-                let (mut d1, mut d2, mut loss) = (vec![0.0; m], vec![0.0; m], [0.0f32; 2]);
-                for i in 0..m {
-                    let tq = t1.output()[i].min(t2.output()[i]);
-                    let y =
-                        b.rewards[r.start + i] + (1.0 - b.terminals[r.start + i]) * (tq * gamma);
-                    let (e1, e2) = (q1.output()[i] - y, q2.output()[i] - y);
-                    loss[0] += e1 * e1;
-                    loss[1] += e2 * e2;
-                    d1[i] = 2.0 * e1 * inv_n;
-                    d2[i] = 2.0 * e2 * inv_n;
-                }
-                let (g1, _) = self.critics.q1.backward(&q1, d1, true, false);
-                let (g2, _) = self.critics.q2.backward(&q2, d2, true, false);
-                (g1.into_iter().chain(g2).collect::<Vec<_>>(), loss)
-            });
-            let critic_loss = parts.iter().map(|p| p.1[0]).sum::<f32>() * inv_n
-                + parts.iter().map(|p| p.1[1]).sum::<f32>() * inv_n;
-            let grads = sum_grads(parts.into_iter().map(|p| p.0).collect());
-            self.critics.adam_step(&mut self.critic_opt, &grads);
+            let (target_actor, target_critics) = (&self.target_actor, &self.target_critics);
+            let critic_loss =
+                critic_step(&mut self.critics, &mut self.critic_opt, b, (od, ad), |r| {
+                    let m = r.len();
+                    let next = &b.next_obs[r.start * od..r.end * od];
+                    let a_next: Vec<f32> = target_actor
+                        .apply(next, m)
+                        .iter()
+                        .zip(&noise[r.start * ad..r.end * ad])
+                        .map(|(u, e)| (u.tanh() + e).clamp(-1.0, 1.0))
+                        .collect();
+                    let x = concat_cols(next, od, &a_next, ad, m);
+                    let [t1, t2] = target_critics.forward(&x, m);
+                    (0..m)
+                        .map(|i| {
+                            let tq = t1.output()[i].min(t2.output()[i]);
+                            b.rewards[r.start + i] + (1.0 - b.terminals[r.start + i]) * (tq * gamma)
+                        })
+                        .collect()
+                });
             self.updates += 1;
 
             // Delayed actor step (maximise Q_1(s, pi(s))) and target updates.
