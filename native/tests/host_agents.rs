@@ -68,6 +68,22 @@ fn close(a: f32, b: f32, tol: f32) -> bool {
     (a - b).abs() <= tol * (1.0 + a.abs().max(b.abs()))
 }
 
+/// The deterministic and the exploring action of one observation, from generators in the
+/// same state, agree to f32 rounding.
+fn assert_same_actions(tensor: &dyn Agent, host: &dyn Agent) {
+    let obs = [0.3, -0.2, 0.9, 0.0, -0.7];
+    for explore in [false, true] {
+        let a = tensor.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
+        let b = host.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
+        for (x, y) in a.iter().zip(&b) {
+            assert!(
+                close(*x, *y, 1e-5),
+                "act(explore={explore}): {a:?} vs {b:?}"
+            );
+        }
+    }
+}
+
 #[test]
 fn host_sac_follows_the_tensor_sac() {
     let cfg = SacConfig {
@@ -87,17 +103,7 @@ fn host_sac_follows_the_tensor_sac() {
         "same initial critics"
     );
 
-    let obs = [0.3, -0.2, 0.9, 0.0, -0.7];
-    for explore in [false, true] {
-        let a = tensor.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
-        let b = host.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
-        for (x, y) in a.iter().zip(&b) {
-            assert!(
-                close(*x, *y, 1e-5),
-                "act(explore={explore}): {a:?} vs {b:?}"
-            );
-        }
-    }
+    assert_same_actions(&tensor, &host);
 
     // 96 rows: the host engine splits them into two halves.
     let mut data = ChaCha8Rng::seed_from_u64(2);
@@ -151,17 +157,7 @@ fn host_td3_follows_the_tensor_td3() {
     assert_eq!(start_actor, flat_host(&host.actor));
     assert_eq!(start_critics, flat_critics_host(&host.critics));
 
-    let obs = [0.3, -0.2, 0.9, 0.0, -0.7];
-    for explore in [false, true] {
-        let a = tensor.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
-        let b = host.act(&obs, explore, &mut ChaCha8Rng::seed_from_u64(4));
-        for (x, y) in a.iter().zip(&b) {
-            assert!(
-                close(*x, *y, 1e-5),
-                "act(explore={explore}): {a:?} vs {b:?}"
-            );
-        }
-    }
+    assert_same_actions(&tensor, &host);
 
     let mut data = ChaCha8Rng::seed_from_u64(2);
     for k in 0..6 {
