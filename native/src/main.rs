@@ -337,75 +337,15 @@ fn bench_agents(
             return Err(format!("{name} must be in 1..={max}, got {v}").into());
         }
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = std::env::var_os("MACAW_TORCH_PYTHON")
-        .map_or_else(|| root.join(".venv-torch/bin/python"), PathBuf::from);
-    if torch && !python.exists() {
-        return Err(format!(
-            "--torch needs {} (run scripts/setup-torch.sh, or set MACAW_TORCH_PYTHON)",
-            python.display()
-        )
-        .into());
-    }
-    let script = root.join("bench/pytorch/agents_torch.py");
-    let mut torch_best: Vec<(String, f64)> = Vec::new();
-    let mut torch_error: Option<String> = None;
-    let mut torch_round = || {
-        if !torch || torch_error.is_some() {
-            return;
+    use native::data::agent_bench::{bench_agents, TorchBench};
+    let mut pytorch = torch.then(TorchBench::new).transpose()?;
+    let mut rows = bench_agents(obs, act, batch, updates, rounds, || {
+        if let Some(t) = pytorch.as_mut() {
+            t.round(obs, act, batch, updates);
         }
-        let out = std::process::Command::new(&python)
-            .arg(&script)
-            .args(["--obs", &obs.to_string(), "--act", &act.to_string()])
-            .args([
-                "--batch",
-                &batch.to_string(),
-                "--updates",
-                &updates.to_string(),
-            ])
-            .output();
-        let parsed = out
-            .map_err(|e| format!("cannot run {}: {e}", python.display()))
-            .and_then(|o| {
-                if o.status.success() {
-                    serde_json::from_slice::<serde_json::Value>(&o.stdout)
-                        .map_err(|e| format!("{}: unreadable output: {e}", script.display()))
-                } else {
-                    Err(format!(
-                        "{} failed: {}",
-                        script.display(),
-                        String::from_utf8_lossy(&o.stderr).trim()
-                    ))
-                }
-            });
-        match parsed {
-            Ok(v) => {
-                for r in v["rows"].as_array().into_iter().flatten() {
-                    let (Some(algo), Some(ms)) = (r["algo"].as_str(), r["ms_per_update"].as_f64())
-                    else {
-                        continue;
-                    };
-                    match torch_best.iter_mut().find(|(a, _)| a == algo) {
-                        Some(b) => b.1 = b.1.min(ms),
-                        None => torch_best.push((algo.to_string(), ms)),
-                    }
-                }
-            }
-            Err(e) => torch_error = Some(e),
-        }
-    };
-    let mut rows =
-        native::data::agent_bench::bench_agents(obs, act, batch, updates, rounds, &mut torch_round);
-    if let Some(e) = torch_error {
-        return Err(e.into());
-    }
-    for (algo, ms) in torch_best {
-        rows.push(native::data::agent_bench::AgentBenchRow {
-            algo,
-            engine: "pytorch".into(),
-            ms_per_update: ms,
-            updates_per_s: 1e3 / ms,
-        });
+    });
+    if let Some(t) = pytorch {
+        rows.extend(t.rows()?);
     }
     rows.sort_by(|a, b| a.algo.cmp(&b.algo).reverse());
     if json {

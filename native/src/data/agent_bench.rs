@@ -2,6 +2,8 @@
 //! on both engines at the collectors' sizes, on random minibatches. The engines alternate
 //! round by round, so a busy machine slows both alike; the best round is kept.
 
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
@@ -116,4 +118,100 @@ pub fn bench_agents(
             updates_per_s: 1.0 / s,
         })
         .collect()
+}
+
+/// The PyTorch side (`bench/pytorch/agents_torch.py`, 2 threads), one round per call of
+/// [`TorchBench::round`], run with `.venv-torch/bin/python` or `$MACAW_TORCH_PYTHON`.
+pub struct TorchBench {
+    python: PathBuf,
+    script: PathBuf,
+    /// Best milliseconds per update so far, per algorithm.
+    best: Vec<(String, f64)>,
+    /// The first failure; later rounds are skipped.
+    error: Option<String>,
+}
+
+impl TorchBench {
+    /// The interpreter and script of this checkout; an error when the interpreter is missing.
+    pub fn new() -> Result<Self, String> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let python = std::env::var_os("MACAW_TORCH_PYTHON")
+            .map_or_else(|| root.join(".venv-torch/bin/python"), PathBuf::from);
+        if !python.exists() {
+            return Err(format!(
+                "--torch needs {} (run scripts/setup-torch.sh, or set MACAW_TORCH_PYTHON)",
+                python.display()
+            ));
+        }
+        Ok(Self {
+            python,
+            script: root.join("bench/pytorch/agents_torch.py"),
+            best: Vec::new(),
+            error: None,
+        })
+    }
+
+    /// One round of `updates` updates per agent at these sizes; keeps the best times.
+    pub fn round(&mut self, obs: usize, act: usize, batch: usize, updates: usize) {
+        if self.error.is_some() {
+            return;
+        }
+        let out = Command::new(&self.python)
+            .arg(&self.script)
+            .args(["--obs", &obs.to_string(), "--act", &act.to_string()])
+            .args([
+                "--batch",
+                &batch.to_string(),
+                "--updates",
+                &updates.to_string(),
+            ])
+            .output();
+        let script = &self.script;
+        let parsed = out
+            .map_err(|e| format!("cannot run {}: {e}", self.python.display()))
+            .and_then(|o| {
+                if o.status.success() {
+                    serde_json::from_slice::<serde_json::Value>(&o.stdout)
+                        .map_err(|e| format!("{}: unreadable output: {e}", script.display()))
+                } else {
+                    Err(format!(
+                        "{} failed: {}",
+                        script.display(),
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    ))
+                }
+            });
+        match parsed {
+            Ok(v) => {
+                for r in v["rows"].as_array().into_iter().flatten() {
+                    let (Some(algo), Some(ms)) = (r["algo"].as_str(), r["ms_per_update"].as_f64())
+                    else {
+                        continue;
+                    };
+                    match self.best.iter_mut().find(|(a, _)| a == algo) {
+                        Some(b) => b.1 = b.1.min(ms),
+                        None => self.best.push((algo.to_string(), ms)),
+                    }
+                }
+            }
+            Err(e) => self.error = Some(e),
+        }
+    }
+
+    /// The best time of each agent as a row of engine `pytorch`, or the first failure.
+    pub fn rows(self) -> Result<Vec<AgentBenchRow>, String> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        Ok(self
+            .best
+            .into_iter()
+            .map(|(algo, ms)| AgentBenchRow {
+                algo,
+                engine: "pytorch".into(),
+                ms_per_update: ms,
+                updates_per_s: 1e3 / ms,
+            })
+            .collect())
+    }
 }
