@@ -166,9 +166,9 @@ pub fn adam_step(net: &mut HostMlp<f32>, opt: &mut Adam, grads: &[Vec<f32>]) {
     opt.update(&mut net.thetas, grads);
 }
 
-/// `f` of the batch's rows in parts, summed by `sum` in order: two halves that the cores
-/// compute at once for batches of 64 rows or more, else one part. The parts depend on the
-/// size alone.
+/// `f` of the batch's rows in parts, in order (the caller sums them, e.g. [`sum_grads`]): two
+/// halves that the cores compute at once for batches of 64 rows or more, else one part. The
+/// parts depend on the size alone.
 pub fn by_halves<T: Send>(rows: usize, f: impl Fn(Range<usize>) -> T + Sync) -> Vec<T> {
     if rows < 64 {
         return vec![f(0..rows)];
