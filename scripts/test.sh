@@ -2,7 +2,8 @@
 # The project's test command (README): formatting, lints, every test of the workspace, the
 # browser package's wasm tests (Node; headless Chromium with WebGPU) and page tests (which
 # build the core for wasm32), plus native's features `hdf5` (import of the authors' HDF5
-# buffers) and `wgpu` (the GPU backend, on mesa's software Vulkan driver): their lints and
+# buffers), `wgpu` (the GPU backend, on mesa's software Vulkan driver) and `collective`
+# (data-parallel meta-training over local peers and processes on 127.0.0.1): their lints and
 # tests. Installs what it needs on a fresh machine (MuJoCo library, the gymnasium check
 # environment, the Meta-World environment .venv-metaworld, Debian's libhdf5-dev and
 # mesa-vulkan-drivers, the wasm32 target, wasm-bindgen-cli, wasm-pack, Chromium, npm
@@ -48,18 +49,21 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "scripts/setup-vulkan.sh (software Vulkan driver for the GPU backend's tests)"
 scripts/setup-vulkan.sh
 
-# The optional features, in one build: native's `hdf5` (the authors' buffers) and `wgpu` (the
+# The optional features, in one build: native's `hdf5` (the authors' buffers), `wgpu` (the
 # GPU backend, tested on lavapipe; without autotuning so the software driver compiles few
-# kernels), and macaw-core's `ndarray` (the tensor engine on burn-ndarray beside flex).
-step "cargo clippy -p native -p macaw-core --features hdf5,wgpu,ndarray (warnings denied)"
-cargo clippy -p native -p macaw-core --features native/hdf5,native/wgpu,macaw-core/ndarray \
+# kernels) and `collective` (burn-collective's all-reduce), and macaw-core's `ndarray` (the
+# tensor engine on burn-ndarray beside flex).
+FEATURES=native/hdf5,native/wgpu,native/collective,macaw-core/ndarray
+step "cargo clippy -p native -p macaw-core --features $FEATURES (warnings denied)"
+cargo clippy -p native -p macaw-core --features "$FEATURES" \
     --all-targets -- -D warnings
 
 # Every test of the workspace in one build, with the optional features (one build of native
 # and its tests instead of two): the HDF5 import, the GPU backend's tests and the tensor
-# engine on burn-ndarray (core/tests/ndarray_backend.rs) run among them.
-step "cargo test --workspace --features native/hdf5,native/wgpu,macaw-core/ndarray"
-cargo test --workspace --features native/hdf5,native/wgpu,macaw-core/ndarray
+# engine on burn-ndarray (core/tests/ndarray_backend.rs) and the data-parallel runs
+# (native/tests/peers.rs) run among them.
+step "cargo test --workspace --features $FEATURES"
+cargo test --workspace --features "$FEATURES"
 
 # The main job, as a newcomer runs it, on tiny data: collection, meta-training, evaluation
 # and export must work end to end and leave every tracked file as it was (checked below).

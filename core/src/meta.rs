@@ -240,6 +240,53 @@ pub fn meta_gradient<B: Backend>(
     (scalar(total), terms, grads)
 }
 
+/// One peer's share of a data-parallel meta-step: the tensor engine's meta-gradient of some of
+/// the minibatch's tasks, each part weighted by `tasks here / tasks in the minibatch`, so that
+/// the shares of all peers sum to the objective, terms and gradient of the whole minibatch.
+#[derive(Clone, Debug)]
+pub struct GradientShare<B: Backend> {
+    /// This share's part of the objective.
+    pub objective: f64,
+    /// This share's part of the mean of each term: inner value, inner policy, outer value,
+    /// outer policy loss.
+    pub terms: [f64; 4],
+    /// The weighted gradients, layout order.
+    pub grads: Params<B>,
+}
+
+/// The [`GradientShare`] of the tasks of `inner`/`outer` in a minibatch of `total_tasks`.
+pub fn gradient_share<B: Backend>(
+    layout: &ModelLayout,
+    config: &MacawConfig,
+    params: &Params<B>,
+    inner: &TaskBatch<B>,
+    outer: &TaskBatch<B>,
+    total_tasks: usize,
+) -> Result<GradientShare<B>, MacawError> {
+    let here = inner.tasks();
+    if here == 0 || here > total_tasks || outer.tasks() != here {
+        return Err(MacawError::Data(format!(
+            "a gradient share needs 1 to {total_tasks} tasks with as many outer as inner \
+             batches, got {here} inner and {} outer",
+            outer.tasks()
+        )));
+    }
+    let w = here as f64 / total_tasks as f64;
+    let (total, terms, grads) = meta_gradient(layout, config, params, inner, outer);
+    Ok(GradientShare {
+        objective: total * w,
+        terms: [
+            mean_of(terms.value_inner) * w,
+            mean_of(terms.policy_inner) * w,
+            mean_of(terms.value_outer) * w,
+            mean_of(terms.policy_outer) * w,
+        ],
+        grads: Params {
+            tensors: grads.tensors.into_iter().map(|g| g.mul_scalar(w)).collect(),
+        },
+    })
+}
+
 /// Which implementation computes a meta-step: the host engine ([`crate::host`], the default) or
 /// the tensor engine, the burn autodiff implementation of this module (any backend).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -386,6 +433,34 @@ impl<B: Backend> MetaLearner<B> {
             value_outer: terms[2],
             policy_outer: terms[3],
         })
+    }
+
+    /// One Adam step with a meta-gradient computed elsewhere (the sum of the peers'
+    /// [`GradientShare`]s of a data-parallel step): `objective` and `terms` as the step's
+    /// report, `grads` one host vector per tensor in layout order. Refused, leaving the
+    /// parameters untouched, when a size differs from the layout or a value is not finite.
+    pub fn apply_gradient(
+        &mut self,
+        objective: f64,
+        terms: [f64; 4],
+        grads: &[Vec<f32>],
+    ) -> Result<MetaReport, MacawError> {
+        let sizes = self.layout.tensors.iter().map(|t| t.numel());
+        if grads.len() != self.layout.tensors.len()
+            || grads.iter().zip(sizes).any(|(g, n)| g.len() != n)
+        {
+            return Err(MacawError::Data(format!(
+                "a meta-gradient of {} tensors does not match the model's {} tensors or their sizes",
+                grads.len(),
+                self.layout.tensors.len()
+            )));
+        }
+        let finite = grads.iter().all(|g| crate::host::kernels::all_finite(g));
+        let report = self.apply(objective, finite, terms, |adam, host| {
+            adam.update(host, grads)
+        })?;
+        self.cached_wz = Default::default();
+        Ok(report)
     }
 
     /// One meta-step on a task minibatch (inner batches and outer batches, `[T, N, ...]`).

@@ -82,6 +82,17 @@ impl<B: Backend> Learner<B> {
         }
     }
 
+    /// The MACAW meta-learner, or an error naming `what` for the multi-task baseline (which
+    /// has no meta-learner).
+    pub fn meta_mut(&mut self, what: &str) -> Result<&mut MetaLearner<B>> {
+        match self {
+            Self::Meta { learner, .. } => Ok(learner),
+            Self::MultiTask { .. } => {
+                bail!("{what} trains MACAW and its variants, not the multi-task baseline")
+            }
+        }
+    }
+
     /// Steps taken.
     pub fn steps(&self) -> u64 {
         match self {

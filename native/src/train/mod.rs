@@ -20,6 +20,7 @@ pub mod cli_config;
 pub mod eval;
 pub mod finetune;
 pub mod learner;
+pub mod peers;
 pub mod tools;
 
 use std::path::{Path, PathBuf};
@@ -40,6 +41,7 @@ use crate::data::format::{read_task_data_for, task_path, write_atomic, TaskData,
 use crate::envs::EnvName;
 use crate::plot::{line_chart, Series};
 use learner::Learner;
+pub use peers::ScaleOut;
 
 /// Scale of a run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
@@ -145,6 +147,26 @@ pub enum TrainBackend {
     /// A GPU through burn-wgpu (Vulkan, Metal or DX12): burn's implementation of the
     /// meta-step. Needs a build with `--features wgpu`.
     Wgpu,
+}
+
+/// Which implementation computes a single process's meta-steps on the CPU.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum EngineArg {
+    /// The host engine (`macaw_core::host`): the fastest on one machine.
+    #[default]
+    Host,
+    /// The tensor engine: burn's autodiff, what `--peers`, `--nodes` and `--backend wgpu`
+    /// compute with.
+    Tensor,
+}
+
+impl From<EngineArg> for Engine {
+    fn from(e: EngineArg) -> Self {
+        match e {
+            EngineArg::Host => Engine::Host,
+            EngineArg::Tensor => Engine::Tensor,
+        }
+    }
 }
 
 /// Everything a run needs; written to the run folder as `config.json`. Unknown keys are
@@ -384,6 +406,53 @@ pub struct MetaTrainArgs {
     /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// On the CPU in one process: `host` (the fastest) or `tensor` (burn's autodiff, what
+    /// --peers, --nodes and --backend wgpu compute with). The two differ in f32 rounding.
+    #[arg(long, value_enum, default_value = "host")]
+    pub engine: EngineArg,
+    /// Data-parallel meta-training: this many peers (threads) in this process split each
+    /// meta-step's tasks, the tensor engine computes each share and burn-collective sums the
+    /// meta-gradient (a build with `--features collective`; README, "Past one machine").
+    #[arg(long, default_value_t = 1)]
+    pub peers: usize,
+    /// Processes of a data-parallel run, on one machine or several, each with `--peers`
+    /// peers and the same configuration and data.
+    #[arg(long, default_value_t = 1)]
+    pub nodes: u32,
+    /// This process's number in 0..--nodes. Node 0 serves the coordinator and alone writes
+    /// the run folder; the other nodes write nothing.
+    #[arg(long, default_value_t = 0)]
+    pub node: u32,
+    /// With --nodes: HOST:PORT of the coordinator, served by node 0, the same on every node.
+    #[arg(long)]
+    pub coordinator: Option<String>,
+    /// With --nodes: HOST:PORT at which the other nodes reach this node.
+    #[arg(long)]
+    pub node_address: Option<String>,
+    /// Seconds a peer waits for the others (a meta-step, node 0's evaluations) before the
+    /// run stops (1 to 86,400).
+    #[arg(long, default_value_t = 300)]
+    pub peer_timeout: u64,
+}
+
+impl MetaTrainArgs {
+    /// The peers and nodes these flags ask for.
+    pub fn scale_out(&self) -> Result<ScaleOut> {
+        if !(1..=86_400).contains(&self.peer_timeout) {
+            bail!(
+                "--peer-timeout must be in 1..=86400 seconds, got {}",
+                self.peer_timeout
+            );
+        }
+        Ok(ScaleOut {
+            peers: self.peers,
+            nodes: self.nodes,
+            node: self.node,
+            coordinator: self.coordinator.clone(),
+            node_address: self.node_address.clone(),
+            timeout: std::time::Duration::from_secs(self.peer_timeout),
+        })
+    }
 }
 
 /// One logged meta-step.
@@ -568,21 +637,52 @@ pub fn run_with_backend(
     quiet: bool,
     backend: TrainBackend,
 ) -> Result<RunOutcome> {
+    let single = ScaleOut::default();
+    run_scaled(
+        config,
+        run_dir,
+        models_dir,
+        resume,
+        quiet,
+        backend,
+        Engine::Host,
+        &single,
+    )
+}
+
+/// [`run_with_backend`] with `engine` for a single process on the CPU (a GPU always runs
+/// the tensor engine), spread over the peers and nodes of `scale` ([`peers`]): the
+/// meta-gradient then comes from the tensor engine on `backend`, and only node 0 writes
+/// `run_dir` (the outcome of the other nodes has no evaluations).
+#[allow(clippy::too_many_arguments)]
+pub fn run_scaled(
+    config: &TrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+    backend: TrainBackend,
+    engine: Engine,
+    scale: &ScaleOut,
+) -> Result<RunOutcome> {
     match backend {
-        TrainBackend::Cpu => run(config, run_dir, models_dir, resume, quiet),
+        TrainBackend::Cpu => {
+            run_core::<Cpu>(config, run_dir, models_dir, resume, quiet, engine, scale)
+        }
         #[cfg(feature = "wgpu")]
         TrainBackend::Wgpu => {
             let adapter = macaw_core::gpu::adapter()?;
             if !quiet {
                 eprintln!("meta-steps on the GPU: {adapter}");
             }
-            run_on::<macaw_core::gpu::Gpu>(
+            run_core::<macaw_core::gpu::Gpu>(
                 config,
                 run_dir,
                 models_dir,
                 resume,
                 quiet,
                 Engine::Tensor,
+                scale,
             )
         }
         #[cfg(not(feature = "wgpu"))]
@@ -604,10 +704,56 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     quiet: bool,
     engine: Engine,
 ) -> Result<RunOutcome> {
+    let single = ScaleOut::default();
+    run_core::<B>(config, run_dir, models_dir, resume, quiet, engine, &single)
+}
+
+/// A hash of what every node of a data-parallel run must share: the configuration (without
+/// the data folder's path, which may differ between machines), the step and the parameters.
+fn run_fingerprint<B: burn::tensor::backend::Backend>(
+    config: &TrainConfig,
+    learner: &macaw_core::MetaLearner<B>,
+) -> Result<u64> {
+    let shared = TrainConfig {
+        data_dir: PathBuf::new(),
+        ..config.clone()
+    };
+    let config_bytes = serde_json::to_vec(&shared)?;
+    let step = learner.optimizer.step.to_le_bytes();
+    let params: Vec<u8> = learner
+        .host_params()
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    Ok(peers::fingerprint([
+        config_bytes.as_slice(),
+        step.as_slice(),
+        params.as_slice(),
+    ]))
+}
+
+fn run_core<B: burn::tensor::backend::Backend>(
+    config: &TrainConfig,
+    run_dir: &Path,
+    models_dir: &Path,
+    resume: bool,
+    quiet: bool,
+    engine: Engine,
+    scale: &ScaleOut,
+) -> Result<RunOutcome> {
     config.validate()?;
     let env = config.env_name()?;
+    let leader = scale.is_leader();
+    let quiet = quiet || !leader;
     let ckpt_path = run_dir.join("checkpoint.safetensors");
-    let _lock = open_run_folder(run_dir, config, &ckpt_path, resume)?;
+    // The other nodes of a data-parallel run read the folder (a checkpoint to resume from)
+    // and write nothing.
+    let _lock = if leader {
+        Some(open_run_folder(run_dir, config, &ckpt_path, resume)?)
+    } else {
+        None
+    };
 
     let (train, train_adapt) = load_split_buffers(config, &config.train_tasks)?;
     let (_, test_adapt) = load_split_buffers(config, &config.test_tasks)?;
@@ -629,9 +775,21 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
     };
     learner.set_engine(engine);
     let start = learner.steps();
+    let mut peers = if scale.is_single() {
+        None
+    } else {
+        let meta = learner.meta_mut("data-parallel meta-training (--peers, --nodes)")?;
+        let mut p = peers::Peers::<B>::start(scale, &meta.layout, &meta.config)?;
+        p.agree(run_fingerprint(config, meta)?, start)?;
+        Some(p)
+    };
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let (mut step_rows, mut eval_rows) = kept_logs(run_dir, start, resume, |r: &StepRow| r.step)?;
+    let (mut step_rows, mut eval_rows) = if leader {
+        kept_logs(run_dir, start, resume, |r: &StepRow| r.step)?
+    } else {
+        Default::default()
+    };
     let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
     let mut last_checkpoint = resuming.then_some(start);
 
@@ -656,7 +814,7 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
         )?;
         Ok(EvalRow::new(learner.steps(), &r))
     };
-    if start == 0 && eval_rows.is_empty() {
+    if leader && start == 0 && eval_rows.is_empty() {
         eval_rows.push(evaluate(&learner)?);
     }
     for step in start..config.steps {
@@ -664,9 +822,15 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
             config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step,
         );
         let batch = sample_meta_batch_split(&train_adapt, &train, tasks, n_in, n_out, &mut rng)?;
-        let report = learner
-            .step(&batch)
-            .with_context(|| format!("meta-step {}", step + 1))?;
+        let report = match peers.as_mut() {
+            Some(p) => p.step(
+                learner.meta_mut("data-parallel meta-training")?,
+                &batch,
+                step,
+            ),
+            None => learner.step(&batch),
+        }
+        .with_context(|| format!("meta-step {}", step + 1))?;
         let done = report.step;
         if done % config.log_every == 0 {
             step_rows.push(StepRow {
@@ -678,8 +842,9 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
                 seconds: seconds0 + t0.elapsed().as_secs_f64(),
             });
         }
-        let eval_now = done % config.eval_every == 0 || done == config.steps;
-        let checkpoint_now = done % config.checkpoint_every == 0 || done == config.steps;
+        let eval_now = leader && (done % config.eval_every == 0 || done == config.steps);
+        let checkpoint_now =
+            leader && (done % config.checkpoint_every == 0 || done == config.steps);
         if eval_now || checkpoint_now {
             if test_step_var("MACAW_TEST_NAN_AFTER_STEP") == Some(done) {
                 learner.poison_for_test()?;
@@ -717,11 +882,12 @@ pub fn run_on<B: burn::tensor::backend::Backend>(
             }
             eval_rows.push(row);
         }
-        let last = eval_rows.last().expect("evaluated at start");
-        bar.set_message(format!(
-            "value {:.3} policy {:.3} | return adapted {:.1} unadapted {:.1} (step {})",
-            report.value_outer, report.policy_outer, last.adapted, last.unadapted, last.step
-        ));
+        if let Some(last) = eval_rows.last() {
+            bar.set_message(format!(
+                "value {:.3} policy {:.3} | return adapted {:.1} unadapted {:.1} (step {})",
+                report.value_outer, report.policy_outer, last.adapted, last.unadapted, last.step
+            ));
+        }
         bar.inc(1);
         if checkpoint_now {
             // Logs first: a kill between them and the checkpoint leaves logs beyond the
@@ -925,7 +1091,18 @@ pub fn default_export_dir(run_dir: &Path) -> PathBuf {
 pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
     macaw_core::tune_allocator();
     let config = cli_config::resolve(args)?;
+    let scale = args.scale_out()?;
+    scale.validate(config.macaw.outer.tasks_per_step)?;
     let missing = cli_config::missing_tasks(&config)?;
+    if !missing.is_empty() && scale.nodes > 1 {
+        bail!(
+            "{} task files of {} are missing in {}: with --nodes every node needs the whole \
+             data folder before the run (collect it first, README \"Past one machine\")",
+            missing.len(),
+            config.env,
+            config.data_dir.display()
+        );
+    }
     if !missing.is_empty() && !args.no_collect {
         cli_config::collect_missing(models_dir, &config, &missing)?;
     }
@@ -933,18 +1110,37 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
+    if !scale.is_leader() {
+        run_scaled(
+            &config,
+            &run_dir,
+            models_dir,
+            args.resume,
+            true,
+            args.backend,
+            args.engine.into(),
+            &scale,
+        )?;
+        peers::print_line(&format!(
+            "node {} of {}: {} meta-steps done; node 0 wrote the run folder and the model",
+            scale.node, scale.nodes, config.steps
+        ));
+        return Ok(());
+    }
     let export_dir = cli_config::export_dir(args, &run_dir)?;
-    let outcome = run_with_backend(
+    let outcome = run_scaled(
         &config,
         &run_dir,
         models_dir,
         args.resume,
         false,
         args.backend,
+        args.engine.into(),
+        &scale,
     )?;
     export(&outcome.model, &config, &export_dir, config.seed)?;
     if let Some(last) = outcome.evals.last() {
-        println!(
+        peers::print_line(&format!(
             "step {}: mean test return adapted {:.1}, unadapted {:.1}{}; run folder {}, model in {}",
             last.step,
             last.adapted,
@@ -952,7 +1148,7 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
             last.success_note(),
             run_dir.display(),
             export_dir.display()
-        );
+        ));
     }
     Ok(())
 }
