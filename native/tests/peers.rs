@@ -281,7 +281,8 @@ fn a_failing_peer_stops_the_run_by_name() {
     );
 }
 
-/// A node killed mid-run stops the other at its timeout, with the last checkpoint intact.
+/// A node killed mid-run stops the other (when the connection drops, or at its timeout),
+/// with the last checkpoint intact.
 #[test]
 fn a_killed_node_stops_the_run() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -307,10 +308,12 @@ fn a_killed_node_stops_the_run() {
     );
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
+    // Node 0 either sees the connection drop or waits out its timeout.
     assert!(
-        err.contains("no answer from the other peers within 10 s"),
+        err.contains("broke off") || err.contains("no answer from the other peers within 10 s"),
         "{err}"
     );
+    assert!(!err.contains("panicked"), "{err}");
     let (step, _) = checkpoint_params(&run0);
     assert!(
         step >= 2 && step % 2 == 0,

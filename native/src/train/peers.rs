@@ -266,12 +266,12 @@ mod imp {
         /// of `layout` trained with `config`.
         pub fn start(scale: &ScaleOut, layout: &ModelLayout, config: &MacawConfig) -> Result<Self> {
             scale.validate(config.outer.tasks_per_step)?;
-            reset_collective::<B>();
+            quiet_collective_panics();
+            reset_quietly::<B>();
             let mut collective = CollectiveConfig::default()
                 .with_num_devices(scale.peers)
                 .with_local_all_reduce_strategy(AllReduceStrategy::Centralized);
-            let global = scale.nodes > 1;
-            if global {
+            if scale.nodes > 1 {
                 let coordinator = scale.coordinator.as_deref().unwrap_or_default();
                 let node = scale.node_address.as_deref().unwrap_or_default();
                 let (_, node_port) = host_port(node)?;
@@ -285,7 +285,6 @@ mod imp {
                     .with_node_address(address(node)?)
                     .with_data_service_port(node_port)
                     .with_global_all_reduce_strategy(AllReduceStrategy::Tree(2));
-                quiet_network_panics();
                 quiet_stdout()?;
             }
             let (answer_tx, answers) = mpsc::channel();
@@ -300,9 +299,7 @@ mod imp {
                 std::thread::Builder::new()
                     .name(format!("peer-{}", scale.peer_id(local)))
                     .spawn(move || {
-                        peer_loop::<B>(
-                            local, id, collective, global, &layout, &config, rx, answer_tx,
-                        )
+                        peer_loop::<B>(local, id, collective, &layout, &config, rx, answer_tx)
                     })
                     .context("starting a peer thread")?;
             }
@@ -388,7 +385,7 @@ mod imp {
                 let (local, answer) = match self.answers.recv_timeout(left) {
                     Ok(a) => a,
                     Err(RecvTimeoutError::Timeout) => {
-                        reset_collective::<B>();
+                        reset_quietly::<B>();
                         bail!(
                             "no answer from the other peers within {} s: a peer or node stopped \
                              or cannot be reached (this is node {} of {}; --peer-timeout sets \
@@ -416,7 +413,7 @@ mod imp {
                     }
                     Err(e) => {
                         // Frees the peers that wait in the all-reduce for the failed one.
-                        reset_collective::<B>();
+                        reset_quietly::<B>();
                         bail!(
                             "peer {} (node {}) failed: {e}",
                             self.scale.peer_id(local),
@@ -434,6 +431,14 @@ mod imp {
             // Closing the job channels ends the peer threads (after their last call).
             self.jobs.clear();
         }
+    }
+
+    /// Resets burn-collective's local state, which frees peers waiting in an all-reduce; its
+    /// panic when the local server already died (a dropped connection) is not a second error.
+    fn reset_quietly<B: Backend>() {
+        EXPECTED_PANIC.with(|e| e.set(true));
+        let _ = catch_unwind(reset_collective::<B>);
+        EXPECTED_PANIC.with(|e| e.set(false));
     }
 
     /// Whether `sum` is `peers` times `own`, exactly.
@@ -461,35 +466,28 @@ mod imp {
         fingerprint(parts.iter().map(Vec::as_slice))
     }
 
-    /// One peer: waits for jobs, computes, takes part in the all-reduce and answers, until
-    /// its job channel closes. With several nodes every sum is its own collective session
-    /// (register, all-reduce, finish): burn-collective 0.21's global level hangs on the second
-    /// all-reduce of one session.
-    #[allow(clippy::too_many_arguments)]
+    /// One peer: joins the collective, then waits for jobs, computes, takes part in the
+    /// all-reduce and answers, until its job channel closes or a job fails.
     fn peer_loop<B: Backend>(
         local: usize,
         id: PeerId,
         collective: CollectiveConfig,
-        per_sum_session: bool,
         layout: &ModelLayout,
         config: &MacawConfig,
         jobs: Receiver<Job>,
         answers: Sender<Answer>,
     ) {
+        // Every panic of this thread is caught and reported as this peer's failure.
+        EXPECTED_PANIC.with(|e| e.set(true));
         let device = B::Device::default();
-        let session =
-            |f: &mut dyn FnMut() -> Result<Vec<f32>, String>| -> Result<Vec<f32>, String> {
-                register::<B>(id, device.clone(), collective.clone())
-                    .map_err(|e| format!("joining the collective: {e:?}"))?;
-                let out = f();
-                let _ = finish_collective::<B>(id);
-                out
-            };
-        if !per_sum_session {
-            if let Err(e) = register::<B>(id, device.clone(), collective.clone()) {
-                let _ = answers.send((local, Err(format!("joining the collective: {e:?}"))));
-                return;
-            }
+        let joined = catch_unwind(AssertUnwindSafe(|| {
+            register::<B>(id, device.clone(), collective.clone())
+                .map_err(|e| format!("joining the collective: {e:?}"))
+        }))
+        .unwrap_or_else(|p| Err(panic_text(p.as_ref())));
+        if let Err(e) = joined {
+            let _ = answers.send((local, Err(e)));
+            return;
         }
         while let Ok(job) = jobs.recv() {
             let result = catch_unwind(AssertUnwindSafe(|| -> Result<Vec<f32>, String> {
@@ -520,23 +518,18 @@ mod imp {
                         Tensor::<B, 1>::from_data(TensorData::new(v, [n]), &device)
                     }
                 };
-                let mut sum = || {
-                    let out = all_reduce::<B>(
-                        id,
-                        values.clone().into_primitive().tensor(),
-                        ReduceOperation::Sum,
-                    )
-                    .map_err(|e| format!("all-reduce: {e:?}"))?;
-                    Tensor::<B, 1>::from_primitive(TensorPrimitive::Float(out))
-                        .into_data()
-                        .to_vec::<f32>()
-                        .map_err(|e| format!("reading the sum: {e:?}"))
-                };
-                if per_sum_session {
-                    session(&mut sum)
-                } else {
-                    sum()
-                }
+                let out =
+                    all_reduce::<B>(id, values.into_primitive().tensor(), ReduceOperation::Sum)
+                        .map_err(|e| {
+                            format!(
+                            "the all-reduce broke off ({e:?}): another peer or node stopped or \
+                             its connection dropped"
+                        )
+                        })?;
+                Tensor::<B, 1>::from_primitive(TensorPrimitive::Float(out))
+                    .into_data()
+                    .to_vec::<f32>()
+                    .map_err(|e| format!("reading the sum: {e:?}"))
             }))
             .unwrap_or_else(|p| Err(panic_text(p.as_ref())));
             let failed = result.is_err();
@@ -544,9 +537,7 @@ mod imp {
                 return;
             }
         }
-        if !per_sum_session {
-            let _ = finish_collective::<B>(id);
-        }
+        let _ = catch_unwind(AssertUnwindSafe(|| finish_collective::<B>(id)));
     }
 
     /// Tests only: `MACAW_TEST_PEER_FAILS=<peer>:<step>` makes that peer fail meta-step
@@ -674,22 +665,37 @@ mod imp {
         Ok(())
     }
 
-    /// burn-collective's network tasks panic when a node's connection drops; the run then
-    /// stops at the peers' timeout with its own message, so such a panic is said in one line.
-    fn quiet_network_panics() {
-        let default = std::panic::take_hook();
-        std::panic::set_hook(Box::new(move |info| {
-            let network = std::thread::current()
-                .name()
-                .is_some_and(|n| n.starts_with("tokio"));
-            if network {
-                eprintln!(
-                    "collective: a connection between the nodes failed ({})",
-                    panic_text(info.payload())
-                );
-            } else {
-                default(info);
-            }
-        }));
+    std::thread_local! {
+        /// Set where a panic is caught and reported otherwise: in the peer threads, and in
+        /// [`reset_quietly`].
+        static EXPECTED_PANIC: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+
+    /// Panics inside burn-collective are caught (its calls run under `catch_unwind`) and the
+    /// run stops with its own message; the hook keeps the default report off them:
+    /// - an expected one (a reset after the local server died) says nothing;
+    /// - one of its network tasks (a node's connection dropped) says one line;
+    /// - every other panic gets the default report.
+    fn quiet_collective_panics() {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            let default = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                if EXPECTED_PANIC.with(|e| e.get()) {
+                    return;
+                }
+                let network = std::thread::current()
+                    .name()
+                    .is_some_and(|n| n.starts_with("tokio"));
+                if network {
+                    eprintln!(
+                        "collective: a connection between the nodes failed ({})",
+                        panic_text(info.payload())
+                    );
+                } else {
+                    default(info);
+                }
+            }));
+        });
     }
 }
