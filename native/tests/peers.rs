@@ -253,23 +253,31 @@ fn two_processes_match_one_process() {
     );
 }
 
-/// A local peer that fails stops the run by name, with the last checkpoint intact.
+/// A local peer that fails stops the run by name, with the last checkpoint intact; the run
+/// resumed from it ends with the uninterrupted run's parameters and logs.
 #[test]
-fn a_failing_peer_stops_the_run_by_name() {
+fn a_failing_peer_stops_the_run_by_name_and_it_resumes() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (data, cfg) = setup("fail", 6);
     let config = write_config(&cfg, &data);
+    let two_peers = |run: &Path, resume: bool, fail: Option<&str>| {
+        let mut c = native();
+        c.args(["meta-train", "--no-collect", "--peers", "2"])
+            .arg("--config")
+            .arg(&config)
+            .arg("--run")
+            .arg(run);
+        if resume {
+            c.arg("--resume");
+        }
+        if let Some(f) = fail {
+            c.env("MACAW_TEST_PEER_FAILS", f);
+        }
+        c.output().unwrap()
+    };
     let run = tmp("fail-run");
     std::fs::remove_dir_all(&run).unwrap();
-    let out = native()
-        .args(["meta-train", "--no-collect", "--peers", "2"])
-        .arg("--config")
-        .arg(&config)
-        .arg("--run")
-        .arg(&run)
-        .env("MACAW_TEST_PEER_FAILS", "1:3")
-        .output()
-        .unwrap();
+    let out = two_peers(&run, false, Some("1:3"));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("peer 1 (node 0) failed"), "{err}");
@@ -278,6 +286,38 @@ fn a_failing_peer_stops_the_run_by_name() {
         checkpoint_params(&run).0,
         2,
         "the checkpoint of step 2 is kept"
+    );
+
+    let out = two_peers(&run, true, None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let whole = tmp("fail-whole");
+    std::fs::remove_dir_all(&whole).unwrap();
+    let out = two_peers(&whole, false, None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        checkpoint_params(&run),
+        checkpoint_params(&whole),
+        "resumed == uninterrupted"
+    );
+    let losses = |dir: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(dir.join("steps.csv")).unwrap();
+        // Every column but the last, wall-clock seconds.
+        text.lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string())
+            .collect()
+    };
+    assert_eq!(losses(&run), losses(&whole));
+    assert_eq!(
+        std::fs::read(run.join("eval.csv")).unwrap(),
+        std::fs::read(whole.join("eval.csv")).unwrap()
     );
 }
 
