@@ -59,6 +59,25 @@ fn single(cfg: &TrainConfig, name: &str) -> Vec<Vec<f32>> {
     out.model.params.to_host()
 }
 
+/// A run of `peers` local peers in this process, in a fresh folder `name`.
+fn with_peers(cfg: &TrainConfig, name: &str, peers: usize) -> anyhow::Result<train::RunOutcome> {
+    let scale = ScaleOut {
+        peers,
+        ..ScaleOut::default()
+    };
+    let (models, dir) = (default_models_dir(), tmp(name));
+    train::run_scaled(
+        cfg,
+        &dir,
+        &models,
+        false,
+        true,
+        TrainBackend::Cpu,
+        Engine::Host,
+        &scale,
+    )
+}
+
 /// Two local peers give the one-process parameters up to the summation order, and the same
 /// seed gives the same parameters twice (two peers sum exactly).
 #[test]
@@ -66,23 +85,8 @@ fn two_local_peers_match_one_process() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (_, cfg) = setup("local", 4);
     let one = single(&cfg, "local-one");
-    let scale = ScaleOut {
-        peers: 2,
-        ..ScaleOut::default()
-    };
-    let models = default_models_dir();
     let run = |name: &str| {
-        let out = train::run_scaled(
-            &cfg,
-            &tmp(name),
-            &models,
-            false,
-            true,
-            TrainBackend::Cpu,
-            Engine::Host,
-            &scale,
-        )
-        .unwrap();
+        let out = with_peers(&cfg, name, 2).unwrap();
         assert_eq!(
             out.evals.last().map(|e| e.step),
             Some(4),
@@ -106,22 +110,7 @@ fn two_local_peers_match_one_process() {
 fn impossible_splits_are_refused() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (_, cfg) = setup("refused", 2);
-    let models = default_models_dir();
-    let scale = ScaleOut {
-        peers: 5,
-        ..ScaleOut::default()
-    };
-    let err = train::run_scaled(
-        &cfg,
-        &tmp("refused-a"),
-        &models,
-        false,
-        true,
-        TrainBackend::Cpu,
-        Engine::Host,
-        &scale,
-    )
-    .unwrap_err();
+    let err = with_peers(&cfg, "refused-a", 5).unwrap_err();
     assert!(
         format!("{err:#}").contains("every peer needs at least one task"),
         "{err:#}"
@@ -136,21 +125,7 @@ fn impossible_splits_are_refused() {
     .with_tasks(vec![0, 1, 3, 4], vec![2]);
     cfg.macaw.outer.tasks_per_step = 4;
     cfg.steps = 2;
-    let scale = ScaleOut {
-        peers: 2,
-        ..ScaleOut::default()
-    };
-    let err = train::run_scaled(
-        &cfg,
-        &tmp("refused-b"),
-        &models,
-        false,
-        true,
-        TrainBackend::Cpu,
-        Engine::Host,
-        &scale,
-    )
-    .unwrap_err();
+    let err = with_peers(&cfg, "refused-b", 2).unwrap_err();
     assert!(
         format!("{err:#}").contains("not the multi-task baseline"),
         "{err:#}"

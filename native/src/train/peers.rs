@@ -699,3 +699,98 @@ mod imp {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scale(peers: usize, nodes: u32) -> ScaleOut {
+        ScaleOut {
+            peers,
+            nodes,
+            coordinator: (nodes > 1).then(|| "127.0.0.1:3000".into()),
+            node_address: (nodes > 1).then(|| "127.0.0.1:3001".into()),
+            ..ScaleOut::default()
+        }
+    }
+
+    /// The peers' task ranges cover the minibatch once, in order, each non-empty.
+    #[test]
+    fn task_ranges_partition_the_minibatch() {
+        for (peers, nodes) in [(1, 1), (2, 1), (1, 2), (3, 1), (2, 2), (5, 1)] {
+            let s = scale(peers, nodes);
+            for tasks in s.total_peers()..=12 {
+                let mut next = 0;
+                for p in 0..s.total_peers() {
+                    let (a, b) = s.task_range(p, tasks);
+                    assert_eq!(a, next);
+                    assert!(
+                        b > a,
+                        "peer {p} of {} has no task of {tasks}",
+                        s.total_peers()
+                    );
+                    next = b;
+                }
+                assert_eq!(next, tasks);
+            }
+        }
+    }
+
+    #[test]
+    fn settings_are_checked_by_name() {
+        let err = |s: ScaleOut, tasks: usize| s.validate(tasks).unwrap_err().to_string();
+        assert!(err(scale(3, 1), 2).contains("every peer needs at least one task"));
+        assert!(err(scale(0, 1), 2).contains("--peers and --nodes"));
+        let mut s = scale(1, 2);
+        s.node = 2;
+        assert!(err(s, 5).contains("--node 2 is not below --nodes 2"));
+        let mut s = scale(1, 2);
+        s.coordinator = None;
+        assert!(err(s, 5).contains("--coordinator HOST:PORT is needed"));
+        let mut s = scale(1, 2);
+        s.node_address = Some("nohost".into());
+        assert!(err(s, 5).contains("--node-address nohost"));
+        let mut s = scale(1, 1);
+        s.coordinator = Some("127.0.0.1:3000".into());
+        assert!(err(s, 5).contains("--nodes 2 or more"));
+        assert!(err(scale(MAX_PEERS + 1, 1), 1000).contains("at most 256 peers"));
+        scale(2, 2).validate(4).unwrap();
+    }
+
+    #[test]
+    fn addresses_parse() {
+        assert_eq!(
+            host_port("127.0.0.1:3000").unwrap(),
+            ("127.0.0.1".into(), 3000)
+        );
+        assert_eq!(host_port("ws://node-b:41").unwrap(), ("node-b".into(), 41));
+        for bad in ["node-b", "node-b:0", ":5", "node-b:port", "node-b:70000"] {
+            assert!(host_port(bad).is_err(), "{bad}");
+        }
+    }
+
+    /// The agreement checks compare sums of 16-bit chunks in f32: exact up to MAX_PEERS.
+    #[test]
+    fn chunk_sums_are_exact() {
+        let h = u64::MAX;
+        for c in chunks(h) {
+            assert_eq!(c * MAX_PEERS as f32, (65_535 * MAX_PEERS) as f32);
+            assert_eq!((c * MAX_PEERS as f32) as u64, 65_535 * MAX_PEERS as u64);
+        }
+        assert_ne!(
+            fingerprint([b"a".as_slice(), b"b"]),
+            fingerprint([b"ab".as_slice()])
+        );
+    }
+
+    #[cfg(not(feature = "collective"))]
+    #[test]
+    fn a_build_without_the_feature_says_how_to_get_it() {
+        let config = macaw_core::MacawConfig::default();
+        let layout = macaw_core::ModelLayout::new(&config.net, 4, 2, (0.1, 0.1), 0.1);
+        let err = Peers::<macaw_core::Cpu>::start(&scale(2, 1), &layout, &config)
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("--features collective"), "{err}");
+    }
+}
