@@ -211,6 +211,19 @@ fn mean_of<B: Backend>(t: Tensor<B, 1>) -> f64 {
     scalar(t.mean())
 }
 
+impl<B: Backend> MetaTerms<B> {
+    /// The mean over tasks of each term: inner value, inner policy, outer value, outer policy.
+    fn means(&self) -> [f64; 4] {
+        [
+            &self.value_inner,
+            &self.policy_inner,
+            &self.value_outer,
+            &self.policy_outer,
+        ]
+        .map(|t| mean_of(t.clone()))
+    }
+}
+
 fn lift<B: Backend>(batch: &TaskBatch<B>) -> TaskBatch<Autodiff<B>> {
     batch.map(Tensor::<Autodiff<B>, 3>::from_inner)
 }
@@ -275,12 +288,7 @@ pub fn gradient_share<B: Backend>(
     let (total, terms, grads) = meta_gradient(layout, config, params, inner, outer);
     Ok(GradientShare {
         objective: total * w,
-        terms: [
-            mean_of(terms.value_inner) * w,
-            mean_of(terms.policy_inner) * w,
-            mean_of(terms.value_outer) * w,
-            mean_of(terms.policy_outer) * w,
-        ],
+        terms: terms.means().map(|t| t * w),
         grads: Params {
             tensors: grads.tensors.into_iter().map(|g| g.mul_scalar(w)).collect(),
         },
@@ -478,17 +486,7 @@ impl<B: Backend> MetaLearner<B> {
         let params = self.params();
         let (total, terms, grads) =
             meta_gradient(&self.layout, &self.config, &params, inner, outer);
-        let grads = grads.into_host();
-        let terms = [
-            mean_of(terms.value_inner),
-            mean_of(terms.policy_inner),
-            mean_of(terms.value_outer),
-            mean_of(terms.policy_outer),
-        ];
-        let finite = grads.iter().all(|g| crate::host::kernels::all_finite(g));
-        let report = self.apply(total, finite, terms, |adam, host| adam.update(host, &grads))?;
-        self.cached_wz = Default::default();
-        Ok(report)
+        self.apply_gradient(total, terms.means(), &grads.into_host())
     }
 }
 

@@ -169,6 +169,21 @@ fn node(config: &Path, run: &Path, node: u32, ports: (u16, u16), timeout: u64) -
         .unwrap()
 }
 
+/// Nodes 0 and 1 of two on 127.0.0.1, node `k` with `configs[k]` and `runs[k]`, on fresh
+/// ports.
+fn two_nodes(configs: [&Path; 2], runs: [&Path; 2], timeout: u64) -> [Child; 2] {
+    let coordinator = free_port();
+    [0, 1].map(|k| {
+        node(
+            configs[k],
+            runs[k],
+            k as u32,
+            (coordinator, free_port()),
+            timeout,
+        )
+    })
+}
+
 /// Waits for `child` at most `limit`; kills it and fails past that.
 fn wait(mut child: Child, limit: Duration, what: &str) -> Output {
     let t0 = Instant::now();
@@ -203,9 +218,7 @@ fn two_processes_match_one_process() {
     let (run0, run1) = (tmp("nodes-run0"), tmp("nodes-run1"));
     std::fs::remove_dir_all(&run0).unwrap();
     std::fs::remove_dir_all(&run1).unwrap();
-    let coordinator = free_port();
-    let a = node(&config, &run0, 0, (coordinator, free_port()), 120);
-    let b = node(&config, &run1, 1, (coordinator, free_port()), 120);
+    let [a, b] = two_nodes([&config, &config], [&run0, &run1], 120);
     let (a, b) = (
         wait(a, Duration::from_secs(300), "node 0"),
         wait(b, Duration::from_secs(300), "node 1"),
@@ -306,9 +319,7 @@ fn a_killed_node_stops_the_run() {
     let config = write_config(&cfg, &data);
     let (run0, run1) = (tmp("kill-run0"), tmp("kill-run1"));
     std::fs::remove_dir_all(&run0).unwrap();
-    let coordinator = free_port();
-    let a = node(&config, &run0, 0, (coordinator, free_port()), 10);
-    let mut b = node(&config, &run1, 1, (coordinator, free_port()), 10);
+    let [a, mut b] = two_nodes([&config, &config], [&run0, &run1], 10);
     let t0 = Instant::now();
     while !run0.join("checkpoint.safetensors").exists() {
         assert!(t0.elapsed() < Duration::from_secs(240), "no checkpoint");
@@ -348,9 +359,7 @@ fn disagreeing_nodes_are_refused() {
     let config1 = write_config(&other, &dir1);
     let (run0, run1) = (tmp("disagree-run0"), tmp("disagree-run1"));
     std::fs::remove_dir_all(&run0).unwrap();
-    let coordinator = free_port();
-    let a = node(&config0, &run0, 0, (coordinator, free_port()), 60);
-    let b = node(&config1, &run1, 1, (coordinator, free_port()), 60);
+    let [a, b] = two_nodes([&config0, &config1], [&run0, &run1], 60);
     for (child, name) in [(a, "node 0"), (b, "node 1")] {
         let out = wait(child, Duration::from_secs(180), name);
         let err = String::from_utf8_lossy(&out.stderr);

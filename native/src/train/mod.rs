@@ -718,19 +718,11 @@ fn run_fingerprint<B: burn::tensor::backend::Backend>(
         data_dir: PathBuf::new(),
         ..config.clone()
     };
-    let config_bytes = serde_json::to_vec(&shared)?;
-    let step = learner.optimizer.step.to_le_bytes();
-    let params: Vec<u8> = learner
-        .host_params()
-        .iter()
-        .flatten()
-        .flat_map(|v| v.to_le_bytes())
-        .collect();
-    Ok(peers::fingerprint([
-        config_bytes.as_slice(),
-        step.as_slice(),
-        params.as_slice(),
-    ]))
+    let h = peers::Fingerprint::default()
+        .bytes(&serde_json::to_vec(&shared)?)
+        .bytes(&learner.optimizer.step.to_le_bytes());
+    let h = learner.host_params().iter().fold(h, |h, t| h.floats(t));
+    Ok(h.finish())
 }
 
 fn run_core<B: burn::tensor::backend::Backend>(
@@ -1110,34 +1102,28 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
-    if !scale.is_leader() {
-        run_scaled(
-            &config,
-            &run_dir,
-            models_dir,
-            args.resume,
-            true,
-            args.backend,
-            args.engine.into(),
-            &scale,
-        )?;
-        peers::print_line(&format!(
-            "node {} of {}: {} meta-steps done; node 0 wrote the run folder and the model",
-            scale.node, scale.nodes, config.steps
-        ));
-        return Ok(());
-    }
-    let export_dir = cli_config::export_dir(args, &run_dir)?;
+    // Only node 0 exports; its export folder is checked before the run.
+    let export_dir = scale
+        .is_leader()
+        .then(|| cli_config::export_dir(args, &run_dir))
+        .transpose()?;
     let outcome = run_scaled(
         &config,
         &run_dir,
         models_dir,
         args.resume,
-        false,
+        !scale.is_leader(),
         args.backend,
         args.engine.into(),
         &scale,
     )?;
+    let Some(export_dir) = export_dir else {
+        peers::print_line(&format!(
+            "node {} of {}: {} meta-steps done; node 0 wrote the run folder and the model",
+            scale.node, scale.nodes, config.steps
+        ));
+        return Ok(());
+    };
     export(&outcome.model, &config, &export_dir, config.seed)?;
     if let Some(last) = outcome.evals.last() {
         peers::print_line(&format!(

@@ -137,18 +137,43 @@ pub fn host_port(address: &str) -> Result<(String, u16)> {
     Ok((host.to_string(), port))
 }
 
-/// A 64-bit FNV-1a hash of byte slices, for the agreement checks.
-pub fn fingerprint<'a>(parts: impl IntoIterator<Item = &'a [u8]>) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for part in parts {
-        for &b in part {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-        h ^= 0xff;
-        h = h.wrapping_mul(0x0100_0000_01b3);
+/// A 64-bit FNV-1a hash for the agreement checks, fed part by part (each part ends with a
+/// separator, so that `ab` and `a`, `b` differ) without copying the values it reads.
+#[derive(Clone, Copy, Debug)]
+pub struct Fingerprint(u64);
+
+impl Default for Fingerprint {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
     }
-    h
+}
+
+impl Fingerprint {
+    fn mix(&mut self, byte: u8) {
+        self.0 ^= u64::from(byte);
+        self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+    }
+
+    /// Adds one part of bytes.
+    pub fn bytes(mut self, part: &[u8]) -> Self {
+        part.iter().for_each(|&b| self.mix(b));
+        self.mix(0xff);
+        self
+    }
+
+    /// Adds one part of f32 values (their little-endian bytes).
+    pub fn floats(mut self, part: &[f32]) -> Self {
+        part.iter()
+            .flat_map(|v| v.to_le_bytes())
+            .for_each(|b| self.mix(b));
+        self.mix(0xff);
+        self
+    }
+
+    /// The hash.
+    pub fn finish(self) -> u64 {
+        self.0
+    }
 }
 
 /// A 64-bit value as four 16-bit chunks, each exact in f32 (and so is their sum over up to
@@ -225,7 +250,7 @@ mod imp {
     use macaw_core::meta::gradient_share;
     use macaw_core::{HostBatch, MacawConfig, MetaLearner, MetaReport, ModelLayout, Params};
 
-    use super::{chunks, fingerprint, host_port, ScaleOut};
+    use super::{chunks, host_port, Fingerprint, ScaleOut};
 
     /// Values ahead of the gradients in a reduced vector: the objective, the four terms and
     /// the four chunks of the minibatch hash.
@@ -250,6 +275,7 @@ mod imp {
     /// The local peers of this process, each a thread waiting for its part of a meta-step.
     pub struct Peers<B: Backend> {
         scale: ScaleOut,
+        /// One per local peer; dropping them (with the `Peers`) ends the peer threads.
         jobs: Vec<Sender<Job>>,
         answers: Receiver<Answer>,
         _backend: PhantomData<B>,
@@ -426,13 +452,6 @@ mod imp {
         }
     }
 
-    impl<B: Backend> Drop for Peers<B> {
-        fn drop(&mut self) {
-            // Closing the job channels ends the peer threads (after their last call).
-            self.jobs.clear();
-        }
-    }
-
     /// Resets burn-collective's local state, which frees peers waiting in an all-reduce; its
     /// panic when the local server already died (a dropped connection) is not a second error.
     fn reset_quietly<B: Backend>() {
@@ -448,22 +467,18 @@ mod imp {
 
     /// A hash of every value of a minibatch.
     fn batch_hash(batch: &MetaBatch) -> u64 {
-        let bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
-        let parts: Vec<Vec<u8>> = batch
+        batch
             .inner
             .iter()
             .chain(&batch.outer)
-            .flat_map(|b| {
-                [
-                    bytes(&b.obs),
-                    bytes(&b.actions),
-                    bytes(&b.mc_return),
-                    bytes(&b.terminal_obs),
-                    bytes(&b.terminal_discount),
-                ]
+            .fold(Fingerprint::default(), |h, b| {
+                h.floats(&b.obs)
+                    .floats(&b.actions)
+                    .floats(&b.mc_return)
+                    .floats(&b.terminal_obs)
+                    .floats(&b.terminal_discount)
             })
-            .collect();
-        fingerprint(parts.iter().map(Vec::as_slice))
+            .finish()
     }
 
     /// One peer: joins the collective, then waits for jobs, computes, takes part in the
@@ -778,8 +793,8 @@ mod tests {
             assert_eq!((c * MAX_PEERS as f32) as u64, 65_535 * MAX_PEERS as u64);
         }
         assert_ne!(
-            fingerprint([b"a".as_slice(), b"b"]),
-            fingerprint([b"ab".as_slice()])
+            Fingerprint::default().bytes(b"a").bytes(b"b").finish(),
+            Fingerprint::default().bytes(b"ab").finish()
         );
     }
 
