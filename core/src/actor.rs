@@ -330,7 +330,7 @@ impl<B: Backend> Adapter<B> {
     /// Adapts on one task's batch and returns the adapted policy.
     pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
         let adapted = self.adapted(batch)?;
-        adapted_actor(&self.model, &adapted.policy)
+        adapted_actor(&self.model, &adapted.policy, batch)
     }
 }
 
@@ -386,7 +386,7 @@ impl<B: Backend> TensorAdapter<B> {
                 MacawError::Device(format!("adapted policy has unexpected data: {e:?}"))
             })?);
         }
-        adapted_actor(model, &thetas)
+        adapted_actor(model, &thetas, batch)
     }
 }
 
@@ -402,18 +402,41 @@ fn check_sizes<B: Backend>(model: &MacawModel<B>, batch: &HostBatch) -> Result<(
     Ok(())
 }
 
+/// Observations of the adaptation batch the adapted policy is tried on.
+const PROBED_OBSERVATIONS: usize = 16;
+
 /// The actor of adapted policy thetas (with the model's normalisation); an error if any
-/// weight is not finite.
+/// weight is not finite, or if it gives a non-finite action for one of the first
+/// [`PROBED_OBSERVATIONS`] observations of `batch`: finite weights can still overflow f32
+/// in the forward pass, when the batch's values lie far outside the training data's.
 fn adapted_actor<B: Backend>(
     model: &MacawModel<B>,
     thetas: &[Vec<f32>],
+    batch: &HostBatch,
 ) -> Result<Actor, MacawError> {
-    let actor = Actor::from_host_thetas(&model.layout, thetas).with_normalization(model);
+    let mut actor = Actor::from_host_thetas(&model.layout, thetas).with_normalization(model);
     if !actor.is_finite() {
         return Err(MacawError::NonFinite(
             "adapted policy has NaN or infinite weights".into(),
         ));
     }
+    let mut action = vec![0.0; actor.act_dim()];
+    for (i, obs) in batch
+        .obs
+        .chunks_exact(batch.obs_dim.max(1))
+        .take(PROBED_OBSERVATIONS)
+        .enumerate()
+    {
+        actor.act_into(obs, &mut action)?;
+        if action.iter().any(|a| !a.is_finite()) {
+            return Err(MacawError::NonFinite(format!(
+                "the adapted policy gives a NaN or infinite action for observation {i} of the \
+                 batch (its weights overflow f32; are the batch's values far outside the data's?)"
+            )));
+        }
+    }
+    // The scratch buffers as a fresh actor has them (they are part of its equality).
+    actor.buf.iter_mut().for_each(|b| b.fill(0.0));
     Ok(actor)
 }
 

@@ -130,7 +130,6 @@ impl Fields {
 
     fn write(&self, path: &Path) {
         let file = h5::File::create(path).unwrap();
-        let n = self.rewards.len();
         let put = |name: &str, cols: usize, data: &[f32]| {
             if self.skip.contains(&name) {
                 return;
@@ -154,7 +153,7 @@ impl Fields {
         if !self.skip.contains(&"terminals") {
             file.new_dataset::<bool>()
                 .lzf()
-                .shape([n, 1])
+                .shape([self.terminals.len(), 1])
                 .create("terminals")
                 .unwrap()
                 .write_raw(&self.terminals)
@@ -482,4 +481,163 @@ fn a_huge_declared_dataset_is_refused_from_its_shape() {
     let err = error_of(&path, EnvName::WalkerParams);
     assert!(err.contains("'obs' has shape [16777216, 17]"), "{err}");
     assert!(err.contains("fewer than"), "{err}");
+}
+
+// ---------------------------------------------------------------------------------------
+// Fuzzing: the importer on files whose datasets are damaged at random. The files are
+// written by libhdf5, so the damage is to what they hold (values, row counts, missing
+// datasets, order), which is what the importer's own checks read; libhdf5's parsing of
+// damaged bytes is the C library's and is not fuzzed here.
+
+#[path = "../../core/tests/fuzz_support/mod.rs"]
+mod fuzz_support;
+use fuzz_support::{bad_value, config, pos, read, Pos};
+use native::data::format::{parse_task_data, task_data_bytes};
+use proptest::prelude::*;
+
+/// The float datasets of an authors' file, by index.
+const FLOAT_SETS: [&str; 7] = [
+    "obs",
+    "actions",
+    "rewards",
+    "next_obs",
+    "mc_rewards",
+    "terminal_obs",
+    "terminal_discounts",
+];
+
+impl Fields {
+    /// Float dataset `i` of [`FLOAT_SETS`] and its row width.
+    fn floats(&mut self, i: usize) -> (&mut Vec<f32>, usize) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        match i % FLOAT_SETS.len() {
+            0 => (&mut self.obs, o),
+            1 => (&mut self.actions, a),
+            2 => (&mut self.rewards, 1),
+            3 => (&mut self.next_obs, o),
+            4 => (&mut self.mc_rewards, 1),
+            5 => (&mut self.terminal_obs, o),
+            _ => (&mut self.terminal_discounts, 1),
+        }
+    }
+}
+
+/// One change to the datasets of a valid file.
+#[derive(Clone, Debug)]
+enum DatasetEdit {
+    /// One value of a float dataset set to a bad one (NaN, infinite, huge, negative, ...).
+    Value(usize, Pos, f32),
+    /// One value of a float dataset moved a little.
+    Nudge(usize, Pos, f32),
+    /// The last rows of one float dataset dropped.
+    Shorten(usize, usize),
+    /// A dataset left out (`terminals` and `discount_factor` included).
+    Skip(usize),
+    /// One terminal flag flipped.
+    Terminal(Pos),
+    /// All rows rotated, as a ring buffer that wrapped around stores them.
+    Rotate(Pos),
+}
+
+fn dataset_edit() -> impl Strategy<Value = DatasetEdit> {
+    prop_oneof![
+        (0..7usize, pos(), bad_value()).prop_map(|(i, p, v)| DatasetEdit::Value(i, p, v)),
+        (0..7usize, pos(), -1.0f32..1.0).prop_map(|(i, p, d)| DatasetEdit::Nudge(i, p, d)),
+        (0..7usize, 1..6usize).prop_map(|(i, k)| DatasetEdit::Shorten(i, k)),
+        (0..9usize).prop_map(DatasetEdit::Skip),
+        pos().prop_map(DatasetEdit::Terminal),
+        pos().prop_map(DatasetEdit::Rotate),
+    ]
+}
+
+fn apply_dataset_edit(f: &mut Fields, e: &DatasetEdit) {
+    match *e {
+        DatasetEdit::Value(i, p, v) | DatasetEdit::Nudge(i, p, v) => {
+            let nudge = matches!(e, DatasetEdit::Nudge(..));
+            let (data, _) = f.floats(i);
+            if !data.is_empty() {
+                let k = p.of(data.len());
+                data[k] = if nudge { data[k] + v } else { v };
+            }
+        }
+        DatasetEdit::Shorten(i, k) => {
+            let (data, cols) = f.floats(i);
+            let keep = data.len().saturating_sub(k * cols);
+            data.truncate(keep);
+        }
+        DatasetEdit::Skip(i) => {
+            let names = [&FLOAT_SETS[..], &["terminals", "discount_factor"]].concat();
+            f.skip.push(names[i % names.len()]);
+        }
+        DatasetEdit::Terminal(p) => {
+            let k = p.of(f.terminals.len());
+            f.terminals[k] = !f.terminals[k];
+        }
+        DatasetEdit::Rotate(p) => {
+            // Over the rows every dataset still has (an earlier edit may have shortened one).
+            let flags = f.terminals.len();
+            let rows = (0..FLOAT_SETS.len())
+                .map(|i| {
+                    let (data, cols) = f.floats(i);
+                    data.len() / cols
+                })
+                .chain([flags])
+                .min()
+                .unwrap_or(0);
+            f.rotate_rows(p.of(rows));
+        }
+    }
+}
+
+/// Imports an edited file: an error, or data that the native reader takes back unchanged.
+fn import_edited(edits: &[DatasetEdit]) -> Result<(), TestCaseError> {
+    let _g = serial();
+    let dir = std::env::temp_dir().join(format!("macaw-fuzz-hdf5-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = write_walker(&dir, |f| {
+        edits.iter().for_each(|e| apply_dataset_edit(f, e))
+    });
+    let imported = read("read_authors_buffer", || {
+        read_authors_buffer(&path, EnvName::WalkerParams, 3)
+    })?;
+    std::fs::remove_file(&path).ok();
+    if let Ok(data) = imported {
+        let bytes = task_data_bytes(&data).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let back = parse_task_data(&path, &bytes).map_err(|e| {
+            TestCaseError::fail(format!("an imported file does not read back: {e}"))
+        })?;
+        prop_assert_eq!(back.buffer.len(), data.buffer.len());
+        prop_assert_eq!(back.episode, data.episode);
+    }
+    Ok(())
+}
+
+#[test]
+fn an_unedited_file_imports() {
+    import_edited(&[]).unwrap();
+    let _g = serial();
+    let dir = tmp("fuzz-valid");
+    let data = read_authors_buffer(&write_walker(&dir, |_| {}), EnvName::WalkerParams, 3).unwrap();
+    assert_eq!(data.buffer.len(), 12);
+}
+
+proptest! {
+    #![proptest_config(config("hdf5_import", 256))]
+
+    #[test]
+    fn hdf5_import_edited(edits in prop::collection::vec(dataset_edit(), 1..4)) {
+        import_edited(&edits)?;
+    }
+
+    /// Bytes that are not an HDF5 file at all.
+    #[test]
+    fn hdf5_import_arbitrary_bytes(bytes in fuzz_support::arbitrary_bytes()) {
+        let _g = serial();
+        let dir = std::env::temp_dir().join(format!("macaw-fuzz-hdf5-bytes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bytes.hdf5");
+        std::fs::write(&path, &bytes).unwrap();
+        let r = read("read_authors_buffer", || read_authors_buffer(&path, EnvName::WalkerParams, 3))?;
+        prop_assert!(r.is_err(), "arbitrary bytes imported");
+    }
 }

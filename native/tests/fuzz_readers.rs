@@ -5,7 +5,8 @@
 //! (`PearlLearner::load`), collector checkpoints (`RunState::load_checkpoint`), rollout JSON
 //! (`record::Rollout::load`), Omniglot archives and PNGs (`fewshot::load_omniglot`), the
 //! Meta-World worker protocol's frames (`read_response`, `f64s`, `u32s`) and conformance
-//! batch files (`train::tools::check_conformance_batch`, then the core's computation).
+//! batch files (`train::tools::check_conformance_batch`, then the core's computation), and
+//! in `fuzz_readers/run_files.rs` a run folder's `config.json` and CSV logs.
 //!
 //! Each reader must return `Ok` or a typed error, never panic, abort or ask for a huge
 //! allocation; a valid input that is not mutated must read back equal to what was written.
@@ -50,6 +51,10 @@ use rand_chacha::ChaCha8Rng;
 #[path = "../../core/tests/fuzz_support/mod.rs"]
 mod fuzz_support;
 use fuzz_support::*;
+
+// The text files of a run folder: configurations and logs.
+#[path = "fuzz_readers/run_files.rs"]
+mod run_files;
 
 // ---------------------------------------------------------------------------------------
 // Temporary files and sealing.

@@ -39,7 +39,7 @@ use crate::plot::line_chart;
 use crate::train::eval::{self, EvalOptions, EvalResult};
 use crate::train::{
     kept_logs, load_buffers, open_run_folder, returns_chart, series, step_bar, write_rows, EvalRow,
-    Preset,
+    LogCadence, Preset,
 };
 
 /// The learner's backend: burn's autodiff over the CPU backend.
@@ -305,8 +305,17 @@ pub fn run(
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
-    let (mut step_rows, mut eval_rows) =
-        kept_logs(run_dir, start, resume, |r: &PearlStepRow| r.step)?;
+    let (mut step_rows, mut eval_rows) = kept_logs(
+        run_dir,
+        start,
+        resume,
+        LogCadence {
+            log_every: config.log_every,
+            eval_every: config.eval_every,
+            steps: config.steps,
+        },
+        |r: &PearlStepRow| r.step,
+    )?;
     let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
     let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
         let agent = learner.agent()?;

@@ -205,6 +205,15 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
+    /// When this run writes its log rows.
+    pub fn log_cadence(&self) -> LogCadence {
+        LogCadence {
+            log_every: self.log_every,
+            eval_every: self.eval_every,
+            steps: self.steps,
+        }
+    }
+
     /// The configuration of a preset and variant.
     pub fn new(
         env: EnvName,
@@ -778,7 +787,13 @@ fn run_core<B: burn::tensor::backend::Backend>(
     let steps_csv = run_dir.join("steps.csv");
     let eval_csv = run_dir.join("eval.csv");
     let (mut step_rows, mut eval_rows) = if leader {
-        kept_logs(run_dir, start, resume, |r: &StepRow| r.step)?
+        kept_logs(
+            run_dir,
+            start,
+            resume,
+            config.log_cadence(),
+            |r: &StepRow| r.step,
+        )?
     } else {
         Default::default()
     };
@@ -958,36 +973,115 @@ pub fn open_run_folder<C: Serialize + for<'de> Deserialize<'de> + PartialEq>(
     Ok(lock)
 }
 
+/// When a run writes log rows: `steps.csv` at every multiple of `log_every`, `eval.csv` at
+/// step 0, every multiple of `eval_every` and the last step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LogCadence {
+    /// Meta-steps between rows of `steps.csv`.
+    pub log_every: u64,
+    /// Meta-steps between rows of `eval.csv`.
+    pub eval_every: u64,
+    /// The run's last step (always evaluated).
+    pub steps: u64,
+}
+
+impl LogCadence {
+    /// The steps of the `steps.csv` rows a run has written once it reached `start`.
+    fn step_rows(self, start: u64) -> impl Iterator<Item = u64> {
+        let every = self.log_every.max(1);
+        (1..=start / every).map(move |k| k * every)
+    }
+
+    /// The steps of the `eval.csv` rows a run has written once it reached `start`.
+    fn eval_rows(self, start: u64) -> impl Iterator<Item = u64> {
+        let every = self.eval_every.max(1);
+        let last = (self.steps <= start && !self.steps.is_multiple_of(every)).then_some(self.steps);
+        std::iter::once(0)
+            .chain((1..=start / every).map(move |k| k * every))
+            .chain(last)
+    }
+}
+
 /// The rows of `steps.csv` and `eval.csv` in `run_dir` a run starts from: none for a fresh
 /// run; for a resumed one, those up to its checkpoint's step `start` (the later ones are
-/// logged again, identically).
+/// logged again, identically). The kept rows must be exactly the ones `cadence` wrote up to
+/// `start`, so that the resumed logs equal an uninterrupted run's: a file with a missing,
+/// repeated or foreign row is an error that names it. A file that is not there is accepted
+/// with a warning (the resumed run then logs only the steps after `start`).
 pub fn kept_logs<S: for<'de> Deserialize<'de>>(
     run_dir: &Path,
     start: u64,
     resume: bool,
+    cadence: LogCadence,
     step: fn(&S) -> u64,
 ) -> Result<(Vec<S>, Vec<EvalRow>)> {
     if !resume {
         return Ok((Vec::new(), Vec::new()));
     }
     Ok((
-        rows_until(&run_dir.join("steps.csv"), start, step)?,
-        rows_until(&run_dir.join("eval.csv"), start, |r: &EvalRow| r.step)?,
+        rows_until(
+            &run_dir.join("steps.csv"),
+            start,
+            step,
+            cadence.step_rows(start),
+        )?,
+        rows_until(
+            &run_dir.join("eval.csv"),
+            start,
+            |r: &EvalRow| r.step,
+            cadence.eval_rows(start),
+        )?,
     ))
 }
 
 /// The rows of a run's CSV up to step `start` (what a resumed run keeps: the logs are written
 /// before each checkpoint, so they may hold rows after it, which the resumed run writes
-/// again).
+/// again), checked against the steps `expected` of the rows up to `start`.
 fn rows_until<T: for<'de> Deserialize<'de>>(
     path: &Path,
     start: u64,
     step: fn(&T) -> u64,
+    mut expected: impl Iterator<Item = u64>,
 ) -> Result<Vec<T>> {
-    Ok(read_rows::<T>(path)?
+    if !path.exists() {
+        eprintln!(
+            "warning: {} is missing: the resumed run logs only the steps after {start}",
+            path.display()
+        );
+        return Ok(Vec::new());
+    }
+    let rows: Vec<T> = read_rows::<T>(path)?
         .into_iter()
         .filter(|r| step(r) <= start)
-        .collect())
+        .collect();
+    let damaged = |what: String| {
+        anyhow::anyhow!(
+            "{} does not match the checkpoint at step {start}: {what} (the file was edited or \
+             damaged); restore it, or remove it to resume without its rows up to step {start}",
+            path.display()
+        )
+    };
+    for r in &rows {
+        match expected.next() {
+            Some(want) if want == step(r) => {}
+            Some(want) => {
+                return Err(damaged(format!(
+                    "a row for step {want} was expected, step {} found",
+                    step(r)
+                )))
+            }
+            None => {
+                return Err(damaged(format!(
+                    "the row for step {} is one too many",
+                    step(r)
+                )))
+            }
+        }
+    }
+    if let Some(want) = expected.next() {
+        return Err(damaged(format!("the row for step {want} is missing")));
+    }
+    Ok(rows)
 }
 
 /// A progress bar over a run's `len` steps from `start` (hidden when `quiet`).
@@ -1142,6 +1236,118 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A run folder with `steps.csv` rows every 10 steps and `eval.csv` rows every 50 up to
+    /// step `upto`.
+    fn logged_run(name: &str, upto: u64) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("macaw-kept-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let steps: Vec<StepRow> = (1..=upto / 10)
+            .map(|k| StepRow {
+                step: 10 * k,
+                value_inner: 1.0,
+                policy_inner: 2.0,
+                value_outer: 3.0,
+                policy_outer: 4.0,
+                seconds: k as f64,
+            })
+            .collect();
+        let evals: Vec<EvalRow> = (0..=upto / 50)
+            .map(|k| EvalRow {
+                step: 50 * k,
+                adapted: -1.0,
+                unadapted: -2.0,
+                adapted_success: None,
+                unadapted_success: None,
+            })
+            .collect();
+        write_rows(&dir.join("steps.csv"), &steps).unwrap();
+        write_rows(&dir.join("eval.csv"), &evals).unwrap();
+        dir
+    }
+
+    const CADENCE: LogCadence = LogCadence {
+        log_every: 10,
+        eval_every: 50,
+        steps: 200,
+    };
+
+    fn kept(dir: &Path, start: u64) -> Result<(Vec<StepRow>, Vec<EvalRow>)> {
+        kept_logs(dir, start, true, CADENCE, |r: &StepRow| r.step)
+    }
+
+    /// A resume keeps exactly the rows up to its checkpoint, also when the logs run past it.
+    #[test]
+    fn kept_logs_are_the_rows_up_to_the_checkpoint() {
+        let dir = logged_run("ok", 150);
+        let (s, e) = kept(&dir, 100).unwrap();
+        assert_eq!(
+            s.iter().map(|r| r.step).collect::<Vec<_>>(),
+            (1..=10).map(|k| 10 * k).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            e.iter().map(|r| r.step).collect::<Vec<_>>(),
+            vec![0, 50, 100]
+        );
+        // The last step is evaluated even off the cadence.
+        let c = LogCadence {
+            steps: 120,
+            ..CADENCE
+        };
+        assert_eq!(c.eval_rows(120).collect::<Vec<_>>(), vec![0, 50, 100, 120]);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A log with a row missing, repeated or off the cadence is an error naming the file,
+    /// not a resumed log with a hole.
+    #[test]
+    fn damaged_logs_are_refused_on_resume() {
+        for (edit, needle) in [
+            (
+                "20,1.0,2.0,3.0,4.0,2.0\n",
+                "a row for step 20 was expected, step 30 found",
+            ),
+            (
+                "100,1.0,2.0,3.0,4.0,10.0\n",
+                "the row for step 100 is missing",
+            ),
+        ] {
+            let dir = logged_run("missing", 100);
+            let p = dir.join("steps.csv");
+            let text = std::fs::read_to_string(&p).unwrap();
+            let cut = text.replacen(edit, "", 1);
+            assert_ne!(cut, text, "{edit}");
+            std::fs::write(&p, cut).unwrap();
+            let err = format!("{:#}", kept(&dir, 100).unwrap_err());
+            assert!(
+                err.contains("steps.csv does not match the checkpoint at step 100")
+                    && err.contains(needle),
+                "{err}"
+            );
+            std::fs::remove_dir_all(&dir).ok();
+        }
+        let dir = logged_run("repeated", 100);
+        let p = dir.join("eval.csv");
+        let mut text = std::fs::read_to_string(&p).unwrap();
+        text.push_str("100,-1.0,-2.0,,\n");
+        std::fs::write(&p, text).unwrap();
+        let err = format!("{:#}", kept(&dir, 100).unwrap_err());
+        assert!(
+            err.contains("eval.csv") && err.contains("the row for step 100 is one too many"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A removed log resumes, without its earlier rows.
+    #[test]
+    fn a_removed_log_resumes_without_its_rows() {
+        let dir = logged_run("removed", 100);
+        std::fs::remove_file(dir.join("eval.csv")).unwrap();
+        let (s, e) = kept(&dir, 100).unwrap();
+        assert_eq!((s.len(), e.len()), (10, 0));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     /// An `eval.csv` written before the success columns existed still resumes.
     #[test]
