@@ -25,6 +25,21 @@ pub enum Preset {
     /// The paper's sizes: per-task agents, 2.5M steps (Cheetah), 2M (Ant), 1M (Walker), 5M
     /// (Meta-World, SAC).
     Paper,
+    /// The settings measured here to give buffers that run from random to competent on every
+    /// test task (native/README.md, "Competent data"): Cheetah-Dir per-task agents of 100,000
+    /// steps, Ant-Dir one conditioned agent of 16,000 steps per task, Walker-Params one
+    /// conditioned agent of 12,000 steps per task. Other families have none yet.
+    Competent,
+}
+
+/// The mode and steps per task of `--preset competent` for a family, where one was measured.
+pub fn competent(env: EnvName) -> Option<(Mode, u64)> {
+    match env {
+        EnvName::CheetahDir => Some((Mode::PerTask, 100_000)),
+        EnvName::AntDir => Some((Mode::Conditioned, 16_000)),
+        EnvName::WalkerParams => Some((Mode::Conditioned, 12_000)),
+        _ => None,
+    }
 }
 
 #[derive(Args, Debug, Clone)]
@@ -182,6 +197,7 @@ pub fn preset_steps(preset: Preset, env: EnvName, mode: Mode) -> u64 {
             EnvName::WalkerParams => 1_000_000,
             _ => 2_500_000,
         },
+        (Preset::Competent, _) => competent(env).map_or(4_000, |(_, steps)| steps),
         (Preset::Default, Mode::Conditioned) => 4_000,
         (Preset::Default, Mode::PerTask) => 20_000,
     }
@@ -200,9 +216,17 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
         .tasks
         .clone()
         .unwrap_or_else(|| (0..env.num_tasks()).collect());
+    let measured = competent(env);
+    if a.preset == Preset::Competent && measured.is_none() {
+        return Err(DataError::Config(format!(
+            "--preset competent has no measured settings for {env} yet (there are for \
+             cheetah-dir, ant-dir and walker-params): give --steps and --mode instead"
+        )));
+    }
     let mut mode = match (a.mode, a.preset) {
         (Some(ModeArg::PerTask), _) | (None, Preset::Paper) => Mode::PerTask,
         (Some(ModeArg::Conditioned), _) | (None, Preset::Default) => Mode::Conditioned,
+        (None, Preset::Competent) => measured.map_or(Mode::Conditioned, |(m, _)| m),
     };
     let mut steps = a.steps;
     if a.single_task_check {
@@ -782,4 +806,44 @@ fn collect_metaworld(a: &CollectArgs) -> Result<(), DataError> {
     let workers = (a.jobs > 1).then_some(a.jobs);
     super::expert::collect_command(&config, &a.out, a.resume, workers)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn configs(env: EnvName, preset: Preset) -> Result<Vec<RunConfig>, DataError> {
+        let mut a = CollectArgs::new(env, PathBuf::from("data"));
+        a.preset = preset;
+        run_configs(&a)
+    }
+
+    /// `--preset competent` picks each measured family's mode and steps, and names the
+    /// families it has none for.
+    #[test]
+    fn the_competent_preset_is_measured_per_family() {
+        let ant = configs(EnvName::AntDir, Preset::Competent).unwrap();
+        assert_eq!(ant.len(), 1);
+        assert_eq!(
+            (ant[0].mode, ant[0].steps_per_task),
+            (Mode::Conditioned, 16_000)
+        );
+        let cheetah = configs(EnvName::CheetahDir, Preset::Competent).unwrap();
+        assert_eq!(cheetah.len(), 2, "one per-task agent per direction");
+        assert!(cheetah
+            .iter()
+            .all(|c| (c.mode, c.steps_per_task) == (Mode::PerTask, 100_000)));
+        let walker = configs(EnvName::WalkerParams, Preset::Competent).unwrap();
+        assert_eq!(walker[0].steps_per_task, 12_000);
+        let err = configs(EnvName::CheetahVel, Preset::Competent).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("no measured settings for cheetah-vel"),
+            "{err}"
+        );
+        assert_eq!(
+            configs(EnvName::AntDir, Preset::Default).unwrap()[0].steps_per_task,
+            4_000
+        );
+    }
 }
