@@ -28,7 +28,8 @@ pub enum Preset {
     /// The settings measured here to give buffers that run from random to competent on every
     /// test task (native/README.md, "Competent data"): Cheetah-Dir per-task agents of 100,000
     /// steps, Ant-Dir one conditioned agent of 16,000 steps per task, Walker-Params one
-    /// conditioned agent of 12,000 steps per task. Other families have none yet.
+    /// conditioned agent of 12,000 steps per task (best trajectories 319-592 per 200 steps on
+    /// the test tasks: one short of 350). Other families have none yet.
     Competent,
 }
 
