@@ -190,86 +190,149 @@ pub struct QuickStartReport {
     pub last_step: crate::MetaReport,
 }
 
+/// The offline data of a quick start: one buffer per task of the family, and the training
+/// tasks' buffers.
+#[derive(Clone, Debug)]
+pub struct QuickStartData {
+    /// Every task's buffer, indexed by task.
+    pub buffers: Vec<TaskBuffer>,
+    /// The training tasks' buffers, in the order of [`PointGoal::train_tasks`].
+    pub train: Vec<TaskBuffer>,
+}
+
+/// The CPU backend the quick start runs on.
+type B = crate::Cpu;
+
 impl QuickStart {
-    /// Runs data generation, meta-training, the baseline and the evaluation; calls `progress`
-    /// after every meta-step.
+    /// Runs the steps of `examples/quick_start.rs`, which shows them one by one:
+    /// [`offline_data`](Self::offline_data), [`new_model`](Self::new_model),
+    /// `meta_steps` meta-steps, [`multitask_baseline`](Self::multitask_baseline) and
+    /// [`evaluate`](Self::evaluate); calls `progress` after every meta-step.
     pub fn run(
         &self,
         mut progress: impl FnMut(&crate::MetaReport),
     ) -> Result<QuickStartReport, MacawError> {
-        use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch};
-        use crate::model::MacawModel;
-        type B = crate::Cpu;
-        let device = Default::default();
-        let gamma = self.config.loss.gamma;
-        let f = &self.family;
-        let buffers: Vec<TaskBuffer> = (0..f.tasks)
-            .map(|t| f.behaviour_buffer(t, self.trajectories_per_task, gamma, self.seed))
-            .collect();
-        let train: Vec<TaskBuffer> = f
-            .train_tasks()
-            .iter()
-            .map(|&t| buffers[t].clone())
-            .collect();
-        let mut model = MacawModel::<B>::init(
-            "point-goal",
-            OBS_DIM,
-            ACT_DIM,
-            self.config.clone(),
-            self.seed,
-            &device,
-        )?;
-        let mut learner = crate::MetaLearner::new(
-            model.layout.clone(),
-            self.config.clone(),
-            model.params.clone(),
-        )?;
-        let mut rng = rand::rngs::StdRng::seed_from_u64(self.seed.wrapping_add(1));
-        let (tasks, n_in, n_out) = (
-            self.config.outer.tasks_per_step,
-            self.config.inner.batch_size,
-            self.config.outer.batch_size,
-        );
+        let data = self.offline_data();
+        let (mut model, mut learner) = self.new_model()?;
+        let mut rng = self.sampling_rng();
+        let c = &self.config;
         let mut last = crate::MetaReport::default();
         for _ in 0..self.meta_steps {
-            let MetaBatch { inner, outer, .. } =
-                sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            let crate::batch::MetaBatch { inner, outer, .. } = crate::batch::sample_meta_batch(
+                &data.train,
+                c.outer.tasks_per_step,
+                c.inner.batch_size,
+                c.outer.batch_size,
+                &mut rng,
+            )?;
             last = learner.step_host(&inner, &outer)?;
             progress(&last);
         }
         model.params = learner.params();
         model.info.train_steps = self.meta_steps as u64;
+        let multitask = self.multitask_baseline(&data, &model, &mut rng)?;
+        self.evaluate(&data, &model, &multitask, last, &mut rng)
+    }
 
-        let mut mt = crate::baseline::MultiTaskLearner::<B>::new(
+    /// Behaviour data of every task (`trajectories_per_task` episodes each).
+    pub fn offline_data(&self) -> QuickStartData {
+        let f = &self.family;
+        let gamma = self.config.loss.gamma;
+        let buffers: Vec<TaskBuffer> = (0..f.tasks)
+            .map(|t| f.behaviour_buffer(t, self.trajectories_per_task, gamma, self.seed))
+            .collect();
+        let train = f
+            .train_tasks()
+            .iter()
+            .map(|&t| buffers[t].clone())
+            .collect();
+        QuickStartData { buffers, train }
+    }
+
+    /// A freshly initialised model and the meta-learner that trains it.
+    pub fn new_model(&self) -> Result<(crate::MacawModel<B>, crate::MetaLearner<B>), MacawError> {
+        let model = crate::MacawModel::<B>::init(
+            "point-goal",
+            OBS_DIM,
+            ACT_DIM,
+            self.config.clone(),
+            self.seed,
+            &Default::default(),
+        )?;
+        let learner = crate::MetaLearner::new(
             model.layout.clone(),
             self.config.clone(),
+            model.params.clone(),
+        )?;
+        Ok((model, learner))
+    }
+
+    /// The generator of every minibatch (meta-training, the baseline, the evaluation batches).
+    pub fn sampling_rng(&self) -> rand::rngs::StdRng {
+        rand::rngs::StdRng::seed_from_u64(self.seed.wrapping_add(1))
+    }
+
+    /// The multi-task baseline: one policy and value function trained for
+    /// `multitask_steps` on the training tasks' outer batches, with `model`'s layout.
+    pub fn multitask_baseline(
+        &self,
+        data: &QuickStartData,
+        model: &crate::MacawModel<B>,
+        rng: &mut rand::rngs::StdRng,
+    ) -> Result<crate::MacawModel<B>, MacawError> {
+        use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch};
+        let device = Default::default();
+        let c = &self.config;
+        let mut mt = crate::baseline::MultiTaskLearner::<B>::new(
+            model.layout.clone(),
+            c.clone(),
             crate::Params::init(&model.layout, self.seed, &device),
         );
         for _ in 0..self.multitask_steps {
-            let MetaBatch { outer, .. } = sample_meta_batch(&train, tasks, n_in, n_out, &mut rng)?;
+            let MetaBatch { outer, .. } = sample_meta_batch(
+                &data.train,
+                c.outer.tasks_per_step,
+                c.inner.batch_size,
+                c.outer.batch_size,
+                rng,
+            )?;
             mt.step(&TaskBatch::<B>::from_host(&outer, &device)?);
         }
-        let mt_model = MacawModel {
+        Ok(crate::MacawModel {
             params: mt.params.clone(),
             ..model.clone()
-        };
+        })
+    }
 
-        let (mut adapted, mut unadapted, mut multitask) = (Vec::new(), 0.0, 0.0);
-        let mut meta_actor = Actor::meta(&model);
-        let mut mt_actor = Actor::meta(&mt_model);
+    /// Mean returns on the held-out tasks: `model` adapted on an inner batch of each task's
+    /// data, `model` unadapted, and `multitask`; `last` is the last meta-step's report.
+    pub fn evaluate(
+        &self,
+        data: &QuickStartData,
+        model: &crate::MacawModel<B>,
+        multitask: &crate::MacawModel<B>,
+        last: crate::MetaReport,
+        rng: &mut rand::rngs::StdRng,
+    ) -> Result<QuickStartReport, MacawError> {
+        let f = &self.family;
+        let n_in = self.config.inner.batch_size;
+        let (mut adapted, mut unadapted, mut multitask_sum) = (Vec::new(), 0.0, 0.0);
+        let mut meta_actor = Actor::meta(model);
+        let mut mt_actor = Actor::meta(multitask);
         let test = f.test_tasks();
         for &t in &test {
-            let batch = buffers[t].gather(&buffers[t].uniform_indices(n_in, &mut rng));
-            let mut actor = Actor::adapted(&model, &batch, &device)?;
+            let buffer = &data.buffers[t];
+            let batch = buffer.gather(&buffer.uniform_indices(n_in, rng));
+            let mut actor = Actor::adapted(model, &batch, &Default::default())?;
             adapted.push(f.rollout(t, &mut actor)?);
             unadapted += f.rollout(t, &mut meta_actor)?;
-            multitask += f.rollout(t, &mut mt_actor)?;
+            multitask_sum += f.rollout(t, &mut mt_actor)?;
         }
         let n = test.len() as f32;
         Ok(QuickStartReport {
             adapted: adapted.iter().sum::<f32>() / n,
             unadapted: unadapted / n,
-            multitask: multitask / n,
+            multitask: multitask_sum / n,
             adapted_per_task: adapted,
             last_step: last,
         })
