@@ -13,11 +13,18 @@ use native::limits;
 use native::mujoco;
 use native::record::{self, Rollout, SimplePolicy};
 
+/// The exit statuses of every command, shown by `--help`.
+const EXIT_STATUS: &str = "Exit status: 0 when the command did what it was asked; 1 for an \
+error, said in one line on stderr that starts with `error:` (bad input, a missing file, a \
+refused overwrite, a failed check such as --single-task-check or `report --check`); 2 for \
+a command line that does not parse (an unknown flag, a missing or invalid value).";
+
 #[derive(Parser)]
 #[command(
     name = "native",
     about = "macaw: MACAW task families on MuJoCo",
-    version
+    version,
+    after_help = EXIT_STATUS
 )]
 struct Cli {
     /// Folder with half_cheetah.xml, ant.xml, walker2d.xml (default: $MACAW_MJCF_DIR or the

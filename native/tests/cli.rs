@@ -117,5 +117,22 @@ fn bad_arguments_are_clear_errors() {
         );
         assert!(text(&o).contains(msg), "{args:?}: {}", text(&o));
         assert!(!text(&o).contains("panicked"), "{args:?}: {}", text(&o));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(stderr.starts_with("error:"), "{args:?}: {stderr}");
+    }
+}
+
+/// `--help` documents the exit statuses that `bad_arguments_are_clear_errors` checks.
+#[test]
+fn help_documents_the_exit_statuses() {
+    let o = native(&["--help"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let help = text(&o);
+    for s in [
+        "Exit status: 0",
+        "1 for an error",
+        "2 for a command line that does not parse",
+    ] {
+        assert!(help.contains(s), "{s:?} in:\n{help}");
     }
 }
