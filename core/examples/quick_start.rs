@@ -3,7 +3,7 @@
 //! meta-policy and a multi-task baseline trained on the same data.
 //!
 //! `cargo run --release -p macaw-core --example quick_start [META_STEPS]`
-use macaw_core::batch::{sample_meta_batch, MetaBatch};
+use macaw_core::batch::MetaBatch;
 use macaw_core::synthetic::QuickStart;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -29,16 +29,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // inner loop takes gradient steps on the value regression and the advantage-weighted
     // policy loss with its advantage head; the outer loop takes one Adam step on the outer
     // losses, differentiated through the inner steps (second order).
-    let c = &qs.config;
     let mut last = Default::default();
     for _ in 0..qs.meta_steps {
-        let MetaBatch { inner, outer, .. } = sample_meta_batch(
-            &data.train,
-            c.outer.tasks_per_step,
-            c.inner.batch_size,
-            c.outer.batch_size,
-            &mut rng,
-        )?;
+        let MetaBatch { inner, outer, .. } = qs.sample(&data, &mut rng)?;
         let r = learner.step_host(&inner, &outer)?;
         if r.step % 100 == 0 {
             eprintln!(

@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::actor::Actor;
-use crate::batch::{TaskBuffer, Trajectory};
+use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
 use crate::MacawError;
 
 /// The point-robot goal family.
@@ -215,16 +215,9 @@ impl QuickStart {
         let data = self.offline_data();
         let (mut model, mut learner) = self.new_model()?;
         let mut rng = self.sampling_rng();
-        let c = &self.config;
         let mut last = crate::MetaReport::default();
         for _ in 0..self.meta_steps {
-            let crate::batch::MetaBatch { inner, outer, .. } = crate::batch::sample_meta_batch(
-                &data.train,
-                c.outer.tasks_per_step,
-                c.inner.batch_size,
-                c.outer.batch_size,
-                &mut rng,
-            )?;
+            let MetaBatch { inner, outer, .. } = self.sample(&data, &mut rng)?;
             last = learner.step_host(&inner, &outer)?;
             progress(&last);
         }
@@ -272,6 +265,23 @@ impl QuickStart {
         rand::rngs::StdRng::seed_from_u64(self.seed.wrapping_add(1))
     }
 
+    /// One meta-batch of the training tasks at the configuration's sizes: `tasks_per_step`
+    /// tasks, an inner and an outer batch for each.
+    pub fn sample(
+        &self,
+        data: &QuickStartData,
+        rng: &mut rand::rngs::StdRng,
+    ) -> Result<MetaBatch, MacawError> {
+        let c = &self.config;
+        sample_meta_batch(
+            &data.train,
+            c.outer.tasks_per_step,
+            c.inner.batch_size,
+            c.outer.batch_size,
+            rng,
+        )
+    }
+
     /// The multi-task baseline: one policy and value function trained for
     /// `multitask_steps` on the training tasks' outer batches, with `model`'s layout.
     pub fn multitask_baseline(
@@ -280,22 +290,14 @@ impl QuickStart {
         model: &crate::MacawModel<B>,
         rng: &mut rand::rngs::StdRng,
     ) -> Result<crate::MacawModel<B>, MacawError> {
-        use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch};
         let device = Default::default();
-        let c = &self.config;
         let mut mt = crate::baseline::MultiTaskLearner::<B>::new(
             model.layout.clone(),
-            c.clone(),
+            self.config.clone(),
             crate::Params::init(&model.layout, self.seed, &device),
         );
         for _ in 0..self.multitask_steps {
-            let MetaBatch { outer, .. } = sample_meta_batch(
-                &data.train,
-                c.outer.tasks_per_step,
-                c.inner.batch_size,
-                c.outer.batch_size,
-                rng,
-            )?;
+            let MetaBatch { outer, .. } = self.sample(data, rng)?;
             mt.step(&TaskBatch::<B>::from_host(&outer, &device)?);
         }
         Ok(crate::MacawModel {

@@ -592,15 +592,12 @@ fn apply_dataset_edit(f: &mut Fields, e: &DatasetEdit) {
 /// Imports an edited file: an error, or data that the native reader takes back unchanged.
 fn import_edited(edits: &[DatasetEdit]) -> Result<(), TestCaseError> {
     let _g = serial();
-    let dir = std::env::temp_dir().join(format!("macaw-fuzz-hdf5-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = write_walker(&dir, |f| {
+    let path = write_walker(&tmp("fuzz"), |f| {
         edits.iter().for_each(|e| apply_dataset_edit(f, e))
     });
     let imported = read("read_authors_buffer", || {
         read_authors_buffer(&path, EnvName::WalkerParams, 3)
     })?;
-    std::fs::remove_file(&path).ok();
     if let Ok(data) = imported {
         let bytes = task_data_bytes(&data).map_err(|e| TestCaseError::fail(e.to_string()))?;
         let back = parse_task_data(&path, &bytes).map_err(|e| {
@@ -633,9 +630,7 @@ proptest! {
     #[test]
     fn hdf5_import_arbitrary_bytes(bytes in fuzz_support::arbitrary_bytes()) {
         let _g = serial();
-        let dir = std::env::temp_dir().join(format!("macaw-fuzz-hdf5-bytes-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("bytes.hdf5");
+        let path = tmp("fuzz-bytes").join("bytes.hdf5");
         std::fs::write(&path, &bytes).unwrap();
         let r = read("read_authors_buffer", || read_authors_buffer(&path, EnvName::WalkerParams, 3))?;
         prop_assert!(r.is_err(), "arbitrary bytes imported");

@@ -12,16 +12,12 @@ use macaw_core::tensor_file::TensorFile;
 use macaw_web::{batch_file, MacawPolicy};
 use proptest::prelude::*;
 
+mod common;
+use common::{load as policy, BATCH};
+
 #[path = "../../core/tests/fuzz_support/mod.rs"]
 mod fuzz_support;
 use fuzz_support::*;
-
-const MODEL: &[u8] = include_bytes!("fixtures/quick.model.safetensors");
-const BATCH: &[u8] = include_bytes!("fixtures/quick.batch.safetensors");
-
-fn policy() -> MacawPolicy {
-    MacawPolicy::new(MODEL).expect("fixture model loads")
-}
 
 /// The actions of the policy on a fixed observation.
 fn probe(p: &mut MacawPolicy) -> Vec<f32> {
