@@ -64,7 +64,7 @@ def conformance_batch(seed: int = 0) -> dict:
 
 def run_native(native: str, model: str, batch_path: str, out_path: str) -> dict:
     r = subprocess.run(
-        [native, "conformance", "--model", model, "--batch", batch_path, "--out", out_path],
+        [native, "conformance", "--model", model, "--batch", batch_path, "--out", out_path, "--force"],
         capture_output=True,
         text=True,
         timeout=1800,

@@ -73,9 +73,12 @@ pub struct FewShotArgs {
     /// Seed of data generation, initialisation and sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Run folder (CSV and PNG go there).
+    /// Output folder (fewshot.csv and fewshot.png go there).
     #[arg(long, default_value = "runs/fewshot")]
     pub out: PathBuf,
+    /// Replace a fewshot.csv or fewshot.png already in the output folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// A training and a test set of classes.
@@ -433,6 +436,10 @@ pub fn run(args: &FewShotArgs) -> Result<()> {
             FewShotModel::PlainWide,
         ],
     };
+    crate::output::check_fresh(
+        ["fewshot.csv", "fewshot.png"].map(|f| args.out.join(f)),
+        args.force,
+    )?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let bar = ProgressBar::new((args.steps * models.len()) as u64);

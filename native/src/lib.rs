@@ -10,6 +10,7 @@ pub mod envs;
 pub mod fewshot;
 pub mod limits;
 pub mod mujoco;
+pub mod output;
 pub mod pearl;
 pub mod plot;
 pub mod record;

@@ -60,6 +60,9 @@ enum Command {
         /// Output JSON file (the rollout format of native/src/record.rs).
         #[arg(long)]
         out: PathBuf,
+        /// Replace the output file if it exists.
+        #[arg(long)]
+        force: bool,
         /// Reset seed (also seeds the random policy).
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -73,7 +76,7 @@ enum Command {
     },
     /// Re-simulate a recorded rollout and print the largest deviation from the file.
     Replay {
-        /// Rollout file written by `rollout` or `eval --record`.
+        /// Rollout file written by `rollout` or `eval --out`.
         #[arg(long)]
         file: PathBuf,
     },
@@ -185,6 +188,9 @@ enum Command {
         /// Output folder (gets images_background/ and images_evaluation/).
         #[arg(long)]
         out: PathBuf,
+        /// Write into images_background/ and images_evaluation/ even if they exist.
+        #[arg(long)]
+        force: bool,
         /// Characters (1,623 like Omniglot).
         #[arg(long, default_value_t = 1623)]
         characters: usize,
@@ -216,10 +222,13 @@ fn main() -> ExitCode {
             env,
             task,
             out,
+            force,
             seed,
             policy,
             steps,
-        } => rollout(&models_dir, env, task, &out, seed, policy, steps),
+        } => native::output::check_fresh([&out], force)
+            .map_err(Into::into)
+            .and_then(|()| rollout(&models_dir, env, task, &out, seed, policy, steps)),
         Command::Replay { file } => replay(&models_dir, &file),
         Command::BenchEnvs {
             seconds,
@@ -280,10 +289,16 @@ fn main() -> ExitCode {
         Command::Fewshot(args) => native::fewshot::run(&args).map_err(Into::into),
         Command::FewshotGenerate {
             out,
+            force,
             characters,
             drawings,
             seed,
-        } => fewshot_generate(&out, characters, drawings, seed),
+        } => native::output::check_fresh(
+            ["images_background", "images_evaluation"].map(|d| out.join(d)),
+            force,
+        )
+        .map_err(Into::into)
+        .and_then(|()| fewshot_generate(&out, characters, drawings, seed)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

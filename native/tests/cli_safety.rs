@@ -387,6 +387,56 @@ fn config_files_and_flags_merge() {
 }
 
 #[test]
+fn every_out_flag_refuses_to_replace_what_is_there() {
+    let dir = tmp("safety-out");
+    // A rollout file: refused, then replaced with --force.
+    let file = dir.join("r.json");
+    std::fs::write(&file, "mine").unwrap();
+    let rollout = |extra: &[&str]| {
+        let mut a = vec![
+            "rollout",
+            "--env",
+            "cheetah-vel",
+            "--task",
+            "0",
+            "--steps",
+            "3",
+        ];
+        a.extend_from_slice(&["--out", s(&file)]);
+        a.extend_from_slice(extra);
+        native(&a)
+    };
+    fails_with(&rollout(&[]), "r.json already exists: pass --force");
+    assert_eq!(std::fs::read(&file).unwrap(), b"mine");
+    assert!(rollout(&["--force"]).status.success());
+    assert!(native::record::Rollout::load(&file).is_ok());
+    // conformance's output file is refused before its inputs are read.
+    let o = native(&[
+        "conformance",
+        "--model",
+        "missing.safetensors",
+        "--batch",
+        "missing.safetensors",
+        "--out",
+        s(&file),
+    ]);
+    fails_with(&o, "r.json already exists");
+    // The generated glyph folders, and fewshot's CSV and chart.
+    let glyphs = dir.join("glyphs");
+    std::fs::create_dir_all(glyphs.join("images_background")).unwrap();
+    let o = native(&["fewshot-generate", "--out", s(&glyphs), "--characters", "2"]);
+    fails_with(&o, "images_background already exists");
+    let runs = dir.join("fewshot");
+    std::fs::create_dir_all(&runs).unwrap();
+    std::fs::write(runs.join("fewshot.png"), "mine").unwrap();
+    let o = native(&["fewshot", "--out", s(&runs), "--steps", "1"]);
+    fails_with(&o, "fewshot.png already exists");
+    // The output flags' former names still parse as aliases.
+    assert_eq!(parse(&["--export", "e"]).out, Some(PathBuf::from("e")));
+    assert_eq!(parse(&["--out", "e"]).out, Some(PathBuf::from("e")));
+}
+
+#[test]
 fn meta_train_exports_into_its_run_folder_and_survives_plot_failures() {
     let dir = tmp("safety-train");
     let data = dir.join("data");

@@ -177,7 +177,8 @@ fn multitask_baseline_trains_resumes_and_evaluates() {
         data: data.clone(),
         batches: Some(export.join("batches")),
         adapt_window: None,
-        record: None,
+        out: None,
+        force: false,
         json: true,
         seed: 0,
     };
@@ -254,7 +255,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
     assert_eq!(exported.params.to_host(), out.model.params.to_host());
 
-    // eval --record writes the pair of rollouts the demos read.
+    // eval --out writes the pair of rollouts the demos read.
     let rec = tmp("tools-rec");
     let args = train::tools::EvalArgs {
         model: Some(export.join("model.safetensors")),
@@ -265,7 +266,8 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         data: data.clone(),
         batches: None,
         adapt_window: None,
-        record: Some(rec.clone()),
+        out: Some(rec.clone()),
+        force: false,
         json: true,
         seed: 0,
     };
@@ -281,6 +283,17 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
             assert_eq!(r.rewards.len(), envs::EPISODE_LEN);
         }
     }
+    // A second eval into the same folder keeps the first's rollouts unless forced.
+    let err = format!(
+        "{:#}",
+        train::tools::eval_command(&models, &args).unwrap_err()
+    );
+    assert!(err.contains("already exists: pass --force"), "{err}");
+    let forced = train::tools::EvalArgs {
+        force: true,
+        ..args.clone()
+    };
+    train::tools::eval_command(&models, &forced).unwrap();
     // Errors name the problem.
     let bad = train::tools::EvalArgs {
         model: Some(data.join("cheetah-vel/task-0.safetensors")),

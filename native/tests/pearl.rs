@@ -304,6 +304,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         eval_rollouts: 1,
         data: data.clone(),
         out: None,
+        force: false,
         seed: 0,
         procedure: Default::default(),
     };

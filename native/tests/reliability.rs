@@ -138,7 +138,7 @@ fn meta_train_args(cfg: &Path, run: &Path, export: &Path, resume: bool) -> Vec<S
         s(cfg),
         "--run".into(),
         s(run),
-        "--export".into(),
+        "--out".into(),
         s(export),
         "--no-collect".into(),
     ];

@@ -93,13 +93,15 @@ def run_conformance(
     out: PathLike,
     native: PathLike | None = None,
     timeout: float | None = 1800,
+    force: bool = False,
 ) -> Path:
-    """Runs ``native conformance --model M --batch B --out O`` and returns ``O``."""
+    """Runs ``native conformance --model M --batch B --out O`` and returns ``O``; an
+    existing ``O`` is an error unless ``force`` (native's ``--force``)."""
     exe = Path(native) if native else find_native()
     if exe is None:
         raise FileNotFoundError("no native binary: build it (cargo build -p native) or set MACAW_NATIVE")
     cmd = [os.fspath(exe), "conformance", "--model", os.fspath(model), "--batch",
-           os.fspath(batch), "--out", os.fspath(out)]
+           os.fspath(batch), "--out", os.fspath(out)] + (["--force"] if force else [])
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0:
         raise RuntimeError(

@@ -43,7 +43,7 @@ def _tasks(text: str) -> list[int]:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="macaw-viser",
-        description="Replay macaw rollouts (native rollout / native eval --record) in 3D "
+        description="Replay macaw rollouts (native rollout / native eval --out) in 3D "
         "with viser.",
     )
     sub = p.add_subparsers(dest="command", required=True)
@@ -64,14 +64,14 @@ def parser() -> argparse.ArgumentParser:
     show.add_argument("--task", type=int, default=None, help="only this task id")
     view_options(show)
 
-    ev = sub.add_parser("eval", help="run `native eval ... --record DIR` for a trained model, then show it")
+    ev = sub.add_parser("eval", help="run `native eval ... --out DIR` for a trained model, then show it")
     ev.add_argument("--model", type=Path, required=True, help="e.g. models/cheetah-vel/model.safetensors")
     ev.add_argument("--env", default=None, help="family (default: the one the model names)")
     ev.add_argument("--tasks", type=_tasks, default=None, help="task ids, e.g. 2,7 (default: native's)")
     ev.add_argument("--rollouts", type=int, default=1,
                     help="rollouts per task, passed on to native eval (default 1: only the "
                     "first of each task is recorded)")
-    ev.add_argument("--record", type=Path, default=None,
+    ev.add_argument("--out", "--record", dest="record", type=Path, default=None,
                     help="folder for the rollout files (default: runs/viser/<time> in the repository)")
     ev.add_argument("--native", default=None,
                     help=f"command that runs the native binary (default: ${NATIVE_ENV} or "

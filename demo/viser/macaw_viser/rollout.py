@@ -20,7 +20,7 @@ import numpy as np
 FORMAT = "macaw-rollout"
 VERSION = 1
 
-# The pair naming of `native eval --record DIR`: DIR/<env>-task<k>-<adapted|unadapted>.json.
+# The pair naming of `native eval --out DIR`: DIR/<env>-task<k>-<adapted|unadapted>.json.
 PAIR_NAME = re.compile(r"^(?P<env>.+)-task(?P<task>\d+)-(?P<role>adapted|unadapted)\.json$")
 ROLES = ("unadapted", "adapted")
 

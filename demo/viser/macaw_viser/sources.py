@@ -1,4 +1,4 @@
-"""Where rollouts come from: files and folders named like `native eval --record DIR`
+"""Where rollouts come from: files and folders named like `native eval --out DIR`
 writes them (`<env>-task<k>-adapted.json`, `<env>-task<k>-unadapted.json`), or a fresh run
 of that command."""
 
@@ -112,7 +112,7 @@ def eval_command(
         cmd += ["--tasks", ",".join(str(t) for t in tasks)]
     if rollouts is not None:
         cmd += ["--rollouts", str(rollouts)]
-    return cmd + ["--record", str(record)]
+    return cmd + ["--out", str(record)]
 
 
 def run_eval(
@@ -125,7 +125,7 @@ def run_eval(
     native: str | None = None,
     cwd: Path | None = None,
 ) -> list[Pair]:
-    """Runs `native eval --model M [--env E] [--tasks ...] [--rollouts N] --record DIR`
+    """Runs `native eval --model M [--env E] [--tasks ...] [--rollouts N] --out DIR`
     (from `cwd`, the repository root) and returns the pairs it wrote (for `tasks`, or all
     it wrote when no tasks are given). Raises RolloutError when the command fails or does
     not write the files."""

@@ -1,4 +1,4 @@
-"""Fresh rollouts: the demo runs `native eval ... --record DIR` and pairs what it wrote."""
+"""Fresh rollouts: the demo runs `native eval ... --out DIR` and pairs what it wrote."""
 
 from __future__ import annotations
 
@@ -28,14 +28,14 @@ def test_default_command_is_cargo(monkeypatch) -> None:
     cmd = eval_command(native_command(None), Path("models/cheetah-vel/model.safetensors"), [2, 7], Path("out"))
     assert shlex.join(cmd) == (
         "cargo run -p native --release -- eval --model models/cheetah-vel/model.safetensors "
-        "--tasks 2,7 --record out"
+        "--tasks 2,7 --out out"
     )
     assert DEFAULT_NATIVE.startswith("cargo run -p native --release")
     monkeypatch.setenv("MACAW_NATIVE", "target/release/native")
     assert native_command(None) == ["target/release/native"]
     assert native_command("/opt/native --models-dir x") == ["/opt/native", "--models-dir", "x"]
     cmd = eval_command(["n"], Path("m"), None, Path("d"), env="ant-dir", rollouts=3)
-    assert cmd == ["n", "eval", "--model", "m", "--env", "ant-dir", "--rollouts", "3", "--record", "d"]
+    assert cmd == ["n", "eval", "--model", "m", "--env", "ant-dir", "--rollouts", "3", "--out", "d"]
 
 
 def test_run_eval_pairs_the_written_files(model: Path, tmp_path: Path, capfd) -> None:
@@ -43,7 +43,7 @@ def test_run_eval_pairs_the_written_files(model: Path, tmp_path: Path, capfd) ->
     assert [p.key for p in pairs] == ["cheetah-vel task 3", "ant-dir task 6"]
     assert all(p.adapted is not None and p.unadapted is not None for p in pairs)
     out = capfd.readouterr().out
-    assert f"eval --model {model} --tasks 3,6 --record {tmp_path / 'rec'}" in out
+    assert f"eval --model {model} --tasks 3,6 --out {tmp_path / 'rec'}" in out
     # Without --tasks: every pair the command wrote.
     pairs = run_eval(model, None, tmp_path / "rec2", env="cheetah-vel", native=FAKE_CMD)
     # (the stand-in writes task 3 when no tasks are asked for)
@@ -98,4 +98,4 @@ def test_cli_eval_passes_one_rollout_by_default(model: Path, tmp_path: Path, mon
     assert [p.key for p in shown["pairs"]] == ["cheetah-vel task 3"]
     assert shown["kw"]["play"] is False
     out = capfd.readouterr().out
-    assert "--tasks 3 --rollouts 1 --record" in out
+    assert "--tasks 3 --rollouts 1 --out" in out

@@ -150,15 +150,15 @@ pub fn collect_missing(models_dir: &Path, config: &TrainConfig, missing: &[usize
 }
 
 /// Where a run exports: `<run>/export/` (never a tracked folder such as `models/<env>/`), or
-/// the `--export` folder, which must not hold a model already.
+/// the `--out` folder, which must not hold a model already.
 pub fn export_dir(args: &MetaTrainArgs, run_dir: &Path) -> Result<PathBuf> {
-    match &args.export {
+    match &args.out {
         None => Ok(super::default_export_dir(run_dir)),
         Some(dir) => {
             let model = dir.join("model.safetensors");
             if model.exists() && dir != &super::default_export_dir(run_dir) {
                 bail!(
-                    "{} already exists: choose another --export (or replace it on purpose with \
+                    "{} already exists: choose another --out (or replace it on purpose with \
                      `native export --run {} --out {} --force`)",
                     model.display(),
                     run_dir.display(),

@@ -401,10 +401,10 @@ pub struct MetaTrainArgs {
     /// Continue the run in the run folder from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Where to export the final model and its batches (default: <run>/export; a folder
+    /// Output folder: the final model and its batches (default: <run>/export; a folder
     /// that already holds a model.safetensors is refused).
-    #[arg(long)]
-    pub export: Option<PathBuf>,
+    #[arg(long, alias = "export")]
+    pub out: Option<PathBuf>,
     /// Stop with an error instead of collecting missing offline data first.
     #[arg(long)]
     pub no_collect: bool,
@@ -1167,7 +1167,7 @@ pub fn export(model: &MacawModel<Cpu>, config: &TrainConfig, dir: &Path, seed: u
     Ok(())
 }
 
-/// Where a run exports without `--export`: `<run>/export/`, for every variant and split,
+/// Where a run exports without `--out`: `<run>/export/`, for every variant and split,
 /// so that a run never replaces a tracked model such as `models/<env>/`.
 pub fn default_export_dir(run_dir: &Path) -> PathBuf {
     run_dir.join("export")

@@ -74,10 +74,13 @@ pub struct EvalArgs {
     /// Draw adaptation data from a window of each buffer (`first|middle|last[:N]`).
     #[arg(long)]
     pub adapt_window: Option<AdaptWindow>,
-    /// Write the first adapted and unadapted rollout of every task to
-    /// `<DIR>/<env>-task<k>-adapted.json` and `-unadapted.json`.
+    /// Output folder: the first adapted and unadapted rollout of every task, as
+    /// `<DIR>/<env>-task<k>-adapted.json` and `-unadapted.json` (the demos replay them).
+    #[arg(long, alias = "record")]
+    pub out: Option<PathBuf>,
+    /// Replace rollout files already in the output folder.
     #[arg(long)]
-    pub record: Option<PathBuf>,
+    pub force: bool,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -157,6 +160,14 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
     for &t in &tasks {
         env.check_task(t)?;
     }
+    if let Some(dir) = &a.out {
+        crate::output::check_fresh(
+            tasks.iter().flat_map(|t| {
+                ["adapted", "unadapted"].map(|kind| dir.join(format!("{env}-task{t}-{kind}.json")))
+            }),
+            a.force,
+        )?;
+    }
     let (buffers, rollouts) = match &a.batches {
         Some(dir) => {
             let obs = model.info.obs_dim - model.info.task_one_hot;
@@ -200,11 +211,11 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
         batch_size,
         rollouts,
         seed: a.seed,
-        record: a.record.is_some(),
+        record: a.out.is_some(),
     };
     let (result, recordings) =
         eval::evaluate_with(env, models_dir, policy.as_ref(), &tasks, &buffers, opts)?;
-    if let Some(dir) = &a.record {
+    if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for r in &recordings {
             for (kind, rollout) in [("adapted", &r.adapted), ("unadapted", &r.unadapted)] {
@@ -235,7 +246,7 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
                 println!("{t:>4}  {a:>7.2}  {u:>9.2}");
             }
         }
-        if let Some(dir) = &a.record {
+        if let Some(dir) = &a.out {
             println!("rollouts recorded in {}", dir.display());
         }
     }
@@ -291,13 +302,7 @@ pub fn export_command(a: &ExportArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| super::default_export_dir(&a.run));
-    let existing = out.join("model.safetensors");
-    if existing.exists() && !a.force {
-        bail!(
-            "{} already exists: pass --force to replace it, or choose another --out",
-            existing.display()
-        );
-    }
+    crate::output::check_fresh([out.join("model.safetensors")], a.force)?;
     super::export(&learner.model(), &config, &out, config.seed)?;
     println!(
         "exported step {} of {} to {}",
@@ -320,10 +325,14 @@ pub struct ConformanceArgs {
     /// Output file: meta-gradient, adapted parameters and losses.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the output file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `native conformance`.
 pub fn conformance_command(a: &ConformanceArgs) -> Result<()> {
+    crate::output::check_fresh([&a.out], a.force)?;
     let model =
         std::fs::read(&a.model).with_context(|| format!("reading {}", a.model.display()))?;
     let batch =
@@ -407,9 +416,12 @@ pub struct FinetuneArgs {
     /// Offline data folder.
     #[arg(long, default_value = "data")]
     pub data: PathBuf,
-    /// Write the curves as CSV (task, extra_steps, return).
+    /// Output file: the curves as CSV (task, extra_steps, return).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace the output file if it exists.
+    #[arg(long)]
+    pub force: bool,
     /// Seed of the offline batch, exploration and updates.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -483,6 +495,7 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     if a.report_at.is_empty() {
         bail!("--report-at names no step count");
     }
+    crate::output::check_fresh(a.out.iter(), a.force)?;
     let model_path = match (a.algo, &a.model) {
         (FinetuneAlgo::Macaw, asked) => chosen_model(
             asked.as_deref(),
