@@ -1,10 +1,16 @@
-// Cheetah-Vel on MuJoCo's official WebAssembly build (npm @mujoco/mujoco 3.17.0, the version
-// the native build links), the same task as the native environment
+// Cheetah-Vel and Cheetah-Dir on MuJoCo's official WebAssembly build (npm @mujoco/mujoco 3.17.0,
+// the version the native build links), the same tasks as the native environment
 // (native/src/envs/cheetah.rs): gym's HalfCheetah model, frame skip 5 (dt 0.05), observation
-// (20) = qpos[1..9], qvel (9), torso position (3); reward -|v_x - goal| - 0.05 |a|^2 with goal
-// 0.075 (task + 1); episodes of 200 steps, no termination. Start states: native's reset
-// (qpos0 + U(-0.1, 0.1), qvel 0.1 N(0, 1), drawn with Rust's ChaCha8) for seeds 0, 1, 2, read
-// from start-states.json (written by e2e/native-reference.mjs), so the page's rollouts start
+// (20) = qpos[1..9], qvel (9), torso position (3); episodes of 200 steps, no termination. The
+// two families differ only in the task's reward (HalfCheetah takes it as a parameter, VEL or
+// DIR below):
+// - Cheetah-Vel: reward -|v_x - goal| - 0.05 |a|^2 with goal 0.075 (task + 1), 40 tasks, test
+//   tasks 2, 7, 15, 23, 26;
+// - Cheetah-Dir: reward d v_x - 0.05 |a|^2 with d = +1 (task 0, forward) or -1 (task 1,
+//   backward); train = test = both tasks.
+// Start states (the same for both: same model, same reset): native's reset (qpos0 +
+// U(-0.1, 0.1), qvel 0.1 N(0, 1), drawn with Rust's ChaCha8) for seeds 0, 1, 2, read from
+// start-states.json (written by e2e/native-reference.mjs), so the page's rollouts start
 // where `native eval --seed <s>` starts; other seeds draw the same distributions with the
 // page's own generator below.
 export const OBS_DIM = 20;
@@ -17,6 +23,30 @@ export const NUM_TASKS = 40;
 // exporter writes one adaptation batch for each.
 export const TEST_TASKS = [2, 7, 15, 23, 26];
 export const goalVelocity = (task) => 0.075 * (task + 1);
+// Cheetah-Dir's direction of task k (native `direction`): +1 forward (task 0), -1 backward.
+export const direction = (task) => (task === 0 ? 1 : -1);
+
+// The task families: what the page needs of each (the reward of a step from v_x and |a|^2,
+// the tasks, how to name a task, and the goal velocity where there is one).
+export const VEL = {
+  id: 'cheetah-vel',
+  name: 'Cheetah-Vel',
+  numTasks: NUM_TASKS,
+  testTasks: TEST_TASKS,
+  reward: (task, vx, sq) => -Math.abs(vx - goalVelocity(task)) - CTRL_COST * sq,
+  goal: goalVelocity,
+  describe: (task) => `goal ${goalVelocity(task).toFixed(3)} m/s`,
+};
+export const DIR = {
+  id: 'cheetah-dir',
+  name: 'Cheetah-Dir',
+  numTasks: 2,
+  testTasks: [0, 1],
+  reward: (task, vx, sq) => direction(task) * vx - CTRL_COST * sq,
+  goal: () => null, // no goal velocity: as fast as it can in the task's direction
+  describe: (task) => (direction(task) > 0 ? 'forward' : 'backward'),
+};
+export const FAMILIES = { [VEL.id]: VEL, [DIR.id]: DIR };
 
 // A small seeded generator (mulberry32) so page runs are repeatable.
 export function rng(seed) {
@@ -32,11 +62,14 @@ export function rng(seed) {
   return { uniform, normal };
 }
 
-export class CheetahVel {
+export class HalfCheetah {
   // `mujoco`: the module of @mujoco/mujoco (`await loadMujoco()`); `xml`: the text of
   // models/mjcf/half_cheetah.xml (it includes no other file, so no virtual file system is
-  // needed). `free()` releases the MuJoCo objects (they live on the wasm heap).
-  constructor(mujoco, xml) {
+  // needed); `family`: VEL or DIR, whose reward `step` gives for `this.task` (both may be
+  // changed between episodes). `free()` releases the MuJoCo objects (they live on the wasm
+  // heap).
+  constructor(mujoco, xml, family = VEL) {
+    this.family = family;
     this.mj = mujoco;
     this.model = mujoco.MjModel.from_xml_string(xml);
     this.data = new mujoco.MjData(this.model);
@@ -102,7 +135,7 @@ export class CheetahVel {
     const vx = (data.qpos[0] - x0) / this.dt;
     this.t += 1;
     return {
-      reward: -Math.abs(vx - goalVelocity(this.task)) - CTRL_COST * sq,
+      reward: this.family.reward(this.task, vx, sq),
       vx,
       done: this.t >= EPISODE_LEN,
     };
@@ -111,6 +144,18 @@ export class CheetahVel {
   free() {
     this.data.delete();
     this.model.delete();
+  }
+}
+
+// The two families on one model each (the page shares one HalfCheetah and sets its family).
+export class CheetahVel extends HalfCheetah {
+  constructor(mujoco, xml) {
+    super(mujoco, xml, VEL);
+  }
+}
+export class CheetahDir extends HalfCheetah {
+  constructor(mujoco, xml) {
+    super(mujoco, xml, DIR);
   }
 }
 
@@ -147,7 +192,7 @@ export function collect(env, policy, { episodes, steps, noise, random, onStep })
 }
 
 // One deterministic episode from `start` ({ qpos, qvel }, or a generator: see
-// CheetahVel.start); returns { ret, rewards: [...], vx: [...], x0 } (x0: the torso's x after
+// HalfCheetah.start); returns { ret, rewards: [...], vx: [...], x0 } (x0: the torso's x after
 // the reset); calls onStep(env, t) after each step.
 export function rollout(env, policy, { start, steps = EPISODE_LEN, onStep } = {}) {
   env.start(start);

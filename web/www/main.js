@@ -1,16 +1,20 @@
 // The demo page. It opens onto Cheetah-Vel in MuJoCo (@mujoco/mujoco, three.js): the committed
 // model's meta-policy runs at once on the chosen test task; "Adapt" adapts it on that task's
-// exported batch and shows the unadapted and adapted returns side by side. Folded below: more
-// Cheetah-Vel runs (all tasks, episodes recorded in the page, where adaptation runs), your own
-// model and batch files (file picker, drag and drop, or URLs relative to the repository root)
-// and the benchmark.
-// Query parameters: model=, batch=, task=, steps= (the model form), auto=1 (no landing view:
-// load, adapt and roll out the form's model without clicks), bench=1 (with auto: also the
-// Cheetah-size benchmark), mujoco=1 (with auto: also the Cheetah-Vel runs), goal= (the
-// point-goal task of a point-robot model). Cheetah-Vel: cheetah= (model URL, default
-// models/cheetah-vel/model.safetensors), cheetahBatches= (folder of task-<k>.safetensors,
-// default models/cheetah-vel/batches), cheetahTask= (a task, or `all`: every task with a
-// batch), cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task;
+// exported batch and shows the unadapted and adapted returns side by side. The family picker
+// offers every Cheetah family whose exported model is committed (models/<family>/: Cheetah-Vel,
+// 5 test goal velocities; Cheetah-Dir, forward and backward). Folded below: more runs of the
+// family (all tasks, episodes recorded in the page, where adaptation runs), your own model and
+// batch files (file picker, drag and drop, or URLs relative to the repository root) and the
+// benchmark.
+// Query parameters: model=, batch=, task=, steps= (the model form; model and batch default to
+// the family's model and one of its batches), auto=1 (no landing view: load, adapt and roll
+// out the form's model without clicks), bench=1 (with auto: also the Cheetah-size benchmark,
+// on the Cheetah-Vel model), mujoco=1 (with auto: also the Cheetah runs of the family), goal=
+// (the point-goal task of a point-robot model). family=cheetah-vel|cheetah-dir (the family the
+// page opens on, default cheetah-vel); for that family: cheetah= (model URL, default
+// models/<family>/model.safetensors), cheetahBatches= (folder of task-<k>.safetensors, default
+// models/<family>/batches), cheetahTask= (a task, or `all`: every task with a batch),
+// cheetahData=batch|episodes (what to adapt on), cheetahRollouts= (rollouts per task;
 // rollout i starts from native's reset state of seed i, see cheetah.js; default 1),
 // backend=cpu|webgpu (where adaptation runs; WebGPU needs a package built with the `webgpu`
 // feature and navigator.gpu, and falls back to the CPU where either is missing). Results are
@@ -19,12 +23,52 @@ import * as wasm from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 
 const ROOT = new URL('../../', import.meta.url);
-// What `native meta-train` exports for the Cheetah demo (models/<env>/model.safetensors and
-// models/<env>/batches/task-<k>.safetensors for every test task); until a trained model is
-// there the page falls back to the test fixture (point-robot goals, quick-start network).
+const params = new URLSearchParams(location.search);
+
+// --- The Cheetah families: the exported models and their per-task batches ---
+// What `native meta-train` / `native export` writes for a family: models/<family>/model.safetensors
+// and models/<family>/batches/task-<k>.safetensors for every test task (Cheetah-Dir: its two
+// tasks, which are also its training tasks).
+const FAMILIES = {
+  'cheetah-vel': {
+    name: 'Cheetah-Vel',
+    model: 'models/cheetah-vel/model.safetensors',
+    batches: 'models/cheetah-vel/batches',
+    tasks: 40,
+    testTasks: [2, 7, 15, 23, 26], // as cheetah.js VEL.testTasks, known before it loads
+    landingTask: 23, // the task the page opens on (where it has a batch)
+    formTask: 15, // the model form's batch
+  },
+  'cheetah-dir': {
+    name: 'Cheetah-Dir',
+    model: 'models/cheetah-dir/model.safetensors',
+    batches: 'models/cheetah-dir/batches',
+    tasks: 2,
+    testTasks: [0, 1], // as cheetah.js DIR.testTasks
+    landingTask: 1, // backward: the meta-policy runs forward (web/README.md)
+    formTask: 1,
+  },
+};
+const CHEETAH = {
+  xml: 'models/mjcf/half_cheetah.xml',
+  seed: 1,
+  noise: 0.3, // exploration noise of the episodes recorded in the page
+};
+// The family of the query (family=), to which cheetah=, cheetahBatches= and cheetahTask= apply.
+const URL_FAMILY = params.get('family') ?? 'cheetah-vel';
+const BAD_FAMILY = FAMILIES[URL_FAMILY] ? null
+  : `unknown family=${URL_FAMILY}: one of ${Object.keys(FAMILIES).join(', ')}`;
+const START_FAMILY = BAD_FAMILY ? 'cheetah-vel' : URL_FAMILY;
+const modelUrlOf = (f) => (f === URL_FAMILY ? params.get('cheetah') ?? FAMILIES[f].model : FAMILIES[f].model);
+const batchDirOf = (f) => (f === URL_FAMILY ? params.get('cheetahBatches') ?? FAMILIES[f].batches : FAMILIES[f].batches);
+const batchUrlOf = (f, task) => `${batchDirOf(f)}/task-${task}.safetensors`;
+
+// What the model form loads by default: the family's model and one of its batches; until a
+// trained model is there the page falls back to the test fixture (point-robot goals,
+// quick-start network).
 const DEFAULTS = {
-  model: 'models/cheetah-vel/model.safetensors',
-  batch: 'models/cheetah-vel/batches/task-15.safetensors',
+  model: FAMILIES[START_FAMILY].model,
+  batch: `${FAMILIES[START_FAMILY].batches}/task-${FAMILIES[START_FAMILY].formTask}.safetensors`,
 };
 const FALLBACK = {
   model: 'web/tests/fixtures/quick.model.safetensors',
@@ -32,7 +76,6 @@ const FALLBACK = {
   goalTask: 2, // the fixture's batch comes from point-goal task 2 of 40
 };
 
-const params = new URLSearchParams(location.search);
 const $ = (id) => document.getElementById(id);
 const results = { errors: [] };
 window.macaw = results;
@@ -187,13 +230,13 @@ function rollout() {
     report(pointGoalRollout(policy, task), pointGoalRollout(metaPolicy, task), task);
     return;
   }
-  // Other environments: act on zero observations; Cheetah-Vel rolls out in the MuJoCo part.
+  // Other environments: act on zero observations; Cheetah models roll out in the MuJoCo part.
   const g = $('view').getContext('2d');
   g.clearRect(0, 0, $('view').width, $('view').height);
   g.fillStyle = '#555';
   g.font = '14px sans-serif';
   g.fillText(`${policy.envId}: no rollout here`, 16, 30);
-  g.fillText('(Cheetah-Vel models: use the picker above)', 16, 52);
+  g.fillText('(Cheetah models: use the simulation above)', 16, 52);
   const obs = new Float32Array(policy.obsDim);
   const act = policy.act(obs);
   log(`action for a zero observation: [${Array.from(act, (v) => v.toFixed(3)).join(', ')}]`);
@@ -209,29 +252,17 @@ function report(run, meta, task) {
   results.rollout = { task, ret: run.ret, metaRet: meta.ret };
 }
 
-// --- Cheetah-Vel: the exported model and its per-task batches ---
-const CHEETAH = {
-  model: 'models/cheetah-vel/model.safetensors',
-  batches: 'models/cheetah-vel/batches',
-  xml: 'models/mjcf/half_cheetah.xml',
-  seed: 1,
-  noise: 0.3, // exploration noise of the episodes recorded in the page
-  tasks: 40,
-  testTasks: [2, 7, 15, 23, 26], // as cheetah.js TEST_TASKS, known before it loads
-  landingTask: 23, // the task the page opens on (where it has a batch)
-};
-const cheetahModelUrl = () => params.get('cheetah') ?? CHEETAH.model;
-const cheetahBatchUrl = (task) => `${params.get('cheetahBatches') ?? CHEETAH.batches}/task-${task}.safetensors`;
-
-// The tasks that have an exported batch, found by HEAD requests (once): the test tasks of the
-// standard split, or where none of them has one, all 40.
-let batchTasks = null;
-function cheetahBatchTasks() {
-  const probe = async (ks) => (await Promise.all(ks.map(async (k) => ((await exists(cheetahBatchUrl(k))) ? k : -1))))
+// The tasks of family `f` that have an exported batch, found by HEAD requests (once per
+// family): the test tasks of the standard split, or where none of them has one, all tasks.
+const batchTasks = new Map();
+function batchTasksOf(f) {
+  const probe = async (ks) => (await Promise.all(ks.map(async (k) => ((await exists(batchUrlOf(f, k))) ? k : -1))))
     .filter((k) => k >= 0);
-  batchTasks ??= probe(CHEETAH.testTasks).then(async (found) =>
-    found.length ? found : probe(Array.from({ length: CHEETAH.tasks }, (_, k) => k)));
-  return batchTasks;
+  if (!batchTasks.has(f)) {
+    batchTasks.set(f, probe(FAMILIES[f].testTasks).then(async (found) =>
+      found.length ? found : probe(Array.from({ length: FAMILIES[f].tasks }, (_, k) => k))));
+  }
+  return batchTasks.get(f);
 }
 
 // Transitions in a single-task batch file (the length of its `mc_return`), from the
@@ -260,21 +291,22 @@ function batchLength(bytes, name = 'the batch file') {
 // (the cost is the same).
 async function bench() {
   const runs = Number(params.get('runs') ?? 20);
-  const tasks = await cheetahBatchTasks();
+  const tasks = await batchTasksOf('cheetah-vel');
+  const modelUrl = modelUrlOf('cheetah-vel');
   let q;
   let source;
   let adaptOnce;
   let fetchMs = NaN;
   let initMs = NaN;
   let bytes;
-  if (tasks.length && (await exists(cheetahModelUrl()))) {
+  if (tasks.length && (await exists(modelUrl))) {
     const t0 = performance.now();
-    bytes = await fetchBytes(cheetahModelUrl());
+    bytes = await fetchBytes(modelUrl);
     fetchMs = performance.now() - t0;
     const task = tasks.includes(15) ? 15 : tasks[0];
-    const batch = await fetchBytes(cheetahBatchUrl(task));
+    const batch = await fetchBytes(batchUrlOf('cheetah-vel', task));
     q = new MacawPolicy(bytes);
-    source = `${cheetahModelUrl()}, batch of task ${task}`;
+    source = `${modelUrl}, batch of task ${task}`;
     adaptOnce = (t) => t.adaptBatchFile(batch, 0);
   } else {
     const t0 = performance.now();
@@ -335,7 +367,7 @@ async function bench() {
       `model to the GPU ${gpu.uploadMs.toFixed(1)} ms)` : ''));
 }
 
-// --- Cheetah-Vel in MuJoCo (@mujoco/mujoco, three.js) ---
+// --- The Cheetah families in MuJoCo (@mujoco/mujoco, three.js) ---
 let cheetah = null;
 let cheetahSetup = null;
 
@@ -345,8 +377,8 @@ function clog(line) {
 const fmt = (x, d = 1) => (Number.isFinite(x) ? x.toFixed(d) : '-');
 const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
 
-// MuJoCo, the scene, the start states and the committed model (or a random one where the
-// export is missing); once.
+// MuJoCo, the scene, the start states and the committed model of the family the page opens on
+// (or a random one where the export is missing); once.
 function setupCheetah() {
   cheetahSetup ??= (async () => {
     const t0 = performance.now();
@@ -358,10 +390,49 @@ function setupCheetah() {
     ]);
     const mujoco = await loadMujoco();
     const xml = await (await fetch(new URL(CHEETAH.xml, ROOT))).text();
-    const sim = new env.CheetahVel(mujoco, xml);
+    const sim = new env.HalfCheetah(mujoco, xml, env.FAMILIES[START_FAMILY]);
     const starts = (await (await fetch(new URL('start-states.json', import.meta.url))).json()).starts;
     const mujocoMs = performance.now() - t0;
-    const url = cheetahModelUrl();
+    const view = render.createView($('cheetah-view'), sim.model, sim.torso, [{ ghost: true }, {}]);
+    cheetah = {
+      env, sim, view, plots, starts, mujocoMs, mujocoVersion: mujoco.mj_versionString(),
+      policy: null, metaPolicy: null, trained: false, tasks: [], batchCache: new Map(), replay: 0,
+      source: null, family: START_FAMILY, models: new Map(),
+    };
+    const m = await useFamily(cheetah, START_FAMILY);
+    clog(`MuJoCo ${cheetah.mujocoVersion} ready in ${mujocoMs.toFixed(0)} ms` + (view ? '' : '; no WebGL here, plots only'));
+    results.cheetahSetup = {
+      mujocoMs, mujocoVersion: cheetah.mujocoVersion, trained: m.trained, webgl: Boolean(view), url: m.url,
+      modelBytes: m.bytes.length, fetchMs: m.fetchMs, loadMs: cheetah.policy.loadMs,
+      trainSteps: cheetah.policy.trainSteps, tasks: m.tasks, family: START_FAMILY,
+    };
+    return cheetah;
+  })();
+  return cheetahSetup;
+}
+
+// The family choice: every family whose model is there (HEAD requests), and the family of the
+// query in any case (without its model it runs a random one, as before).
+async function offerFamilies() {
+  const there = await Promise.all(Object.keys(FAMILIES).map(async (f) =>
+    (f === START_FAMILY || (await exists(modelUrlOf(f))) ? f : null)));
+  const offered = there.filter(Boolean);
+  $('family').replaceChildren(...offered.map((f) => {
+    const o = document.createElement('option');
+    o.value = f;
+    o.textContent = FAMILIES[f].name;
+    return o;
+  }));
+  $('family').value = START_FAMILY;
+  results.families = offered;
+}
+
+// Makes family `f` the page's: its model (fetched once; a random one where it is missing), its
+// reward in the simulation, its tasks in the picker and its texts. Returns the model's entry.
+async function useFamily(c, f) {
+  let m = c.models.get(f);
+  if (!m) {
+    const url = modelUrlOf(f);
     let bytes;
     let trained = false;
     let fetchMs = NaN;
@@ -371,44 +442,66 @@ function setupCheetah() {
       fetchMs = performance.now() - t1;
       trained = true;
     } else {
-      const p = MacawPolicy.randomInit('cheetah-vel', env.OBS_DIM, env.ACT_DIM, 0, undefined);
+      const p = MacawPolicy.randomInit(f, c.env.OBS_DIM, c.env.ACT_DIM, 0, undefined);
       bytes = p.toBytes();
       p.free();
     }
-    const view = render.createView($('cheetah-view'), sim.model, sim.torso, [{ ghost: true }, {}]);
-    cheetah = {
-      env, sim, view, plots, starts, mujocoMs, mujocoVersion: mujoco.mj_versionString(),
-      policy: null, metaPolicy: null, trained: false, tasks: [], batchCache: new Map(), replay: 0,
-      source: null,
-    };
-    const tasks = trained ? await cheetahBatchTasks() : [];
-    useCheetahModel(bytes, { source: trained ? url : 'random initialisation (untrained)', trained, tasks });
-    clog(`MuJoCo ${cheetah.mujocoVersion} ready in ${mujocoMs.toFixed(0)} ms; model: ` +
-      (trained
-        ? `${url} (${(bytes.length / 1048576).toFixed(1)} MiB, fetched in ${fetchMs.toFixed(0)} ms, ` +
-          `loaded in ${cheetah.policy.loadMs.toFixed(0)} ms, ${cheetah.policy.trainSteps} meta-training steps); ` +
-          `exported batches for tasks ${tasks.length ? tasks.join(', ') : 'none'}`
-        : 'random initialisation (untrained)') +
-      (view ? '' : '; no WebGL here, plots only'));
-    results.cheetahSetup = {
-      mujocoMs, mujocoVersion: cheetah.mujocoVersion, trained, webgl: Boolean(view), url,
-      modelBytes: bytes.length, fetchMs, loadMs: cheetah.policy.loadMs,
-      trainSteps: cheetah.policy.trainSteps, tasks,
-    };
-    return cheetah;
-  })();
-  return cheetahSetup;
+    const tasks = trained ? await batchTasksOf(f) : [];
+    m = { url, bytes, trained, fetchMs, tasks, source: trained ? url : 'random initialisation (untrained)' };
+    c.models.set(f, m);
+  }
+  setFamily(c, f);
+  useCheetahModel(m.bytes, { source: m.source, trained: m.trained, tasks: m.tasks });
+  clog(`${FAMILIES[f].name} model: ` +
+    (m.trained
+      ? `${m.url} (${(m.bytes.length / 1048576).toFixed(1)} MiB, fetched in ${m.fetchMs.toFixed(0)} ms, ` +
+        `loaded in ${c.policy.loadMs.toFixed(0)} ms, ${c.policy.trainSteps} meta-training steps); ` +
+        `exported batches for tasks ${m.tasks.length ? m.tasks.join(', ') : 'none'}`
+      : 'random initialisation (untrained)'));
+  return m;
 }
 
-// Makes `bytes` the Cheetah-Vel model of the page. `batches`: Map task -> batch file bytes
-// (files from the picker) or null (fetched from the batch folder for `tasks`).
+// The texts of the page that name the family's tasks (index.html has Cheetah-Vel's).
+const TEXTS = {
+  'cheetah-dir': {
+    headline: 'a meta-trained cheetah adapts to a new direction',
+    lead: 'A policy meta-trained offline (MACAW) on the two tasks of Cheetah-Dir, running forward ' +
+      'and running backward, runs here on MuJoCo 3.17.0 in WebAssembly. The meta-policy alone does ' +
+      'not know which way to run (it runs forward). Pick a task and press <b>Adapt</b>: one gradient ' +
+      'step for the value function and one for the policy, on 256 offline transitions of that task, ' +
+      'in the page. Then the unadapted meta-policy (grey, left) and the adapted policy (colour, right) ' +
+      'run from the same start; the reward is the velocity in the task\'s direction.',
+    task: 'Task',
+  },
+};
+function setFamily(c, f) {
+  c.family = f;
+  c.sim.family = c.env.FAMILIES[f];
+  if (![...$('family').options].some((o) => o.value === f)) {
+    // A model of a family without a committed model, from the file picker.
+    const o = document.createElement('option');
+    o.value = f;
+    o.textContent = FAMILIES[f].name;
+    $('family').append(o);
+  }
+  $('family').value = f;
+  TEXTS['cheetah-vel'] ??= { headline: $('headline').textContent, lead: $('lead').innerHTML, task: $('task-label').textContent };
+  const t = TEXTS[f];
+  $('headline').textContent = t.headline;
+  $('lead').innerHTML = t.lead;
+  $('task-label').textContent = t.task;
+  results.family = f;
+}
+
+// Makes `bytes` the Cheetah model of the page (of the page's family). `batches`: Map task ->
+// batch file bytes (files from the picker) or null (fetched from the batch folder for `tasks`).
 function useCheetahModel(bytes, { source, trained, tasks, batches = null }) {
   const c = cheetah;
   const p = new MacawPolicy(bytes);
   if (p.obsDim !== c.env.OBS_DIM || p.actDim !== c.env.ACT_DIM) {
     const sizes = `${p.obsDim}/${p.actDim}`;
     p.free();
-    throw new Error(`${source} has sizes ${sizes}, Cheetah-Vel needs ${c.env.OBS_DIM}/${c.env.ACT_DIM}`);
+    throw new Error(`${source} has sizes ${sizes}, ${FAMILIES[c.family].name} needs ${c.env.OBS_DIM}/${c.env.ACT_DIM}`);
   }
   if (c.policy) freePolicy(c.policy);
   if (c.metaPolicy) freePolicy(c.metaPolicy);
@@ -422,18 +515,21 @@ function useCheetahModel(bytes, { source, trained, tasks, batches = null }) {
   // The task choice: the tasks with a batch; without any, every task, adapted on episodes
   // recorded in the page.
   const select = $('cheetah-task');
+  const fam = c.sim.family;
   select.replaceChildren(
-    ...(tasks.length ? tasks : Array.from({ length: c.env.NUM_TASKS }, (_, k) => k)).map((k) => {
+    ...(tasks.length ? tasks : Array.from({ length: fam.numTasks }, (_, k) => k)).map((k) => {
       const o = document.createElement('option');
       o.value = String(k);
-      o.textContent = `${k}: goal ${c.env.goalVelocity(k).toFixed(3)} m/s`;
+      o.textContent = `${k}: ${fam.describe(k)}`;
       return o;
     }),
   );
-  // The page opens on task 23 (goal 1.8 m/s): from native's reset state of seed 0 the adapted
-  // policy gains about 265 there (on task 15 from that start it falls over; web/README.md).
-  const want = params.get('cheetahTask');
-  const pick = [want, String(CHEETAH.landingTask), select.options[0].value].find((v) => [...select.options].some((o) => o.value === v));
+  // Cheetah-Vel opens on task 23 (goal 1.8 m/s): from native's reset state of seed 0 the
+  // adapted policy gains about 265 there (on task 15 from that start it falls over);
+  // Cheetah-Dir on task 1 (backward), where the meta-policy runs the wrong way (web/README.md).
+  const want = c.family === URL_FAMILY ? params.get('cheetahTask') : null;
+  const pick = [want, String(FAMILIES[c.family].landingTask), select.options[0].value]
+    .find((v) => [...select.options].some((o) => o.value === v));
   select.value = pick;
   $('cheetah-data').querySelector('option[value=batch]').disabled = tasks.length === 0;
   if (tasks.length === 0) $('cheetah-data').value = 'episodes';
@@ -441,7 +537,7 @@ function useCheetahModel(bytes, { source, trained, tasks, batches = null }) {
 }
 
 async function cheetahBatch(c, task) {
-  if (!c.batchCache.has(task)) c.batchCache.set(task, await fetchBytes(cheetahBatchUrl(task)));
+  if (!c.batchCache.has(task)) c.batchCache.set(task, await fetchBytes(batchUrlOf(c.family, task)));
   return c.batchCache.get(task);
 }
 
@@ -461,7 +557,7 @@ function record(c, policy, i, keep) {
 // Adapts on one task's data and rolls out both policies `rollouts` times (rollout i from
 // start i); keeps the states of the first pair for the replay.
 async function runCheetahTask(c, task, data, rollouts) {
-  const goal = c.env.goalVelocity(task);
+  const goal = c.sim.family.goal(task);
   c.sim.task = task;
   let ms;
   let where;
@@ -494,7 +590,7 @@ async function runCheetahTask(c, task, data, rollouts) {
     rewards: pairs.map((p) => p.adapted.rewards), metaRewards: pairs.map((p) => p.meta.rewards),
     meanVx: mean(pairs.flatMap((p) => p.adapted.vx)), metaMeanVx: mean(pairs.flatMap((p) => p.meta.vx)), rolloutMs,
   };
-  clog(`task ${task}, goal ${goal.toFixed(3)} m/s: adapted on ${transitions} ` +
+  clog(`${FAMILIES[c.family].name} task ${task}, ${c.sim.family.describe(task)}: adapted on ${transitions} ` +
     `${data === 'batch' ? 'offline' : 'recorded'} transitions on the ${where === 'cpu' ? 'CPU' : 'GPU'} ` +
     `in ${ms.toFixed(2)} ms; return ` +
     `${out.ret.toFixed(1)} adapted, ${out.metaRet.toFixed(1)} unadapted ` +
@@ -510,7 +606,7 @@ function showGain(c, r) {
   const gain = r.adapted ? r.ret - r.metaRet : NaN;
   $('ret-gain').textContent = r.adapted ? (gain >= 0 ? '+' : '') + fmt(gain) : '-';
   $('ret-gain').className = 'big ' + (r.adapted ? (gain >= 0 ? 'good' : 'bad') : '');
-  $('gain-note').textContent = `task ${r.task} (goal ${r.goal.toFixed(3)} m/s), 200 steps (10 s) from ` +
+  $('gain-note').textContent = `task ${r.task} (${c.sim.family.describe(r.task)}), 200 steps (10 s) from ` +
     `native's reset state of seed 0` +
     (r.adapted ? `; adapted on ${r.transitions} ${r.data === 'batch' ? 'offline' : 'recorded'} transitions ` +
       `on the ${r.adaptedOn === 'cpu' ? 'CPU' : 'GPU'} in ${fmt(r.adaptMs, 1)} ms` : '') +
@@ -525,9 +621,9 @@ async function showMeta() {
   c.policy.reset();
   c.sim.task = task;
   const meta = record(c, c.metaPolicy, 0, true);
-  const r = { task, goal: c.env.goalVelocity(task), adapted: false, ret: meta.ret, metaRet: meta.ret };
+  const r = { task, goal: c.sim.family.goal(task), adapted: false, ret: meta.ret, metaRet: meta.ret };
   showGain(c, r);
-  results.landing = { task, metaRet: meta.ret, rewards: meta.rewards };
+  results.landing = { family: c.family, task, metaRet: meta.ret, rewards: meta.rewards };
   loopReplay(c, r, { meta, adapted: meta });
 }
 
@@ -538,7 +634,9 @@ async function adaptChosen() {
   const data = $('cheetah-data').value;
   const { out, replay } = await runCheetahTask(c, task, data, 1);
   showGain(c, { ...out, adapted: true });
-  results.cheetah = { data, rollouts: 1, trained: c.trained, runs: [out], meanRet: out.ret, meanMetaRet: out.metaRet };
+  results.cheetah = {
+    family: c.family, data, rollouts: 1, trained: c.trained, runs: [out], meanRet: out.ret, meanMetaRet: out.metaRet,
+  };
   results.adaptClicks = (results.adaptClicks ?? 0) + 1;
   loopReplay(c, out, replay);
 }
@@ -554,8 +652,10 @@ function cheetahStats(c, r, t, replay) {
     `step ${n}/${adapted.vx.length}, t = ${(n * c.sim.dt).toFixed(2)} s\n` +
     `${''.padEnd(10)}${'return'.padStart(9)}${'v_x'.padStart(9)}${'mean v_x'.padStart(10)}${'dist (m)'.padStart(10)}\n` +
     (adapted === meta ? row('meta', meta) : row('adapted', adapted) + row('unadapted', meta)) +
-    `${'goal pace'.padEnd(10)}${''.padStart(9)}${r.goal.toFixed(2).padStart(9)}${r.goal.toFixed(2).padStart(10)}` +
-    `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}`;
+    (r.goal === null
+      ? `task: run ${c.sim.family.describe(r.task)} (reward ${c.env.direction(r.task) > 0 ? '' : '-'}v_x - 0.05 |a|^2)`
+      : `${'goal pace'.padEnd(10)}${''.padStart(9)}${r.goal.toFixed(2).padStart(9)}${r.goal.toFixed(2).padStart(10)}` +
+        `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}`);
 }
 
 // Draws step t of a rollout pair: both cheetahs, the plots, the numbers.
@@ -570,7 +670,7 @@ function drawFrame(c, r, replay, t, ret) {
     sim.data.qpos.set(adapted.qpos[t]);
     sim.mj.mj_forward(sim.model, sim.data);
     c.view.place(1, sim.data);
-    c.view.marker(adapted.x0 + r.goal * (t + 1) * sim.dt);
+    c.view.marker(r.goal === null ? null : adapted.x0 + r.goal * (t + 1) * sim.dt);
     c.view.render();
   }
   const same = adapted === meta;
@@ -579,8 +679,8 @@ function drawFrame(c, r, replay, t, ret) {
       { y: meta.vx.slice(0, t + 1), color: '#8a8f99', label: same ? 'meta-policy' : 'unadapted' },
       ...(same ? [] : [{ y: adapted.vx.slice(0, t + 1), color: '#1565c0', label: 'adapted' }]),
     ],
-    hlines: [{ y: r.goal, color: '#c62828' }],
-    yLabel: 'forward velocity (m/s); dashed: goal',
+    hlines: r.goal === null ? [] : [{ y: r.goal, color: '#c62828' }],
+    yLabel: r.goal === null ? `forward velocity (m/s); task: ${c.sim.family.describe(r.task)}` : 'forward velocity (m/s); dashed: goal',
     xMax: n,
   });
   c.plots.plot($('cheetah-return'), {
@@ -620,7 +720,7 @@ async function runCheetah({ all = false } = {}) {
   const c = await setupCheetah();
   const data = $('cheetah-data').value;
   const rollouts = Math.max(1, Number(params.get('cheetahRollouts') ?? 1));
-  const tasks = all ? (data === 'batch' ? c.tasks : c.env.TEST_TASKS) : [Number($('cheetah-task').value)];
+  const tasks = all ? (data === 'batch' ? c.tasks : c.sim.family.testTasks) : [Number($('cheetah-task').value)];
   if (tasks.length === 0) throw new Error('no task to run: no batch was found');
   const runs = [];
   const chosen = Number($('cheetah-task').value);
@@ -631,7 +731,7 @@ async function runCheetah({ all = false } = {}) {
     if (task === chosen || (task === tasks.at(-1) && !shown)) shown = r;
   }
   const summary = {
-    data, rollouts, trained: c.trained, runs,
+    family: c.family, data, rollouts, trained: c.trained, runs,
     meanRet: mean(runs.map((r) => r.ret)), meanMetaRet: mean(runs.map((r) => r.metaRet)),
   };
   if (runs.length > 1) {
@@ -647,9 +747,10 @@ async function runCheetah({ all = false } = {}) {
 // --- Your own files: a model and its batch files (picker or drag and drop) ---
 // A file that loads as a MACAW model is the model; the others are batch files, matched to
 // tasks by their names (`task-<k>.safetensors`, as `native meta-train` exports them; a single
-// batch of another name goes with the chosen task). A Cheetah-Vel model (obs 20, act 6)
-// replaces the page's cheetah; any other model goes to the model form below (point-robot
-// models roll out on its canvas).
+// batch of another name goes with the chosen task). A Cheetah-Vel or Cheetah-Dir model (obs 20,
+// act 6) replaces the page's cheetah and makes its family the page's (until another family is
+// chosen, which loads that family's committed model); any other model goes to the model form
+// below (point-robot models roll out on its canvas).
 async function loadFiles(fileList) {
   const files = await Promise.all([...fileList].map(async (f) => ({ name: f.name, bytes: new Uint8Array(await f.arrayBuffer()) })));
   if (files.length === 0) return;
@@ -681,14 +782,25 @@ async function loadFiles(fileList) {
   }
   const names = files.map((f) => f.name).join(', ');
   results.files = { model: m.name, envId: m.envId, batches: batches.map((b) => b.name) };
-  if (m.envId === 'cheetah-vel' || m.envId === 'cheetah-vel-ood') {
+  const family = { 'cheetah-vel': 'cheetah-vel', 'cheetah-vel-ood': 'cheetah-vel', 'cheetah-dir': 'cheetah-dir' }[m.envId];
+  if (family) {
     const c = await setupCheetah();
     if (unnamed.length > 1) throw new Error(`batch files need names task-<k>.safetensors: ${unnamed.map((b) => b.name).join(', ')}`);
-    if (unnamed.length === 1) byTask.set(Number($('cheetah-task').value), unnamed[0].bytes);
+    // A single batch of another name goes with the chosen task (for a model of another family:
+    // with the task that family opens on).
+    const chosen = family === c.family ? Number($('cheetah-task').value) : FAMILIES[family].landingTask;
+    if (unnamed.length === 1) byTask.set(chosen, unnamed[0].bytes);
     const tasks = [...byTask.keys()].sort((a, b) => a - b);
     // A clear error, naming the file, for one that is no batch file.
     for (const b of batches) batchLength(b.bytes, b.name);
-    useCheetahModel(m.bytes, { source: `your files (${names})`, trained: true, tasks, batches: byTask });
+    const before = c.family;
+    setFamily(c, family);
+    try {
+      useCheetahModel(m.bytes, { source: `your files (${names})`, trained: true, tasks, batches: byTask });
+    } catch (e) {
+      setFamily(c, before);
+      throw e;
+    }
     clog(`loaded ${m.name} (${(m.bytes.length / 1048576).toFixed(1)} MiB) with batches for tasks ${tasks.join(', ') || 'none'}`);
     await showMeta();
     $('cheetah').scrollIntoView?.();
@@ -766,7 +878,7 @@ async function main() {
     $('bench-fold').open = true;
     await bench();
   });
-  const buttons = ['cheetah-run', 'cheetah-all', 'cheetah-meta', 'cheetah-task'];
+  const buttons = ['cheetah-run', 'cheetah-all', 'cheetah-meta', 'cheetah-task', 'family'];
   const busy = (f) => guard(async () => {
     for (const id of buttons) $(id).disabled = true;
     try {
@@ -778,8 +890,14 @@ async function main() {
   $('cheetah-run').onclick = busy(adaptChosen);
   $('cheetah-meta').onclick = busy(showMeta);
   $('cheetah-task').onchange = busy(showMeta);
+  $('family').onchange = busy(async () => {
+    await useFamily(await setupCheetah(), $('family').value);
+    await showMeta();
+  });
   $('cheetah-all').onclick = busy(() => runCheetah({ all: true }));
   setupFiles();
+  if (BAD_FAMILY) fail(BAD_FAMILY);
+  await offerFamilies();
   if (params.get('auto') === '1') {
     await guard(async () => {
       await loadModel();
