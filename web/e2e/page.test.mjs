@@ -17,6 +17,14 @@
 //   file, and the page keeps the model it had.
 // - The model form (URLs): load, adapt, roll out, benchmark; a corrupt model is an error.
 // - The recorded-episodes path of the Cheetah-Vel part.
+// - Cheetah-Dir beside Cheetah-Vel: the family picker offers both committed models; on
+//   Cheetah-Dir the task picker shows forward and backward, one click adapts and shows the
+//   gain, back on Cheetah-Vel the page is as before; a Cheetah-Dir model from the file picker
+//   switches the family; an unknown family= is an error. The page against native for the
+//   committed Cheetah-Dir model (e2e/fixtures/cheetah-dir-eval.json; looser tolerances than
+//   Cheetah-Vel's, since its fast rollouts are chaotic: see DIR_* below) and its adapted
+//   actions on the same batch (tests/fixtures/cheetah-dir.expected.json, to 1e-4)
+//   (web/test-results/cheetah-dir.png, dir-landing.png, dir-adapted.png).
 // - WebGPU (Chromium's software adapter): the same Cheetah-Vel run with adaptation on the GPU,
 //   its adapted actions against the native ones (to 1e-4), the benchmark's GPU timings; and
 //   the fallback to the CPU where the browser gives no adapter.
@@ -52,8 +60,42 @@ const UNADAPTED_TOL = 1e-2;
 const ADAPTED_MEAN_TOL = 10;
 // The page's displayed returns have one decimal.
 const SHOWN_TOL = 0.05 + UNADAPTED_TOL;
-// The task the page opens on (www/main.js CHEETAH.landingTask).
+// The task the page opens on (www/main.js FAMILIES['cheetah-vel'].landingTask).
 const LANDING = 23;
+
+// Cheetah-Dir against native eval (e2e/fixtures/cheetah-dir-eval.json: tasks 0 and 1, seeds 0,
+// 1, 2, one rollout each). Not exact, even unadapted, and for another reason than
+// Cheetah-Vel's adapted returns: the meta-policy gallops forward at about 3.4 m/s, and its
+// rollouts are chaotic (contacts at speed). The page's actions differ from native's by about
+// 1e-7 (wasm and native sum floats in another order); the per-step rewards then differ by
+// about 1e-8 at step 0, 1e-5 at step 20, 1e-3 at step 30 and 0.1 to 2 after step 50, so
+// single 200-step returns differ by up to 72.6 (measured). The page alone shows the same: a
+// change of 1e-9 in the start velocity changes a return by 30 (median) and up to 155 (90
+// perturbed rollouts per task, in Node with the same wasm and MuJoCo). (Cheetah-Vel's
+// meta-policy runs slowly and stays on one trajectory: there the same 1e-9 changes nothing.)
+// Hence:
+// - unadapted (the same policy): each rollout's first DIR_PREFIX_STEPS per-step rewards
+//   within PREFIX_TOL (the sharp check of reward, observation, start state and model;
+//   measured at most 2.9e-5) and its return within DIR_RETURN_TOL (measured at most 72.6);
+// - adapted (also resampled by native eval, as for Cheetah-Vel above): each return within
+//   DIR_RETURN_TOL (measured at most 113.6) and the mean of the 6 within
+//   DIR_ADAPTED_MEAN_TOL (measured: page 820.7, native 791.1; 1e-9 start changes move the
+//   page's own mean by up to 40); the adaptation itself is checked exactly through the
+//   actions on the same batch (DIR_REFERENCE, to TOL);
+// - adaptation pays: on the backward task the adapted return beats the unadapted one by
+//   DIR_GAIN (measured about 1700 in both), and the mean over both tasks too.
+// DIR_RETURN_TOL is about an eighth of the gap between running forward and backward, so a
+// wrong direction or a policy that does not adapt still fails.
+const DIR_MODEL = 'models/cheetah-dir/model.safetensors';
+const DIR_NATIVE = 'web/e2e/fixtures/cheetah-dir-eval.json';
+const DIR_REFERENCE = 'web/tests/fixtures/cheetah-dir.expected.json';
+const nativeDir = JSON.parse(readFileSync(`${ROOT}/${DIR_NATIVE}`, 'utf8'));
+const DIR_PREFIX_STEPS = 20;
+const DIR_RETURN_TOL = 200;
+const DIR_ADAPTED_MEAN_TOL = 75;
+const DIR_GAIN = 1000;
+// The task the page opens on for Cheetah-Dir (FAMILIES['cheetah-dir'].landingTask): backward.
+const DIR_LANDING = 1;
 // Rollouts per task (start seeds 2, 3, ...); the mean over tasks and rollouts is compared.
 const ROLLOUTS = Number(process.env.MACAW_CHEETAH_ROLLOUTS ?? 3);
 
@@ -85,13 +127,19 @@ async function pageState(page) {
     const colours = new Set();
     for (let i = 0; i < px.length; i += 4 * 97) colours.add((px[i] << 16) | (px[i + 1] << 8) | px[i + 2]);
     const controls = [...document.querySelectorAll('select, input, button')];
+    const options = (id) => [...$(id).options];
     return {
       meta: $('ret-meta').textContent, adapted: $('ret-adapted').textContent, gain: $('ret-gain').textContent,
       note: $('gain-note').textContent, status: $('status').textContent, model: $('model-name').textContent,
       open: ['more', 'own', 'bench-fold'].filter((id) => $(id).open),
       firstControl: controls[0].id,
+      secondControl: controls[1].id,
+      family: $('family').value,
+      families: options('family').map((o) => o.value),
+      headline: $('headline').textContent,
       task: $('cheetah-task').value,
-      tasks: [...$('cheetah-task').options].map((o) => Number(o.value)),
+      tasks: options('cheetah-task').map((o) => Number(o.value)),
+      taskLabels: options('cheetah-task').map((o) => o.textContent),
       colours: colours.size,
       stats: $('cheetah-stats').textContent,
       frames: window.macaw.frames ?? 0,
@@ -124,7 +172,10 @@ test('landing: the meta-policy runs at once; one click adapts and shows the gain
   const { before, later, adapted, other } = r;
   // Opens onto the simulation: picker first, folds closed, the meta-policy already running.
   assert.equal(before.status, '', 'no error shown');
-  assert.equal(before.firstControl, 'cheetah-task', 'the test-task picker comes first');
+  assert.equal(before.firstControl, 'family', 'the family picker comes first');
+  assert.equal(before.secondControl, 'cheetah-task', 'then the test-task picker');
+  assert.equal(before.family, 'cheetah-vel', 'the page opens on Cheetah-Vel');
+  assert.deepEqual(before.families, ['cheetah-vel', 'cheetah-dir'], 'both committed models are offered');
   assert.deepEqual(before.open, [], 'the other parts are folded');
   assert.deepEqual(before.tasks, [2, 7, 15, 23, 26]);
   assert.equal(before.task, String(LANDING));
@@ -190,37 +241,50 @@ async function pageActions(ref) {
 
 const largestDiff = (a, b) => Math.max(...a.flatMap((row, i) => row.map((v, j) => Math.abs(v - b[i][j]))));
 
-// The page's rollouts of every (task, seed) against native eval's; returns the table.
-function compareWithNative(runs, seeds) {
+// The page's rollouts of every (task, seed) against native eval's (`fixture`, default
+// Cheetah-Vel's, with its tolerances); returns the table. `tol`: prefixSteps, prefixTol,
+// unadaptedTol (each unadapted return), adaptedMeanTol (the mean adapted return) and
+// adaptedTol (each adapted return; default: not checked).
+function compareWithNative(runs, seeds, fixture = native, tol = {}) {
+  const { prefixSteps = PREFIX_STEPS, prefixTol = PREFIX_TOL, unadaptedTol = UNADAPTED_TOL,
+    adaptedMeanTol = ADAPTED_MEAN_TOL, adaptedTol = Infinity } = tol;
   const rows = [];
   for (const t of runs) {
     for (const seed of seeds) {
-      const n = nativeRun(t.task, seed);
+      const n = fixture.rollouts.find((x) => x.task === t.task && x.seed === seed);
       assert.ok(n, `no native rollout for task ${t.task}, seed ${seed}`);
       for (const [kind, ret, rewards, nat] of [
         ['adapted', t.rets[seed], t.rewards[seed], n.adapted],
         ['unadapted', t.metaRets[seed], t.metaRewards[seed], n.unadapted],
       ]) {
-        const prefix = prefixDiff(rewards, nat.rewards, PREFIX_STEPS);
+        const prefix = prefixDiff(rewards, nat.rewards, prefixSteps);
         rows.push({ task: t.task, seed, kind, ret, native: nat.ret, diff: ret - nat.ret, prefix });
       }
     }
   }
   const table = rows.map((x) => `  task ${String(x.task).padStart(2)} seed ${x.seed} ${x.kind.padEnd(9)}: ` +
     `page ${x.ret.toFixed(3).padStart(9)}, native ${x.native.toFixed(3).padStart(9)}, ` +
-    `diff ${x.diff.toExponential(2).padStart(9)}; first ${PREFIX_STEPS} rewards within ${x.prefix.toExponential(2)}`).join('\n');
-  console.log(`page vs native eval, per rollout:\n${table}`);
+    `diff ${x.diff.toExponential(2).padStart(9)}; first ${prefixSteps} rewards within ${x.prefix.toExponential(2)}`).join('\n');
+  const largest = (kind, key) => Math.max(...rows.filter((r) => r.kind === kind).map((r) => Math.abs(r[key])));
+  console.log(`page vs native eval (${fixture.model}), per rollout:\n${table}\n` +
+    `  largest return difference: unadapted ${largest('unadapted', 'diff').toExponential(2)}, ` +
+    `adapted ${largest('adapted', 'diff').toFixed(3)}; largest difference of the first ${prefixSteps} unadapted ` +
+    `rewards ${largest('unadapted', 'prefix').toExponential(2)}`);
   for (const x of rows.filter((r) => r.kind === 'unadapted')) {
-    assert.ok(x.prefix <= PREFIX_TOL, `task ${x.task} seed ${x.seed} unadapted: the first ${PREFIX_STEPS} ` +
+    assert.ok(x.prefix <= prefixTol, `task ${x.task} seed ${x.seed} unadapted: the first ${prefixSteps} ` +
       `rewards differ from native by ${x.prefix}\n${table}`);
-    assert.ok(Math.abs(x.diff) <= UNADAPTED_TOL, `task ${x.task} seed ${x.seed} unadapted: return ${x.ret} vs ` +
+    assert.ok(Math.abs(x.diff) <= unadaptedTol, `task ${x.task} seed ${x.seed} unadapted: return ${x.ret} vs ` +
+      `native ${x.native}\n${table}`);
+  }
+  for (const x of rows.filter((r) => r.kind === 'adapted')) {
+    assert.ok(Math.abs(x.diff) <= adaptedTol, `task ${x.task} seed ${x.seed} adapted: return ${x.ret} vs ` +
       `native ${x.native}\n${table}`);
   }
   const k = rows.filter((x) => x.kind === 'adapted');
   const d = mean(k.map((x) => x.ret)) - mean(k.map((x) => x.native));
   console.log(`mean adapted return over ${k.length} rollouts: page ${mean(k.map((x) => x.ret)).toFixed(3)}, ` +
-    `native eval ${mean(k.map((x) => x.native)).toFixed(3)} (difference ${d.toFixed(3)}, tolerance ${ADAPTED_MEAN_TOL})`);
-  assert.ok(Math.abs(d) <= ADAPTED_MEAN_TOL, `mean adapted return differs from native by ${d}\n${table}`);
+    `native eval ${mean(k.map((x) => x.native)).toFixed(3)} (difference ${d.toFixed(3)}, tolerance ${adaptedMeanTol})`);
+  assert.ok(Math.abs(d) <= adaptedMeanTol, `mean adapted return differs from native by ${d}\n${table}`);
   return rows;
 }
 const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
@@ -281,6 +345,159 @@ test('Cheetah-Vel: the page gives native eval\'s returns; adapted beats unadapte
     assert.equal(native.modelBytes, s.modelBytes, `${NATIVE} is stale: rerun \`node web/e2e/native-reference.mjs\``);
     compareWithNative(c.runs, native.seeds.slice(0, ROLLOUTS));
   }
+});
+
+test('Cheetah-Dir: the page gives native eval\'s returns (within the chaos of its rollouts); adapted beats unadapted', async () => {
+  const ref = JSON.parse(readFileSync(`${ROOT}/${DIR_REFERENCE}`, 'utf8'));
+  assert.equal(ref.model, DIR_MODEL, `${DIR_REFERENCE} was made for ${ref.model}`);
+  mkdirSync(OUT, { recursive: true });
+  const query = 'auto=1&mujoco=1&family=cheetah-dir&cheetahTask=all&cheetahRollouts=3';
+  const r = await runPage(query, { screenshot: OUT + 'cheetah-dir.png', evaluate: [pageActions, ref] });
+  assert.deepEqual(r.errors, [], errorsOf(r));
+  assertClean(r);
+  assert.equal(r.family, 'cheetah-dir');
+  assert.deepEqual(r.families, ['cheetah-vel', 'cheetah-dir']);
+  assert.equal(r.model.envId, 'cheetah-dir', 'the model form loads the family\'s model');
+  const s = r.cheetahSetup;
+  assert.equal(s.mujocoVersion, '3.17.0', 'the page runs the MuJoCo version of native');
+  assert.ok(s.trained && s.webgl, `trained model and WebGL: ${JSON.stringify(s)}`);
+  assert.equal(s.url, DIR_MODEL);
+  assert.deepEqual(s.tasks, [0, 1]);
+  assert.equal(nativeDir.modelBytes, s.modelBytes, `${DIR_NATIVE} is stale: rerun \`node web/e2e/native-reference.mjs\``);
+  // The same start states as Cheetah-Vel's (one HalfCheetah, one reset).
+  const starts = JSON.parse(readFileSync(`${ROOT}/web/www/start-states.json`, 'utf8')).starts;
+  for (const seed of nativeDir.seeds) {
+    const n = nativeDir.rollouts.find((x) => x.seed === seed);
+    assert.deepEqual([starts[seed].qpos, starts[seed].qvel], [n.qpos0, n.qvel0],
+      `start state of seed ${seed} is not native's: rerun \`node web/e2e/native-reference.mjs\``);
+  }
+  // The page's adaptation equals the native one on the same model and batch.
+  const e = r.evaluated;
+  assert.equal(e.modelBytes, ref.modelBytes,
+    `${DIR_REFERENCE} is stale: rerun \`cargo run --release -p macaw-web --example cheetah_reference models/cheetah-dir 1\``);
+  const metaDiff = largestDiff(e.meta, ref.meta);
+  const adaptedDiff = largestDiff(e.adapted, ref.adapted);
+  const moved = largestDiff(ref.meta, ref.adapted);
+  assert.ok(metaDiff <= TOL, `unadapted actions differ from native by ${metaDiff}`);
+  assert.ok(adaptedDiff <= TOL, `adapted actions differ from native by ${adaptedDiff}`);
+  assert.ok(moved > 100 * TOL, `adaptation moves the reference actions by only ${moved}`);
+
+  const c = r.cheetah;
+  assert.equal(c.family, 'cheetah-dir');
+  assert.deepEqual(c.runs.map((t) => t.task), [0, 1]);
+  for (const t of c.runs) {
+    assert.equal(t.data, 'batch');
+    assert.equal(t.transitions, 256);
+    assert.equal(t.goal, null, 'no goal velocity in Cheetah-Dir');
+    assert.equal(t.rets.length, 3);
+  }
+  const table = c.runs.map((t) => `  task ${t.task} (${t.task === 0 ? 'forward' : 'backward'}): adapted ${t.ret.toFixed(1)}, ` +
+    `unadapted ${t.metaRet.toFixed(1)} (mean v_x ${t.meanVx.toFixed(2)} / ${t.metaMeanVx.toFixed(2)}), ` +
+    `adaptation ${t.adaptMs.toFixed(1)} ms`).join('\n');
+  console.log(`Cheetah-Dir returns in the page, mean of 3 rollouts per task:\n${table}\n` +
+    `  mean: adapted ${c.meanRet.toFixed(1)}, unadapted ${c.meanMetaRet.toFixed(1)}\n` +
+    `wasm vs native actions: unadapted ${metaDiff.toExponential(2)}, adapted ${adaptedDiff.toExponential(2)} ` +
+    `(adaptation moves them by ${moved.toFixed(3)})`);
+  compareWithNative(c.runs, nativeDir.seeds, nativeDir, {
+    prefixSteps: DIR_PREFIX_STEPS, unadaptedTol: DIR_RETURN_TOL, adaptedTol: DIR_RETURN_TOL,
+    adaptedMeanTol: DIR_ADAPTED_MEAN_TOL,
+  });
+  const backward = c.runs.find((t) => t.task === 1);
+  assert.ok(backward.ret > backward.metaRet + DIR_GAIN, `backward: adapted ${backward.ret}, unadapted ${backward.metaRet}`);
+  assert.ok(backward.meanVx < 0 && backward.metaMeanVx > 0, 'adapted, the cheetah runs backward; unadapted, forward');
+  assert.ok(c.meanRet > c.meanMetaRet + DIR_GAIN / 2, `adapted mean ${c.meanRet}, unadapted ${c.meanMetaRet}`);
+});
+
+test('family choice: Cheetah-Dir beside Cheetah-Vel (forward/backward, one click adapts), files, and back', async () => {
+  mkdirSync(OUT, { recursive: true });
+  const dirBatches = [0, 1].map((k) => `${ROOT}/models/cheetah-dir/batches/task-${k}.safetensors`);
+  const r = await withPage('', async (page, info) => {
+    await page.waitForFunction(() => window.macaw?.landing && window.macaw.frames > 5, null, { timeout: 300_000 });
+    const vel = await pageState(page);
+    await page.selectOption('#family', 'cheetah-dir');
+    await page.waitForFunction(() => window.macaw.landing.family === 'cheetah-dir', null, { timeout: 300_000 });
+    await page.waitForFunction(() => window.macaw.frames > 5);
+    const dir = await pageState(page);
+    await page.screenshot({ path: OUT + 'dir-landing.png' });
+    await page.click('#cheetah-run');
+    await page.waitForFunction(() => window.macaw.adaptClicks === 1, null, { timeout: 300_000 });
+    const adapted = await pageState(page);
+    await page.screenshot({ path: OUT + 'dir-adapted.png' });
+    await page.selectOption('#cheetah-task', '0');
+    await page.waitForFunction(() => window.macaw.landing.task === 0);
+    const forward = await pageState(page);
+    await page.selectOption('#family', 'cheetah-vel');
+    await page.waitForFunction(() => window.macaw.landing.family === 'cheetah-vel', null, { timeout: 300_000 });
+    const back = await pageState(page);
+    // The Cheetah-Dir model from the file picker, on the Cheetah-Vel page: the family follows.
+    await page.click('#own summary');
+    await page.setInputFiles('#files', [`${ROOT}/${DIR_MODEL}`, ...dirBatches]);
+    await page.waitForFunction(() => window.macaw.filesLoaded === 1 || window.macaw.errors.length, null, { timeout: 120_000 });
+    const files = await pageState(page);
+    return { ...info, vel, dir, adapted, forward, back, files };
+  });
+  assertClean(r);
+  const { vel, dir, adapted, forward, back, files } = r;
+  assert.deepEqual(vel.results.errors, []);
+  assert.equal(vel.family, 'cheetah-vel');
+  assert.deepEqual(vel.families, ['cheetah-vel', 'cheetah-dir']);
+  // Cheetah-Dir: forward and backward, opening on backward; the meta-policy's return is native's.
+  assert.equal(dir.family, 'cheetah-dir');
+  assert.deepEqual(dir.tasks, [0, 1]);
+  assert.deepEqual(dir.taskLabels, ['0: forward', '1: backward']);
+  assert.equal(dir.task, String(DIR_LANDING));
+  assert.match(dir.headline, /direction/);
+  assert.match(dir.model, /models\/cheetah-dir\/model\.safetensors/);
+  assert.equal(dir.adapted, 'press Adapt');
+  assert.match(dir.note, /^task 1 \(backward\)/);
+  assert.doesNotMatch(dir.stats, /goal pace/);
+  assert.ok(dir.colours > 20, `the scene is drawn (${dir.colours} colours)`);
+  const nl = nativeDir.rollouts.find((x) => x.task === DIR_LANDING && x.seed === 0);
+  const landing = dir.results.landing;
+  assert.ok(prefixDiff(landing.rewards, nl.unadapted.rewards, DIR_PREFIX_STEPS) <= PREFIX_TOL,
+    'the landing rollout starts as native\'s');
+  assert.ok(near(Number(dir.meta), nl.unadapted.ret, DIR_RETURN_TOL), `unadapted return ${dir.meta}, native ${nl.unadapted.ret}`);
+  // One click: adapted on the backward batch, the gain shown, the cheetah runs backward.
+  const run = adapted.results.cheetah.runs[0];
+  assert.equal(adapted.results.cheetah.family, 'cheetah-dir');
+  assert.equal(run.task, DIR_LANDING);
+  assert.equal(adapted.adapted, run.ret.toFixed(1));
+  assert.equal(adapted.meta, run.metaRet.toFixed(1));
+  assert.equal(Number(adapted.gain), Number((run.ret - run.metaRet).toFixed(1)));
+  assert.ok(run.ret > run.metaRet + DIR_GAIN, `adapted ${run.ret} vs unadapted ${run.metaRet}`);
+  assert.ok(run.meanVx < 0, `adapted mean v_x ${run.meanVx}`);
+  assert.match(adapted.note, /adapted on 256 offline transitions on the CPU/);
+  assert.ok(near(run.ret, nl.adapted.ret, DIR_RETURN_TOL), `adapted ${run.ret}, native ${nl.adapted.ret}`);
+  // Forward: back to the meta-policy on it (the unadapted rollout is the same as backward's, mirrored).
+  assert.equal(forward.adapted, 'press Adapt');
+  assert.match(forward.note, /^task 0 \(forward\)/);
+  const nf = nativeDir.rollouts.find((x) => x.task === 0 && x.seed === 0);
+  assert.ok(near(Number(forward.meta), nf.unadapted.ret, DIR_RETURN_TOL), `forward: ${forward.meta}, native ${nf.unadapted.ret}`);
+  // Back on Cheetah-Vel: as it opened.
+  assert.equal(back.family, 'cheetah-vel');
+  assert.deepEqual(back.tasks, [2, 7, 15, 23, 26]);
+  assert.equal(back.task, String(LANDING));
+  assert.equal(back.headline, vel.headline);
+  assert.match(back.model, /models\/cheetah-vel\/model\.safetensors/);
+  assert.ok(near(Number(back.meta), nativeRun(LANDING, 0).unadapted.ret, SHOWN_TOL), `Cheetah-Vel again: ${back.meta}`);
+  // A Cheetah-Dir model from the file picker switches the family.
+  assert.deepEqual(files.results.errors, [], files.status);
+  assert.equal(files.results.files.envId, 'cheetah-dir');
+  assert.equal(files.family, 'cheetah-dir');
+  assert.deepEqual(files.tasks, [0, 1]);
+  assert.match(files.model, /^your files/);
+  assert.equal(files.task, String(DIR_LANDING));
+  assert.ok(near(files.results.landing.metaRet, landing.metaRet, 1e-9), 'the same model as the committed one');
+  console.log(`family choice: Cheetah-Dir task ${DIR_LANDING} unadapted ${dir.meta}, after one click adapted ` +
+    `${adapted.adapted} (gain ${adapted.gain}); native eval ${nl.unadapted.ret.toFixed(1)} / ${nl.adapted.ret.toFixed(1)}; ` +
+    `forward unadapted ${forward.meta} (native ${nf.unadapted.ret.toFixed(1)})`);
+});
+
+test('an unknown family= is reported; the page goes on with Cheetah-Vel', async () => {
+  const r = await runPage('auto=1&family=cheetah-fly');
+  assert.equal(r.errors.length, 1, r.log);
+  assert.match(r.errors[0], /^unknown family=cheetah-fly: one of cheetah-vel, cheetah-dir/);
+  assert.equal(r.model.url, 'models/cheetah-vel/model.safetensors');
 });
 
 // Loads the committed model and batches through the file picker and checks the page then

@@ -1,14 +1,16 @@
-//! Native reference actions of the exported Cheetah-Vel model, for the page's wasm-vs-native
-//! check (`e2e/page.test.mjs`): loads the model with `macaw_core::model_file`, adapts it with
-//! `macaw_core::Adapter` on one task's exported batch, and writes
-//! `web/tests/fixtures/cheetah-vel.expected.json`: 16 observations (every 16th of the batch),
-//! the unadapted actions (`meta`) and the adapted ones (`adapted`), with the model's size
-//! and training steps so that a stale file is recognised.
+//! Native reference actions of an exported Cheetah model (the page's Cheetah-Vel and
+//! Cheetah-Dir models), for the page's wasm-vs-native check (`e2e/page.test.mjs`): loads the
+//! model with `macaw_core::model_file`, adapts it with `macaw_core::Adapter` on one task's
+//! exported batch, and writes `web/tests/fixtures/<folder name>.expected.json`
+//! (`cheetah-vel.expected.json`, `cheetah-dir.expected.json`): 16 observations (every 16th of
+//! the batch), the unadapted actions (`meta`) and the adapted ones (`adapted`), with the
+//! model's size and training steps so that a stale file is recognised.
 //!
 //! Run from the repository root after every new export:
 //! `cargo run --release -p macaw-web --example cheetah_reference [MODEL_DIR [TASK]]`
-//! (default `models/cheetah-vel`, task 15). `native::cheetah_reference_is_current` fails
-//! when the stored actions no longer match the model in `models/cheetah-vel/`.
+//! (default `models/cheetah-vel`, task 15; the page's Cheetah-Dir check uses
+//! `models/cheetah-dir 1`). `native::cheetah_reference_is_current` fails when the stored
+//! actions no longer match the models in `models/cheetah-vel/` and `models/cheetah-dir/`.
 
 use std::path::PathBuf;
 
@@ -67,8 +69,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "meta": meta,
         "adapted": adapted,
     });
+    let name = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| format!("{} has no folder name", dir.display()))?;
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/cheetah-vel.expected.json");
+        .join(format!("tests/fixtures/{name}.expected.json"));
     std::fs::write(&path, serde_json::to_string(&out)? + "\n")?;
     println!(
         "wrote {} ({} observations, task {task}; adaptation moves the actions by up to {moved:.3})",

@@ -147,19 +147,26 @@ fn episodes_match_core_task_buffer() {
 
 #[test]
 fn cheetah_reference_is_current() {
-    // The page's wasm-vs-native check (e2e/page.test.mjs) compares against
-    // tests/fixtures/cheetah-vel.expected.json, native actions of the exported Cheetah-Vel
-    // model. They must still be what the model in models/cheetah-vel/ gives (if not, rerun
-    // `cargo run --release -p macaw-web --example cheetah_reference`).
+    // The page's wasm-vs-native checks (e2e/page.test.mjs) compare against
+    // tests/fixtures/cheetah-vel.expected.json and cheetah-dir.expected.json, native actions of
+    // the exported Cheetah-Vel and Cheetah-Dir models. They must still be what the models in
+    // models/cheetah-vel/ and models/cheetah-dir/ give (if not, rerun
+    // `cargo run --release -p macaw-web --example cheetah_reference [models/cheetah-dir 1]`).
+    for family in ["cheetah-vel", "cheetah-dir"] {
+        check_cheetah_reference(family);
+    }
+}
+
+fn check_cheetah_reference(family: &str) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let Ok(model) = std::fs::read(root.join("models/cheetah-vel/model.safetensors")) else {
-        println!("no models/cheetah-vel/model.safetensors: nothing to check");
+    let Ok(model) = std::fs::read(root.join(format!("models/{family}/model.safetensors"))) else {
+        println!("no models/{family}/model.safetensors: nothing to check");
         return;
     };
-    let path = root.join("web/tests/fixtures/cheetah-vel.expected.json");
+    let path = root.join(format!("web/tests/fixtures/{family}.expected.json"));
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
         panic!(
-            "{}: {e}; write it with `cargo run --release -p macaw-web --example cheetah_reference`",
+            "{}: {e}; write it with `cargo run --release -p macaw-web --example cheetah_reference models/{family} <task>`",
             path.display()
         )
     });
