@@ -54,7 +54,7 @@ for (const family of families) {
     const dir = mkdtempSync(join(tmpdir(), 'macaw-eval-'));
     try {
       const args = ['eval', '--model', model, '--batches', batches, '--tasks', tasks.join(','),
-        '--rollouts', '1', '--seed', String(seed), '--json', '--record', dir];
+        '--rollouts', '1', '--seed', String(seed), '--json', '--out', dir];
       const summary = JSON.parse(execFileSync(NATIVE, args, { cwd: ROOT, encoding: 'utf8' }));
       summaries.push({ seed, command: `native ${args.slice(0, -2).join(' ')}`, ...summary });
       for (const task of tasks) {
