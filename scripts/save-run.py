@@ -68,6 +68,8 @@ def main():
     p.add_argument("--force", action="store_true", help="replace an existing summary of that name")
     p.add_argument("--quality-json", help="output of `native data info --quality --json` for the data "
                    "(the per-test-task random and best returns of the normalised score)")
+    p.add_argument("--data", help="a short label of the offline data (e.g. 16k), when the family has runs on "
+                   "other data too: `native report` gives them rows and figures of their own")
     a = p.parse_args()
 
     config = json.load(open(os.path.join(a.run, "config.json"), encoding="utf-8"))
@@ -102,6 +104,8 @@ def main():
             sys.exit(f"save-run: {a.quality_json} has no random and best returns for test tasks {missing}")
         meta["random_per_task"] = [rows[t]["random"] for t in tasks]
         meta["best_per_task"] = [rows[t]["best"] for t in tasks]
+    if a.data:
+        meta["data"] = a.data
     os.makedirs(out, exist_ok=True)
     shutil.copyfile(os.path.join(a.run, "config.json"), os.path.join(out, "config.json"))
     shutil.copyfile(os.path.join(a.run, "eval.csv"), os.path.join(out, "eval.csv"))

@@ -57,6 +57,22 @@ pub struct RunMeta {
     /// Per test task: return of the best trajectory in the task's buffer.
     #[serde(default)]
     pub best_per_task: Option<Vec<f64>>,
+    /// Which offline data, when not the family's only data in `results/`: a short label
+    /// (`16k` for 16,000 steps per task, say) that keeps the runs on it apart from the
+    /// others in the table and the figures.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<String>,
+}
+
+impl RunMeta {
+    /// The family as the table and the figures name it: `<family>-<data>` for runs on
+    /// labelled data, else the family.
+    pub fn family_label(&self) -> String {
+        match &self.data {
+            Some(d) => format!("{}-{d}", self.family),
+            None => self.family.clone(),
+        }
+    }
 }
 
 /// One run summary as read from `results/<name>/`.
@@ -153,11 +169,11 @@ fn fmt_mean_se(xs: &[f64]) -> String {
     }
 }
 
-/// The runs grouped by (family, method, steps), in a stable order.
+/// The runs grouped by (family and data, method, steps), in a stable order.
 fn groups(runs: &[RunSummary]) -> BTreeMap<(String, String, u64), Vec<&RunSummary>> {
     let mut g: BTreeMap<(String, String, u64), Vec<&RunSummary>> = BTreeMap::new();
     for r in runs {
-        g.entry((r.meta.family.clone(), r.meta.method.clone(), r.meta.steps))
+        g.entry((r.meta.family_label(), r.meta.method.clone(), r.meta.steps))
             .or_default()
             .push(r);
     }
@@ -254,8 +270,8 @@ fn figure_links(runs: &[RunSummary], results: &Path, readme: &Path) -> String {
     let base = readme.parent().unwrap_or(Path::new(""));
     let dir = results.join("figures");
     let rel = dir.strip_prefix(base).unwrap_or(&dir);
-    let families: std::collections::BTreeSet<&str> =
-        runs.iter().map(|r| r.meta.family.as_str()).collect();
+    let families: std::collections::BTreeSet<String> =
+        runs.iter().map(|r| r.meta.family_label()).collect();
     let mut out = String::new();
     for family in families {
         let link = rel.join(format!("{family}.png"));
@@ -357,6 +373,7 @@ mod tests {
                 cpu_s: 1.0,
                 random_per_task: Some(vec![-300.0, -300.0]),
                 best_per_task: Some(vec![-50.0, -100.0]),
+                data: None,
             },
             eval: EvalResult {
                 adapted: mean(adapted),
@@ -397,6 +414,25 @@ mod tests {
         // adapted means -70 and -90: mean -80, standard error 10
         assert!(rows[0].contains("| -80.0 ± 10.0 |"), "{t}");
         assert!(rows[0].contains("| 2 (0, 1) |"), "{t}");
+    }
+
+    #[test]
+    fn runs_on_labelled_data_get_rows_of_their_own() {
+        let mut other = run("cheetah-vel", 0, [-20.0, -30.0], [-200.0, -300.0]);
+        other.meta.data = Some("16k".into());
+        let runs = [
+            run("cheetah-vel", 0, [-60.0, -80.0], [-200.0, -300.0]),
+            other,
+        ];
+        let t = table(&runs);
+        let rows: Vec<&str> = t.lines().skip(2).collect();
+        assert_eq!(rows.len(), 2, "{t}");
+        assert!(rows[0].starts_with("| cheetah-vel | macaw |"), "{t}");
+        assert!(rows[1].starts_with("| cheetah-vel-16k | macaw |"), "{t}");
+        assert!(rows[1].contains("| -25.0 |"), "{t}");
+        // An unlabelled run.json is written without the field, as before it existed.
+        let json = serde_json::to_string(&runs[0].meta).unwrap();
+        assert!(!json.contains("\"data\""), "{json}");
     }
 
     #[test]
