@@ -11,7 +11,8 @@ use std::path::PathBuf;
 
 use macaw_core::batch::read_batch_file;
 use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
-use macaw_core::host::graph::{Advantage, Graph};
+use macaw_core::host::adapt::Advantage;
+use macaw_core::host::graph::Graph;
 use macaw_core::host::{self, HostModel, HostTasks};
 use macaw_core::tensor_file::TensorFile;
 use macaw_core::{Cpu, HostBatch, MacawConfig, MacawModel, ModelLayout};

@@ -1,17 +1,266 @@
-//! Adaptation on the host engine: a model's parameters in host memory with W^wt z of every layer
-//! computed once, so an adaptation is the forward and backward passes on the batch plus two
-//! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made block by block
-//! from a copy of W^wt by columns where that is faster (so that W^wt is read from memory
-//! once, see [`super::column_blocks`]).
+//! The inner loop on the host engine, as [`crate::adapt`] computes it (its twin): the
+//! advantages, `k` value steps on the Monte-Carlo loss, then `k` policy steps on AWR and the
+//! advantage head's regression, with the inner policy gradient in two forms (on a tape with
+//! gradients for the meta-gradient; by rows, with the weight gradients deferred, for
+//! adaptation). Then adaptation itself: a model's parameters in host memory with W^wt z of
+//! every layer computed once, so an adaptation is the forward and backward passes on the
+//! batch plus two passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made
+//! block by block from a copy of W^wt by columns where that is faster (so that W^wt is read
+//! from memory once, see [`super::column_blocks`]).
 
+use super::batch::{BatchVars, HostTasks};
 use super::column_blocks::{self, ColumnBlocks};
-use super::graph::{Advantage, Graph, HostTasks};
+use super::direct;
+use super::graph::Graph;
+use super::kernels::Real;
+use super::layers::{GradJob, LayerGrads, Mlp};
+use super::nets::Trace;
 use super::parallel::{join, on_pool, receive};
 use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::MacawError;
+
+/// The advantages the policy steps weight by: a node, or values still being computed (by the
+/// value half on another thread) with their shape.
+pub enum Advantage<'c, R> {
+    /// Already on the tape.
+    Ready(Var),
+    /// Computed when first needed.
+    Later([usize; 3], Box<dyn FnOnce() -> Vec<R> + Send + 'c>),
+}
+
+impl<'a, R: Real> Graph<'a, R> {
+    /// A = R + terminal_discount V(terminal_obs) - V(obs), constant. No gradient flows
+    /// through the advantages, so the two forward passes run outside the tape, as two parts
+    /// that the other core takes when it is free (the policy half waits for them).
+    pub fn advantages(&mut self, value: &[Var], batch: &BatchVars) -> Var {
+        let spec = &self.layout.value;
+        let [t, n, _] = self.tape.shape(batch.obs);
+        let tape = &self.tape;
+        let thetas: Vec<(&[R], usize)> = value
+            .iter()
+            .map(|&v| (tape.value(v), tape.shape(v)[0]))
+            .collect();
+        let v = |x: Var| direct::forward_values(spec, &thetas, tape.value(x), t, n);
+        let (v_s, v_term) = super::parallel::join(|| v(batch.obs), || v(batch.terminal_obs));
+        let (r, d) = (
+            tape.value(batch.mc_return),
+            tape.value(batch.terminal_discount),
+        );
+        let a = (0..t * n)
+            .map(|i| (r[i] + d[i] * v_term[i]) - v_s[i])
+            .collect();
+        self.tape.constant([t, n, 1], a)
+    }
+
+    /// `steps` value steps on the MC loss; returns the adapted state and the losses.
+    pub fn adapt_value(&mut self, start: &Mlp, batch: &BatchVars) -> (Mlp, Vec<Var>) {
+        let spec = &self.layout.value;
+        let first_order = self.first_order();
+        let mut state = start.clone();
+        let mut losses = Vec::new();
+        for _ in 0..self.config.inner.steps {
+            let thetas = self.thetas(&state, first_order);
+            let trace = self.forward(spec, &thetas, batch.obs);
+            let v = *trace.pre.last().expect("a layer");
+            let loss = self.mse(v, batch.mc_return);
+            losses.push(self.tape.detach(loss));
+            let d_v = self.mse_grad(v, batch.mc_return);
+            let (grads, _) = self.backward(spec, &thetas, &trace, d_v, None, false);
+            state = self.step_mlp(spec, &state, &grads);
+        }
+        (state, losses)
+    }
+
+    /// Inner policy loss and its gradients (body, head; on a tape without gradients still to
+    /// compute, see [`LayerGrads`]). The forward passes of body and head run before the
+    /// advantages are read, so a pending advantage can still be on its way.
+    pub fn policy_inner_grads(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let first_order = self.first_order();
+        let layout = self.layout;
+        let body_t = self.thetas(body, first_order);
+        let (mean, trace) = self.policy_mean(&body_t, batch.obs);
+        let src = layout.policy.layers.len() - 2;
+        let head_fwd = match (&layout.head, head) {
+            (Some(head_spec), Some(head)) => {
+                let head_t = self.thetas(head, first_order);
+                let input_pre = self.tape.concat(trace.pre[src], batch.actions);
+                let input = self.tape.relu(input_pre);
+                let head_trace = self.forward(head_spec, &head_t, input);
+                Some((head_spec, head_t, input_pre, head_trace))
+            }
+            _ => None,
+        };
+        if !self.grad {
+            return self.policy_grads_by_rows(mean, &body_t, &trace, head_fwd, adv, batch);
+        }
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let d_mean = self.awr_grad(mean, batch.actions, weights);
+        let dm = self.tape.one_minus_sq(mean);
+        let d_pre = self.tape.mul(d_mean, dm);
+        let (mut extra, mut head_grads) = (None, None);
+        if let (Some((head_spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
+            (head_fwd, layout.adv_coef)
+        {
+            let out = *head_trace.pre.last().expect("a layer");
+            let raw = self.param(coef_idx);
+            let mut coef = self.tape.softplus(raw);
+            if first_order {
+                coef = self.tape.detach(coef);
+            }
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            let d_out = self.mse_grad(out, adv);
+            let d_out = self.tape.mul(d_out, coef);
+            let (grads, d_input) =
+                self.backward(head_spec, &head_t, &head_trace, d_out, None, true);
+            let d_input = d_input.expect("input gradient");
+            let d_input_pre = self.tape.mask_pos(d_input, input_pre);
+            let width = layout.policy.layers[src].d_out;
+            extra = Some((src, self.tape.narrow(d_input_pre, 0, width)));
+            head_grads = Some(grads);
+        }
+        let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
+        let head_grads = head_grads.map(LayerGrads::Ready);
+        (loss, LayerGrads::Ready(body_grads), head_grads)
+    }
+
+    /// The inner policy loss and gradients as [`Graph::policy_inner_grads`] computes them,
+    /// for a tape without gradients (adaptation), with most of the backward pass done before
+    /// the advantages are read. Each term of the loss has one factor per row that depends on
+    /// the advantages: the AWR weight `w_i`, and `out_i - A_i` in the head's regression. The
+    /// backward pass through fixed activations acts on each row alone and is linear, so the
+    /// pre-activation gradients are computed for unit factors first (for the head: through
+    /// the head and on into the body below the layer it reads) and scaled row by row when the
+    /// advantages arrive. Only the weight gradients `x^T dp` wait for them; they are returned
+    /// still to compute, so that each layer's step follows its own gradient, and the head's are
+    /// never computed where the head does not step.
+    fn policy_grads_by_rows(
+        &mut self,
+        mean: Var,
+        body_t: &[Var],
+        trace: &Trace,
+        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let layout = self.layout;
+        let cfg = &self.config.loss;
+        let n = self.tape.shape(mean)[1] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        // AWR, per unit weight: (mean - a) (1 - mean^2) / (n var).
+        let d = self.tape.sub(mean, batch.actions);
+        let d = self.tape.scale(d, 1.0 / (n * var));
+        let dm = self.tape.one_minus_sq(mean);
+        let unit = self.tape.mul(d, dm);
+        let top = layout.policy.layers.len() - 1;
+        let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
+        // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
+        let src = top - 1;
+        let head = match (head_fwd, layout.adv_coef) {
+            (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) => {
+                let out = *head_trace.pre.last().expect("a layer");
+                let raw = self.param(coef_idx);
+                let coef = self.tape.softplus(raw);
+                let shape = self.tape.shape(out);
+                let ones = vec![R::from_f64(2.0 / n); shape.iter().product()];
+                let ones = self.tape.constant(shape, ones);
+                let unit = self.tape.mul(ones, coef);
+                let head_top = (spec.layers.len() - 1, unit);
+                let (head_dps, d_input) =
+                    self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+                let d_input_pre = self
+                    .tape
+                    .mask_pos(d_input.expect("input gradient"), input_pre);
+                let width = layout.policy.layers[src].d_out;
+                let e = self.tape.narrow(d_input_pre, 0, width);
+                let (body_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (src, e), false);
+                Some((out, coef, head_trace, head_dps, body_dps))
+            }
+            _ => None,
+        };
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let factor = head.as_ref().map(|(out, ..)| self.tape.sub(*out, adv));
+        // The weight gradients, still to compute: one job per layer (body, then head).
+        let mut body_jobs: Vec<GradJob> = Vec::new();
+        for (i, &dp) in awr_dps.iter().enumerate() {
+            let mut terms = vec![(dp.expect("every layer"), weights)];
+            if let (Some((.., body_dps)), Some(f)) = (&head, factor) {
+                if i <= src {
+                    terms.push((body_dps[i].expect("a layer below the head's source"), f));
+                }
+            }
+            body_jobs.push((trace.inputs[i], terms));
+        }
+        let body_grads = LayerGrads::Deferred(body_jobs);
+        let mut head_grads = None;
+        if let (Some((out, coef, head_trace, head_dps, _)), Some(f)) = (head, factor) {
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            let jobs = head_dps
+                .iter()
+                .enumerate()
+                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), f)]))
+                .collect();
+            head_grads = Some(LayerGrads::Deferred(jobs));
+        }
+        (loss, body_grads, head_grads)
+    }
+
+    /// The advantages as a node, waiting for them if they are still being computed.
+    pub fn resolve(&mut self, adv: &mut Advantage<'_, R>) -> Var {
+        let v = match std::mem::replace(adv, Advantage::Ready(Var(usize::MAX))) {
+            Advantage::Ready(v) => v,
+            Advantage::Later(shape, f) => self.tape.constant(shape, f()),
+        };
+        *adv = Advantage::Ready(v);
+        v
+    }
+
+    /// `steps` policy steps with fixed advantages; the last head step only with `adapt_head`.
+    pub fn adapt_policy(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+        adapt_head: bool,
+    ) -> (Mlp, Option<Mlp>, Vec<Var>) {
+        let layout = self.layout;
+        let (mut body, mut head) = (body.clone(), head.cloned());
+        let mut losses = Vec::new();
+        let steps = self.config.inner.steps;
+        for k in 0..steps {
+            let last = k + 1 == steps;
+            let (loss, body_grads, head_grads) =
+                self.policy_inner_grads(&body, head.as_ref(), adv, batch);
+            losses.push(self.tape.detach(loss));
+            let new_body = self.step_mlp_with(&layout.policy, &body, body_grads);
+            head = match (&head, &layout.head, head_grads) {
+                (Some(h), Some(spec), Some(g)) if !last || adapt_head => {
+                    Some(self.step_mlp_with(spec, h, g))
+                }
+                _ => None,
+            };
+            body = new_body;
+        }
+        (body, head, losses)
+    }
+}
 
 /// A model prepared for repeated adaptation.
 #[derive(Clone, Debug)]

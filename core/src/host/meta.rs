@@ -5,7 +5,9 @@
 //! thread pool ([`super::parallel`]): one core each, and the large kernels of either on both
 //! cores when the other half is finished or waiting.
 
-use super::graph::{Advantage, Graph, HostTasks};
+use super::adapt::Advantage;
+use super::batch::HostTasks;
+use super::graph::Graph;
 use super::kernels::{self, Real};
 use super::parallel::{join, on_pool, receive};
 use super::tape::{Factors, Var};

@@ -12,17 +12,33 @@
 //! step, the weight gradients, the two forward passes of the advantages) run outside the tape
 //! as whole parts for either core ([`direct`]), and a layer's step reads its W^wt once, by
 //! blocks of columns ([`column_blocks`]).
+//!
+//! The files, the first six each the twin of the burn file of the same name:
+//! - [`batch`]: task minibatches in host memory and as constants on the tape.
+//! - [`layers`]: layer and MLP states, one SGD step of them, the target network's soft update.
+//! - [`nets`]: forward and backward passes, the value function and the policy mean.
+//! - [`losses`]: the losses and their output gradients, AWR weights, bootstrapped returns.
+//! - [`adapt`]: the inner loop (advantages, value and policy steps) and [`HostModel`].
+//! - [`meta`]: the meta-objective's two halves, how they combine, the meta-gradient.
+//! - [`graph`]: the [`graph::Graph`] all of these are methods of (a tape with the parameters).
+//! - [`tape`]: the reverse-mode tape; [`kernels`] and [`skinny`]: the matrix kernels.
+//! - [`direct`], [`column_blocks`]: adaptation's parts outside the tape; [`parallel`]: how
+//!   the two cores share the work.
 
 pub mod adapt;
+pub mod batch;
 pub mod column_blocks;
 pub mod direct;
 pub mod graph;
 pub mod kernels;
+pub mod layers;
+pub mod losses;
 pub mod meta;
+pub mod nets;
 pub mod parallel;
 pub mod skinny;
 pub mod tape;
 
 pub use adapt::{AdaptedThetas, HostModel};
-pub use graph::HostTasks;
+pub use batch::HostTasks;
 pub use meta::{meta_gradient, meta_gradient_factored, CachedWz, FastMetaGradient, TensorGrad};
