@@ -105,7 +105,8 @@ fn meta_lines<R: Bits>(
         .into_iter()
         .for_each(|g| R::hash(&mut h, &g.into_dense()));
     println!(
-        "{label} meta_gradient_factored: objective {:.9e} losses {losses:016x} all {:016x} [{kinds}]",
+        "{label} meta_gradient_factored: objective {:.9e} losses {losses:016x} all {:016x} \
+         [{kinds}]",
         f.objective, h.0
     );
 }

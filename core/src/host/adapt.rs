@@ -15,7 +15,7 @@ use super::graph::Graph;
 use super::kernels::Real;
 use super::layers::{GradJob, LayerGrads, Mlp};
 use super::nets::Trace;
-use super::parallel::{join, on_pool, receive};
+use super::parallel::{halves, Give, Take};
 use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
@@ -351,43 +351,55 @@ impl HostModel {
     }
 
     /// Adapts value function and policy on one task's batch (on the pool, so that its large
-    /// kernels share the cores, see [`super::parallel`]). As in a meta-step, the value half
-    /// and the policy half run on their own tapes, one core each: the policy half runs its
-    /// forward passes and most of its backward pass while the value function adapts, then
-    /// waits for the advantages (taking parts of the value half's work meanwhile). On one
-    /// thread the value half runs first.
+    /// kernels share the cores, see [`super::parallel::halves`]). As in a meta-step, the
+    /// value half and the policy half run on their own tapes, one core each: the policy half
+    /// runs its forward passes and most of its backward pass while the value function adapts,
+    /// then waits for the advantages (taking parts of the value half's work meanwhile). On
+    /// one thread the value half runs first.
     pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
-        let layout = &self.layout;
-        let (send, recv) = std::sync::mpsc::sync_channel::<Vec<f32>>(1);
         let tasks = &tasks;
-        let run_value = move || {
-            let mut g = self.graph();
-            let b = g.batch(tasks);
-            let v0 = g.initial_mlp(&layout.value, self.cached(0));
-            let (v1, _) = g.adapt_value(&v0, &b);
-            let v1_thetas = g.thetas(&v1, false);
-            let adv = g.advantages(&v1_thetas, &b);
-            // A closed channel means the policy half ended early.
-            let _ = send.send(g.tape.value(adv).to_vec());
-            read(&g, &v1_thetas)
-        };
-        let run_policy = || {
-            let mut g = self.graph();
-            let b = g.batch(tasks);
-            let body0 = g.initial_mlp(&layout.policy, self.cached(1));
-            let head0 = layout
-                .head
-                .as_ref()
-                .map(|h| g.initial_mlp(h, self.cached(2)));
-            let receive = move || receive(&recv).expect("the value half sends advantages");
-            let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(receive));
-            let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
-            let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
-            read(&g, &policy)
-        };
-        let (value, policy) = on_pool(|| join(run_value, run_policy));
+        let (value, policy) = halves(
+            |[adv]: [Give<Vec<f32>>; 1]| self.value_half(tasks, |a| adv.give(a)),
+            |[adv]: [Take<Vec<f32>>; 1]| self.policy_half(tasks, move || adv.take()),
+        );
         Ok(AdaptedThetas { value, policy })
+    }
+
+    /// The value half of an adaptation: the adapted value function's thetas; on the way it
+    /// gives the policy half the advantages of the batch (`adv`).
+    fn value_half(&self, tasks: &HostTasks<f32>, adv: impl FnOnce(Vec<f32>)) -> Vec<Vec<f32>> {
+        let layout = &self.layout;
+        let mut g = self.graph();
+        let b = g.batch(tasks);
+        let v0 = g.initial_mlp(&layout.value, self.cached(0));
+        let (v1, _) = g.adapt_value(&v0, &b);
+        let v1_thetas = g.thetas(&v1, false);
+        let a = g.advantages(&v1_thetas, &b);
+        adv(g.tape.value(a).to_vec());
+        read(&g, &v1_thetas)
+    }
+
+    /// The policy half of an adaptation: the adapted policy body's thetas, with the advantages
+    /// that `adv` delivers when they are needed (the value half computes them on another
+    /// thread).
+    fn policy_half<'s>(
+        &'s self,
+        tasks: &HostTasks<f32>,
+        adv: impl FnOnce() -> Vec<f32> + Send + 's,
+    ) -> Vec<Vec<f32>> {
+        let layout = &self.layout;
+        let mut g = self.graph();
+        let b = g.batch(tasks);
+        let body0 = g.initial_mlp(&layout.policy, self.cached(1));
+        let head0 = layout
+            .head
+            .as_ref()
+            .map(|h| g.initial_mlp(h, self.cached(2)));
+        let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(adv));
+        let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
+        let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
+        read(&g, &policy)
     }
 }
 

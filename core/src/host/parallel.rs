@@ -1,10 +1,11 @@
-//! Sharing work between the cores (native targets): the two halves of a meta-step run as a
-//! [`rayon`] join, and the large kernels inside them split into two parts with [`join`]. A
-//! part is only taken by the other core when that core has nothing else to do (the other
-//! half is finished, or waiting for the advantages): work stealing balances the halves
-//! without deciding anything in advance. The parts are fixed by the sizes alone, and each is
-//! computed the same way wherever it runs, so results never depend on the scheduling.
-//! On wasm (one thread) everything runs in order on the caller's thread.
+//! Sharing work between the cores (native targets): the two halves of a meta-step or an
+//! adaptation run as a [`rayon`] join ([`halves`]), and the large kernels inside them split
+//! into two parts with [`join`]. A part is only taken by the other core when that core has
+//! nothing else to do (the other half is finished, or waiting for the advantages): work
+//! stealing balances the halves without deciding anything in advance. The parts are fixed by
+//! the sizes alone, and each is computed the same way wherever it runs, so results never
+//! depend on the scheduling. On wasm (one thread) everything runs in order on the caller's
+//! thread.
 
 /// Runs `a` and `b`, in parallel when the caller is a worker of the pool and another worker
 /// is idle, else one after the other (`a` first).
@@ -87,6 +88,50 @@ pub fn receive<T>(rx: &std::sync::mpsc::Receiver<T>) -> Option<T> {
     rx.recv().ok()
 }
 
+/// The giving end of a hand-off between the two halves of [`halves`].
+pub struct Give<T>(std::sync::mpsc::SyncSender<T>);
+
+impl<T> Give<T> {
+    /// Hands `v` to the other half. A closed hand-off means the other half ended early (it
+    /// reports why).
+    pub fn give(self, v: T) {
+        let _ = self.0.send(v);
+    }
+}
+
+/// The taking end of a hand-off between the two halves of [`halves`].
+pub struct Take<T>(std::sync::mpsc::Receiver<T>);
+
+impl<T> Take<T> {
+    /// The value the other half gives, waiting for it (and running other parts of the pool's
+    /// work meanwhile, see [`receive`]).
+    pub fn take(self) -> T {
+        receive(&self.0).expect("the value half sends advantages")
+    }
+}
+
+/// The two halves of a meta-step or an adaptation (value, then policy) as the sides of a
+/// [`join`] on the pool ([`on_pool`]), with `K` hand-offs from the first to the second: the
+/// first gives each value once, the second takes them. With two cores the second half
+/// starts at once on the other core, and a core whose half waits or is finished takes parts
+/// of the other's work; on one thread the first half runs first, and each hand-off holds its
+/// value until the second takes it.
+pub fn halves<T: Send, RA: Send, RB: Send, const K: usize>(
+    first: impl FnOnce([Give<T>; K]) -> RA + Send,
+    second: impl FnOnce([Take<T>; K]) -> RB + Send,
+) -> (RA, RB) {
+    let (gives, takes): (Vec<_>, Vec<_>) = (0..K)
+        .map(|_| {
+            let (send, recv) = std::sync::mpsc::sync_channel(1);
+            (Give(send), Take(recv))
+        })
+        .unzip();
+    let (Ok(gives), Ok(takes)) = (gives.try_into(), takes.try_into()) else {
+        unreachable!("K hand-offs each way");
+    };
+    on_pool(|| join(move || first(gives), move || second(takes)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -107,6 +152,19 @@ mod tests {
         let (tx, rx) = std::sync::mpsc::sync_channel::<i32>(1);
         drop(tx);
         assert_eq!(on_pool(move || receive(&rx)), None);
+    }
+
+    #[test]
+    fn halves_hand_over_every_value_in_order() {
+        let (a, b) = halves(
+            |[x, y]: [Give<i32>; 2]| {
+                x.give(1);
+                y.give(2);
+                "first"
+            },
+            |[x, y]: [Take<i32>; 2]| x.take() * 10 + y.take(),
+        );
+        assert_eq!((a, b), ("first", 12));
     }
 
     #[test]
