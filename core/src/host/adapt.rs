@@ -14,7 +14,7 @@ use super::direct;
 use super::graph::Graph;
 use super::kernels::Real;
 use super::layers::{GradJob, LayerGrads, Mlp};
-use super::nets::Trace;
+use super::nets::{head_source_layer, Trace};
 use super::parallel::{halves, Give, Take};
 use super::tape::Var;
 use crate::batch::HostBatch;
@@ -88,12 +88,10 @@ impl<'a, R: Real> Graph<'a, R> {
         let layout = self.layout;
         let body_t = self.thetas(body, first_order);
         let (mean, trace) = self.policy_mean(&body_t, batch.obs);
-        let src = layout.policy.layers.len() - 2;
         let head_fwd = match (&layout.head, head) {
             (Some(head_spec), Some(head)) => {
                 let head_t = self.thetas(head, first_order);
-                let input_pre = self.tape.concat(trace.pre[src], batch.actions);
-                let input = self.tape.relu(input_pre);
+                let (input_pre, input) = self.head_input(&trace, batch.actions);
                 let head_trace = self.forward(head_spec, &head_t, input);
                 Some((head_spec, head_t, input_pre, head_trace))
             }
@@ -113,8 +111,7 @@ impl<'a, R: Real> Graph<'a, R> {
             (head_fwd, layout.adv_coef)
         {
             let out = *head_trace.pre.last().expect("a layer");
-            let raw = self.param(coef_idx);
-            let mut coef = self.tape.softplus(raw);
+            let mut coef = self.adv_coef(coef_idx);
             if first_order {
                 coef = self.tape.detach(coef);
             }
@@ -125,10 +122,8 @@ impl<'a, R: Real> Graph<'a, R> {
             let d_out = self.tape.mul(d_out, coef);
             let (grads, d_input) =
                 self.backward(head_spec, &head_t, &head_trace, d_out, None, true);
-            let d_input = d_input.expect("input gradient");
-            let d_input_pre = self.tape.mask_pos(d_input, input_pre);
-            let width = layout.policy.layers[src].d_out;
-            extra = Some((src, self.tape.narrow(d_input_pre, 0, width)));
+            let d_src = self.head_input_grad(d_input.expect("input gradient"), input_pre);
+            extra = Some((head_source_layer(layout), d_src));
             head_grads = Some(grads);
         }
         let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
@@ -167,12 +162,11 @@ impl<'a, R: Real> Graph<'a, R> {
         let top = layout.policy.layers.len() - 1;
         let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
         // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
-        let src = top - 1;
+        let src = head_source_layer(layout);
         let head = match (head_fwd, layout.adv_coef) {
             (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) => {
                 let out = *head_trace.pre.last().expect("a layer");
-                let raw = self.param(coef_idx);
-                let coef = self.tape.softplus(raw);
+                let coef = self.adv_coef(coef_idx);
                 let shape = self.tape.shape(out);
                 let ones = vec![R::from_f64(2.0 / n); shape.iter().product()];
                 let ones = self.tape.constant(shape, ones);
@@ -180,11 +174,7 @@ impl<'a, R: Real> Graph<'a, R> {
                 let head_top = (spec.layers.len() - 1, unit);
                 let (head_dps, d_input) =
                     self.chain_dps(spec, &head_t, &head_trace, head_top, true);
-                let d_input_pre = self
-                    .tape
-                    .mask_pos(d_input.expect("input gradient"), input_pre);
-                let width = layout.policy.layers[src].d_out;
-                let e = self.tape.narrow(d_input_pre, 0, width);
+                let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
                 let (body_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (src, e), false);
                 Some((out, coef, head_trace, head_dps, body_dps))
             }

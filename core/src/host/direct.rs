@@ -6,7 +6,7 @@
 
 use super::column_blocks::ColumnBlocks;
 use super::kernels::{self, Real};
-use super::skinny;
+use super::tape;
 use crate::layout::MlpSpec;
 
 /// `sum_k f_k d_k` with each row of `d_k` scaled by its factor in `f_k` (one per row), in one
@@ -46,7 +46,7 @@ pub fn forward_values<R: Real>(
     let mut h = Vec::new();
     for (i, (l, &(theta, tt))) in spec.layers.iter().zip(thetas).enumerate() {
         let input = if i == 0 { x } else { &h };
-        let mut out = super::tape::affine_values(input, theta, [t, tt, n], l.d_in, l.d_out);
+        let mut out = tape::affine_values(input, theta, [t, tt, n], l.d_in, l.d_out);
         if i + 1 < spec.layers.len() {
             kernels::wide(
                 #[inline(always)]
@@ -133,10 +133,7 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
             let (dz, w_next) = blocks.times_then_back(s.g, v_of);
             (dz, Some(w_next))
         }
-        _ => {
-            let dz = kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, s.g, s.w, t, p, c));
-            (dz, None)
-        }
+        _ => (tape::g_times_w_values(s.w, s.g, t, p, c), None),
     };
     let mut z = Vec::with_capacity(t * c);
     let mut b = Vec::with_capacity(t * p);
@@ -158,11 +155,9 @@ pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
     }
     let wz = match (s.first_order, w_next) {
         (false, Some(wz)) => wz,
-        (false, None) => kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &z, s.w, t, p, c)),
+        (false, None) => tape::w_times_rows_values(s.w, &z, t, p, c),
         (true, w_dz) => {
-            let wdz = w_dz.unwrap_or_else(|| {
-                kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, &dz, s.w, t, p, c))
-            });
+            let wdz = w_dz.unwrap_or_else(|| tape::w_times_rows_values(s.w, &dz, t, p, c));
             let mut wz = Vec::with_capacity(t * p);
             for j in 0..t {
                 let old = &s.wz.0[row(s.wz, j, p)];

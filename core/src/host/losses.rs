@@ -48,6 +48,13 @@ impl<'a, R: Real> Graph<'a, R> {
         self.tape.scale(dw, 1.0 / (n * var))
     }
 
+    /// The advantage head's coefficient softplus(raw) (`[1, 1, 1]`), as
+    /// [`crate::losses::adv_coef`].
+    pub(super) fn adv_coef(&mut self, raw: usize) -> Var {
+        let raw = self.param(raw);
+        self.tape.softplus(raw)
+    }
+
     /// AWR weights of advantages `[T, N, 1]` (constant).
     pub fn awr_weights(&mut self, adv: Var) -> Var {
         let shape = self.tape.shape(adv);

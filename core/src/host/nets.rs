@@ -6,7 +6,7 @@ use super::graph::Graph;
 use super::kernels::Real;
 use super::layers::Mlp;
 use super::tape::Var;
-use crate::layout::MlpSpec;
+use crate::layout::{MlpSpec, ModelLayout};
 
 /// What the backward pass needs from the forward pass.
 pub struct Trace {
@@ -137,4 +137,28 @@ impl<'a, R: Real> Graph<'a, R> {
         let out = *trace.pre.last().expect("a layer");
         (self.tape.tanh(out), trace)
     }
+
+    /// The advantage head's input relu(h_src ++ actions) from the policy body's trace
+    /// (`h_src` the pre-activation of the body's layer [`head_source_layer`]), with its
+    /// pre-activation: `(pre, input)`.
+    pub fn head_input(&mut self, body: &Trace, actions: Var) -> (Var, Var) {
+        let src = head_source_layer(self.layout);
+        let pre = self.tape.concat(body.pre[src], actions);
+        (pre, self.tape.relu(pre))
+    }
+
+    /// The gradient that reaches the body's layer [`head_source_layer`] pre-activation from the
+    /// gradient of the head's input (through its ReLU; the actions' part is dropped).
+    pub(super) fn head_input_grad(&mut self, d_input: Var, input_pre: Var) -> Var {
+        let src = head_source_layer(self.layout);
+        let d_input_pre = self.tape.mask_pos(d_input, input_pre);
+        let width = self.layout.policy.layers[src].d_out;
+        self.tape.narrow(d_input_pre, 0, width)
+    }
+}
+
+/// The body layer whose pre-activation the advantage head reads (the last hidden one), as
+/// [`crate::nets::head_source_layer`].
+pub fn head_source_layer(layout: &ModelLayout) -> usize {
+    layout.policy.layers.len() - 2
 }

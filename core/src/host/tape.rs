@@ -517,8 +517,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let [_, p, c] = self.shape(w);
         let t = self.shape(z)[0];
         assert_eq!(self.shape(z), [t, 1, c], "w_times_rows shapes");
-        let (zv, wv) = (self.value(z), self.value(w));
-        let out = kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, zv, wv, t, p, c));
+        let out = w_times_rows_values(self.value(w), self.value(z), t, p, c);
         self.push(Arr::owned([t, 1, p], out), Op::WTimesRows { w, z }, &[w, z])
     }
 
@@ -536,8 +535,7 @@ impl<'a, R: Real> Tape<'a, R> {
         let [_, p, c] = self.shape(w);
         let t = self.shape(g)[0];
         assert_eq!(self.shape(g), [t, 1, p], "g_times_w shapes");
-        let (gv, wv) = (self.value(g), self.value(w));
-        let out = kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, gv, wv, t, p, c));
+        let out = g_times_w_values(self.value(w), self.value(g), t, p, c);
         self.push(Arr::owned([t, 1, c], out), Op::GTimesW { w, g }, &[w, g])
     }
 
@@ -999,6 +997,18 @@ pub fn param_grad_values<R: Real>(h: &[R], dp: &[R], t: usize, n: usize, d_in: u
     assert_eq!(dp.len(), t * n * d_out, "param_grad_values gradient");
     let p = d_in * d_out + d_out;
     kernels::fresh_vec(t * p, |o| param_grad_into(o, h, dp, t, t, n, d_in, d_out))
+}
+
+/// `z W^T` (`[t, P]` values) for `W [P, c]` and rows `z [t, c]`, as [`Tape::w_times_rows`]
+/// computes it.
+pub fn w_times_rows_values<R: Real>(w: &[R], z: &[R], t: usize, p: usize, c: usize) -> Vec<R> {
+    kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, z, w, t, p, c))
+}
+
+/// `g W` (`[t, c]` values) for `W [P, c]` and rows `g [t, P]`, as [`Tape::g_times_w`]
+/// computes it.
+pub fn g_times_w_values<R: Real>(w: &[R], g: &[R], t: usize, p: usize, c: usize) -> Vec<R> {
+    kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, g, w, t, p, c))
 }
 
 /// `out [tt, 1, P] (+)= [h^T dp ; sum dp]` per task, summed over tasks when `tt == 1`.
