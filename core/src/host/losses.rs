@@ -1,7 +1,7 @@
 //! The MACAW losses on the host engine, per task, with their derivatives with respect to the
-//! network output (for the inner loop), the AWR weights of the advantages, and the
-//! bootstrapped return the outer value loss is scored against. The twin of
-//! [`crate::losses`].
+//! network output (for the inner loop), the AWR weights of the advantages, the advantage
+//! head's coefficient, and the bootstrapped return the outer value loss is scored against.
+//! The twin of [`crate::losses`].
 
 use super::batch::BatchVars;
 use super::graph::Graph;

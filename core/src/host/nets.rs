@@ -1,6 +1,6 @@
 //! Forward and backward passes of the MLPs on the host engine, over effective parameters
-//! theta, for several tasks at once: the value function and the policy mean. The twin of
-//! [`crate::nets`].
+//! theta, for several tasks at once: the value function, the policy mean and the advantage
+//! head's input. The twin of [`crate::nets`].
 
 use super::graph::Graph;
 use super::kernels::Real;
