@@ -1,17 +1,256 @@
-//! Adaptation on the host engine: a model's parameters in host memory with W^wt z of every layer
-//! computed once, so an adaptation is the forward and backward passes on the batch plus two
-//! passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made block by block
-//! from a copy of W^wt by columns where that is faster (so that W^wt is read from memory
-//! once, see [`super::column_blocks`]).
+//! The inner loop on the host engine, as [`crate::adapt`] computes it (its twin): the
+//! advantages, `k` value steps on the Monte-Carlo loss, then `k` policy steps on AWR and the
+//! advantage head's regression, with the inner policy gradient in two forms (on a tape with
+//! gradients for the meta-gradient; by rows, with the weight gradients deferred, for
+//! adaptation). Then adaptation itself: a model's parameters in host memory with W^wt z of
+//! every layer computed once, so an adaptation is the forward and backward passes on the
+//! batch plus two passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made
+//! block by block from a copy of W^wt by columns where that is faster (so that W^wt is read
+//! from memory once, see [`super::column_blocks`]).
 
+use super::batch::{BatchVars, HostTasks};
 use super::column_blocks::{self, ColumnBlocks};
-use super::graph::{Advantage, Graph, HostTasks};
-use super::parallel::{join, on_pool, receive};
+use super::direct;
+use super::graph::Graph;
+use super::kernels::Real;
+use super::layers::{GradJob, LayerGrads, Mlp};
+use super::nets::{head_source_layer, Trace};
+use super::parallel::{halves, Give, Take};
 use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::MacawError;
+
+/// The advantages the policy steps weight by: a node, or values still being computed (by the
+/// value half on another thread) with their shape.
+pub enum Advantage<'c, R> {
+    /// Already on the tape.
+    Ready(Var),
+    /// Computed when first needed.
+    Later([usize; 3], Box<dyn FnOnce() -> Vec<R> + Send + 'c>),
+}
+
+impl<'a, R: Real> Graph<'a, R> {
+    /// A = R + terminal_discount V(terminal_obs) - V(obs), constant. No gradient flows
+    /// through the advantages, so the two forward passes run outside the tape, as two parts
+    /// that the other core takes when it is free (the policy half waits for them).
+    pub fn advantages(&mut self, value: &[Var], batch: &BatchVars) -> Var {
+        let spec = &self.layout.value;
+        let [t, n, _] = self.tape.shape(batch.obs);
+        let tape = &self.tape;
+        let thetas: Vec<(&[R], usize)> = value
+            .iter()
+            .map(|&v| (tape.value(v), tape.shape(v)[0]))
+            .collect();
+        let v = |x: Var| direct::forward_values(spec, &thetas, tape.value(x), t, n);
+        let (v_s, v_term) = super::parallel::join(|| v(batch.obs), || v(batch.terminal_obs));
+        let (r, d) = (
+            tape.value(batch.mc_return),
+            tape.value(batch.terminal_discount),
+        );
+        let a = (0..t * n)
+            .map(|i| (r[i] + d[i] * v_term[i]) - v_s[i])
+            .collect();
+        self.tape.constant([t, n, 1], a)
+    }
+
+    /// `steps` value steps on the MC loss; returns the adapted state and the losses.
+    pub fn adapt_value(&mut self, start: &Mlp, batch: &BatchVars) -> (Mlp, Vec<Var>) {
+        let spec = &self.layout.value;
+        let first_order = self.first_order();
+        let mut state = start.clone();
+        let mut losses = Vec::new();
+        for _ in 0..self.config.inner.steps {
+            let thetas = self.thetas(&state, first_order);
+            let trace = self.forward(spec, &thetas, batch.obs);
+            let v = *trace.pre.last().expect("a layer");
+            let loss = self.mse(v, batch.mc_return);
+            losses.push(self.tape.detach(loss));
+            let d_v = self.mse_grad(v, batch.mc_return);
+            let (grads, _) = self.backward(spec, &thetas, &trace, d_v, None, false);
+            state = self.step_mlp(spec, &state, &grads);
+        }
+        (state, losses)
+    }
+
+    /// Inner policy loss and its gradients (body, head; on a tape without gradients still to
+    /// compute, see [`LayerGrads`]). The forward passes of body and head run before the
+    /// advantages are read, so a pending advantage can still be on its way.
+    pub fn policy_inner_grads(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let first_order = self.first_order();
+        let layout = self.layout;
+        let body_t = self.thetas(body, first_order);
+        let (mean, trace) = self.policy_mean(&body_t, batch.obs);
+        let head_fwd = match (&layout.head, head) {
+            (Some(head_spec), Some(head)) => {
+                let head_t = self.thetas(head, first_order);
+                let (input_pre, input) = self.head_input(&trace, batch.actions);
+                let head_trace = self.forward(head_spec, &head_t, input);
+                Some((head_spec, head_t, input_pre, head_trace))
+            }
+            _ => None,
+        };
+        if !self.grad {
+            return self.policy_grads_by_rows(mean, &body_t, &trace, head_fwd, adv, batch);
+        }
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let d_mean = self.awr_grad(mean, batch.actions, weights);
+        let dm = self.tape.one_minus_sq(mean);
+        let d_pre = self.tape.mul(d_mean, dm);
+        let (mut extra, mut head_grads) = (None, None);
+        if let (Some((head_spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
+            (head_fwd, layout.adv_coef)
+        {
+            let out = *head_trace.pre.last().expect("a layer");
+            let mut coef = self.adv_coef(coef_idx);
+            if first_order {
+                coef = self.tape.detach(coef);
+            }
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            let d_out = self.mse_grad(out, adv);
+            let d_out = self.tape.mul(d_out, coef);
+            let (grads, d_input) =
+                self.backward(head_spec, &head_t, &head_trace, d_out, None, true);
+            let d_src = self.head_input_grad(d_input.expect("input gradient"), input_pre);
+            extra = Some((head_source_layer(layout), d_src));
+            head_grads = Some(grads);
+        }
+        let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
+        let head_grads = head_grads.map(LayerGrads::Ready);
+        (loss, LayerGrads::Ready(body_grads), head_grads)
+    }
+
+    /// The inner policy loss and gradients as [`Graph::policy_inner_grads`] computes them,
+    /// for a tape without gradients (adaptation), with most of the backward pass done before
+    /// the advantages are read. Each term of the loss has one factor per row that depends on
+    /// the advantages: the AWR weight `w_i`, and `out_i - A_i` in the head's regression. The
+    /// backward pass through fixed activations acts on each row alone and is linear, so the
+    /// pre-activation gradients are computed for unit factors first (for the head: through
+    /// the head and on into the body below the layer it reads) and scaled row by row when the
+    /// advantages arrive. Only the weight gradients `x^T dp` wait for them; they are returned
+    /// still to compute, so that each layer's step follows its own gradient, and the head's are
+    /// never computed where the head does not step.
+    fn policy_grads_by_rows(
+        &mut self,
+        mean: Var,
+        body_t: &[Var],
+        trace: &Trace,
+        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let layout = self.layout;
+        let cfg = &self.config.loss;
+        let n = self.tape.shape(mean)[1] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        // AWR, per unit weight: (mean - a) (1 - mean^2) / (n var).
+        let d = self.tape.sub(mean, batch.actions);
+        let d = self.tape.scale(d, 1.0 / (n * var));
+        let dm = self.tape.one_minus_sq(mean);
+        let unit = self.tape.mul(d, dm);
+        let top = layout.policy.layers.len() - 1;
+        let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
+        // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
+        let src = head_source_layer(layout);
+        let head = match (head_fwd, layout.adv_coef) {
+            (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) => {
+                let out = *head_trace.pre.last().expect("a layer");
+                let coef = self.adv_coef(coef_idx);
+                let shape = self.tape.shape(out);
+                let ones = vec![R::from_f64(2.0 / n); shape.iter().product()];
+                let ones = self.tape.constant(shape, ones);
+                let unit = self.tape.mul(ones, coef);
+                let head_top = (spec.layers.len() - 1, unit);
+                let (head_dps, d_input) =
+                    self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+                let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
+                let (body_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (src, e), false);
+                Some((out, coef, head_trace, head_dps, body_dps))
+            }
+            _ => None,
+        };
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let factor = head.as_ref().map(|(out, ..)| self.tape.sub(*out, adv));
+        // The weight gradients, still to compute: one job per layer (body, then head).
+        let mut body_jobs: Vec<GradJob> = Vec::new();
+        for (i, &dp) in awr_dps.iter().enumerate() {
+            let mut terms = vec![(dp.expect("every layer"), weights)];
+            if let (Some((.., body_dps)), Some(f)) = (&head, factor) {
+                if i <= src {
+                    terms.push((body_dps[i].expect("a layer below the head's source"), f));
+                }
+            }
+            body_jobs.push((trace.inputs[i], terms));
+        }
+        let body_grads = LayerGrads::Deferred(body_jobs);
+        let mut head_grads = None;
+        if let (Some((out, coef, head_trace, head_dps, _)), Some(f)) = (head, factor) {
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            let jobs = head_dps
+                .iter()
+                .enumerate()
+                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), f)]))
+                .collect();
+            head_grads = Some(LayerGrads::Deferred(jobs));
+        }
+        (loss, body_grads, head_grads)
+    }
+
+    /// The advantages as a node, waiting for them if they are still being computed.
+    pub fn resolve(&mut self, adv: &mut Advantage<'_, R>) -> Var {
+        let v = match std::mem::replace(adv, Advantage::Ready(Var(usize::MAX))) {
+            Advantage::Ready(v) => v,
+            Advantage::Later(shape, f) => self.tape.constant(shape, f()),
+        };
+        *adv = Advantage::Ready(v);
+        v
+    }
+
+    /// `steps` policy steps with fixed advantages; the last head step only with `adapt_head`.
+    pub fn adapt_policy(
+        &mut self,
+        body: &Mlp,
+        head: Option<&Mlp>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+        adapt_head: bool,
+    ) -> (Mlp, Option<Mlp>, Vec<Var>) {
+        let layout = self.layout;
+        let (mut body, mut head) = (body.clone(), head.cloned());
+        let mut losses = Vec::new();
+        let steps = self.config.inner.steps;
+        for k in 0..steps {
+            let last = k + 1 == steps;
+            let (loss, body_grads, head_grads) =
+                self.policy_inner_grads(&body, head.as_ref(), adv, batch);
+            losses.push(self.tape.detach(loss));
+            let new_body = self.step_mlp_with(&layout.policy, &body, body_grads);
+            head = match (&head, &layout.head, head_grads) {
+                (Some(h), Some(spec), Some(g)) if !last || adapt_head => {
+                    Some(self.step_mlp_with(spec, h, g))
+                }
+                _ => None,
+            };
+            body = new_body;
+        }
+        (body, head, losses)
+    }
+}
 
 /// A model prepared for repeated adaptation.
 #[derive(Clone, Debug)]
@@ -102,43 +341,55 @@ impl HostModel {
     }
 
     /// Adapts value function and policy on one task's batch (on the pool, so that its large
-    /// kernels share the cores, see [`super::parallel`]). As in a meta-step, the value half
-    /// and the policy half run on their own tapes, one core each: the policy half runs its
-    /// forward passes and most of its backward pass while the value function adapts, then
-    /// waits for the advantages (taking parts of the value half's work meanwhile). On one
-    /// thread the value half runs first.
+    /// kernels share the cores, see [`super::parallel::halves`]). As in a meta-step, the
+    /// value half and the policy half run on their own tapes, one core each: the policy half
+    /// runs its forward passes and most of its backward pass while the value function adapts,
+    /// then waits for the advantages (taking parts of the value half's work meanwhile). On
+    /// one thread the value half runs first.
     pub fn adapt(&self, batch: &HostBatch) -> Result<AdaptedThetas, MacawError> {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
-        let layout = &self.layout;
-        let (send, recv) = std::sync::mpsc::sync_channel::<Vec<f32>>(1);
         let tasks = &tasks;
-        let run_value = move || {
-            let mut g = self.graph();
-            let b = g.batch(tasks);
-            let v0 = g.initial_mlp(&layout.value, self.cached(0));
-            let (v1, _) = g.adapt_value(&v0, &b);
-            let v1_thetas = g.thetas(&v1, false);
-            let adv = g.advantages(&v1_thetas, &b);
-            // A closed channel means the policy half ended early.
-            let _ = send.send(g.tape.value(adv).to_vec());
-            read(&g, &v1_thetas)
-        };
-        let run_policy = || {
-            let mut g = self.graph();
-            let b = g.batch(tasks);
-            let body0 = g.initial_mlp(&layout.policy, self.cached(1));
-            let head0 = layout
-                .head
-                .as_ref()
-                .map(|h| g.initial_mlp(h, self.cached(2)));
-            let receive = move || receive(&recv).expect("the value half sends advantages");
-            let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(receive));
-            let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
-            let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
-            read(&g, &policy)
-        };
-        let (value, policy) = on_pool(|| join(run_value, run_policy));
+        let (value, policy) = halves(
+            |[adv]: [Give<Vec<f32>>; 1]| self.value_half(tasks, |a| adv.give(a)),
+            |[adv]: [Take<Vec<f32>>; 1]| self.policy_half(tasks, move || adv.take()),
+        );
         Ok(AdaptedThetas { value, policy })
+    }
+
+    /// The value half of an adaptation: the adapted value function's thetas; on the way it
+    /// gives the policy half the advantages of the batch (`adv`).
+    fn value_half(&self, tasks: &HostTasks<f32>, adv: impl FnOnce(Vec<f32>)) -> Vec<Vec<f32>> {
+        let layout = &self.layout;
+        let mut g = self.graph();
+        let b = g.batch(tasks);
+        let v0 = g.initial_mlp(&layout.value, self.cached(0));
+        let (v1, _) = g.adapt_value(&v0, &b);
+        let v1_thetas = g.thetas(&v1, false);
+        let a = g.advantages(&v1_thetas, &b);
+        adv(g.tape.value(a).to_vec());
+        read(&g, &v1_thetas)
+    }
+
+    /// The policy half of an adaptation: the adapted policy body's thetas, with the advantages
+    /// that `adv` delivers when they are needed (the value half computes them on another
+    /// thread).
+    fn policy_half<'s>(
+        &'s self,
+        tasks: &HostTasks<f32>,
+        adv: impl FnOnce() -> Vec<f32> + Send + 's,
+    ) -> Vec<Vec<f32>> {
+        let layout = &self.layout;
+        let mut g = self.graph();
+        let b = g.batch(tasks);
+        let body0 = g.initial_mlp(&layout.policy, self.cached(1));
+        let head0 = layout
+            .head
+            .as_ref()
+            .map(|h| g.initial_mlp(h, self.cached(2)));
+        let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(adv));
+        let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
+        let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
+        read(&g, &policy)
     }
 }
 
