@@ -1,9 +1,9 @@
 //! The host engine: the MACAW meta-objective, its exact meta-gradient and adaptation computed on
 //! host arrays with a small reverse-mode tape ([`tape`]) instead of burn's autodiff.
 //!
-//! It is the same mathematics as the burn implementation ([`crate::meta`], [`crate::adapt`]),
-//! operation for operation, which stays in the crate as the reference: the tests check that
-//! both give the same losses, adapted parameters and meta-gradients. What makes it faster:
+//! It is the same mathematics as the tensor engine on burn ([`crate::meta`], [`crate::adapt`]),
+//! operation for operation; the tensor engine serves the GPU, the peers and the baselines, and
+//! the tests check that both give the same losses, adapted parameters and meta-gradients. What makes it faster:
 //! no per-operation dispatch or locking, matrix products with explicit strides (no
 //! transposed copies), the weight transforms as products with all tasks at once (one pass over
 //! W^wt per product, in kernels of their own: [`skinny`]), and the value and policy halves of
