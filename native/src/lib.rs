@@ -3,7 +3,6 @@
 //! rollout recording and the environment benchmark. See native/README.md.
 
 pub mod args;
-pub mod batch;
 pub mod bench;
 pub mod data;
 pub mod envs;

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use native::batch::{BatchEnv, BatchStep};
+use native::bench::pool::{BatchEnv, BatchStep};
 use native::envs::{self, Env, EnvError, EnvName, TaskParams, EPISODE_LEN};
 use native::mujoco::{self, MujocoError};
 use native::record::{self, Rollout, SimplePolicy};

@@ -11,6 +11,11 @@
 //! All three use the same pool of pre-drawn uniform random actions in [-1, 1] and reset every
 //! 200 steps, ignoring termination, so they simulate the same kind of motion and the ratios
 //! compare like with like.
+//!
+//! [`pool`] holds the batch: the environments spread over a fixed set of spinning worker
+//! threads.
+
+pub mod pool;
 
 use std::path::Path;
 use std::time::Instant;
@@ -19,7 +24,7 @@ use mujoco_rs::prelude::MjData;
 use rand::Rng;
 use serde::Serialize;
 
-use crate::batch::{BatchEnv, BatchStep};
+use self::pool::{BatchEnv, BatchStep};
 use crate::envs::{self, EnvError, EnvName, EPISODE_LEN};
 use crate::mujoco;
 

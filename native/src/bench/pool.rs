@@ -1,5 +1,6 @@
 //! Many environments stepped at once (typically one per task), spread over a fixed set of
-//! threads (default: one per core).
+//! threads (default: one per core): the batch that `bench-envs` times. (The offline
+//! transitions of training are `macaw_core::batch`, a different thing.)
 //!
 //! Actions and outputs are flat row-major arrays: `actions[i * act_dim..][..act_dim]` is
 //! environment i's action, `obs[i * obs_dim..][..obs_dim]` its observation. Environments
