@@ -14,7 +14,6 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
-use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use macaw_core::fewshot::{
     Episodes, FewShotConfig, FewShotLearner, FewShotModel, GlyphSet, IMAGE_LEN, IMAGE_SIDE,
@@ -22,64 +21,13 @@ use macaw_core::fewshot::{
 use macaw_core::Cpu;
 use rand::SeedableRng;
 
+use crate::cli::fewshot::{FewShotArgs, ModelChoice};
 use crate::plot::{line_chart, Series};
 
 /// Side of Omniglot's image files.
 pub const OMNIGLOT_SIDE: usize = 105;
 /// Training characters of the Vinyals split.
 pub const VINYALS_TRAIN_CHARACTERS: usize = 1200;
-
-/// Which model(s) to train.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ModelChoice {
-    /// Weight-transform layers, 128 units, latent 32.
-    Wt,
-    /// Plain layers, 128 units.
-    Plain,
-    /// Plain layers, 1150 units.
-    PlainWide,
-    /// All three, one after the other, on one plot.
-    All,
-}
-
-/// Arguments of `native fewshot`.
-#[derive(Args, Debug, Clone)]
-pub struct FewShotArgs {
-    /// `generated` for the generated glyph set, or a folder holding Omniglot's
-    /// `images_background`/`images_evaluation` (zip archives or unpacked folders).
-    #[arg(long, default_value = "generated")]
-    pub data: String,
-    /// Model(s) to meta-train.
-    #[arg(long, value_enum, default_value = "all")]
-    pub model: ModelChoice,
-    /// Meta-training steps per model.
-    #[arg(long, default_value_t = 1000)]
-    pub steps: usize,
-    /// Classes per episode.
-    #[arg(long, default_value_t = 20)]
-    pub ways: usize,
-    /// Support examples per class.
-    #[arg(long, default_value_t = 1)]
-    pub shots: usize,
-    /// Episodes per meta-step.
-    #[arg(long, default_value_t = 8)]
-    pub meta_batch: usize,
-    /// Evaluate every this many steps.
-    #[arg(long, default_value_t = 100)]
-    pub eval_every: usize,
-    /// Held-out episodes per evaluation.
-    #[arg(long, default_value_t = 100)]
-    pub eval_episodes: usize,
-    /// Seed of data generation, initialisation and sampling.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Output folder (fewshot.csv and fewshot.png go there).
-    #[arg(long, default_value = "runs/fewshot")]
-    pub out: PathBuf,
-    /// Replace a fewshot.csv or fewshot.png already in the output folder.
-    #[arg(long)]
-    pub force: bool,
-}
 
 /// A training and a test set of classes.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,9 +1,13 @@
-//! `native`: everything of macaw that needs an operating system. So far: the MuJoCo task
-//! families of MACAW (Cheetah-Dir, Cheetah-Vel, Ant-Dir, Walker-Params), batched stepping,
-//! rollout recording and the environment benchmark. See native/README.md.
+//! `native`: everything of macaw that needs an operating system: the MuJoCo task families
+//! of MACAW (Cheetah-Dir, Cheetah-Vel, Ant-Dir, Walker-Params) and Meta-World ML45
+//! ([`envs`]), rollout recording ([`record`]), offline data ([`data`]), meta-training and the
+//! tools around a model ([`train`]), Offline PEARL ([`pearl`]), few-shot classification
+//! ([`fewshot`]), the benchmarks ([`bench`]) and the results report ([`report`]). The
+//! binary's command layer is [`cli`]: the arguments of every subcommand and the thin
+//! functions that run them on these modules. See native/README.md.
 
-pub mod args;
 pub mod bench;
+pub mod cli;
 pub mod data;
 pub mod envs;
 pub mod fewshot;

@@ -9,9 +9,10 @@ use std::process::{Command, Output};
 
 use clap::Parser;
 use macaw_core::tensor_file::TensorFile;
+use native::cli::meta_train::MetaTrainArgs;
 use native::data::format::task_path;
 use native::envs::EnvName;
-use native::train::{MetaTrainArgs, TrainConfig};
+use native::train::TrainConfig;
 use support::tiny_run::{make_data, tiny_config, tmp};
 
 fn native_in(dir: Option<&Path>, args: &[&str], envs: &[(&str, &str)]) -> Output {
@@ -551,7 +552,7 @@ fn eval_says_which_default_model_it_uses() {
 #[derive(Parser)]
 struct WrapPearl {
     #[command(flatten)]
-    args: native::pearl::train::PearlTrainArgs,
+    args: native::cli::pearl_train::PearlTrainArgs,
 }
 
 #[test]

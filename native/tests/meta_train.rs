@@ -168,7 +168,7 @@ fn multitask_baseline_trains_resumes_and_evaluates() {
     // The multi-task model is evaluated through `eval` too: zero task part, fine-tuning.
     let export = tmp("mt-export");
     train::export(&full.model, &cfg, &export, 0).unwrap();
-    let args = train::tools::EvalArgs {
+    let args = native::cli::eval::EvalArgs {
         model: Some(export.join("model.safetensors")),
         env: None,
         tasks: Some(vec![2]),
@@ -246,7 +246,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
 
     // export from the run folder equals exporting the outcome.
     let export = tmp("tools-export");
-    train::tools::export_command(&train::tools::ExportArgs {
+    train::tools::export_command(&native::cli::export::ExportArgs {
         run: run_dir.clone(),
         out: Some(export.clone()),
         force: false,
@@ -257,7 +257,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
 
     // eval --out writes the pair of rollouts the demos read.
     let rec = tmp("tools-rec");
-    let args = train::tools::EvalArgs {
+    let args = native::cli::eval::EvalArgs {
         model: Some(export.join("model.safetensors")),
         env: None,
         tasks: Some(vec![2, 3]),
@@ -289,13 +289,13 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         train::tools::eval_command(&models, &args).unwrap_err()
     );
     assert!(err.contains("already exists: pass --force"), "{err}");
-    let forced = train::tools::EvalArgs {
+    let forced = native::cli::eval::EvalArgs {
         force: true,
         ..args.clone()
     };
     train::tools::eval_command(&models, &forced).unwrap();
     // Errors name the problem.
-    let bad = train::tools::EvalArgs {
+    let bad = native::cli::eval::EvalArgs {
         model: Some(data.join("cheetah-vel/task-0.safetensors")),
         ..args.clone()
     };
@@ -304,7 +304,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         train::tools::eval_command(&models, &bad).unwrap_err()
     );
     assert!(err.contains("not a usable model file"), "{err}");
-    let wrong_env = train::tools::EvalArgs {
+    let wrong_env = native::cli::eval::EvalArgs {
         env: Some("ant-dir".into()),
         ..args.clone()
     };

@@ -295,8 +295,8 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         "training changed the policy"
     );
     // `finetune --algo pearl` refuses a family the run was not trained on.
-    let args = native::train::tools::FinetuneArgs {
-        algo: native::train::tools::FinetuneAlgo::Pearl,
+    let args = native::cli::finetune::FinetuneArgs {
+        algo: native::cli::finetune::FinetuneAlgo::Pearl,
         model: Some(checkpoint_path(&full_dir)),
         env: Some("ant-dir".into()),
         tasks: None,
@@ -314,7 +314,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         "{err:#}"
     );
     // The authors' procedure is MACAW's: asked of PEARL, an error that says so.
-    let authors = native::train::tools::FinetuneArgs {
+    let authors = native::cli::finetune::FinetuneArgs {
         env: None,
         procedure: native::train::finetune::Procedure::Authors,
         ..args

@@ -5,9 +5,9 @@
 
 pub mod agent;
 pub mod agent_bench;
-pub mod cli;
 pub mod collect;
 pub mod collect_env;
+pub mod commands;
 pub mod durable;
 pub mod expert;
 pub mod format;

@@ -21,7 +21,6 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use burn::backend::Autodiff;
-use clap::Args;
 use macaw_core::batch::TaskBuffer;
 use macaw_core::Cpu;
 use rand::seq::index::sample;
@@ -32,6 +31,7 @@ use serde::{Deserialize, Serialize};
 use super::agent::context_rows;
 use super::encoder::ContextSpec;
 use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
+use crate::cli::pearl_train::PearlTrainArgs;
 use crate::data::durable::{self, open_sealed, seal_bytes};
 use crate::data::format::{select_buffer, write_atomic};
 use crate::envs::EnvName;
@@ -438,50 +438,6 @@ fn plots(
         &format!("z inferred from {eval_batch} transitions"),
         "z = 0 (prior mean)",
     )
-}
-
-/// Arguments of `native pearl-train`.
-#[derive(Args, Debug, Clone)]
-pub struct PearlTrainArgs {
-    /// Task family (default: the --config file's, else cheetah-vel).
-    #[arg(long, value_parser = crate::args::env_name_parser())]
-    pub env: Option<String>,
-    /// Scale (default: `default`; with --config, given explicitly it replaces the file's
-    /// step counts).
-    #[arg(long, value_enum)]
-    pub preset: Option<Preset>,
-    /// Override the number of gradient steps (1 to 100,000,000).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// Override the evaluation interval.
-    #[arg(long)]
-    pub eval_every: Option<u64>,
-    /// Override the tasks per step (the meta-batch).
-    #[arg(long)]
-    pub tasks_per_step: Option<usize>,
-    /// Only these training tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub train_tasks: Option<Vec<usize>>,
-    /// Only these test tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub test_tasks: Option<Vec<usize>>,
-    /// A JSON file with a whole PearlTrainConfig (a run's config.json) to start from; flags
-    /// given on the command line override it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Offline data folder, the same as meta-train's (default: `data`, or the --config
-    /// file's).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Run folder (default: runs/<env>-pearl[-tasks<n>]-seed<seed>).
-    #[arg(long)]
-    pub run: Option<PathBuf>,
-    /// Continue the run in the run folder from its last checkpoint.
-    #[arg(long)]
-    pub resume: bool,
-    /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
-    #[arg(long)]
-    pub seed: Option<u64>,
 }
 
 /// The configuration of a `pearl-train` command line: the `--config` file (or the preset's)

@@ -1,5 +1,6 @@
-//! How `meta-train`'s flags and `--config FILE` make one [`TrainConfig`], which data is
-//! missing and how it is collected, and where the model is exported.
+//! How `meta-train`'s flags ([`MetaTrainArgs`], from the command layer) and `--config FILE`
+//! make one [`TrainConfig`], which data is missing and how it is collected, and where the
+//! model is exported.
 //!
 //! With `--config FILE` the file is the starting point and every flag given on the command
 //! line overrides it: `--seed`, `--data`, `--preset` (its step counts), `--variant` (the
@@ -11,8 +12,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
-use super::{sparse_split, MetaTrainArgs, Preset, TrainConfig, Variant};
-use crate::data::cli::{collect_command, CollectArgs};
+use super::{sparse_split, Preset, TrainConfig, Variant};
+use crate::cli::collect::CollectArgs;
+use crate::cli::meta_train::MetaTrainArgs;
+use crate::data::commands::collect_command;
 use crate::data::format::task_path;
 use crate::envs::EnvName;
 

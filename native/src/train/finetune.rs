@@ -33,7 +33,7 @@ use super::eval::rollout;
 use crate::envs::{self, EnvName};
 
 /// Which online fine-tuning MACAW runs (see the module documentation).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Procedure {
     /// The paper's appendix D.4: outer-loop learning rates, 100 steps per trajectory after

@@ -27,7 +27,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use macaw_core::baseline::FineTuneConfig;
 use macaw_core::batch::{sample_meta_batch_split, TaskBuffer};
@@ -36,6 +35,7 @@ use macaw_core::{model_file, Cpu, MacawConfig, MacawModel};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+use crate::cli::meta_train::MetaTrainArgs;
 use crate::data::durable::{self, DirLock};
 use crate::data::format::{read_task_data_for, task_path, write_atomic, TaskData, Window};
 use crate::envs::EnvName;
@@ -44,7 +44,7 @@ use learner::Learner;
 pub use peers::ScaleOut;
 
 /// Scale of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// Fits this 2-core machine: standard configuration, fewer steps.
@@ -56,7 +56,7 @@ pub enum Preset {
 }
 
 /// Which learner.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Variant {
     /// MACAW as in the paper.
@@ -74,7 +74,7 @@ pub enum Variant {
 }
 
 /// Which part of each buffer adaptation data comes from (the data-quality ablation).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WindowPart {
     /// The first trajectories (the agent's early, poor behaviour).
@@ -112,8 +112,15 @@ impl std::str::FromStr for AdaptWindow {
     /// `first`, `middle` or `last`, optionally with a trajectory count: `last:500`.
     fn from_str(s: &str) -> Result<Self, String> {
         let (part, n) = s.split_once(':').unwrap_or((s, "500"));
-        let part = WindowPart::from_str(part, true)
-            .map_err(|_| format!("`{part}` is not first, middle or last"))?;
+        let part = [
+            ("first", WindowPart::First),
+            ("middle", WindowPart::Middle),
+            ("last", WindowPart::Last),
+        ]
+        .into_iter()
+        .find(|(name, _)| name.eq_ignore_ascii_case(part))
+        .map(|(_, p)| p)
+        .ok_or_else(|| format!("`{part}` is not first, middle or last"))?;
         let trajectories = n
             .parse::<usize>()
             .ok()
@@ -139,7 +146,7 @@ pub fn sparse_split(n: usize) -> Result<(Vec<usize>, Vec<usize>)> {
 }
 
 /// Where meta-steps run. Evaluation, export and data collection always run on the CPU.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum TrainBackend {
     /// The CPU: the host engine of `macaw_core::host` (two threads).
     #[default]
@@ -147,26 +154,6 @@ pub enum TrainBackend {
     /// A GPU through burn-wgpu (Vulkan, Metal or DX12): burn's implementation of the
     /// meta-step. Needs a build with `--features wgpu`.
     Wgpu,
-}
-
-/// Which implementation computes a single process's meta-steps on the CPU.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
-pub enum EngineArg {
-    /// The host engine (`macaw_core::host`): the fastest on one machine.
-    #[default]
-    Host,
-    /// The tensor engine: burn's autodiff, what `--peers`, `--nodes` and `--backend wgpu`
-    /// compute with.
-    Tensor,
-}
-
-impl From<EngineArg> for Engine {
-    fn from(e: EngineArg) -> Self {
-        match e {
-            EngineArg::Host => Engine::Host,
-            EngineArg::Tensor => Engine::Tensor,
-        }
-    }
 }
 
 /// Everything a run needs; written to the run folder as `config.json`. Unknown keys are
@@ -352,115 +339,6 @@ fn metaworld_config(variant: Variant, macaw: &mut MacawConfig, fine_tune: &mut F
         macaw.loss.adv_coef_init = 1e-3;
         macaw.inner.policy_step_size_init = Some(1e-2);
         macaw.inner.value_step_size_init = Some(1e-4);
-    }
-}
-
-/// Arguments of `native meta-train`.
-#[derive(Args, Debug, Clone)]
-pub struct MetaTrainArgs {
-    /// Task family (default: the --config file's, else cheetah-vel).
-    #[arg(long, value_parser = crate::args::env_name_parser())]
-    pub env: Option<String>,
-    /// Scale (default: `default`; with --config, given explicitly it replaces the file's
-    /// step counts).
-    #[arg(long, value_enum)]
-    pub preset: Option<Preset>,
-    /// Learner variant, baselines and ablations (default: `macaw`, or the --config file's).
-    #[arg(long, value_enum)]
-    pub variant: Option<Variant>,
-    /// Override the number of meta-steps (1 to 100,000,000).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// Override the evaluation interval.
-    #[arg(long)]
-    pub eval_every: Option<u64>,
-    /// Only these training tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub train_tasks: Option<Vec<usize>>,
-    /// Only these test tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub test_tasks: Option<Vec<usize>>,
-    /// The task-sparsity ablation on Cheetah-Vel (appendix D.3): 20, 10, 5 or 3 training
-    /// tasks, the others for testing.
-    #[arg(long)]
-    pub sparsity: Option<usize>,
-    /// Adaptation data from a window of each buffer, the data-quality ablation:
-    /// `first`, `middle` or `last`, optionally `:N` trajectories (default 500).
-    #[arg(long)]
-    pub adapt_window: Option<AdaptWindow>,
-    /// A JSON file with a whole TrainConfig (a run's config.json) to start from; flags
-    /// given on the command line override it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Offline data folder (default: `data`, or the --config file's).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Run folder (default: runs/<env>-<variant>-seed<seed>).
-    #[arg(long)]
-    pub run: Option<PathBuf>,
-    /// Continue the run in the run folder from its last checkpoint.
-    #[arg(long)]
-    pub resume: bool,
-    /// Output folder: the final model and its batches (default: <run>/export; a folder
-    /// that already holds a model.safetensors is refused).
-    #[arg(long, alias = "export")]
-    pub out: Option<PathBuf>,
-    /// Stop with an error instead of collecting missing offline data first.
-    #[arg(long)]
-    pub no_collect: bool,
-    /// Where meta-steps run: `cpu`, or `wgpu` for a GPU (a build with `--features wgpu`).
-    /// A run may be resumed on the other backend; the results then differ in rounding.
-    #[arg(long, value_enum, default_value = "cpu")]
-    pub backend: TrainBackend,
-    /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// On the CPU in one process: `host` (the fastest) or `tensor` (burn's autodiff, what
-    /// --peers, --nodes and --backend wgpu compute with). The two differ in f32 rounding.
-    #[arg(long, value_enum, default_value = "host")]
-    pub engine: EngineArg,
-    /// Data-parallel meta-training: this many peers (threads) in this process split each
-    /// meta-step's tasks, the tensor engine computes each share and burn-collective sums the
-    /// meta-gradient (a build with `--features collective`; README, "Past one machine").
-    #[arg(long, default_value_t = 1)]
-    pub peers: usize,
-    /// Processes of a data-parallel run, on one machine or several, each with `--peers`
-    /// peers and the same configuration and data.
-    #[arg(long, default_value_t = 1)]
-    pub nodes: u32,
-    /// This process's number in 0..--nodes. Node 0 serves the coordinator and alone writes
-    /// the run folder; the other nodes write nothing.
-    #[arg(long, default_value_t = 0)]
-    pub node: u32,
-    /// With --nodes: HOST:PORT of the coordinator, served by node 0, the same on every node.
-    #[arg(long)]
-    pub coordinator: Option<String>,
-    /// With --nodes: HOST:PORT at which the other nodes reach this node.
-    #[arg(long)]
-    pub node_address: Option<String>,
-    /// Seconds a peer waits for the others (a meta-step, node 0's evaluations) before the
-    /// run stops (1 to 86,400).
-    #[arg(long, default_value_t = 300)]
-    pub peer_timeout: u64,
-}
-
-impl MetaTrainArgs {
-    /// The peers and nodes these flags ask for.
-    pub fn scale_out(&self) -> Result<ScaleOut> {
-        if !(1..=86_400).contains(&self.peer_timeout) {
-            bail!(
-                "--peer-timeout must be in 1..=86400 seconds, got {}",
-                self.peer_timeout
-            );
-        }
-        Ok(ScaleOut {
-            peers: self.peers,
-            nodes: self.nodes,
-            node: self.node,
-            coordinator: self.coordinator.clone(),
-            node_address: self.node_address.clone(),
-            timeout: std::time::Duration::from_secs(self.peer_timeout),
-        })
     }
 }
 

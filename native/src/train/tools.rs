@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use clap::Args;
 use macaw_core::baseline::FineTuneConfig;
 use macaw_core::batch::read_batch_file;
 use macaw_core::tensor_file::TensorFile;
@@ -15,7 +14,11 @@ use macaw_core::{model_file, Cpu, MacawModel};
 use super::eval::{self, EvalOptions};
 use super::finetune::{fine_tune_tasks, FineTuneOnline};
 use super::learner::Learner;
-use super::{load_buffers, AdaptWindow, TrainConfig};
+use super::{load_buffers, TrainConfig};
+use crate::cli::conformance::ConformanceArgs;
+use crate::cli::eval::EvalArgs;
+use crate::cli::export::ExportArgs;
+use crate::cli::finetune::{FinetuneAlgo, FinetuneArgs};
 use crate::data::format::{read_task_data_for, task_path, write_atomic};
 use crate::envs::EnvName;
 
@@ -41,52 +44,6 @@ fn model_env(model: &MacawModel<Cpu>, asked: Option<&str>) -> Result<EnvName> {
         );
     }
     Ok(env)
-}
-
-/// Arguments of `native eval`.
-#[derive(Args, Debug, Clone)]
-pub struct EvalArgs {
-    /// Model file (from `meta-train` or `export`; default: the standard run's export
-    /// runs/cheetah-vel-macaw-seed0/export/model.safetensors when it exists, else the
-    /// committed models/cheetah-vel/model.safetensors). The model used is printed.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Task family (default: the model's).
-    #[arg(long, value_parser = crate::args::env_name_parser())]
-    pub env: Option<String>,
-    /// Tasks (comma separated; default: the family's test split).
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Option<Vec<usize>>,
-    /// Rollouts per task, each adapted on a fresh draw of `--batch-size` transitions (1 to
-    /// 10,000).
-    #[arg(long, default_value_t = 10)]
-    pub rollouts: usize,
-    /// Transitions per adaptation batch (1 to 1,048,576).
-    #[arg(long, default_value_t = 256)]
-    pub batch_size: usize,
-    /// Offline data folder to draw adaptation batches from.
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
-    /// Adapt on the exported batch files `<DIR>/task-<k>.safetensors` instead (one batch per
-    /// task, the same for every rollout).
-    #[arg(long)]
-    pub batches: Option<PathBuf>,
-    /// Draw adaptation data from a window of each buffer (`first|middle|last[:N]`).
-    #[arg(long)]
-    pub adapt_window: Option<AdaptWindow>,
-    /// Output folder: the first adapted and unadapted rollout of every task, as
-    /// `<DIR>/<env>-task<k>-adapted.json` and `-unadapted.json` (the demos replay them).
-    #[arg(long, alias = "record")]
-    pub out: Option<PathBuf>,
-    /// Replace rollout files already in the output folder.
-    #[arg(long)]
-    pub force: bool,
-    /// Print the result as JSON.
-    #[arg(long)]
-    pub json: bool,
-    /// Seed of the adaptation draws and the rollouts' resets.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
 }
 
 /// The model `eval` and `finetune` use without `--model` for family `env`: the standard
@@ -270,20 +227,6 @@ fn batch_as_buffer(batch: &macaw_core::HostBatch) -> macaw_core::TaskBuffer {
     }
 }
 
-/// Arguments of `native export`.
-#[derive(Args, Debug, Clone)]
-pub struct ExportArgs {
-    /// Run folder (holds `config.json` and `checkpoint.safetensors`).
-    #[arg(long)]
-    pub run: PathBuf,
-    /// Output folder (default: <run>/export).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Replace a model already in the output folder.
-    #[arg(long)]
-    pub force: bool,
-}
-
 /// `native export`: the model of a run's last checkpoint and one adaptation batch per test
 /// task.
 pub fn export_command(a: &ExportArgs) -> Result<()> {
@@ -311,23 +254,6 @@ pub fn export_command(a: &ExportArgs) -> Result<()> {
         out.display()
     );
     Ok(())
-}
-
-/// Arguments of `native conformance`.
-#[derive(Args, Debug, Clone)]
-pub struct ConformanceArgs {
-    /// Model file.
-    #[arg(long)]
-    pub model: PathBuf,
-    /// Batch file (`inner.*` and `outer.*` tensors, `[T, N, ...]`).
-    #[arg(long)]
-    pub batch: PathBuf,
-    /// Output file: meta-gradient, adapted parameters and losses.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Replace the output file if it exists.
-    #[arg(long)]
-    pub force: bool,
 }
 
 /// `native conformance`.
@@ -387,67 +313,12 @@ pub fn check_conformance_batch(bytes: &[u8], obs_dim: usize, act_dim: usize) -> 
     Ok(())
 }
 
-/// Arguments of `native finetune`.
-#[derive(Args, Debug, Clone)]
-pub struct FinetuneArgs {
-    /// Which learner fine-tunes: MACAW (its outer-loop losses) or PEARL (its SAC steps).
-    #[arg(long, value_enum, default_value = "macaw")]
-    pub algo: FinetuneAlgo,
-    /// MACAW: a model file (default: the export of `meta-train --env cheetah-vel-ood`,
-    /// runs/cheetah-vel-ood-macaw-seed0/export/model.safetensors, when it exists, else the
-    /// committed models/cheetah-vel-ood/model.safetensors); PEARL: a run's checkpoint.bin
-    /// (default: that of `pearl-train --env cheetah-vel-ood`). The model used is printed.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Task family (default: the model's; for PEARL, the run's config.json beside the
-    /// checkpoint).
-    #[arg(long, value_parser = crate::args::env_name_parser())]
-    pub env: Option<String>,
-    /// Tasks (default: the family's test split).
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Option<Vec<usize>>,
-    /// Report the return after these numbers of extra environment steps (the last is the
-    /// budget); the paper reports 0, 20000 and 200000.
-    #[arg(long, value_delimiter = ',', default_value = "0,20000")]
-    pub report_at: Vec<u64>,
-    /// Deterministic rollouts per reported return (1 to 10,000).
-    #[arg(long, default_value_t = 10)]
-    pub eval_rollouts: usize,
-    /// Offline data folder.
-    #[arg(long, default_value = "data")]
-    pub data: PathBuf,
-    /// Output file: the curves as CSV (task, extra_steps, return).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Replace the output file if it exists.
-    #[arg(long)]
-    pub force: bool,
-    /// Seed of the offline batch, exploration and updates.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// MACAW's procedure: `appendix` (the paper's D.4: outer-loop learning rates, 100 steps
-    /// per trajectory after 5 trajectories) or `authors` (the authors' code: Adam 1e-5 for
-    /// both networks, 100 value and 200 policy steps per trajectory after 25 rounds of
-    /// burn-in, only online transitions sampled).
-    #[arg(long, value_enum, default_value = "appendix")]
-    pub procedure: super::finetune::Procedure,
-}
-
 /// One row of the fine-tuning CSV.
 #[derive(serde::Serialize)]
 struct CurveRow {
     task: usize,
     extra_steps: u64,
     ret: f64,
-}
-
-/// The learner `finetune` continues.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum FinetuneAlgo {
-    /// MACAW: adaptation, then the outer-loop losses online (appendix D.4).
-    Macaw,
-    /// Offline PEARL+FT: inference, then PEARL's steps online.
-    Pearl,
 }
 
 /// What `finetune` continues: a MACAW model, or a PEARL checkpoint's bytes.

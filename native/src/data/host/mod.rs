@@ -32,7 +32,7 @@ pub use sac::HostSac;
 pub use td3::HostTd3;
 
 /// Which implementation of the agents a collection runs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CollectorEngine {
     /// The host engine: hand-written passes over host memory, both cores on each update.

@@ -1,37 +1,23 @@
-//! The `collect`, `data info` and `data import-hdf5` subcommands (called from main.rs).
+//! What the `collect`, `data info` and `data import-hdf5` subcommands do (their arguments
+//! are in the command layer, [`crate::cli::collect`] and [`crate::cli::data`]).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::Duration;
 
-use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use super::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions};
 use super::format::{read_task_data, TaskData};
 use super::host::CollectorEngine;
 use super::DataError;
+use crate::cli::collect::{AlgoArg, CollectArgs, ModeArg, Preset};
 use crate::envs::EnvName;
 
 /// Cheetah-Vel task whose goal is 1.5 (v = 0.075 (i + 1)).
 pub const CHECK_TASK: usize = 19;
 /// Return a learned single-task policy must reach in the learning check.
 pub const CHECK_RETURN: f64 = -60.0;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Preset {
-    /// This repository's budget: finishes on a 2-core machine (see native/README.md).
-    Default,
-    /// The paper's sizes: per-task agents, 2.5M steps (Cheetah), 2M (Ant), 1M (Walker), 5M
-    /// (Meta-World, SAC).
-    Paper,
-    /// The settings measured here to give buffers that run from random to competent on every
-    /// test task (native/README.md, "Competent data"): Cheetah-Dir per-task agents of 100,000
-    /// steps, Ant-Dir one conditioned agent of 16,000 steps per task, Walker-Params one
-    /// conditioned agent of 12,000 steps per task (best trajectories 319-592 per 200 steps on
-    /// the test tasks: one short of 350). Other families have none yet.
-    Competent,
-}
 
 /// The mode and steps per task of `--preset competent` for a family, where one was measured.
 pub fn competent(env: EnvName) -> Option<(Mode, u64)> {
@@ -41,152 +27,6 @@ pub fn competent(env: EnvName) -> Option<(Mode, u64)> {
         EnvName::WalkerParams => Some((Mode::Conditioned, 12_000)),
         _ => None,
     }
-}
-
-#[derive(Args, Debug, Clone)]
-pub struct CollectArgs {
-    /// Task family to collect data for.
-    #[arg(long, value_parser = crate::args::env_parser())]
-    pub env: EnvName,
-    /// Comma-separated task ids (default: all tasks of the family).
-    #[arg(long, value_delimiter = ',')]
-    pub tasks: Option<Vec<usize>>,
-    /// Environment steps per task (default: from the preset; at least 1, and all tasks'
-    /// steps times --updates-per-step below 2^24).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// One agent per task, or one task-conditioned agent for all (default: from the preset).
-    #[arg(long, value_enum)]
-    pub mode: Option<ModeArg>,
-    /// The agent (default: the paper's choice, TD3 for Cheetah-Vel, SAC otherwise).
-    #[arg(long, value_enum)]
-    pub algo: Option<AlgoArg>,
-    /// Data folder: files go to `<out>/<env>/task-<k>.safetensors`.
-    #[arg(long, default_value = "data")]
-    pub out: PathBuf,
-    /// Seed of the agents, the environments' resets and the random actions.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Per-task mode: run this many tasks at once, each in its own process (1 to 1,024).
-    #[arg(long, default_value_t = 1)]
-    pub jobs: usize,
-    /// Continue interrupted runs from their checkpoints; task files that already exist
-    /// are kept and only the other tasks are collected.
-    #[arg(long)]
-    pub resume: bool,
-    /// Replace existing task files (without it, an existing
-    /// `<out>/<env>/task-<k>.safetensors` is an error).
-    #[arg(long)]
-    pub force: bool,
-    /// Budget: this repository's (fits a 2-core machine) or the paper's.
-    #[arg(long, value_enum, default_value_t = Preset::Default)]
-    pub preset: Preset,
-    /// Uniform random actions for this many first steps of each agent.
-    #[arg(long)]
-    pub random_steps: Option<u64>,
-    /// Gradient updates per environment step.
-    #[arg(long)]
-    pub updates_per_step: Option<u32>,
-    /// Adam learning rate of the agent (default: SAC 3e-4, TD3 3e-4; the paper's TD3
-    /// table says 1e-3).
-    #[arg(long)]
-    pub lr: Option<f64>,
-    /// Checkpoint every this many episodes.
-    #[arg(long)]
-    pub checkpoint_every: Option<u64>,
-    /// The agents' implementation: the host engine (both cores on each update) or burn's
-    /// autodiff (the reference it is tested against). The data differ in f32 rounding.
-    #[arg(long, value_enum, default_value_t = CollectorEngine::Host)]
-    pub engine: CollectorEngine,
-    /// The learning check: one agent on Cheetah-Vel goal 1.5 (task 19), 100k steps unless
-    /// --steps says otherwise, deterministic evaluations every 5k steps; fails unless the
-    /// final 200-step return is at least -60.
-    #[arg(long)]
-    pub single_task_check: bool,
-    /// Evaluate the deterministic policy every this many steps (first task of the run).
-    #[arg(long, default_value_t = 0)]
-    pub eval_every: u64,
-    /// No progress bar (write progress lines to this file instead); used by --jobs.
-    #[arg(long, hide = true)]
-    pub progress_file: Option<PathBuf>,
-}
-
-impl CollectArgs {
-    /// The arguments of `collect --env ENV --out OUT` with every other flag at its default.
-    pub fn new(env: EnvName, out: PathBuf) -> Self {
-        Self {
-            env,
-            tasks: None,
-            steps: None,
-            mode: None,
-            algo: None,
-            out,
-            seed: 0,
-            jobs: 1,
-            resume: false,
-            force: false,
-            preset: Preset::Default,
-            random_steps: None,
-            updates_per_step: None,
-            lr: None,
-            checkpoint_every: None,
-            engine: CollectorEngine::Host,
-            single_task_check: false,
-            eval_every: 0,
-            progress_file: None,
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ModeArg {
-    /// One agent per task (the paper).
-    PerTask,
-    /// One agent for all tasks, its observation extended by the task parameters.
-    Conditioned,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum AlgoArg {
-    /// Soft actor-critic.
-    Sac,
-    /// Twin delayed DDPG.
-    Td3,
-}
-
-#[derive(Subcommand, Debug)]
-pub enum DataCommand {
-    /// Summary of a task file or of a folder of them: sizes, return per trajectory over time.
-    Info {
-        /// A task file, or a folder of them (`data/<env>`).
-        path: PathBuf,
-        /// Also the data's quality per task: the mean return of uniform random actions
-        /// (10 simulated episodes, MuJoCo families), the best and the top-10 % trajectory
-        /// returns of the buffer.
-        #[arg(long)]
-        quality: bool,
-        /// With --quality: print the quality rows as JSON instead of the tables.
-        #[arg(long, requires = "quality")]
-        json: bool,
-    },
-    /// Import one of the MACAW authors' HDF5 buffers as `<out>/<env>/task-<task>.safetensors`.
-    #[cfg(feature = "hdf5")]
-    ImportHdf5 {
-        /// The task family the buffer belongs to.
-        #[arg(long, value_parser = crate::args::env_parser())]
-        env: EnvName,
-        /// This project's task id the buffer belongs to.
-        #[arg(long)]
-        task: usize,
-        /// The authors' buffer file (.hdf5).
-        input: PathBuf,
-        /// Data folder: the file goes to `<out>/<env>/task-<task>.safetensors`.
-        #[arg(long, default_value = "data")]
-        out: PathBuf,
-        /// Replace an existing task file (without it, one is an error).
-        #[arg(long)]
-        force: bool,
-    },
 }
 
 /// Default steps per task of each preset and mode.
@@ -625,32 +465,24 @@ fn collect_parallel(
     }
 }
 
-/// `native data ...`; `models_dir` holds the MJCF files the quality check simulates.
-pub fn data_command(models_dir: &Path, cmd: &DataCommand) -> Result<(), DataError> {
-    match cmd {
-        DataCommand::Info {
-            path,
-            quality,
-            json,
-        } => info(models_dir, path, *quality, *json),
-        #[cfg(feature = "hdf5")]
-        DataCommand::ImportHdf5 {
-            env,
-            task,
-            input,
-            out,
-            force,
-        } => {
-            let existing = super::format::task_path(out, *env, *task);
-            if existing.exists() && !force {
-                return Err(DataError::Config(format!(
-                    "{} already exists: pass --force to replace it, or choose another --out",
-                    existing.display()
-                )));
-            }
-            super::hdf5_import::import_command(input, *env, *task, out)
-        }
+/// `native data import-hdf5`: one of the MACAW authors' HDF5 buffers as
+/// `<out>/<env>/task-<task>.safetensors`; an existing task file is replaced only if `force`.
+#[cfg(feature = "hdf5")]
+pub fn import_hdf5(
+    input: &Path,
+    env: EnvName,
+    task: usize,
+    out: &Path,
+    force: bool,
+) -> Result<(), DataError> {
+    let existing = super::format::task_path(out, env, task);
+    if existing.exists() && !force {
+        return Err(DataError::Config(format!(
+            "{} already exists: pass --force to replace it, or choose another --out",
+            existing.display()
+        )));
     }
+    super::hdf5_import::import_command(input, env, task, out)
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -690,7 +522,10 @@ pub fn info_lines(files: &[(PathBuf, TaskData)]) -> Vec<String> {
     lines
 }
 
-fn info(models_dir: &Path, path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
+/// `native data info`: the summary of a task file or of a folder of them, with `quality`
+/// also the data's quality per task (`models_dir` holds the MJCF files it simulates), with
+/// `json` the quality rows as JSON.
+pub fn info(models_dir: &Path, path: &Path, quality: bool, json: bool) -> Result<(), DataError> {
     let mut paths = Vec::new();
     if path.is_dir() {
         let rd = std::fs::read_dir(path).map_err(|source| DataError::Io {
