@@ -7,95 +7,72 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use macaw_core::meta::Engine;
 
-use super::values::env_name_parser;
-use crate::train::{AdaptWindow, Preset, ScaleOut, TrainBackend, Variant};
+use super::train_run::TrainRunArgs;
+use crate::train::{AdaptWindow, ScaleOut, TrainBackend, Variant};
 
-/// Arguments of `native meta-train`.
+/// Arguments of `native meta-train` (the shared run arguments in [`TrainRunArgs`]; the
+/// display orders interleave them with this command's own, see [`super::train_run`]).
 #[derive(Args, Debug, Clone)]
+#[command(
+    mut_arg("steps", |a| a.help("Override the number of meta-steps (1 to 100,000,000)")),
+    mut_arg("config", |a| a.help(
+        "A JSON file with a whole TrainConfig (a run's config.json) to start from; flags \
+         given on the command line override it"
+    )),
+    mut_arg("run", |a| a.help("Run folder (default: runs/<env>-<variant>-seed<seed>)")),
+)]
 pub struct MetaTrainArgs {
-    /// Task family (default: the --config file's, else cheetah-vel).
-    #[arg(long, value_parser = env_name_parser())]
-    pub env: Option<String>,
-    /// Scale (default: `default`; with --config, given explicitly it replaces the file's
-    /// step counts).
-    #[arg(long, value_enum)]
-    pub preset: Option<Preset>,
+    /// The arguments `pearl-train` has too.
+    #[command(flatten)]
+    pub common: TrainRunArgs,
     /// Learner variant, baselines and ablations (default: `macaw`, or the --config file's).
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, display_order = 20)]
     pub variant: Option<Variant>,
-    /// Override the number of meta-steps (1 to 100,000,000).
-    #[arg(long)]
-    pub steps: Option<u64>,
-    /// Override the evaluation interval.
-    #[arg(long)]
-    pub eval_every: Option<u64>,
-    /// Only these training tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub train_tasks: Option<Vec<usize>>,
-    /// Only these test tasks (comma separated).
-    #[arg(long, value_delimiter = ',')]
-    pub test_tasks: Option<Vec<usize>>,
     /// The task-sparsity ablation on Cheetah-Vel (appendix D.3): 20, 10, 5 or 3 training
     /// tasks, the others for testing.
-    #[arg(long)]
+    #[arg(long, display_order = 80)]
     pub sparsity: Option<usize>,
     /// Adaptation data from a window of each buffer, the data-quality ablation:
     /// `first`, `middle` or `last`, optionally `:N` trajectories (default 500).
-    #[arg(long)]
+    #[arg(long, display_order = 85)]
     pub adapt_window: Option<AdaptWindow>,
-    /// A JSON file with a whole TrainConfig (a run's config.json) to start from; flags
-    /// given on the command line override it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Offline data folder (default: `data`, or the --config file's).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Run folder (default: runs/<env>-<variant>-seed<seed>).
-    #[arg(long)]
-    pub run: Option<PathBuf>,
-    /// Continue the run in the run folder from its last checkpoint.
-    #[arg(long)]
-    pub resume: bool,
     /// Output folder: the final model and its batches (default: <run>/export; a folder
     /// that already holds a model.safetensors is refused).
-    #[arg(long, alias = "export")]
+    #[arg(long, alias = "export", display_order = 130)]
     pub out: Option<PathBuf>,
     /// Stop with an error instead of collecting missing offline data first.
-    #[arg(long)]
+    #[arg(long, display_order = 140)]
     pub no_collect: bool,
     /// Where meta-steps run: `cpu`, or `wgpu` for a GPU (a build with `--features wgpu`).
     /// A run may be resumed on the other backend; the results then differ in rounding.
-    #[arg(long, value_enum, default_value = "cpu")]
+    #[arg(long, value_enum, default_value = "cpu", display_order = 150)]
     pub backend: TrainBackend,
-    /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
-    #[arg(long)]
-    pub seed: Option<u64>,
     /// On the CPU in one process: `host` (the fastest) or `tensor` (burn's autodiff, what
     /// --peers, --nodes and --backend wgpu compute with). The two differ in f32 rounding.
-    #[arg(long, value_enum, default_value = "host")]
+    #[arg(long, value_enum, default_value = "host", display_order = 170)]
     pub engine: EngineArg,
     /// Data-parallel meta-training: this many peers (threads) in this process split each
     /// meta-step's tasks, the tensor engine computes each share and burn-collective sums the
     /// meta-gradient (a build with `--features collective`; README, "Past one machine").
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, display_order = 180)]
     pub peers: usize,
     /// Processes of a data-parallel run, on one machine or several, each with `--peers`
     /// peers and the same configuration and data.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, display_order = 190)]
     pub nodes: u32,
     /// This process's number in 0..--nodes. Node 0 serves the coordinator and alone writes
     /// the run folder; the other nodes write nothing.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, display_order = 200)]
     pub node: u32,
     /// With --nodes: HOST:PORT of the coordinator, served by node 0, the same on every node.
-    #[arg(long)]
+    #[arg(long, display_order = 210)]
     pub coordinator: Option<String>,
     /// With --nodes: HOST:PORT at which the other nodes reach this node.
-    #[arg(long)]
+    #[arg(long, display_order = 220)]
     pub node_address: Option<String>,
     /// Seconds a peer waits for the others (a meta-step, node 0's evaluations) before the
     /// run stops (1 to 86,400).
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, display_order = 230)]
     pub peer_timeout: u64,
 }
 

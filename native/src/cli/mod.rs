@@ -4,7 +4,8 @@
 //!
 //! One file per subcommand, each with its arguments (`*Args`) and its `run`:
 //! [`env_info`], [`rollout`], [`replay`], [`bench_envs`], [`bench_agents`],
-//! [`bench_metaworld`], [`collect`], [`data`], [`meta_train`], [`pearl_train`], [`eval`], [`export`], [`conformance`], [`finetune`],
+//! [`bench_metaworld`], [`collect`], [`data`], [`meta_train`], [`pearl_train`] (the two
+//! share [`train_run::TrainRunArgs`]), [`eval`], [`export`], [`conformance`], [`finetune`],
 //! [`fewshot`], [`report`], [`fewshot_generate`]. [`values`] holds the value parsers and the
 //! clap value enums of library types.
 
@@ -25,6 +26,7 @@ pub mod pearl_train;
 pub mod replay;
 pub mod report;
 pub mod rollout;
+pub mod train_run;
 pub mod values;
 
 use std::path::PathBuf;
@@ -168,6 +170,76 @@ mod tests {
         // The walk reached the subcommands' own flags.
         let collect = cmd.find_subcommand("collect").expect("collect");
         assert!(collect.get_arguments().any(|a| a.get_id() == "env"));
+    }
+
+    /// The long flags of a subcommand in the order its help lists them.
+    fn flags_in_help_order(sub: &str) -> Vec<String> {
+        let mut cmd = Cli::command();
+        cmd.build();
+        let sub = cmd.find_subcommand(sub).expect("subcommand");
+        let mut args: Vec<_> = sub
+            .get_arguments()
+            .filter(|a| !a.is_hide_set() && a.get_id() != "help")
+            .collect();
+        args.sort_by_key(|a| (a.get_display_order(), a.get_long().unwrap_or_default()));
+        args.iter()
+            .map(|a| a.get_long().unwrap_or_default().to_string())
+            .collect()
+    }
+
+    /// `meta-train` and `pearl-train` list their shared run flags ([`super::train_run`])
+    /// interleaved with their own, in the order their help always had.
+    #[test]
+    fn training_flags_keep_their_order() {
+        let strings = |v: &[&str]| v.iter().map(|f| f.to_string()).collect::<Vec<_>>();
+        assert_eq!(
+            flags_in_help_order("meta-train"),
+            strings(&[
+                "env",
+                "models-dir",
+                "preset",
+                "variant",
+                "steps",
+                "eval-every",
+                "train-tasks",
+                "test-tasks",
+                "sparsity",
+                "adapt-window",
+                "config",
+                "data",
+                "run",
+                "resume",
+                "out",
+                "no-collect",
+                "backend",
+                "seed",
+                "engine",
+                "peers",
+                "nodes",
+                "node",
+                "coordinator",
+                "node-address",
+                "peer-timeout",
+            ])
+        );
+        assert_eq!(
+            flags_in_help_order("pearl-train"),
+            strings(&[
+                "env",
+                "models-dir",
+                "preset",
+                "steps",
+                "eval-every",
+                "tasks-per-step",
+                "train-tasks",
+                "test-tasks",
+                "config",
+                "data",
+                "run",
+                "resume",
+                "seed",
+            ])
+        );
     }
 
     /// `--env` lists the task families in the help of the commands that take one.

@@ -444,8 +444,8 @@ fn plots(
 /// with every flag given on the command line on top; the family is the file's.
 pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
     let parse = |n: &str| n.parse::<EnvName>().map_err(|e| anyhow::anyhow!("{e}"));
-    let asked_env = args.env.as_deref().map(parse).transpose()?;
-    let mut config = match &args.config {
+    let asked_env = args.common.env.as_deref().map(parse).transpose()?;
+    let mut config = match &args.common.config {
         Some(path) => {
             let mut config: PearlTrainConfig = serde_json::from_slice(
                 &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
@@ -458,39 +458,39 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
                     path.display()
                 );
             }
-            if let Some(preset) = args.preset {
+            if let Some(preset) = args.common.preset {
                 let p = PearlTrainConfig::new(file_env, preset, PathBuf::new(), 0);
                 config.steps = p.steps;
                 config.eval_every = p.eval_every;
                 config.checkpoint_every = p.checkpoint_every;
                 config.log_every = p.log_every;
             }
-            if let Some(d) = &args.data {
+            if let Some(d) = &args.common.data {
                 config.data_dir = d.clone();
             }
-            if let Some(s) = args.seed {
+            if let Some(s) = args.common.seed {
                 config.seed = s;
             }
             config
         }
         None => PearlTrainConfig::new(
             asked_env.unwrap_or(EnvName::CheetahVel),
-            args.preset.unwrap_or(Preset::Default),
-            args.data.clone().unwrap_or_else(|| "data".into()),
-            args.seed.unwrap_or(0),
+            args.common.preset.unwrap_or(Preset::Default),
+            args.common.data.clone().unwrap_or_else(|| "data".into()),
+            args.common.seed.unwrap_or(0),
         ),
     };
-    if let Some(s) = args.steps {
+    if let Some(s) = args.common.steps {
         config.steps = s;
     }
-    if let Some(e) = args.eval_every {
+    if let Some(e) = args.common.eval_every {
         config.eval_every = e;
     }
-    if let Some(t) = &args.train_tasks {
+    if let Some(t) = &args.common.train_tasks {
         config.train_tasks = t.clone();
         config.pearl.tasks_per_step = config.pearl.tasks_per_step.min(t.len());
     }
-    if let Some(t) = &args.test_tasks {
+    if let Some(t) = &args.common.test_tasks {
         config.test_tasks = t.clone();
     }
     if let Some(t) = args.tasks_per_step {
@@ -504,10 +504,11 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
 pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
     let config = resolve(args)?;
     let run_dir = args
+        .common
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
-    let out = run(&config, &run_dir, models_dir, args.resume, false)?;
+    let out = run(&config, &run_dir, models_dir, args.common.resume, false)?;
     let last = &out.last;
     println!(
         "step {}: mean test return with z inferred from {} transitions {:.1}, with z = 0 {:.1}{} ({} rollouts per task); run folder {}",

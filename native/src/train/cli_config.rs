@@ -35,8 +35,8 @@ pub fn read_config_file(path: &Path) -> Result<TrainConfig> {
 
 /// The configuration of a `meta-train` command line, validated.
 pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
-    let asked_env = args.env.as_deref().map(parse_env).transpose()?;
-    let mut config = match &args.config {
+    let asked_env = args.common.env.as_deref().map(parse_env).transpose()?;
+    let mut config = match &args.common.config {
         Some(path) => {
             let mut config = read_config_file(path)?;
             let file_env = config.env_name()?;
@@ -46,7 +46,7 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
                     path.display()
                 );
             }
-            if let Some(preset) = args.preset {
+            if let Some(preset) = args.common.preset {
                 let p = TrainConfig::new(file_env, preset, config.variant, PathBuf::new(), 0);
                 config.steps = p.steps;
                 config.eval_every = p.eval_every;
@@ -64,36 +64,36 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
                 config.macaw = v.macaw;
                 config.fine_tune = v.fine_tune;
             }
-            if let Some(d) = &args.data {
+            if let Some(d) = &args.common.data {
                 config.data_dir = d.clone();
             }
-            if let Some(s) = args.seed {
+            if let Some(s) = args.common.seed {
                 config.seed = s;
             }
             config
         }
         None => TrainConfig::new(
             asked_env.unwrap_or(DEFAULT_ENV),
-            args.preset.unwrap_or(Preset::Default),
+            args.common.preset.unwrap_or(Preset::Default),
             args.variant.unwrap_or(Variant::Macaw),
-            args.data.clone().unwrap_or_else(|| "data".into()),
-            args.seed.unwrap_or(0),
+            args.common.data.clone().unwrap_or_else(|| "data".into()),
+            args.common.seed.unwrap_or(0),
         ),
     };
     let env = config.env_name()?;
-    if let Some(s) = args.steps {
+    if let Some(s) = args.common.steps {
         config.steps = s;
     }
-    if let Some(e) = args.eval_every {
+    if let Some(e) = args.common.eval_every {
         config.eval_every = e;
     }
-    if let Some(t) = &args.train_tasks {
+    if let Some(t) = &args.common.train_tasks {
         config.train_tasks = t.clone();
     }
-    if let Some(t) = &args.test_tasks {
+    if let Some(t) = &args.common.test_tasks {
         config.test_tasks = t.clone();
     }
-    if args.train_tasks.is_some() || args.test_tasks.is_some() {
+    if args.common.train_tasks.is_some() || args.common.test_tasks.is_some() {
         let (train, test) = (config.train_tasks.clone(), config.test_tasks.clone());
         config = config.with_tasks(train, test);
     }

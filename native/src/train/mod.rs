@@ -1071,6 +1071,7 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         cli_config::collect_missing(models_dir, &config, &missing)?;
     }
     let run_dir = args
+        .common
         .run
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
@@ -1083,7 +1084,7 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         &config,
         &run_dir,
         models_dir,
-        args.resume,
+        args.common.resume,
         !scale.is_leader(),
         args.backend,
         args.engine.into(),
