@@ -2,9 +2,9 @@
 //! of MACAW (Cheetah-Dir, Cheetah-Vel, Ant-Dir, Walker-Params) and Meta-World ML45
 //! ([`envs`]), rollout recording ([`record`]), offline data ([`data`]), meta-training and the
 //! tools around a model ([`train`]), Offline PEARL ([`pearl`]), few-shot classification
-//! ([`fewshot`]), the benchmarks ([`bench`]) and the results report ([`report`]). The
-//! binary's command layer is [`cli`]: the arguments of every subcommand and the thin
-//! functions that run them on these modules. See native/README.md.
+//! ([`fewshot`]), the benchmarks ([`bench`](mod@bench)) and the results report
+//! ([`report`]). The binary's command layer is [`cli`]: the arguments of every subcommand
+//! and the thin functions that run them on these modules. See native/README.md.
 
 pub mod bench;
 pub mod cli;
