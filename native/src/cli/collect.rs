@@ -19,7 +19,8 @@ pub enum Preset {
     /// (Meta-World, SAC).
     Paper,
     /// The settings measured here to give buffers that run from random to competent on every
-    /// test task (native/README.md, "Competent data"): Cheetah-Dir per-task agents of 100,000
+    /// test task (native/README.md, "Competent data"): Cheetah-Vel one conditioned agent of
+    /// 16,000 steps per goal, Cheetah-Dir per-task agents of 100,000
     /// steps, Ant-Dir one conditioned agent of 16,000 steps per task, Walker-Params one
     /// conditioned agent of 12,000 steps per task (best trajectories 319-592 per 200 steps on
     /// the test tasks: one short of 350). Other families have none yet.

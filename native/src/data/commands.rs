@@ -22,6 +22,7 @@ pub const CHECK_RETURN: f64 = -60.0;
 /// The mode and steps per task of `--preset competent` for a family, where one was measured.
 pub fn competent(env: EnvName) -> Option<(Mode, u64)> {
     match env {
+        EnvName::CheetahVel => Some((Mode::Conditioned, 16_000)),
         EnvName::CheetahDir => Some((Mode::PerTask, 100_000)),
         EnvName::AntDir => Some((Mode::Conditioned, 16_000)),
         EnvName::WalkerParams => Some((Mode::Conditioned, 12_000)),
@@ -61,7 +62,7 @@ pub fn run_configs(a: &CollectArgs) -> Result<Vec<RunConfig>, DataError> {
     if a.preset == Preset::Competent && measured.is_none() {
         return Err(DataError::Config(format!(
             "--preset competent has no measured settings for {env} yet (there are for \
-             cheetah-dir, ant-dir and walker-params): give --steps and --mode instead"
+             cheetah-vel, cheetah-dir, ant-dir and walker-params): give --steps and --mode instead"
         )));
     }
     let mut mode = match (a.mode, a.preset) {
@@ -671,10 +672,15 @@ mod tests {
             .all(|c| (c.mode, c.steps_per_task) == (Mode::PerTask, 100_000)));
         let walker = configs(EnvName::WalkerParams, Preset::Competent).unwrap();
         assert_eq!(walker[0].steps_per_task, 12_000);
-        let err = configs(EnvName::CheetahVel, Preset::Competent).unwrap_err();
+        let vel = configs(EnvName::CheetahVel, Preset::Competent).unwrap();
+        assert_eq!(
+            (vel.len(), vel[0].mode, vel[0].steps_per_task),
+            (1, Mode::Conditioned, 16_000)
+        );
+        let err = configs(EnvName::MetaWorldMl45, Preset::Competent).unwrap_err();
         assert!(
             err.to_string()
-                .contains("no measured settings for cheetah-vel"),
+                .contains("no measured settings for metaworld-ml45"),
             "{err}"
         );
         assert_eq!(
