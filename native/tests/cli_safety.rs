@@ -438,6 +438,25 @@ fn every_out_flag_refuses_to_replace_what_is_there() {
 }
 
 #[test]
+fn a_data_preset_chooses_its_own_data_folder() {
+    let resolve = |a: &[&str]| native::train::cli_config::resolve(&parse(a)).unwrap();
+    assert_eq!(
+        resolve(&["--env", "ant-dir"]).data_dir,
+        PathBuf::from("data")
+    );
+    let competent = resolve(&["--env", "ant-dir", "--data-preset", "competent"]);
+    assert_eq!(competent.data_dir, PathBuf::from("data/competent"));
+    let given = resolve(&["--data-preset", "competent", "--data", "mine"]);
+    assert_eq!(given.data_dir, PathBuf::from("mine"));
+    // The preset changes where the data is, not how the run trains.
+    let default = resolve(&["--env", "ant-dir"]);
+    assert_eq!(
+        serde_json::to_value(&competent.macaw).unwrap(),
+        serde_json::to_value(&default.macaw).unwrap()
+    );
+}
+
+#[test]
 fn meta_train_exports_into_its_run_folder_and_survives_plot_failures() {
     let dir = tmp("safety-train");
     let data = dir.join("data");

@@ -43,6 +43,11 @@ pub struct MetaTrainArgs {
     /// Stop with an error instead of collecting missing offline data first.
     #[arg(long, display_order = 140)]
     pub no_collect: bool,
+    /// The data to train on: missing tasks are collected with `collect --preset <PRESET>`;
+    /// without --data, `competent` and `paper` data live in `data/<preset>/`, apart from the
+    /// default data in `data/`.
+    #[arg(long, value_enum, default_value = "default", display_order = 145)]
+    pub data_preset: crate::cli::collect::Preset,
     /// Where meta-steps run: `cpu`, or `wgpu` for a GPU (a build with `--features wgpu`).
     /// A run may be resumed on the other backend; the results then differ in rounding.
     #[arg(long, value_enum, default_value = "cpu", display_order = 150)]

@@ -211,6 +211,7 @@ mod tests {
                 "resume",
                 "out",
                 "no-collect",
+                "data-preset",
                 "backend",
                 "seed",
                 "engine",

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 
 use super::{sparse_split, Preset, TrainConfig, Variant};
-use crate::cli::collect::CollectArgs;
+use crate::cli::collect::{CollectArgs, Preset as CollectPreset};
 use crate::cli::meta_train::MetaTrainArgs;
 use crate::data::commands::collect_command;
 use crate::data::format::task_path;
@@ -76,7 +76,10 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
             asked_env.unwrap_or(DEFAULT_ENV),
             args.common.preset.unwrap_or(Preset::Default),
             args.variant.unwrap_or(Variant::Macaw),
-            args.common.data.clone().unwrap_or_else(|| "data".into()),
+            args.common
+                .data
+                .clone()
+                .unwrap_or_else(|| default_data_dir(args.data_preset)),
             args.common.seed.unwrap_or(0),
         ),
     };
@@ -129,13 +132,33 @@ pub fn missing_tasks(config: &TrainConfig) -> Result<Vec<usize>> {
     Ok(missing)
 }
 
-/// Collects the data of `missing` with the default budget (`collect --env <data env> --tasks
-/// <missing> --out <data> --seed <seed> --resume`): existing files are kept, so only the
-/// missing tasks are collected.
-pub fn collect_missing(models_dir: &Path, config: &TrainConfig, missing: &[usize]) -> Result<()> {
+/// Where `meta-train` looks for data of `preset` without `--data`: `data/` for the default
+/// budget, `data/<preset>/` for the others.
+pub fn default_data_dir(preset: CollectPreset) -> PathBuf {
+    match preset {
+        CollectPreset::Default => "data".into(),
+        CollectPreset::Competent => "data/competent".into(),
+        CollectPreset::Paper => "data/paper".into(),
+    }
+}
+
+/// Collects the data of `missing` with the budget of `preset` (`collect --env <data env>
+/// --preset <preset> --tasks <missing> --out <data> --seed <seed> --resume`): existing files
+/// are kept, so only the missing tasks are collected.
+pub fn collect_missing(
+    models_dir: &Path,
+    config: &TrainConfig,
+    missing: &[usize],
+    preset: CollectPreset,
+) -> Result<()> {
     let env = config.env_name()?;
+    let budget = match preset {
+        CollectPreset::Default => "the default budget",
+        CollectPreset::Competent => "collect --preset competent",
+        CollectPreset::Paper => "collect --preset paper",
+    };
     eprintln!(
-        "no offline data for {} of the tasks in {} ({}): collecting them first (the default budget)",
+        "no offline data for {} of the tasks in {} ({}): collecting them first ({budget})",
         missing.len(),
         config.data_dir.display(),
         missing
@@ -148,6 +171,7 @@ pub fn collect_missing(models_dir: &Path, config: &TrainConfig, missing: &[usize
     args.tasks = Some(missing.to_vec());
     args.seed = config.seed;
     args.resume = true;
+    args.preset = preset;
     collect_command(models_dir, &args)?;
     Ok(())
 }

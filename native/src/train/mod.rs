@@ -1068,7 +1068,7 @@ pub fn command(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         );
     }
     if !missing.is_empty() && !args.no_collect {
-        cli_config::collect_missing(models_dir, &config, &missing)?;
+        cli_config::collect_missing(models_dir, &config, &missing, args.data_preset)?;
     }
     let run_dir = args
         .common
