@@ -46,6 +46,9 @@ cargo fmt --all -- --check
 step "cargo clippy (warnings denied)"
 cargo clippy --workspace --all-targets -- -D warnings
 
+step "cargo doc (warnings denied)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
+
 step "scripts/setup-vulkan.sh (software Vulkan driver for the GPU backend's tests)"
 scripts/setup-vulkan.sh
 

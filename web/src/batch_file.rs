@@ -2,7 +2,7 @@
 //! fetch a batch as one file. Two layouts are read:
 //!
 //! - a single task: `obs` `[n, obs]`, `actions` `[n, act]`, `mc_return` `[n]`,
-//!   `terminal_obs` `[n, obs]`, `terminal_discount` `[n]` (what [`write`] produces);
+//!   `terminal_obs` `[n, obs]`, `terminal_discount` `[n]` (what [`write()`] produces);
 //! - a conformance batch file of `macaw_core::conformance` (`inner.obs` `[T, n, obs]`, ...):
 //!   the inner batch of task `task`.
 //!

@@ -12,7 +12,7 @@ pub struct ExportArgs {
     /// Run folder (holds `config.json` and `checkpoint.safetensors`).
     #[arg(long)]
     pub run: PathBuf,
-    /// Output folder (default: <run>/export).
+    /// Output folder (default: `<run>/export`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Replace a model already in the output folder.

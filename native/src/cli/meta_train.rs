@@ -36,7 +36,7 @@ pub struct MetaTrainArgs {
     /// `first`, `middle` or `last`, optionally `:N` trajectories (default 500).
     #[arg(long, display_order = 85)]
     pub adapt_window: Option<AdaptWindow>,
-    /// Output folder: the final model and its batches (default: <run>/export; a folder
+    /// Output folder: the final model and its batches (default: `<run>/export`; a folder
     /// that already holds a model.safetensors is refused).
     #[arg(long, alias = "export", display_order = 130)]
     pub out: Option<PathBuf>,

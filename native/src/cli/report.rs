@@ -21,7 +21,7 @@ pub struct ReportArgs {
     /// Fail when the README's table differs from the generated one.
     #[arg(long, conflicts_with = "write")]
     pub check: bool,
-    /// Rewrite the README's table and results/figures/<family>.png.
+    /// Rewrite the README's table and `results/figures/<family>.png`.
     #[arg(long)]
     pub write: bool,
 }

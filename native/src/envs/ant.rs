@@ -8,7 +8,7 @@
 //!   frame, which for the Ant's torso sphere is also its centre of mass) over the step / dt.
 //!   `cfrc_ext` (all bodies, 6 each) is filled by `mj_rnePostConstraint` after every step;
 //!   without that call MuJoCo 2+ leaves it at zero.
-//! - Terminates when the state is not finite or the torso z (qpos[2]) leaves [0.2, 1.0].
+//! - Terminates when the state is not finite or the torso z (`qpos[2]`) leaves [0.2, 1.0].
 //! - Reset noise (gym's Ant): qpos + U(-0.1, 0.1) (all 15 entries, as gym does, quaternion
 //!   included), qvel + 0.1 N(0, 1).
 //! - 50 tasks: directions t_i ~ U(0, 2 pi) drawn in order from a ChaCha8 generator seeded

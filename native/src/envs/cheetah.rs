@@ -4,7 +4,7 @@
 //! - Observation (20): qpos[1..9] (8, all but the x position), qvel (9), and the torso's
 //!   position as gym's `get_body_com("torso")` returns it (`data.xpos` of the torso body,
 //!   i.e. the body frame origin, which gym calls the centre of mass) (3).
-//! - v_x = (qpos[0] after - qpos[0] before) / dt.
+//! - v_x = (`qpos[0]` after - `qpos[0]` before) / dt.
 //! - Cheetah-Dir: reward d * v_x - 0.05 |a|^2, d = +1 (task 0) or -1 (task 1); train = test.
 //! - Cheetah-Vel: reward -|v_x - v_goal| - 0.05 |a|^2, 40 goals v_i = 0.075 (i + 1);
 //!   test tasks {2, 7, 15, 23, 26}, train = the other 35.

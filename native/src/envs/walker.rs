@@ -3,9 +3,9 @@
 //! timing of the `rand_param_envs` commit the reference pins: a 200-step episode is 3.2 s).
 //!
 //! - Observation (17): qpos[1..9] (8) and clip(qvel, -10, 10) (9).
-//! - Reward: (x_after - x_before) / dt + 1 - 0.001 |a|^2, x = qpos[0].
-//! - Terminates unless 0.8 < height < 2 and -1 < angle < 1 (height = qpos[1],
-//!   angle = qpos[2]).
+//! - Reward: (x_after - x_before) / dt + 1 - 0.001 |a|^2, x = `qpos[0]`.
+//! - Terminates unless 0.8 < height < 2 and -1 < angle < 1 (height = `qpos[1]`,
+//!   angle = `qpos[2]`).
 //! - Reset noise: qpos and qvel + U(-0.005, 0.005).
 //! - 50 tasks; each multiplies, element-wise, the base model's body mass (per body) and
 //!   body inertia (per element) by 1.5^U(-3, 3), dof damping (per dof) by 1.3^U(-3, 3) and
