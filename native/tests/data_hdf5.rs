@@ -305,6 +305,16 @@ fn cli_writes_the_task_file_atomically_and_fails_cleanly() {
         .map(|e| e.unwrap().file_name())
         .collect();
     assert_eq!(names, ["task-3.safetensors"]);
+    // A second import of the task is refused without --force, and leaves the file alone.
+    let before = std::fs::read(&file).unwrap();
+    let out = run(&path, "walker-params");
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("task-3.safetensors already exists: pass --force"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), before);
     // A bad import writes nothing and says why in one line.
     let out = run(&path, "cheetah-vel");
     assert_eq!(out.status.code(), Some(1));

@@ -476,13 +476,8 @@ pub fn import_hdf5(
     out: &Path,
     force: bool,
 ) -> Result<(), DataError> {
-    let existing = super::format::task_path(out, env, task);
-    if existing.exists() && !force {
-        return Err(DataError::Config(format!(
-            "{} already exists: pass --force to replace it, or choose another --out",
-            existing.display()
-        )));
-    }
+    crate::output::check_fresh([super::format::task_path(out, env, task)], force)
+        .map_err(|e| DataError::Config(e.to_string()))?;
     super::hdf5_import::import_command(input, env, task, out)
 }
 
