@@ -147,18 +147,6 @@ export class HalfCheetah {
   }
 }
 
-// The two families on one model each (the page shares one HalfCheetah and sets its family).
-export class CheetahVel extends HalfCheetah {
-  constructor(mujoco, xml) {
-    super(mujoco, xml, VEL);
-  }
-}
-export class CheetahDir extends HalfCheetah {
-  constructor(mujoco, xml) {
-    super(mujoco, xml, DIR);
-  }
-}
-
 // Runs `episodes` episodes of `steps` steps with the policy's actions plus Gaussian noise of
 // standard deviation `noise`, recording what MacawPolicy.adaptEpisodes takes.
 export function collect(env, policy, { episodes, steps, noise, random, onStep }) {

@@ -21,6 +21,7 @@
 // collected in `window.macaw` for the end-to-end test.
 import * as wasm from './pkg/macaw_web.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
+import * as cheetahEnv from './cheetah.js';
 
 const ROOT = new URL('../../', import.meta.url);
 const params = new URLSearchParams(location.search);
@@ -29,25 +30,25 @@ const params = new URLSearchParams(location.search);
 // What `native meta-train` / `native export` writes for a family: models/<family>/model.safetensors
 // and models/<family>/batches/task-<k>.safetensors for every test task (Cheetah-Dir: its two
 // tasks, which are also its training tasks).
+// Name, task count and test tasks come from the environment (cheetah.js); the page adds
+// where the files are and which task it opens on.
+const family = (id, page) => ({
+  name: cheetahEnv.FAMILIES[id].name,
+  tasks: cheetahEnv.FAMILIES[id].numTasks,
+  testTasks: cheetahEnv.FAMILIES[id].testTasks,
+  model: `models/${id}/model.safetensors`,
+  batches: `models/${id}/batches`,
+  ...page,
+});
 const FAMILIES = {
-  'cheetah-vel': {
-    name: 'Cheetah-Vel',
-    model: 'models/cheetah-vel/model.safetensors',
-    batches: 'models/cheetah-vel/batches',
-    tasks: 40,
-    testTasks: [2, 7, 15, 23, 26], // as cheetah.js VEL.testTasks, known before it loads
+  'cheetah-vel': family('cheetah-vel', {
     landingTask: 23, // the task the page opens on (where it has a batch)
     formTask: 15, // the model form's batch
-  },
-  'cheetah-dir': {
-    name: 'Cheetah-Dir',
-    model: 'models/cheetah-dir/model.safetensors',
-    batches: 'models/cheetah-dir/batches',
-    tasks: 2,
-    testTasks: [0, 1], // as cheetah.js DIR.testTasks
+  }),
+  'cheetah-dir': family('cheetah-dir', {
     landingTask: 1, // backward: the meta-policy runs forward (web/README.md)
     formTask: 1,
-  },
+  }),
 };
 const CHEETAH = {
   xml: 'models/mjcf/half_cheetah.xml',
@@ -382,9 +383,9 @@ const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
 function setupCheetah() {
   cheetahSetup ??= (async () => {
     const t0 = performance.now();
-    const [{ default: loadMujoco }, env, render, plots] = await Promise.all([
+    const env = cheetahEnv;
+    const [{ default: loadMujoco }, render, plots] = await Promise.all([
       import('@mujoco/mujoco'),
-      import('./cheetah.js'),
       import('./render.js'),
       import('./plot.js'),
     ]);
