@@ -103,6 +103,12 @@ fn chosen_model(asked: Option<&Path>, env: &str) -> PathBuf {
     }
 }
 
+/// Where `eval --out DIR` writes the first `kind` (`adapted` or `unadapted`) rollout of
+/// `task`: `DIR/<env>-task<k>-<kind>.json`, the names the demos pair.
+fn recording_path(dir: &Path, env: EnvName, task: usize, kind: &str) -> PathBuf {
+    dir.join(format!("{env}-task{task}-{kind}.json"))
+}
+
 /// `native eval`.
 pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
     crate::limits::count_usize("--rollouts", a.rollouts, crate::limits::MAX_ROLLOUTS)?;
@@ -119,8 +125,8 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
     }
     if let Some(dir) = &a.out {
         crate::output::check_fresh(
-            tasks.iter().flat_map(|t| {
-                ["adapted", "unadapted"].map(|kind| dir.join(format!("{env}-task{t}-{kind}.json")))
+            tasks.iter().flat_map(|&t| {
+                ["adapted", "unadapted"].map(|kind| recording_path(dir, env, t, kind))
             }),
             a.force,
         )?;
@@ -176,8 +182,7 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for r in &recordings {
             for (kind, rollout) in [("adapted", &r.adapted), ("unadapted", &r.unadapted)] {
-                let path = dir.join(format!("{env}-task{}-{kind}.json", r.task));
-                rollout.save(&path)?;
+                rollout.save(&recording_path(dir, env, r.task, kind))?;
             }
         }
     }
