@@ -143,6 +143,36 @@ fn sizes_beyond_the_limits_are_clear_errors() {
         ),
         (
             vec![
+                "eval",
+                "--model",
+                concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../models/cheetah-vel/model.safetensors"
+                ),
+                "--tasks",
+                "2,7",
+                "--adapt-on-tasks",
+                "3",
+            ],
+            "--adapt-on-tasks names 1 tasks for the 2 tasks evaluated (2,7)",
+        ),
+        (
+            vec![
+                "eval",
+                "--model",
+                concat!(
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/../models/cheetah-vel/model.safetensors"
+                ),
+                "--tasks",
+                "2",
+                "--adapt-on-tasks",
+                "99",
+            ],
+            "99",
+        ),
+        (
+            vec![
                 "collect",
                 "--env",
                 "cheetah-vel",

@@ -7,7 +7,8 @@ use macaw_core::batch::Trajectory;
 use macaw_core::tensor_file::TensorFile;
 use native::data::format::{parse_task_data, task_data_bytes, write_atomic};
 use native::data::{
-    read_task_data, read_task_data_for, write_task_data, DataError, DataMeta, TaskData, Window,
+    read_task_data, read_task_data_for, read_task_file, write_task_data, DataError, DataMeta,
+    TaskData, Window,
 };
 use native::EnvName;
 
@@ -198,6 +199,14 @@ fn bad_input_gives_typed_errors() {
                 ..
             }
         ),
+        "{e}"
+    );
+    // A file of another task under this task's name.
+    let own = d.meta.task;
+    assert!(read_task_file(&path, EnvName::CheetahVel, own).is_ok());
+    let e = read_task_file(&path, EnvName::CheetahVel, own + 1).unwrap_err();
+    assert!(
+        matches!(e, DataError::TaskMismatch { expected, found, .. } if expected == own + 1 && found == own),
         "{e}"
     );
     // A missing file.

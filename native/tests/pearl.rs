@@ -80,6 +80,48 @@ fn held_out_return(family: &PointGoal, all: &[TaskBuffer], agent: &PearlAgent, b
     sum / tasks.len() as f32
 }
 
+/// The mean action gap ([`native::pearl::learner::PearlStats::action_gap`]) of the last 20
+/// of `steps` steps with `bc_weight`.
+fn late_action_gap(family: &PointGoal, all: &[TaskBuffer], steps: u64, bc_weight: f64) -> f64 {
+    let cfg = PearlConfig {
+        bc_weight,
+        ..config()
+    };
+    let train: Vec<TaskBuffer> = family
+        .train_tasks()
+        .iter()
+        .map(|&t| all[t].clone())
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut learner =
+        PearlLearner::<PearlBackend>::new(cfg.clone(), SPEC, &mut rng, &Default::default())
+            .unwrap();
+    let mut late = Vec::new();
+    for step in 0..steps {
+        let mut rng = step_rng(0, step);
+        let batch = sample_batch(&cfg, &SPEC, &train, false, &mut rng).unwrap();
+        let stats = learner.step(&batch, &mut rng).unwrap();
+        assert!(stats.is_finite() && stats.action_gap >= 0.0, "{stats:?}");
+        if step + 20 >= steps {
+            late.push(stats.action_gap);
+        }
+    }
+    late.iter().sum::<f64>() / late.len() as f64
+}
+
+#[test]
+fn a_behaviour_cloning_term_keeps_the_policy_near_the_data() {
+    let family = PointGoal::default();
+    let all = buffers(&family);
+    let plain = late_action_gap(&family, &all, 300, 0.0);
+    let cloned = late_action_gap(&family, &all, 300, 10.0);
+    // Measured: 0.359 against 0.479 (the behaviour's own noise bounds how near it gets).
+    assert!(
+        cloned + 0.06 < plain,
+        "with bc_weight 10 the policy should sit nearer the data's actions: gap {cloned:.4} against {plain:.4} without"
+    );
+}
+
 #[test]
 fn offline_pearl_beats_a_z_free_policy_on_held_out_goals() {
     let family = PointGoal::default();

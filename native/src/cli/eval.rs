@@ -37,6 +37,11 @@ pub struct EvalArgs {
     /// task, the same for every rollout).
     #[arg(long)]
     pub batches: Option<PathBuf>,
+    /// Adapt each of `--tasks` on the offline data of the task at the same place in this
+    /// list instead of its own (comma separated, as many as `--tasks`): a control that
+    /// shows how much of the adapted return comes from the task's own data.
+    #[arg(long, value_delimiter = ',')]
+    pub adapt_on_tasks: Option<Vec<usize>>,
     /// Draw adaptation data from a window of each buffer (`first|middle|last[:N]`).
     #[arg(long)]
     pub adapt_window: Option<AdaptWindow>,

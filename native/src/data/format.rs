@@ -330,6 +330,20 @@ pub fn read_task_data_for(path: &Path, env: EnvName) -> Result<TaskData, DataErr
     Ok(data)
 }
 
+/// Reads the data file of `task` of `env` ([`read_task_data_for`]) and checks that the file
+/// holds that task's data, so a file renamed or copied to another task's name is refused.
+pub fn read_task_file(path: &Path, env: EnvName, task: usize) -> Result<TaskData, DataError> {
+    let data = read_task_data_for(path, env)?;
+    if data.meta.task != task {
+        return Err(DataError::TaskMismatch {
+            path: path.to_path_buf(),
+            expected: task,
+            found: data.meta.task,
+        });
+    }
+    Ok(data)
+}
+
 /// Parses and checks the bytes of a task file (`path` only names it in errors).
 pub fn parse_task_data(path: &Path, bytes: &[u8]) -> Result<TaskData, DataError> {
     let p = || path.to_path_buf();

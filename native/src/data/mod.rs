@@ -22,7 +22,9 @@ pub mod td3;
 use std::path::PathBuf;
 
 pub use collect::{Algo, Mode, RunConfig};
-pub use format::{read_task_data, read_task_data_for, write_task_data, DataMeta, TaskData, Window};
+pub use format::{
+    read_task_data, read_task_data_for, read_task_file, write_task_data, DataMeta, TaskData, Window,
+};
 
 use crate::envs::{EnvError, EnvName};
 
@@ -67,6 +69,12 @@ pub enum DataError {
         path: PathBuf,
         expected: EnvName,
         found: String,
+    },
+    #[error("{path}: data of task {found}, expected task {expected} (a renamed or copied file?)")]
+    TaskMismatch {
+        path: PathBuf,
+        expected: usize,
+        found: usize,
     },
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },

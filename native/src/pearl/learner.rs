@@ -54,6 +54,12 @@ pub struct PearlConfig {
     pub batch_size: usize,
     /// Whether the next observation is part of a context transition (PEARL's default: no).
     pub next_obs_in_context: bool,
+    /// Weight of a behaviour-cloning term in the policy loss: `bc_weight` times the mean
+    /// squared distance of the deterministic action from the data's ([`PearlStats::action_gap`]).
+    /// 0, Offline PEARL as the paper runs it; positive only as a diagnostic ablation that
+    /// keeps the policy near the actions the critics were trained on.
+    #[serde(default)]
+    pub bc_weight: f64,
 }
 
 impl Default for PearlConfig {
@@ -72,6 +78,7 @@ impl Default for PearlConfig {
             context_size: 256,
             batch_size: 256,
             next_obs_in_context: false,
+            bc_weight: 0.0,
         }
     }
 }
@@ -105,6 +112,7 @@ impl PearlConfig {
             ("gamma", self.gamma),
             ("tau", self.tau),
             ("policy_reg", self.policy_reg),
+            ("bc_weight", self.bc_weight),
         ] {
             if !v.is_finite() || v < 0.0 {
                 return bad(format!(
@@ -124,6 +132,7 @@ impl PearlConfig {
                 field::gamma("pearl.gamma", self.gamma)?;
                 field::unit("pearl.tau", self.tau)?;
                 field::non_negative("pearl.policy_reg", self.policy_reg)?;
+                field::non_negative("pearl.bc_weight", self.bc_weight)?;
                 field::count("pearl.tasks_per_step", self.tasks_per_step, 10_000)?;
                 field::count("pearl.context_size", self.context_size, MAX_BATCH)?;
                 field::count("pearl.batch_size", self.batch_size, MAX_BATCH)?;
@@ -172,14 +181,39 @@ pub struct PearlStats {
     pub policy_loss: f64,
     /// KL(posterior || prior), mean over the step's tasks.
     pub kl: f64,
+    /// Mean of min(Q1, Q2) at the data's actions (before this step's update).
+    #[serde(default)]
+    pub q_data: f64,
+    /// Mean of min(Q1, Q2) at fresh actions of the policy (after the critics' update). Far
+    /// above `q_data` on data whose actions are near the best, while the policy returns less
+    /// than the data, it is the critics extrapolating to actions the data lack.
+    #[serde(default)]
+    pub q_policy: f64,
+    /// Mean log-density of the policy's fresh actions.
+    #[serde(default)]
+    pub log_pi: f64,
+    /// Mean squared distance, per action dimension, of the policy's deterministic action
+    /// (the tanh of its mean, what the evaluation runs) from the data's action at the same
+    /// state: how far the policy has moved from what the critics were trained on.
+    #[serde(default)]
+    pub action_gap: f64,
 }
 
 impl PearlStats {
     /// Whether every loss is finite.
     pub fn is_finite(&self) -> bool {
-        [self.q_loss, self.v_loss, self.policy_loss, self.kl]
-            .iter()
-            .all(|v| v.is_finite())
+        [
+            self.q_loss,
+            self.v_loss,
+            self.policy_loss,
+            self.kl,
+            self.q_data,
+            self.q_policy,
+            self.log_pi,
+            self.action_gap,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
     }
 }
 
@@ -319,9 +353,11 @@ impl<B: AutodiffBackend> PearlLearner<B> {
             cfg.reward_scale,
             cfg.gamma,
         );
+        let actions_data = actions.clone().detach();
         let (q1, q2) = self
             .critics
             .forward(Tensor::cat(vec![obs.clone(), z_rows], 1), actions);
+        let q_data = q1.clone().min_pair(q2.clone()).detach().mean();
         let q_loss = (q1 - y.clone()).square().mean() + (q2 - y).square().mean();
         let mut grads = (q_loss.clone() + kl.clone().mul_scalar(cfg.kl_weight)).backward();
         let critic_grads = GradientsParams::from_module(&mut grads, &self.critics);
@@ -338,6 +374,8 @@ impl<B: AutodiffBackend> PearlLearner<B> {
         let out = self.policy.forward(obs_z.clone());
         let mean = out.clone().narrow(1, 0, ad);
         let log_std = out.clone().narrow(1, ad, ad).clamp(-20.0, 2.0);
+        let gap = (mean.clone().tanh() - actions_data).square().mean();
+        let action_gap = gap.clone().detach();
         let eps = tensor2::<B>(normals(rows * ad, 1.0, rng), ad, dev);
         let (a_new, log_pi) = squashed_sample(out, eps, ad);
         // The critics only pass gradients on to the action here: without their own weight
@@ -349,7 +387,15 @@ impl<B: AutodiffBackend> PearlLearner<B> {
             .mean();
         let regulariser =
             (mean.square().mean() + log_std.square().mean()).mul_scalar(cfg.policy_reg);
-        let policy_loss = (log_pi - q1_new.min_pair(q2_new)).mean() + regulariser;
+        let q_new = q1_new.min_pair(q2_new);
+        let (q_policy, log_pi_mean) = (
+            q_new.clone().detach().mean(),
+            log_pi.clone().detach().mean(),
+        );
+        let mut policy_loss = (log_pi - q_new).mean() + regulariser;
+        if cfg.bc_weight > 0.0 {
+            policy_loss = policy_loss + gap.mul_scalar(cfg.bc_weight);
+        }
         let mut grads = (v_loss.clone() + policy_loss.clone()).backward();
         let value_grads = GradientsParams::from_module(&mut grads, &self.value);
         let policy_grads = GradientsParams::from_module(&mut grads, &self.policy);
@@ -369,6 +415,10 @@ impl<B: AutodiffBackend> PearlLearner<B> {
             v_loss: scalar(v_loss),
             policy_loss: scalar(policy_loss),
             kl: scalar(kl) / t as f64,
+            q_data: scalar(q_data),
+            q_policy: scalar(q_policy),
+            log_pi: scalar(log_pi_mean),
+            action_gap: scalar(action_gap),
         })
     }
 

@@ -241,6 +241,19 @@ pub struct PearlStepRow {
     pub policy_loss: f64,
     /// KL of the posterior to the prior, mean over the step's tasks.
     pub kl: f64,
+    /// Mean min(Q1, Q2) at the data's actions ([`PearlStats::q_data`]); absent (0) in logs
+    /// written before this column existed.
+    #[serde(default)]
+    pub q_data: f64,
+    /// Mean min(Q1, Q2) at the policy's actions ([`PearlStats::q_policy`]).
+    #[serde(default)]
+    pub q_policy: f64,
+    /// Mean log-density of the policy's actions.
+    #[serde(default)]
+    pub log_pi: f64,
+    /// The policy's distance from the data's actions ([`PearlStats::action_gap`]).
+    #[serde(default)]
+    pub action_gap: f64,
     /// Wall-clock seconds of training since the run started, summed over its processes.
     pub seconds: f64,
 }
@@ -357,6 +370,10 @@ pub fn run(
                 v_loss: stats.v_loss,
                 policy_loss: stats.policy_loss,
                 kl: stats.kl,
+                q_data: stats.q_data,
+                q_policy: stats.q_policy,
+                log_pi: stats.log_pi,
+                action_gap: stats.action_gap,
                 seconds: seconds0 + t0.elapsed().as_secs_f64(),
             });
         }
@@ -364,13 +381,15 @@ pub fn run(
             let r = row(&learner, &evaluate(&learner, 1)?);
             if plain_log {
                 eprintln!(
-                    "step {done}/{}: test return after inference {:.1}, prior z {:.1}{}; Q loss {:.3}, KL {:.3}; {:.2} steps/s",
+                    "step {done}/{}: test return after inference {:.1}, prior z {:.1}{}; Q loss {:.3}, KL {:.3}, Q at the data's actions {:.1}, at the policy's {:.1}; {:.2} steps/s",
                     config.steps,
                     r.adapted,
                     r.unadapted,
                     r.success_note(),
                     stats.q_loss,
                     stats.kl,
+                    stats.q_data,
+                    stats.q_policy,
                     (done - start) as f64 / t0.elapsed().as_secs_f64()
                 );
             }
@@ -428,6 +447,16 @@ fn plots(
                 series("Q (sum of both)", steps, step, |r| r.q_loss),
                 series("V", steps, step, |r| r.v_loss),
                 series("KL", steps, step, |r| r.kl),
+            ],
+        )?;
+        line_chart(
+            &run_dir.join("q-values.png"),
+            "PEARL critics: min(Q1, Q2)",
+            "step",
+            "Q",
+            &[
+                series("at the data's actions", steps, step, |r| r.q_data),
+                series("at the policy's actions", steps, step, |r| r.q_policy),
             ],
         )?;
     }

@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cli::meta_train::MetaTrainArgs;
 use crate::data::durable::{self, DirLock};
-use crate::data::format::{read_task_data_for, task_path, write_atomic, TaskData, Window};
+use crate::data::format::{read_task_file, task_path, write_atomic, TaskData, Window};
 use crate::envs::EnvName;
 use crate::plot::{line_chart, Series};
 use learner::Learner;
@@ -433,7 +433,7 @@ pub fn load_task_data(data_dir: &Path, env: EnvName, tasks: &[usize]) -> Result<
                     path.display()
                 );
             }
-            Ok(read_task_data_for(&path, env)?)
+            Ok(read_task_file(&path, env, t)?)
         })
         .collect()
 }

@@ -19,7 +19,7 @@ use crate::cli::conformance::ConformanceArgs;
 use crate::cli::eval::EvalArgs;
 use crate::cli::export::ExportArgs;
 use crate::cli::finetune::{FinetuneAlgo, FinetuneArgs};
-use crate::data::format::{read_task_data_for, task_path, write_atomic};
+use crate::data::format::{read_task_file, task_path, write_atomic};
 use crate::envs::EnvName;
 
 /// Reads a model file with a message that names it.
@@ -131,6 +131,33 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
             a.force,
         )?;
     }
+    let sources = match &a.adapt_on_tasks {
+        None => tasks.clone(),
+        Some(_) if a.batches.is_some() => {
+            bail!("--adapt-on-tasks chooses offline data: it does not combine with --batches")
+        }
+        Some(other) if other.len() != tasks.len() => bail!(
+            "--adapt-on-tasks names {} tasks for the {} tasks evaluated ({}): give one per task, in the same order",
+            other.len(),
+            tasks.len(),
+            tasks.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(",")
+        ),
+        Some(other) => {
+            for &t in other {
+                env.check_task(t)?;
+            }
+            eprintln!(
+                "adapting on the data of other tasks: {}",
+                tasks
+                    .iter()
+                    .zip(other)
+                    .map(|(t, o)| format!("{t} on {o}'s"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            other.clone()
+        }
+    };
     let (buffers, rollouts) = match &a.batches {
         Some(dir) => {
             let obs = model.info.obs_dim - model.info.task_one_hot;
@@ -150,12 +177,13 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
             (buffers, 1)
         }
         None => {
-            let data = tasks
+            let data = sources
                 .iter()
                 .map(|&t| {
-                    let d = read_task_data_for(&task_path(&a.data, env, t), env).with_context(
-                        || format!("adaptation data of task {t} (collect it, or pass --batches)"),
-                    )?;
+                    let d =
+                        read_task_file(&task_path(&a.data, env, t), env, t).with_context(|| {
+                            format!("adaptation data of task {t} (collect it, or pass --batches)")
+                        })?;
                     Ok(match a.adapt_window {
                         Some(w) => d.window(w.window()),
                         None => d.buffer,
