@@ -5,11 +5,11 @@ use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
 use crate::batch::HostBatch;
+use crate::error::MacawError;
 use crate::host::{AdaptedThetas, HostModel};
 use crate::layout::ModelLayout;
 use crate::model::MacawModel;
 use crate::nets::PolicyState;
-use crate::MacawError;
 
 /// One dense layer y = x W + b, W row-major `d_in x d_out`.
 #[derive(Clone, Debug, PartialEq)]
@@ -301,10 +301,10 @@ impl<B: Backend> Adapter<B> {
         let adapted = self.adapted(batch)?;
         let info = &self.model.info;
         let mut config = info.config.clone();
-        config.net.layer_kind = crate::LayerKind::Plain;
+        config.net.layer_kind = crate::config::LayerKind::Plain;
         config.net.advantage_head = false;
         let layout = crate::model::layout_for(&config, info.obs_dim, info.act_dim);
-        let mut host = crate::Params::<B>::init(&layout, 0, device).into_host();
+        let mut host = crate::params::Params::<B>::init(&layout, 0, device).into_host();
         let pairs = layout
             .value
             .layers
@@ -316,7 +316,7 @@ impl<B: Backend> Adapter<B> {
             host[spec.w] = theta[..nw].to_vec();
             host[spec.b] = theta[nw..nw + spec.d_out].to_vec();
         }
-        let params = crate::Params::from_host(&layout, &host, device);
+        let params = crate::params::Params::from_host(&layout, &host, device);
         Ok(MacawModel {
             info: crate::model::ModelInfo {
                 config,
@@ -367,7 +367,7 @@ impl<B: Backend> TensorAdapter<B> {
     pub async fn adapt(&self, batch: &HostBatch) -> Result<Actor, MacawError> {
         let model = &self.model;
         check_sizes(model, batch)?;
-        let tasks = crate::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
+        let tasks = crate::batch::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
         let adapted = crate::adapt::adapt_from(
             &model.layout,
             model.config(),

@@ -50,9 +50,9 @@ pub const MAX_FINE_TUNE_STEPS: usize = 1_000_000;
 impl FineTuneConfig {
     /// Checks the numbers: `steps` at most [`MAX_FINE_TUNE_STEPS`] (0 leaves the parameters
     /// as they are), the learning rates finite and non-negative (0 keeps that network fixed).
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         if self.steps > MAX_FINE_TUNE_STEPS {
-            return Err(crate::MacawError::Config(format!(
+            return Err(crate::error::MacawError::Config(format!(
                 "fine_tune.steps must be at most {MAX_FINE_TUNE_STEPS}, got {}",
                 self.steps
             )));
@@ -62,7 +62,7 @@ impl FineTuneConfig {
             ("fine_tune.policy_lr", self.policy_lr),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
-                return Err(crate::MacawError::Config(format!(
+                return Err(crate::error::MacawError::Config(format!(
                     "{name} must be non-negative and finite, got {v}"
                 )));
             }
@@ -217,7 +217,7 @@ pub fn fine_tune<B: Backend>(
     batch: &crate::batch::HostBatch,
     ft: &FineTuneConfig,
     device: &B::Device,
-) -> Result<Params<B>, crate::MacawError> {
+) -> Result<Params<B>, crate::error::MacawError> {
     config.validate()?;
     ft.validate()?;
     let tb = TaskBatch::<B>::from_host(std::slice::from_ref(batch), device)?;
@@ -226,7 +226,7 @@ pub fn fine_tune<B: Backend>(
     for step in 0..ft.steps {
         let loss = learner.step(&tb);
         if !loss.is_finite() {
-            return Err(crate::MacawError::NonFinite(format!(
+            return Err(crate::error::MacawError::NonFinite(format!(
                 "fine-tuning loss is not finite at step {}",
                 step + 1
             )));

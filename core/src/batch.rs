@@ -5,7 +5,7 @@ use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
 use rand::Rng;
 
-use crate::MacawError;
+use crate::error::MacawError;
 
 /// One trajectory as recorded by a behaviour policy.
 #[derive(Clone, Debug, Default)]

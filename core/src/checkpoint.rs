@@ -17,12 +17,12 @@ use std::collections::HashMap;
 use burn::tensor::backend::Backend;
 use serde::{Deserialize, Serialize};
 
+use crate::error::MacawError;
 use crate::meta::MetaLearner;
 use crate::model::{MacawModel, ModelInfo};
 use crate::model_file::{self, ModelFileError};
 use crate::optim::Adam;
 use crate::tensor_file::TensorFile;
-use crate::MacawError;
 
 const KEY: &str = "macaw_checkpoint";
 

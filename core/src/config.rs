@@ -248,7 +248,7 @@ impl MacawConfig {
     /// limits in this module: [`MAX_WIDTH`], [`MAX_HIDDEN_LAYERS`], [`MAX_INNER_STEPS`],
     /// [`MAX_BATCH_SIZE`], [`MAX_TASKS_PER_STEP`]) and the combinations that cannot work.
     /// The error names the field and its value.
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         self.net.validate()?;
         self.loss.validate()?;
         self.inner.validate()?;
@@ -273,12 +273,12 @@ pub const MAX_BATCH_SIZE: usize = 1 << 20;
 /// Most tasks of one meta-step (the paper's are 5 and 10).
 pub const MAX_TASKS_PER_STEP: usize = 1024;
 
-fn config_error(what: impl Into<String>) -> crate::MacawError {
-    crate::MacawError::Config(what.into())
+fn config_error(what: impl Into<String>) -> crate::error::MacawError {
+    crate::error::MacawError::Config(what.into())
 }
 
 /// `v` finite and positive, and a positive normal number as `f32` (the tensors' type).
-fn check_positive(name: &str, v: f64) -> Result<(), crate::MacawError> {
+fn check_positive(name: &str, v: f64) -> Result<(), crate::error::MacawError> {
     if v.is_finite() && v > 0.0 && (v as f32).is_normal() {
         Ok(())
     } else {
@@ -289,7 +289,7 @@ fn check_positive(name: &str, v: f64) -> Result<(), crate::MacawError> {
 }
 
 /// `v` finite, at least 0, and finite as `f32`.
-fn check_non_negative(name: &str, v: f64) -> Result<(), crate::MacawError> {
+fn check_non_negative(name: &str, v: f64) -> Result<(), crate::error::MacawError> {
     if v >= 0.0 && (v as f32).is_finite() {
         Ok(())
     } else {
@@ -306,7 +306,7 @@ fn check_unit(
     lo: f64,
     hi: f64,
     hi_inclusive: bool,
-) -> Result<(), crate::MacawError> {
+) -> Result<(), crate::error::MacawError> {
     let ok = v >= lo && (v < hi || (hi_inclusive && v == hi));
     if ok {
         Ok(())
@@ -319,7 +319,11 @@ fn check_unit(
 }
 
 /// `v` in `1..=max`.
-pub(crate) fn check_count(name: &str, v: usize, max: usize) -> Result<(), crate::MacawError> {
+pub(crate) fn check_count(
+    name: &str,
+    v: usize,
+    max: usize,
+) -> Result<(), crate::error::MacawError> {
     if (1..=max).contains(&v) {
         Ok(())
     } else {
@@ -330,7 +334,7 @@ pub(crate) fn check_count(name: &str, v: usize, max: usize) -> Result<(), crate:
 }
 
 /// A list of hidden widths: at most [`MAX_HIDDEN_LAYERS`] of them, each in `1..=MAX_WIDTH`.
-fn check_widths(name: &str, widths: &[usize]) -> Result<(), crate::MacawError> {
+fn check_widths(name: &str, widths: &[usize]) -> Result<(), crate::error::MacawError> {
     if widths.len() > MAX_HIDDEN_LAYERS {
         return Err(config_error(format!(
             "{name} has {} hidden layers, at most {MAX_HIDDEN_LAYERS} are allowed",
@@ -345,7 +349,7 @@ fn check_widths(name: &str, widths: &[usize]) -> Result<(), crate::MacawError> {
 
 impl NetConfig {
     /// Checks the shapes and initialisation constants (see [`MacawConfig::validate`]).
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         if self.hidden.is_empty() {
             return Err(config_error(
                 "net.hidden must name at least one hidden layer",
@@ -363,7 +367,7 @@ impl NetConfig {
 
 impl LossConfig {
     /// Checks the loss constants (see [`MacawConfig::validate`]).
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
             return Err(config_error(format!(
                 "loss.gamma must be in (0, 1], got {}",
@@ -381,7 +385,7 @@ impl LossConfig {
 
 impl InnerConfig {
     /// Checks the inner loop's numbers (see [`MacawConfig::validate`]).
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         check_count("inner.steps", self.steps, MAX_INNER_STEPS)?;
         check_count("inner.batch_size", self.batch_size, MAX_BATCH_SIZE)?;
         check_positive("inner.step_size_init", self.step_size_init)?;
@@ -398,7 +402,7 @@ impl InnerConfig {
 impl AdamConfig {
     /// Checks Adam's constants: `beta1` and `beta2` in [0, 1), `eps` positive and finite.
     /// `prefix` names the struct in errors (e.g. `outer.adam`).
-    pub fn validate(&self, prefix: &str) -> Result<(), crate::MacawError> {
+    pub fn validate(&self, prefix: &str) -> Result<(), crate::error::MacawError> {
         check_unit(&format!("{prefix}.beta1"), self.beta1, 0.0, 1.0, false)?;
         check_unit(&format!("{prefix}.beta2"), self.beta2, 0.0, 1.0, false)?;
         check_positive(&format!("{prefix}.eps"), self.eps)
@@ -407,7 +411,7 @@ impl AdamConfig {
 
 impl OuterConfig {
     /// Checks the outer loop's numbers (see [`MacawConfig::validate`]).
-    pub fn validate(&self) -> Result<(), crate::MacawError> {
+    pub fn validate(&self) -> Result<(), crate::error::MacawError> {
         check_count(
             "outer.tasks_per_step",
             self.tasks_per_step,
@@ -530,7 +534,10 @@ mod tests {
             match c.validate() {
                 Ok(()) => panic!("case {i} ({needle}) was accepted: {c:?}"),
                 Err(e) => {
-                    assert!(matches!(e, crate::MacawError::Config(_)), "case {i}: {e}");
+                    assert!(
+                        matches!(e, crate::error::MacawError::Config(_)),
+                        "case {i}: {e}"
+                    );
                     assert!(
                         e.to_string().contains(needle),
                         "case {i}: {e} lacks {needle:?}"

@@ -14,13 +14,13 @@ use burn::tensor::{Tensor, TensorData};
 
 use crate::adapt::adapt;
 use crate::batch::TaskBatch;
+use crate::error::MacawError;
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::meta::meta_gradient;
 use crate::model_file;
 use crate::nets::MlpState;
 use crate::params::Params;
 use crate::tensor_file::TensorFile;
-use crate::MacawError;
 
 use crate::batch::BATCH_FIELDS as FIELDS;
 

@@ -13,11 +13,11 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{AdamConfig, LayerKind, MetaGradient, NetConfig};
+use crate::error::MacawError;
 use crate::layout::{inverse_softplus, single_mlp, Group, MlpSpec, TensorSpec};
 use crate::nets::{self, MlpState};
 use crate::optim::Adam;
 use crate::params::{scalar, Params};
-use crate::MacawError;
 
 /// Side of the square images.
 pub const IMAGE_SIDE: usize = 28;
@@ -575,7 +575,7 @@ mod tests {
                 e.to_string().contains(needle),
                 "case {i}: {e} lacks {needle:?}"
             );
-            let learner = FewShotLearner::<crate::Cpu>::try_new(c, 0, &Default::default());
+            let learner = FewShotLearner::<crate::backend::Cpu>::try_new(c, 0, &Default::default());
             assert!(learner.is_err(), "case {i}: try_new accepted it");
         }
     }

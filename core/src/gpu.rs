@@ -9,7 +9,7 @@
 //! burn-wgpu panics when no adapter exists; [`adapter`] asks wgpu first, so callers can stop
 //! with a message that names the problem instead.
 
-use crate::MacawError;
+use crate::error::MacawError;
 
 /// The GPU backend: f32 floats, no fusion.
 pub type Gpu = burn_wgpu::Wgpu<f32, i32, u32>;

@@ -292,7 +292,7 @@ pub fn split_theta<B: Backend>(
 mod tests {
     use burn::tensor::{Tensor, TensorData};
 
-    use crate::CpuAutodiff;
+    use crate::backend::CpuAutodiff;
 
     /// softplus in f64.
     fn softplus_f64(x: f64) -> f64 {

@@ -1,6 +1,6 @@
 //! The names, shapes and roles of every tensor of a MACAW model, derived from the configuration
 //! and the environment's observation and action sizes. Parameters themselves live in a flat
-//! list ([`crate::Params`]) indexed by this layout, so that optimisers, files and
+//! list ([`crate::params::Params`]) indexed by this layout, so that optimisers, files and
 //! finite-difference checks treat every tensor alike.
 
 use crate::config::{LayerKind, NetConfig};

@@ -14,12 +14,12 @@ use burn::tensor::Tensor;
 use crate::adapt::{adapt_policy, adapt_value, advantages};
 use crate::batch::TaskBatch;
 use crate::config::{MacawConfig, MetaGradient};
+use crate::error::MacawError;
 use crate::layout::{Group, ModelLayout};
 use crate::losses;
 use crate::nets::{self, policy_mean, MlpState, PolicyState};
 use crate::optim::Adam;
 use crate::params::{scalar, Params};
-use crate::MacawError;
 
 /// The terms of the meta-objective, each per task (`[T]`).
 #[derive(Clone, Debug)]
@@ -369,8 +369,8 @@ impl<B: Backend> MetaLearner<B> {
     /// One meta-step on a task minibatch given as one host batch per task (inner and outer).
     pub fn step_host(
         &mut self,
-        inner: &[crate::HostBatch],
-        outer: &[crate::HostBatch],
+        inner: &[crate::batch::HostBatch],
+        outer: &[crate::batch::HostBatch],
     ) -> Result<MetaReport, MacawError> {
         match self.engine {
             Engine::Host => {
@@ -501,7 +501,7 @@ fn weight_transform_layers(layout: &ModelLayout) -> Vec<(usize, usize, usize, us
     let mut out = Vec::new();
     for (m, mlp) in mlps.iter().enumerate() {
         for (i, l) in mlp.iter().flat_map(|s| s.layers.iter()).enumerate() {
-            if let (crate::LayerKind::WeightTransform, Some(z)) = (l.kind, l.z) {
+            if let (crate::config::LayerKind::WeightTransform, Some(z)) = (l.kind, l.z) {
                 out.push((m, i, l.w, z));
             }
         }

@@ -5,9 +5,9 @@ use burn::tensor::backend::Backend;
 use serde::{Deserialize, Serialize};
 
 use crate::config::MacawConfig;
+use crate::error::MacawError;
 use crate::layout::ModelLayout;
 use crate::params::Params;
-use crate::MacawError;
 
 /// Everything about a model except its tensors.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -71,8 +71,8 @@ pub fn checked_size(
     let layer = |d_in: u64, d_out: u64| -> Option<u64> {
         let p = d_in.checked_mul(d_out)?.checked_add(d_out)?;
         match config.net.layer_kind {
-            crate::LayerKind::WeightTransform => p.checked_mul(c + 1)?.checked_add(c + 3),
-            crate::LayerKind::Plain => p.checked_add(2),
+            crate::config::LayerKind::WeightTransform => p.checked_mul(c + 1)?.checked_add(c + 3),
+            crate::config::LayerKind::Plain => p.checked_add(2),
         }
     };
     let mlp = |widths: &[u64]| {

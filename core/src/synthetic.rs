@@ -9,7 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::actor::Actor;
 use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
-use crate::MacawError;
+use crate::error::MacawError;
 
 /// The point-robot goal family.
 #[derive(Clone, Debug, PartialEq)]
@@ -141,7 +141,7 @@ pub struct QuickStart {
     /// Task family.
     pub family: PointGoal,
     /// MACAW configuration (small networks; see [`QuickStart::default`]).
-    pub config: crate::MacawConfig,
+    pub config: crate::config::MacawConfig,
     /// Meta-training steps.
     pub meta_steps: usize,
     /// Training steps of the multi-task baseline (each on the same number of tasks).
@@ -154,7 +154,7 @@ pub struct QuickStart {
 
 impl Default for QuickStart {
     fn default() -> Self {
-        let mut config = crate::MacawConfig::default();
+        let mut config = crate::config::MacawConfig::default();
         config.net.hidden = vec![32, 32];
         config.net.head_hidden = vec![16];
         config.net.latent_dim = 16;
@@ -187,7 +187,7 @@ pub struct QuickStartReport {
     /// Adapted return per test task.
     pub adapted_per_task: Vec<f32>,
     /// The last meta-step's losses.
-    pub last_step: crate::MetaReport,
+    pub last_step: crate::meta::MetaReport,
 }
 
 /// The offline data of a quick start: one buffer per task of the family, and the training
@@ -201,7 +201,7 @@ pub struct QuickStartData {
 }
 
 /// The CPU backend the quick start runs on.
-type B = crate::Cpu;
+type B = crate::backend::Cpu;
 
 impl QuickStart {
     /// Runs the steps of `examples/quick_start.rs`, which shows them one by one:
@@ -210,12 +210,12 @@ impl QuickStart {
     /// [`evaluate`](Self::evaluate); calls `progress` after every meta-step.
     pub fn run(
         &self,
-        mut progress: impl FnMut(&crate::MetaReport),
+        mut progress: impl FnMut(&crate::meta::MetaReport),
     ) -> Result<QuickStartReport, MacawError> {
         let data = self.offline_data();
         let (mut model, mut learner) = self.new_model()?;
         let mut rng = self.sampling_rng();
-        let mut last = crate::MetaReport::default();
+        let mut last = crate::meta::MetaReport::default();
         for _ in 0..self.meta_steps {
             let MetaBatch { inner, outer, .. } = self.sample(&data, &mut rng)?;
             last = learner.step_host(&inner, &outer)?;
@@ -243,8 +243,10 @@ impl QuickStart {
     }
 
     /// A freshly initialised model and the meta-learner that trains it.
-    pub fn new_model(&self) -> Result<(crate::MacawModel<B>, crate::MetaLearner<B>), MacawError> {
-        let model = crate::MacawModel::<B>::init(
+    pub fn new_model(
+        &self,
+    ) -> Result<(crate::model::MacawModel<B>, crate::meta::MetaLearner<B>), MacawError> {
+        let model = crate::model::MacawModel::<B>::init(
             "point-goal",
             OBS_DIM,
             ACT_DIM,
@@ -252,7 +254,7 @@ impl QuickStart {
             self.seed,
             &Default::default(),
         )?;
-        let learner = crate::MetaLearner::new(
+        let learner = crate::meta::MetaLearner::new(
             model.layout.clone(),
             self.config.clone(),
             model.params.clone(),
@@ -287,20 +289,20 @@ impl QuickStart {
     pub fn multitask_baseline(
         &self,
         data: &QuickStartData,
-        model: &crate::MacawModel<B>,
+        model: &crate::model::MacawModel<B>,
         rng: &mut rand::rngs::StdRng,
-    ) -> Result<crate::MacawModel<B>, MacawError> {
+    ) -> Result<crate::model::MacawModel<B>, MacawError> {
         let device = Default::default();
         let mut mt = crate::baseline::MultiTaskLearner::<B>::new(
             model.layout.clone(),
             self.config.clone(),
-            crate::Params::init(&model.layout, self.seed, &device),
+            crate::params::Params::init(&model.layout, self.seed, &device),
         );
         for _ in 0..self.multitask_steps {
             let MetaBatch { outer, .. } = self.sample(data, rng)?;
             mt.step(&TaskBatch::<B>::from_host(&outer, &device)?);
         }
-        Ok(crate::MacawModel {
+        Ok(crate::model::MacawModel {
             params: mt.params.clone(),
             ..model.clone()
         })
@@ -311,9 +313,9 @@ impl QuickStart {
     pub fn evaluate(
         &self,
         data: &QuickStartData,
-        model: &crate::MacawModel<B>,
-        multitask: &crate::MacawModel<B>,
-        last: crate::MetaReport,
+        model: &crate::model::MacawModel<B>,
+        multitask: &crate::model::MacawModel<B>,
+        last: crate::meta::MetaReport,
         rng: &mut rand::rngs::StdRng,
     ) -> Result<QuickStartReport, MacawError> {
         let f = &self.family;

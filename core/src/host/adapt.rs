@@ -19,8 +19,8 @@ use super::parallel::{halves, Give, Take};
 use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
+use crate::error::MacawError;
 use crate::layout::{MlpSpec, ModelLayout};
-use crate::MacawError;
 
 /// The advantages the policy steps weight by: a node, or values still being computed (by the
 /// value half on another thread) with their shape.

@@ -1,5 +1,5 @@
 //! Task minibatches for the host engine: their values in host memory ([`HostTasks`], from
-//! [`crate::HostBatch`]es or a [`crate::TaskBatch`]) and as constants on a graph's tape
+//! [`crate::batch::HostBatch`]es or a [`crate::batch::TaskBatch`]) and as constants on a graph's tape
 //! ([`BatchVars`]). The twin of [`crate::batch`]'s `TaskBatch`.
 
 use super::graph::Graph;
@@ -46,10 +46,12 @@ pub struct HostTasks<R: Real> {
 
 impl HostTasks<f32> {
     /// The batches of several tasks (equal sizes) side by side.
-    pub fn from_batches(batches: &[crate::HostBatch]) -> Result<Self, crate::MacawError> {
+    pub fn from_batches(
+        batches: &[crate::batch::HostBatch],
+    ) -> Result<Self, crate::error::MacawError> {
         let first = batches
             .first()
-            .ok_or_else(|| crate::MacawError::Data("no task batches".into()))?;
+            .ok_or_else(|| crate::error::MacawError::Data("no task batches".into()))?;
         let mut out = Self {
             tasks: batches.len(),
             len: first.len,
@@ -64,7 +66,7 @@ impl HostTasks<f32> {
         for b in batches {
             b.validate()?;
             if (b.len, b.obs_dim, b.act_dim) != (first.len, first.obs_dim, first.act_dim) {
-                return Err(crate::MacawError::Data(format!(
+                return Err(crate::error::MacawError::Data(format!(
                     "task batches differ in size: {}x{}/{} and {}x{}/{}",
                     first.len, first.obs_dim, first.act_dim, b.len, b.obs_dim, b.act_dim
                 )));
@@ -82,7 +84,9 @@ impl HostTasks<f32> {
 
 impl HostTasks<f32> {
     /// The values of a batch of tensors.
-    pub fn from_task_batch<B: burn::tensor::backend::Backend>(b: &crate::TaskBatch<B>) -> Self {
+    pub fn from_task_batch<B: burn::tensor::backend::Backend>(
+        b: &crate::batch::TaskBatch<B>,
+    ) -> Self {
         let host = |t: &burn::tensor::Tensor<B, 3>| -> Vec<f32> {
             t.clone()
                 .into_data()

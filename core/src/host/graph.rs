@@ -84,7 +84,7 @@ impl<'a, R: Real> Graph<'a, R> {
 
     /// Whether the configuration asks for the first-order meta-gradient.
     pub(super) fn first_order(&self) -> bool {
-        self.config.outer.meta_gradient == crate::MetaGradient::FirstOrder
+        self.config.outer.meta_gradient == crate::config::MetaGradient::FirstOrder
     }
 
     /// The dot products of corresponding rows of `a` and `b`: `[T, R, 1]`.

@@ -26,6 +26,7 @@
 //!   the two cores share the work.
 
 pub mod adapt;
+pub(crate) mod allocator;
 pub mod batch;
 pub mod column_blocks;
 pub mod direct;
