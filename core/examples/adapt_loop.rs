@@ -28,14 +28,13 @@ fn main() {
     let reference = std::env::args().nth(2).as_deref() != Some("fast");
     let t0 = std::time::Instant::now();
     for _ in 0..if reference { n } else { 0 } {
-        let a = macaw_core::adapt::adapt_from(
+        let a = macaw_core::adapt::adapt(
             &model.layout,
             model.config(),
             &model.params,
             &initial,
             &tb,
-            false,
-            false,
+            Default::default(),
         );
         std::hint::black_box(macaw_core::Actor::from_thetas(
             &model.layout,

@@ -4,6 +4,7 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
+use crate::adapt::{adapt, AdaptOptions, InitialStates};
 use crate::batch::HostBatch;
 use crate::error::MacawError;
 use crate::host::{AdaptedThetas, HostModel};
@@ -150,16 +151,6 @@ impl Actor {
     pub fn meta<B: Backend>(model: &MacawModel<B>) -> Self {
         let state = PolicyState::initial(&model.layout, &model.params);
         Self::from_thetas(&model.layout, &state.body.thetas(), 0).with_normalization(model)
-    }
-
-    /// Adapts a model on one task's batch (value step(s), then policy step(s)) and returns
-    /// the adapted policy. To adapt one model repeatedly, keep an [`Adapter`].
-    pub fn adapted<B: Backend>(
-        model: &MacawModel<B>,
-        batch: &HostBatch,
-        device: &B::Device,
-    ) -> Result<Self, MacawError> {
-        Adapter::new(model.clone()).adapt(batch, device)
     }
 
     fn with_normalization<B: Backend>(mut self, model: &MacawModel<B>) -> Self {
@@ -327,14 +318,15 @@ impl<B: Backend> Adapter<B> {
         })
     }
 
-    /// Adapts on one task's batch and returns the adapted policy.
+    /// Adapts on one task's batch (checked first) and returns the adapted policy. `device` is
+    /// not read: the host engine computes in host memory.
     pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
         let adapted = self.adapted(batch)?;
         adapted_actor(&self.model, &adapted.policy, batch)
     }
 }
 
-/// A model adapted with burn's implementation ([`crate::adapt::adapt`]) on the model's own
+/// A model adapted on the tensor engine ([`crate::adapt::adapt`]) on the model's own
 /// backend, e.g. the GPU, where [`Adapter`]'s host engine (host arrays) does not run. The initial
 /// layer states (W^wt z of every layer) are computed once, here. The adapted policy is read
 /// back with [`Tensor::into_data_async`], so adaptation never blocks on the device: in a
@@ -342,14 +334,14 @@ impl<B: Backend> Adapter<B> {
 #[derive(Clone, Debug)]
 pub struct TensorAdapter<B: Backend> {
     model: MacawModel<B>,
-    initial: crate::adapt::InitialStates<B>,
+    initial: InitialStates<B>,
     device: B::Device,
 }
 
 impl<B: Backend> TensorAdapter<B> {
     /// Prepares a model that lives on `device`.
     pub fn new(model: MacawModel<B>, device: &B::Device) -> Self {
-        let initial = crate::adapt::InitialStates::new(&model.layout, &model.params);
+        let initial = InitialStates::new(&model.layout, &model.params);
         Self {
             model,
             initial,
@@ -368,14 +360,17 @@ impl<B: Backend> TensorAdapter<B> {
         let model = &self.model;
         check_sizes(model, batch)?;
         let tasks = crate::batch::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
-        let adapted = crate::adapt::adapt_from(
+        let options = AdaptOptions {
+            first_order: true,
+            adapt_head: false,
+        };
+        let adapted = adapt(
             &model.layout,
             model.config(),
             &model.params,
             &self.initial,
             &tasks,
-            true,
-            false,
+            options,
         );
         let mut thetas = Vec::new();
         for theta in adapted.policy.body.thetas() {

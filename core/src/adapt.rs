@@ -197,38 +197,32 @@ impl<B: Backend> InitialStates<B> {
     }
 }
 
-/// Full adaptation of value function and policy on one batch per task (the advantage head
-/// too with `adapt_head`).
-pub fn adapt<B: Backend>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &Params<B>,
-    batch: &TaskBatch<B>,
-    first_order: bool,
-    adapt_head: bool,
-) -> Adapted<B> {
-    let initial = InitialStates::new(layout, params);
-    adapt_from(
-        layout,
-        config,
-        params,
-        &initial,
-        batch,
-        first_order,
-        adapt_head,
-    )
+/// What an adaptation computes beyond the adapted value function and policy body.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AdaptOptions {
+    /// The inner gradients as constants of the autodiff graph: the first-order meta-gradient,
+    /// and a smaller graph where nothing differentiates through the inner gradients.
+    pub first_order: bool,
+    /// Also take the advantage head's last step (nothing after the inner loop reads it).
+    pub adapt_head: bool,
 }
 
-/// [`adapt`] from precomputed initial states.
-pub fn adapt_from<B: Backend>(
+/// The inner loop on the tensor engine: value function and policy adapted on one batch per
+/// task, starting from the meta-parameters' layer states `initial`
+/// ([`InitialStates::new`] of the same `params`; a program that adapts one model many times
+/// computes them once). The host engine's twin is [`crate::host::HostModel::adapt`].
+pub fn adapt<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
     params: &Params<B>,
     initial: &InitialStates<B>,
     batch: &TaskBatch<B>,
-    first_order: bool,
-    adapt_head: bool,
+    options: AdaptOptions,
 ) -> Adapted<B> {
+    let AdaptOptions {
+        first_order,
+        adapt_head,
+    } = options;
     let (value, value_losses) =
         adapt_value(layout, config, params, &initial.value, batch, first_order);
     let adv = advantages(layout, &value.thetas(), batch);

@@ -12,7 +12,7 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
 
-use crate::adapt::adapt;
+use crate::adapt::{adapt, AdaptOptions, InitialStates};
 use crate::batch::TaskBatch;
 use crate::error::MacawError;
 use crate::layout::{MlpSpec, ModelLayout};
@@ -168,7 +168,12 @@ pub fn run<B: Backend>(
         );
     }
     let tasks = inner.tasks();
-    let adapted = adapt(layout, config, &model.params, &inner, false, true);
+    let initial = InitialStates::new(layout, &model.params);
+    let options = AdaptOptions {
+        first_order: false,
+        adapt_head: true,
+    };
+    let adapted = adapt(layout, config, &model.params, &initial, &inner, options);
     push_adapted(
         &mut file,
         layout,

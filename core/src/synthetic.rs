@@ -7,7 +7,7 @@
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::actor::Actor;
+use crate::actor::{Actor, Adapter};
 use crate::batch::{sample_meta_batch, MetaBatch, TaskBatch, TaskBuffer, Trajectory};
 use crate::error::MacawError;
 
@@ -321,13 +321,14 @@ impl QuickStart {
         let f = &self.family;
         let n_in = self.config.inner.batch_size;
         let (mut adapted, mut unadapted, mut multitask_sum) = (Vec::new(), 0.0, 0.0);
+        let adapter = Adapter::new(model.clone());
         let mut meta_actor = Actor::meta(model);
         let mut mt_actor = Actor::meta(multitask);
         let test = f.test_tasks();
         for &t in &test {
             let buffer = &data.buffers[t];
             let batch = buffer.gather(&buffer.uniform_indices(n_in, rng));
-            let mut actor = Actor::adapted(model, &batch, &Default::default())?;
+            let mut actor = adapter.adapt(&batch, &Default::default())?;
             adapted.push(f.rollout(t, &mut actor)?);
             unadapted += f.rollout(t, &mut meta_actor)?;
             multitask_sum += f.rollout(t, &mut mt_actor)?;

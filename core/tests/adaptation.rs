@@ -2,7 +2,7 @@
 //! adapted networks do not touch the meta-parameters.
 
 use burn::tensor::{Tensor, TensorData};
-use macaw_core::adapt::{adapt, advantages, policy_inner_grads};
+use macaw_core::adapt::{adapt, advantages, policy_inner_grads, AdaptOptions, InitialStates};
 use macaw_core::batch::TaskBatch;
 use macaw_core::losses;
 use macaw_core::nets::{self, PolicyState};
@@ -33,7 +33,17 @@ fn setup(config: MacawConfig) -> (MacawModel<Cpu>, TaskBatch<Cpu>) {
 fn adaptation_lowers_inner_losses() {
     let (model, batch) = setup(MacawConfig::default());
     let (layout, config) = (&model.layout, model.config());
-    let adapted = adapt(layout, config, &model.params, &batch, false, true);
+    let adapted = adapt(
+        layout,
+        config,
+        &model.params,
+        &InitialStates::new(layout, &model.params),
+        &batch,
+        AdaptOptions {
+            adapt_head: true,
+            ..Default::default()
+        },
+    );
     let v_before = scalar(adapted.losses.value[0].clone());
     let v_after = scalar(losses::mse(
         nets::value(layout, &adapted.value.thetas(), batch.obs.clone()),
@@ -64,9 +74,12 @@ fn more_inner_steps_lower_the_value_loss_further() {
         &model.layout,
         model.config(),
         &model.params,
+        &InitialStates::new(&model.layout, &model.params),
         &batch,
-        false,
-        true,
+        AdaptOptions {
+            adapt_head: true,
+            ..Default::default()
+        },
     );
     let l: Vec<f64> = adapted
         .losses
@@ -85,9 +98,12 @@ fn actor_matches_tensor_forward_and_meta_params_are_untouched() {
         &model.layout,
         model.config(),
         &model.params,
+        &InitialStates::new(&model.layout, &model.params),
         &batch,
-        false,
-        true,
+        AdaptOptions {
+            adapt_head: true,
+            ..Default::default()
+        },
     );
     assert_eq!(
         before,
@@ -137,7 +153,14 @@ fn target_mix_equals_materialised_raw_parameters() {
     config.inner.step_size_init = 1.0;
     let (model, batch) = setup(config);
     let (layout, params) = (&model.layout, &model.params);
-    let adapted = adapt(layout, model.config(), params, &batch, false, false);
+    let adapted = adapt(
+        layout,
+        model.config(),
+        params,
+        &InitialStates::new(layout, params),
+        &batch,
+        AdaptOptions::default(),
+    );
     let v0 = MlpState::initial(&layout.value, params);
     let tau = 0.1;
     let target = v0.mix(&adapted.value, tau, &layout.value);
@@ -223,9 +246,9 @@ fn adapted_plain_model_is_the_adapted_networks() {
         &model.layout,
         model.config(),
         &model.params,
+        &InitialStates::new(&model.layout, &model.params),
         &tb,
-        false,
-        false,
+        AdaptOptions::default(),
     );
     let v_adapted = nets::value(&model.layout, &full.value.thetas(), tb.obs.clone());
     let plain_value = macaw_core::nets::MlpState::initial(&plain.layout.value, &plain.params);

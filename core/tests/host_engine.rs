@@ -6,7 +6,7 @@
 mod common;
 
 use common::{assert_same_losses, host_batch, random_batch, rel, small_config};
-use macaw_core::adapt::adapt;
+use macaw_core::adapt::{adapt, AdaptOptions, InitialStates};
 use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
 use macaw_core::host::{self, HostModel, HostTasks};
 use macaw_core::meta::{meta_gradient, Engine};
@@ -105,7 +105,14 @@ fn adaptation_equals_reference() {
         let layout = layout_for(&config, OBS, ACT);
         let params = Params::<Cpu>::init(&layout, 5, &Default::default());
         let batch = random_batch(9, 1, 31, OBS, ACT);
-        let reference = adapt(&layout, &config, &params, &batch, false, false);
+        let reference = adapt(
+            &layout,
+            &config,
+            &params,
+            &InitialStates::new(&layout, &params),
+            &batch,
+            AdaptOptions::default(),
+        );
         let model = HostModel::new(layout.clone(), config.clone(), params.to_host());
         let fast = model.adapt(&host_batch(&batch)).unwrap();
         let host = |ts: Vec<burn::tensor::Tensor<Cpu, 2>>| -> Vec<Vec<f32>> {
@@ -224,7 +231,14 @@ fn standard_sizes_equal_reference() {
     assert_eq!(again.grads, fast.grads);
 
     let batch = random_batch(23, 1, 256, obs, act);
-    let reference = adapt(&layout, &config, &params, &batch, false, false);
+    let reference = adapt(
+        &layout,
+        &config,
+        &params,
+        &InitialStates::new(&layout, &params),
+        &batch,
+        AdaptOptions::default(),
+    );
     let model = HostModel::new(layout.clone(), config.clone(), host);
     let adapted = model.adapt(&host_batch(&batch)).unwrap();
     let thetas = reference.policy.body.thetas();

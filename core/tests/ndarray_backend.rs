@@ -9,7 +9,7 @@ mod common;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 use common::{random_batch, rel, small_config};
-use macaw_core::adapt::adapt;
+use macaw_core::adapt::{adapt, AdaptOptions, InitialStates};
 use macaw_core::config::{LayerKind, MetaGradient};
 use macaw_core::host::HostModel;
 use macaw_core::meta::meta_gradient;
@@ -64,8 +64,22 @@ fn adaptation_is_the_same_on_ndarray_and_flex() {
         let flex = Params::<Cpu>::init(&layout, 5, &Default::default());
         let nd = Params::<Nd>::from_host(&layout, &flex.to_host(), &Default::default());
         let batch = random_batch(9, 1, 31, OBS, ACT);
-        let a = adapt(&layout, &config, &flex, &batch, false, false);
-        let b = adapt(&layout, &config, &nd, &on_nd(&batch), false, false);
+        let a = adapt(
+            &layout,
+            &config,
+            &flex,
+            &InitialStates::new(&layout, &flex),
+            &batch,
+            AdaptOptions::default(),
+        );
+        let b = adapt(
+            &layout,
+            &config,
+            &nd,
+            &InitialStates::new(&layout, &nd),
+            &on_nd(&batch),
+            AdaptOptions::default(),
+        );
         let pairs = [
             ("value", host(a.value.thetas()), host(b.value.thetas())),
             (

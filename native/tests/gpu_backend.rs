@@ -21,7 +21,7 @@ use support::tiny_run::{tiny_config, tmp};
 mod core_backend {
     use super::core_common::{assert_same_losses, host_batch, random_batch, rel, small_config};
     use burn::tensor::Tensor;
-    use macaw_core::adapt::adapt;
+    use macaw_core::adapt::{adapt, AdaptOptions, InitialStates};
     use macaw_core::batch::TaskBatch;
     use macaw_core::gpu::{self, Gpu};
     use macaw_core::host::HostModel;
@@ -93,9 +93,9 @@ mod core_backend {
             &layout,
             &config,
             &gpu_params,
+            &InitialStates::new(&layout, &gpu_params),
             &to_gpu(&batch, &device),
-            false,
-            false,
+            AdaptOptions::default(),
         );
         let host = |ts: Vec<Tensor<Gpu, 2>>| -> Vec<Vec<f32>> {
             ts.into_iter()

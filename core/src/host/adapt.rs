@@ -4,7 +4,7 @@
 //! gradients for the meta-gradient; by rows, with the weight gradients deferred, for
 //! adaptation). Then adaptation itself: a model's parameters in host memory with W^wt z of
 //! every layer computed once, so an adaptation is the forward and backward passes on the
-//! batch plus two passes over each W^wt (as [`crate::adapt::adapt_from`] computes it), made
+//! batch plus two passes over each W^wt (as [`crate::adapt::adapt`] computes it), made
 //! block by block from a copy of W^wt by columns where that is faster (so that W^wt is read
 //! from memory once, see [`super::column_blocks`]).
 
