@@ -76,7 +76,7 @@ impl Actor {
     }
 
     /// Materialises a policy body from per-layer thetas in host memory (W* row-major, then b*).
-    pub fn from_host_thetas(layout: &ModelLayout, thetas: &[Vec<f32>]) -> Self {
+    pub(crate) fn from_host_thetas(layout: &ModelLayout, thetas: &[Vec<f32>]) -> Self {
         let layers: Vec<Dense> = layout
             .policy
             .layers

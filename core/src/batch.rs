@@ -143,7 +143,7 @@ impl TaskBuffer {
     }
 
     /// Indices of `n` contiguous transitions from a random start (wrapping around).
-    pub fn contiguous_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
+    pub(crate) fn contiguous_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
         let start = rng.random_range(0..self.len());
         (0..n).map(|i| (start + i) % self.len()).collect()
     }
@@ -214,7 +214,7 @@ pub struct HostBatch {
 }
 
 /// The fields of a batch that the losses read, in file order.
-pub const BATCH_FIELDS: [&str; 5] = [
+pub(crate) const BATCH_FIELDS: [&str; 5] = [
     "obs",
     "actions",
     "mc_return",

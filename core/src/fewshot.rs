@@ -384,7 +384,7 @@ fn cross_entropy<B: Backend>(logits: Tensor<B, 3>, labels: Tensor<B, 3>) -> Tens
 }
 
 /// Adapts the classifier on the support sets; returns the adapted state.
-pub fn adapt_classifier<B: Backend>(
+pub(crate) fn adapt_classifier<B: Backend>(
     mlp: &MlpSpec,
     cfg: &FewShotConfig,
     params: &Params<B>,

@@ -60,7 +60,7 @@ pub fn adapter() -> Result<AdapterDescription, MacawError> {
 }
 
 /// [`adapter`] without blocking.
-pub async fn adapter_async() -> Result<AdapterDescription, MacawError> {
+pub(crate) async fn adapter_async() -> Result<AdapterDescription, MacawError> {
     let backends = platform_backend();
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
         backends,

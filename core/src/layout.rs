@@ -70,7 +70,7 @@ pub struct LayerSpec {
 
 impl LayerSpec {
     /// Size P = d_in * d_out + d_out of the layer's effective parameters theta = (W*, b*).
-    pub fn theta_len(&self) -> usize {
+    pub(crate) fn theta_len(&self) -> usize {
         self.d_in * self.d_out + self.d_out
     }
 }
@@ -188,7 +188,7 @@ impl Builder<'_> {
 }
 
 /// `ln(exp(x) - 1)`: the raw value whose softplus is `x`.
-pub fn inverse_softplus(x: f64) -> f64 {
+pub(crate) fn inverse_softplus(x: f64) -> f64 {
     x.exp_m1().ln()
 }
 
@@ -277,7 +277,7 @@ impl ModelLayout {
 /// One stand-alone MLP (e.g. a few-shot classifier): its tensors (names `{prefix}.{i}.*`,
 /// group `Policy` for the weights, `Adaptation` for the step sizes, whose raw values start
 /// at `step_raw_init`) and its layers.
-pub fn single_mlp(
+pub(crate) fn single_mlp(
     net: &NetConfig,
     prefix: &str,
     widths: &[usize],

@@ -14,6 +14,8 @@
 //! mathematics on host arrays with a small reverse-mode tape; the burn implementation stays
 //! as the reference the tests compare it with ([`meta::Engine`]).
 
+#![warn(missing_docs)]
+
 pub mod actor;
 pub mod adapt;
 mod backend;

@@ -26,7 +26,7 @@ pub fn mse_grad<B: Backend>(pred: Tensor<B, 3>, target: Tensor<B, 3>) -> Tensor<
 /// AWR weights exp(min((A - mean A) / (std A + eps) / T, ln max_weight)) with the batch mean
 /// and unbiased standard deviation of each task; no gradient. All ones for the
 /// maximum-likelihood policy loss.
-pub fn awr_weights<B: Backend>(adv: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B, 3> {
+pub(crate) fn awr_weights<B: Backend>(adv: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B, 3> {
     let adv = adv.detach();
     if cfg.policy_loss == PolicyLoss::MaximumLikelihood {
         return adv.ones_like();
@@ -47,7 +47,7 @@ pub fn awr_weights<B: Backend>(adv: Tensor<B, 3>, cfg: &LossConfig) -> Tensor<B,
 }
 
 /// AWR loss: mean over the batch of -w * sum_dims log N(a | mean, std^2).
-pub fn awr<B: Backend>(
+pub(crate) fn awr<B: Backend>(
     mean: Tensor<B, 3>,
     act: Tensor<B, 3>,
     weights: Tensor<B, 3>,
@@ -80,7 +80,7 @@ pub fn adv_coef<B: Backend>(raw: Tensor<B, 2>) -> Tensor<B, 2> {
 }
 
 /// Advantage regression softplus(c) * mean (head - A)^2, with raw (unnormalised) advantages.
-pub fn adv_regression<B: Backend>(
+pub(crate) fn adv_regression<B: Backend>(
     head: Tensor<B, 3>,
     adv: Tensor<B, 3>,
     coef: Tensor<B, 2>,

@@ -49,7 +49,7 @@ pub struct StopGradients<B: Backend> {
 
 /// Meta-objective of a task minibatch: `(sum_t value_outer + policy_outer) / T` as `[1]`,
 /// and its terms.
-pub fn meta_objective<B: Backend>(
+pub(crate) fn meta_objective<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
     params: &Params<B>,
@@ -153,7 +153,7 @@ fn policy_half<B: Backend>(
     )
 }
 
-/// [`meta_objective`] that also returns its stop-gradient quantities, or uses given ones.
+/// `meta_objective` that also returns its stop-gradient quantities, or uses given ones.
 pub fn meta_objective_with<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -510,7 +510,7 @@ fn weight_transform_layers(layout: &ModelLayout) -> Vec<(usize, usize, usize, us
 }
 
 /// Learning rate of every tensor from its group (step sizes frozen when not learned).
-pub fn learning_rates(layout: &ModelLayout, config: &MacawConfig) -> Vec<f64> {
+pub(crate) fn learning_rates(layout: &ModelLayout, config: &MacawConfig) -> Vec<f64> {
     layout
         .tensors
         .iter()

@@ -135,7 +135,7 @@ pub fn from_bytes<B: Backend>(
 }
 
 /// A model from named tensors with metadata, with the checks of [`from_bytes`].
-pub fn from_tensor_file<B: Backend>(
+pub(crate) fn from_tensor_file<B: Backend>(
     file: &TensorFile,
     device: &B::Device,
 ) -> Result<MacawModel<B>, ModelFileError> {

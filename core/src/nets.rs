@@ -93,20 +93,20 @@ impl<B: Backend> Trace<B> {
 /// theta (`[T, P]`) as the matrix `[W*; b*]` (`[T, d_in + 1, d_out]`): theta stores W*
 /// row-major followed by b*, which is exactly this matrix, so `[x, 1] [W*; b*] = x W* + b*`
 /// is one matmul, and its gradient with respect to theta is one matmul too.
-pub fn theta_matrix<B: Backend>(theta: &Tensor<B, 2>, spec: &LayerSpec) -> Tensor<B, 3> {
+pub(crate) fn theta_matrix<B: Backend>(theta: &Tensor<B, 2>, spec: &LayerSpec) -> Tensor<B, 3> {
     let t = theta.dims()[0];
     theta.clone().reshape([t, spec.d_in + 1, spec.d_out])
 }
 
 /// Appends a column of ones: `[T, N, d]` -> `[T, N, d + 1]`.
-pub fn with_ones<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 3> {
+pub(crate) fn with_ones<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 3> {
     let [t, n, _] = x.dims();
     let ones = Tensor::ones([t, n, 1], &x.device());
     Tensor::cat(vec![x, ones], 2)
 }
 
 /// `x [T, N, K] @ w [T or 1, K, M]`; a shared `w` multiplies all rows at once.
-pub fn batched_matmul<B: Backend>(x: Tensor<B, 3>, w: Tensor<B, 3>) -> Tensor<B, 3> {
+pub(crate) fn batched_matmul<B: Backend>(x: Tensor<B, 3>, w: Tensor<B, 3>) -> Tensor<B, 3> {
     let [t, n, k] = x.dims();
     if w.dims()[0] == 1 && t > 1 {
         let m = w.dims()[2];
@@ -213,12 +213,12 @@ pub fn policy_mean<B: Backend>(
 }
 
 /// Index of the body layer whose pre-activation feeds the advantage head (the last hidden).
-pub fn head_source_layer(layout: &ModelLayout) -> usize {
+pub(crate) fn head_source_layer(layout: &ModelLayout) -> usize {
     layout.policy.layers.len() - 2
 }
 
 /// Input of the advantage head before its ReLU: last hidden pre-activation ++ action.
-pub fn head_input<B: Backend>(
+pub(crate) fn head_input<B: Backend>(
     layout: &ModelLayout,
     trace: &Trace<B>,
     act: Tensor<B, 3>,

@@ -75,17 +75,12 @@ impl Adam {
 
     /// One update with gradients as values or, for the W^wt, as factors whose rows are formed
     /// block by block as the pass goes (the same values as written out, so the same update as
-    /// [`Adam::update`] with the written-out gradients).
-    pub fn update_with(&mut self, params: &mut [Vec<f32>], grads: &[TensorGrad<f32>]) {
-        self.update_with_products(params, grads, &[]);
-    }
-
-    /// [`Adam::update_with`], also returning `W_i z_j` (`[P]`) after the update for each pair
+    /// [`Adam::update`] with the written-out gradients), also returning `W_i z_j` (`[P]`) after the update for each pair
     /// `(i, j)` of `products` where tensor `i` (`[P, c]`) has factored gradients and `j`
     /// (`[c]`) dense ones; `None` for the other pairs, and where the blocks' products could
     /// differ from one product of the whole (the AVX2 kernels of [`crate::host::skinny`] give
     /// every row the same value either way). `j` is updated before `i`.
-    pub fn update_with_products(
+    pub(crate) fn update_with_products(
         &mut self,
         params: &mut [Vec<f32>],
         grads: &[TensorGrad<f32>],
@@ -261,7 +256,7 @@ mod tests {
                 TensorGrad::Factored(factors.clone()),
                 TensorGrad::Dense(small.clone()),
             ];
-            factored.update_with(&mut b, &grads);
+            factored.update_with_products(&mut b, &grads, &[]);
         }
         assert_eq!(a, b);
         assert_eq!(dense, factored);
@@ -281,7 +276,7 @@ mod tests {
         let mut plain = Adam::new(&[c, p * c], vec![1e-2, 1e-3], AdamConfig::default());
         let mut fused = plain.clone();
         let (mut a, mut b) = (params.clone(), params);
-        plain.update_with(&mut a, &grads);
+        plain.update_with_products(&mut a, &grads, &[]);
         let products = fused.update_with_products(&mut b, &grads, &[(1, 0), (0, 1)]);
         assert_eq!((&a, &plain), (&b, &fused), "the same update");
         assert!(products[1].is_none(), "tensor 0 has no factored gradient");

@@ -53,17 +53,6 @@ impl<B: Backend> Params<B> {
         Self { tensors }
     }
 
-    /// The same values on another backend (through host memory).
-    pub fn to_backend<B2: Backend>(&self, device: &B2::Device) -> Params<B2> {
-        Params {
-            tensors: self
-                .tensors
-                .iter()
-                .map(|t| Tensor::from_data(t.to_data(), device))
-                .collect(),
-        }
-    }
-
     /// Every value as f32, tensor by tensor.
     pub fn to_host(&self) -> Vec<Vec<f32>> {
         self.tensors

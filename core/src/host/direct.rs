@@ -2,7 +2,7 @@
 //! (a [`super::graph::Graph`] without gradients, or the advantages, which are constants), the
 //! same operations can run as independent parts on both cores. Each function computes what
 //! its tape counterpart computes, in the same order of operations (except a step through
-//! column blocks, which sums in another order: [`step_values`]).
+//! column blocks, which sums in another order: `step_values`).
 
 use super::column_blocks::ColumnBlocks;
 use super::kernels::{self, Real};
@@ -11,7 +11,7 @@ use crate::layout::MlpSpec;
 
 /// `sum_k f_k d_k` with each row of `d_k` scaled by its factor in `f_k` (one per row), in one
 /// pass.
-pub fn rows_scaled<R: Real>(terms: &[(&[R], &[R])]) -> Vec<R> {
+pub(crate) fn rows_scaled<R: Real>(terms: &[(&[R], &[R])]) -> Vec<R> {
     let (d0, f0) = terms[0];
     let d = d0.len() / f0.len().max(1);
     let mut out = vec![R::zero(); d0.len()];
@@ -36,7 +36,7 @@ pub fn rows_scaled<R: Real>(terms: &[(&[R], &[R])]) -> Vec<R> {
 /// The output of an MLP as [`super::graph::Graph::forward`] computes it (the same products,
 /// ReLU between layers), outside the tape: `x` holds `[t, n, d_in]` values, `thetas` each
 /// layer's values `[tt, 1, P]` with their `tt` (1: shared by the tasks, or t).
-pub fn forward_values<R: Real>(
+pub(crate) fn forward_values<R: Real>(
     spec: &MlpSpec,
     thetas: &[(&[R], usize)],
     x: &[R],
@@ -64,7 +64,7 @@ pub fn forward_values<R: Real>(
 /// What one SGD step of a weight-transform layer without corrections reads: `W [P, c]`, the
 /// gradient `g [t, 1, P]`, the state's `z`, `b` and `W z` (each with its number of rows, 1 or
 /// t) and the step sizes `(a_z, a_w, a_b)`.
-pub struct StepInputs<'a, R: Real> {
+pub(crate) struct StepInputs<'a, R: Real> {
     /// W^wt, `[P, c]` values.
     pub w: &'a [R],
     /// Rows of W^wt.
@@ -87,7 +87,7 @@ pub struct StepInputs<'a, R: Real> {
 }
 
 /// The state after the step, `[t, 1, ...]` values each.
-pub struct StepValues<R: Real> {
+pub(crate) struct StepValues<R: Real> {
     /// theta' = W z' + b' - a_w (z . z') g.
     pub theta: Vec<R>,
     /// z' = z - a_z g W.
@@ -102,7 +102,7 @@ pub struct StepValues<R: Real> {
 /// [`super::graph::Graph::step_layer`] computes it on the tape (two passes over W^wt). With
 /// column blocks and one task, the two passes go block by block: the same values up to the
 /// order of the sums in `g W` and `W z'`.
-pub fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
+pub(crate) fn step_values<R: Real>(s: &StepInputs<'_, R>) -> StepValues<R> {
     let p = s.p;
     let c = s.w.len() / p.max(1);
     let t = s.g.len() / p.max(1);

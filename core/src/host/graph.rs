@@ -48,7 +48,7 @@ impl<'a, R: Real> Graph<'a, R> {
 
     /// The graph with W^wt also by blocks of columns (indexed like the parameters; `None`
     /// where a tensor has none), for the first step of a weight-transform layer on a graph
-    /// without gradients ([`super::direct::step_values`]).
+    /// without gradients (`direct::step_values`).
     pub fn with_column_blocks(mut self, blocks: &'a [Option<ColumnBlocks<R>>]) -> Self {
         assert_eq!(
             blocks.len(),

@@ -1,6 +1,6 @@
 //! Weight-transform and plain layers on the host engine: the layer states of the
 //! meta-parameters, one SGD step of a layer or an MLP (on adaptation's graph, the first step
-//! of a weight-transform layer outside the tape: [`super::direct::step_values`]), and the
+//! of a weight-transform layer outside the tape: `direct::step_values`), and the
 //! soft update of the target network. The twin of [`crate::layers`] (with the MLP states of
 //! [`crate::nets::MlpState`]).
 
@@ -56,11 +56,11 @@ pub struct Mlp {
 /// A weight gradient still to compute (on a tape without gradients): the layer's input `x`
 /// and the terms `(d_k, f_k)` of its pre-activation gradient `dp = sum_k f_k d_k`, each row of
 /// `d_k` `[T, N, d]` scaled by its factor in `f_k` `[T, N, 1]`.
-pub type GradJob = (Var, Vec<(Var, Var)>);
+pub(crate) type GradJob = (Var, Vec<(Var, Var)>);
 
 /// The weight gradients of an MLP's layers: nodes, or (on a tape without gradients) still to
 /// compute, so that each layer's step can start as soon as its own gradient is ready
-/// ([`Graph::step_mlp_with`]).
+/// (`Graph::step_mlp_with`).
 pub enum LayerGrads {
     /// On the tape.
     Ready(Vec<Var>),
@@ -98,7 +98,7 @@ fn weight_grad_values<R: Real>(tape: &Tape<'_, R>, (x, terms): &GradJob) -> Vec<
 impl<'a, R: Real> Graph<'a, R> {
     /// The layer state of the meta-parameters; `cached_wz` is W^wt z computed beforehand
     /// (`[P]`; empty for none), which saves a pass over W^wt.
-    pub fn initial_layer(&mut self, spec: &LayerSpec, cached_wz: Option<&'a [R]>) -> Layer {
+    pub(crate) fn initial_layer(&mut self, spec: &LayerSpec, cached_wz: Option<&'a [R]>) -> Layer {
         let w = self.param(spec.w);
         let b = self.param(spec.b);
         match spec.kind {
@@ -127,7 +127,7 @@ impl<'a, R: Real> Graph<'a, R> {
         }
     }
 
-    /// The meta-parameters' state of an MLP; `cached_wz` as in [`Graph::initial_layer`], per
+    /// The meta-parameters' state of an MLP; `cached_wz` as in `Graph::initial_layer`, per
     /// layer.
     pub fn initial_mlp(&mut self, spec: &MlpSpec, cached_wz: Option<&'a [Vec<R>]>) -> Mlp {
         let layers = spec
@@ -236,7 +236,7 @@ impl<'a, R: Real> Graph<'a, R> {
     /// One SGD step of every layer of an MLP, with gradients that may still be to compute: on
     /// a tape without gradients, each weight-transform layer's first step then follows its
     /// own gradient in one part that either core takes.
-    pub fn step_mlp_with(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: LayerGrads) -> Mlp {
+    pub(crate) fn step_mlp_with(&mut self, spec: &MlpSpec, mlp: &Mlp, grads: LayerGrads) -> Mlp {
         if !self.grad {
             let sources = match grads {
                 LayerGrads::Ready(g) => g.into_iter().map(GradSource::Node).collect(),
@@ -358,7 +358,7 @@ impl<'a, R: Real> Graph<'a, R> {
     }
 
     /// `(1 - tau) a + tau b` in raw parameters, without gradient (the target network).
-    pub fn mix_mlp(&mut self, a: &Mlp, b: &Mlp, tau: f64, spec: &MlpSpec) -> Mlp {
+    pub(crate) fn mix_mlp(&mut self, a: &Mlp, b: &Mlp, tau: f64, spec: &MlpSpec) -> Mlp {
         let mut layers = Vec::new();
         for ((la, lb), s) in a.layers.iter().zip(&b.layers).zip(&spec.layers) {
             let layer = match s.kind {

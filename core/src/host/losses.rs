@@ -24,7 +24,7 @@ impl<'a, R: Real> Graph<'a, R> {
     }
 
     /// AWR loss per task `[T, 1, 1]` with constant weights `[T, N, 1]`.
-    pub fn awr(&mut self, mean: Var, act: Var, weights: Var) -> Var {
+    pub(crate) fn awr(&mut self, mean: Var, act: Var, weights: Var) -> Var {
         let cfg = &self.config.loss;
         let k = self.tape.shape(act)[2] as f64;
         let var = cfg.policy_std * cfg.policy_std;
@@ -56,7 +56,7 @@ impl<'a, R: Real> Graph<'a, R> {
     }
 
     /// AWR weights of advantages `[T, N, 1]` (constant).
-    pub fn awr_weights(&mut self, adv: Var) -> Var {
+    pub(crate) fn awr_weights(&mut self, adv: Var) -> Var {
         let shape = self.tape.shape(adv);
         let w = awr_weights(self.tape.value(adv), shape[0], shape[1], &self.config.loss);
         self.tape.constant(shape, w)
@@ -72,7 +72,7 @@ impl<'a, R: Real> Graph<'a, R> {
 
 /// AWR weights exp(min((A - mean) / (std + eps) / T, ln max)) per task (all ones for the
 /// maximum-likelihood loss), as [`crate::losses::awr_weights`].
-pub fn awr_weights<R: Real>(adv: &[R], tasks: usize, n: usize, cfg: &LossConfig) -> Vec<R> {
+pub(crate) fn awr_weights<R: Real>(adv: &[R], tasks: usize, n: usize, cfg: &LossConfig) -> Vec<R> {
     if cfg.policy_loss == PolicyLoss::MaximumLikelihood {
         return vec![R::one(); adv.len()];
     }

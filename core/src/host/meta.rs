@@ -18,7 +18,7 @@ use crate::config::MacawConfig;
 use crate::layout::ModelLayout;
 
 /// The gradient of one parameter tensor: its values, or (a W^wt) the factors it is the sum
-/// of, which the optimiser turns into rows as it goes ([`crate::optim::Adam::update_with`]).
+/// of, which the optimiser turns into rows as it goes (`Adam::update_with_products`).
 #[derive(Clone, Debug, PartialEq)]
 pub enum TensorGrad<R> {
     /// Every value, in the tensor's layout.
@@ -67,7 +67,7 @@ pub struct FastMetaGradient<G> {
 }
 
 /// W^wt z of the weight-transform layers computed beforehand (by the optimiser, see
-/// [`crate::optim::Adam::update_with_products`]), per MLP (value, policy body, advantage head)
+/// `Adam::update_with_products`), per MLP (value, policy body, advantage head)
 /// and layer; an empty vector where there is none.
 pub type CachedWz<R> = [Vec<Vec<R>>; 3];
 

@@ -10,7 +10,7 @@
 //! a meta-step on two cores that share the large kernels by work stealing ([`parallel`]). In
 //! adaptation, which needs no gradients, the parts that wait for nothing else (each layer's
 //! step, the weight gradients, the two forward passes of the advantages) run outside the tape
-//! as whole parts for either core ([`direct`]), and a layer's step reads its W^wt once, by
+//! as whole parts for either core (`direct`), and a layer's step reads its W^wt once, by
 //! blocks of columns ([`column_blocks`]).
 //!
 //! The files, the first six each the twin of the burn file of the same name:
@@ -22,14 +22,15 @@
 //! - [`meta`]: the meta-objective's two halves, how they combine, the meta-gradient.
 //! - [`graph`]: the [`graph::Graph`] all of these are methods of (a tape with the parameters).
 //! - [`tape`]: the reverse-mode tape; [`kernels`] and [`skinny`]: the matrix kernels.
-//! - [`direct`], [`column_blocks`]: adaptation's parts outside the tape; [`parallel`]: how
-//!   the two cores share the work.
+//! - `direct`, [`column_blocks`]: adaptation's parts outside the tape; [`parallel`]: how
+//!   the two cores share the work; `allocator`: glibc's allocator tuned for the engine's
+//!   large arrays ([`crate::tune_allocator`]).
 
 pub mod adapt;
 pub(crate) mod allocator;
 pub mod batch;
 pub mod column_blocks;
-pub mod direct;
+pub(crate) mod direct;
 pub mod graph;
 pub mod kernels;
 pub mod layers;

@@ -141,7 +141,7 @@ impl<'a, R: Real> Graph<'a, R> {
     /// The advantage head's input relu(h_src ++ actions) from the policy body's trace
     /// (`h_src` the pre-activation of the body's layer [`head_source_layer`]), with its
     /// pre-activation: `(pre, input)`.
-    pub fn head_input(&mut self, body: &Trace, actions: Var) -> (Var, Var) {
+    pub(crate) fn head_input(&mut self, body: &Trace, actions: Var) -> (Var, Var) {
         let src = head_source_layer(self.layout);
         let pre = self.tape.concat(body.pre[src], actions);
         (pre, self.tape.relu(pre))
@@ -159,6 +159,6 @@ impl<'a, R: Real> Graph<'a, R> {
 
 /// The body layer whose pre-activation the advantage head reads (the last hidden one), as
 /// [`crate::nets::head_source_layer`].
-pub fn head_source_layer(layout: &ModelLayout) -> usize {
+pub(crate) fn head_source_layer(layout: &ModelLayout) -> usize {
     layout.policy.layers.len() - 2
 }

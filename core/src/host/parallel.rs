@@ -37,7 +37,7 @@ pub fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
 /// largest first (by `costs`), the first on the caller's core and the rest where another core
 /// is free, so that each core works through whole items. Each item is computed the same way
 /// wherever it runs.
-pub fn map_largest_first<T: Sync, U: Send>(
+pub(crate) fn map_largest_first<T: Sync, U: Send>(
     items: &[T],
     costs: &[usize],
     f: impl Fn(&T) -> U + Sync,

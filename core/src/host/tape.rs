@@ -17,7 +17,7 @@ pub struct Var(pub(crate) usize);
 
 /// A rank-3 array, owned or borrowed.
 #[derive(Clone, Debug)]
-pub struct Arr<'a, R: Real> {
+pub(crate) struct Arr<'a, R: Real> {
     /// `[t, r, c]`.
     pub shape: [usize; 3],
     /// Row-major values.
@@ -149,7 +149,7 @@ impl<R: Real> Grads<R> {
 
     /// Takes the gradient of a W^wt leaf out as its factors (only from
     /// [`Tape::backward_factored`]).
-    pub fn take_factors(&mut self, v: Var) -> Option<Factors<R>> {
+    pub(crate) fn take_factors(&mut self, v: Var) -> Option<Factors<R>> {
         self.factors.get_mut(v.0).and_then(Option::take)
     }
 }
@@ -179,7 +179,7 @@ impl<R: Real> Factors<R> {
 
     /// Rows `rows.0..rows.1` of the gradient into `out` (fresh or added to), the same values
     /// as those rows of [`Factors::dense`].
-    pub fn rows_into(&self, out: Out<'_, R>, rows: (usize, usize)) {
+    pub(crate) fn rows_into(&self, out: Out<'_, R>, rows: (usize, usize)) {
         skinny::outer_sum_rows(out, &self.lhs, &self.rhs, self.k, self.p, self.c, rows);
     }
 
@@ -279,7 +279,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// A leaf; `grad` says whether gradients are wanted for it.
-    pub fn leaf(&mut self, value: Arr<'a, R>, grad: bool) -> Var {
+    pub(crate) fn leaf(&mut self, value: Arr<'a, R>, grad: bool) -> Var {
         self.nodes.push(Node {
             value,
             op: Op::Leaf,
@@ -343,7 +343,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// `dp @ W_t^T` (the gradient of an affine layer's input).
-    pub fn back_w(&mut self, dp: Var, theta: Var, d_in: usize, d_out: usize) -> Var {
+    pub(crate) fn back_w(&mut self, dp: Var, theta: Var, d_in: usize, d_out: usize) -> Var {
         let [t, n, k] = self.shape(dp);
         assert_eq!(k, d_out, "back_w width");
         let tt = self.shape(theta)[0];
@@ -385,7 +385,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// 1 - x^2.
-    pub fn one_minus_sq(&mut self, x: Var) -> Var {
+    pub(crate) fn one_minus_sq(&mut self, x: Var) -> Var {
         self.unary(x, Op::OneMinusSq(x), |a| R::one() - a * a)
     }
 
@@ -406,7 +406,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// `x` where `p > 0`, else 0; `p` is read as a constant.
-    pub fn mask_pos(&mut self, x: Var, p: Var) -> Var {
+    pub(crate) fn mask_pos(&mut self, x: Var, p: Var) -> Var {
         assert_eq!(self.shape(x), self.shape(p), "mask shapes");
         let (xv, pv) = (self.value(x), self.value(p));
         let v: Vec<R> = kernels::wide(
@@ -450,12 +450,12 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// a * b.
-    pub fn mul(&mut self, a: Var, b: Var) -> Var {
+    pub(crate) fn mul(&mut self, a: Var, b: Var) -> Var {
         self.bin(BinOp::Mul, a, b)
     }
 
     /// `[t, r, c]` -> `[t, 1, 1]`: the per-task mean over rows of the sum over columns.
-    pub fn task_mean(&mut self, x: Var) -> Var {
+    pub(crate) fn task_mean(&mut self, x: Var) -> Var {
         let [t, r, c] = self.shape(x);
         let xv = self.value(x);
         let inv = R::from_f64(1.0 / r as f64);
@@ -466,14 +466,14 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// `[t, r, c]` -> `[t, r, 1]`.
-    pub fn sum_last(&mut self, x: Var) -> Var {
+    pub(crate) fn sum_last(&mut self, x: Var) -> Var {
         let [t, r, c] = self.shape(x);
         let v: Vec<R> = self.value(x).chunks(c).map(kernels::sum).collect();
         self.push(Arr::owned([t, r, 1], v), Op::SumLast(x), &[x])
     }
 
     /// The sum of every entry: `[1, 1, 1]`.
-    pub fn sum_all(&mut self, x: Var) -> Var {
+    pub(crate) fn sum_all(&mut self, x: Var) -> Var {
         let v = vec![kernels::sum(self.value(x))];
         self.push(Arr::owned([1, 1, 1], v), Op::SumAll(x), &[x])
     }
@@ -513,7 +513,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// `z W^T` for `W [1, P, c]` and rows `z [t, 1, c]`: `[t, 1, P]`.
-    pub fn w_times_rows(&mut self, w: Var, z: Var) -> Var {
+    pub(crate) fn w_times_rows(&mut self, w: Var, z: Var) -> Var {
         let [_, p, c] = self.shape(w);
         let t = self.shape(z)[0];
         assert_eq!(self.shape(z), [t, 1, c], "w_times_rows shapes");
@@ -523,7 +523,7 @@ impl<'a, R: Real> Tape<'a, R> {
 
     /// [`Tape::w_times_rows`] for one row `z [1, 1, c]` whose product `W z` (`[P]`) is
     /// already known: the node takes `wz` as its value, and its backward pass is the same.
-    pub fn w_times_row_known(&mut self, w: Var, z: Var, wz: &'a [R]) -> Var {
+    pub(crate) fn w_times_row_known(&mut self, w: Var, z: Var, wz: &'a [R]) -> Var {
         let [_, p, c] = self.shape(w);
         assert_eq!(self.shape(z), [1, 1, c], "w_times_row_known shapes");
         let value = Arr::borrowed([1, 1, p], wz);
@@ -531,7 +531,7 @@ impl<'a, R: Real> Tape<'a, R> {
     }
 
     /// `g W` for `W [1, P, c]` and rows `g [t, 1, P]`: `[t, 1, c]`.
-    pub fn g_times_w(&mut self, w: Var, g: Var) -> Var {
+    pub(crate) fn g_times_w(&mut self, w: Var, g: Var) -> Var {
         let [_, p, c] = self.shape(w);
         let t = self.shape(g)[0];
         assert_eq!(self.shape(g), [t, 1, p], "g_times_w shapes");
@@ -546,7 +546,7 @@ impl<'a, R: Real> Tape<'a, R> {
 
     /// As [`Tape::backward`], with the gradients of the W^wt leaves that only the W^wt
     /// products reach kept as [`Factors`].
-    pub fn backward_factored(&self, out: Var) -> Grads<R> {
+    pub(crate) fn backward_factored(&self, out: Var) -> Grads<R> {
         self.backward_with(out, true)
     }
 
@@ -964,7 +964,7 @@ fn back_w_into<R: Real>(
 
 /// `h @ W_t + b_t` (`[t, n, d_out]` values) of an affine layer for `h [t, n, d_in]` and
 /// thetas `[tt, 1, P]` (`tt` 1, shared by the tasks, or t), as [`Tape::affine`] computes it.
-pub fn affine_values<R: Real>(
+pub(crate) fn affine_values<R: Real>(
     h: &[R],
     theta: &[R],
     [t, tt, n]: [usize; 3],
@@ -991,7 +991,13 @@ pub fn affine_values<R: Real>(
 
 /// `[h^T dp ; sum dp]` per task (`[t, 1, P]` values) for `h [t, n, d_in]`, `dp [t, n, d_out]`,
 /// as [`Tape::param_grad`] computes it.
-pub fn param_grad_values<R: Real>(h: &[R], dp: &[R], t: usize, n: usize, d_in: usize) -> Vec<R> {
+pub(crate) fn param_grad_values<R: Real>(
+    h: &[R],
+    dp: &[R],
+    t: usize,
+    n: usize,
+    d_in: usize,
+) -> Vec<R> {
     let d_out = dp.len() / (t * n).max(1);
     assert_eq!(h.len(), t * n * d_in, "param_grad_values input");
     assert_eq!(dp.len(), t * n * d_out, "param_grad_values gradient");
@@ -1001,13 +1007,19 @@ pub fn param_grad_values<R: Real>(h: &[R], dp: &[R], t: usize, n: usize, d_in: u
 
 /// `z W^T` (`[t, P]` values) for `W [P, c]` and rows `z [t, c]`, as [`Tape::w_times_rows`]
 /// computes it.
-pub fn w_times_rows_values<R: Real>(w: &[R], z: &[R], t: usize, p: usize, c: usize) -> Vec<R> {
+pub(crate) fn w_times_rows_values<R: Real>(
+    w: &[R],
+    z: &[R],
+    t: usize,
+    p: usize,
+    c: usize,
+) -> Vec<R> {
     kernels::fresh_vec(t * p, |o| skinny::rows_times_wt(o, z, w, t, p, c))
 }
 
 /// `g W` (`[t, c]` values) for `W [P, c]` and rows `g [t, P]`, as [`Tape::g_times_w`]
 /// computes it.
-pub fn g_times_w_values<R: Real>(w: &[R], g: &[R], t: usize, p: usize, c: usize) -> Vec<R> {
+pub(crate) fn g_times_w_values<R: Real>(w: &[R], g: &[R], t: usize, p: usize, c: usize) -> Vec<R> {
     kernels::fresh_vec(t * c, |o| skinny::rows_times_w(o, g, w, t, p, c))
 }
 
