@@ -47,14 +47,42 @@ fn row_dot<B: Backend>(a: Tensor<B, 2>, b: Tensor<B, 2>) -> Tensor<B, 2> {
 pub struct LayerState<B: Backend> {
     /// Effective parameters (W* flattened row-major, then b*): `[T or 1, P]`.
     pub theta: Tensor<B, 2>,
-    /// z (weight-transform layers): `[T or 1, c]`.
-    z: Option<Tensor<B, 2>>,
-    /// b^wt (weight-transform layers): `[T or 1, P]`.
-    b: Option<Tensor<B, 2>>,
-    /// W^wt z with the meta-parameters' W^wt (weight-transform layers): `[T or 1, P]`.
-    /// Linear in z, so the soft update of a target network mixes it without a pass over W^wt.
-    wz: Option<Tensor<B, 2>>,
+    /// What the layer's kind keeps besides theta.
+    kind: KindState<B>,
+}
+
+/// A layer's state besides theta, by kind.
+#[derive(Clone, Debug)]
+enum KindState<B: Backend> {
+    /// A plain layer: its effective parameters are all there is.
+    Plain,
+    /// A weight-transform layer.
+    WeightTransform(WtState<B>),
+}
+
+/// The state of a weight-transform layer besides theta.
+#[derive(Clone, Debug)]
+struct WtState<B: Backend> {
+    /// z: `[T or 1, c]`.
+    z: Tensor<B, 2>,
+    /// b^wt: `[T or 1, P]`.
+    b: Tensor<B, 2>,
+    /// W^wt z with the meta-parameters' W^wt: `[T or 1, P]`. Linear in z, so the soft update
+    /// of a target network mixes it without a pass over W^wt.
+    wz: Tensor<B, 2>,
+    /// The rank-one corrections of W^wt, one per step taken.
     corrections: Vec<Correction<B>>,
+}
+
+impl<B: Backend> WtState<B> {
+    /// W_eff^T applied to each row of `g` (`[T, P]` -> `[T, c]`).
+    fn w_eff_t_times(&self, w: &Tensor<B, 2>, g: Tensor<B, 2>) -> Tensor<B, 2> {
+        let mut m = g.clone().matmul(w.clone());
+        for c in &self.corrections {
+            m = m - c.z.clone() * row_dot(c.g.clone(), g.clone()) * c.coef.clone();
+        }
+        m
+    }
 }
 
 /// softplus(x) = ln(1 + e^x), written so that it keeps f32's relative precision: for
@@ -82,14 +110,19 @@ fn step_sizes<B: Backend>(spec: &LayerSpec, params: &Params<B>) -> Vec<Tensor<B,
 }
 
 impl<B: Backend> LayerState<B> {
-    /// The state of a plain layer: its effective parameters are all there is.
+    /// The state of a plain layer.
     fn plain(theta: Tensor<B, 2>) -> Self {
         Self {
             theta,
-            z: None,
-            b: None,
-            wz: None,
-            corrections: Vec::new(),
+            kind: KindState::Plain,
+        }
+    }
+
+    /// The state of a weight-transform layer.
+    fn weight_transform(theta: Tensor<B, 2>, state: WtState<B>) -> Self {
+        Self {
+            theta,
+            kind: KindState::WeightTransform(state),
         }
     }
 
@@ -102,28 +135,22 @@ impl<B: Backend> LayerState<B> {
                 let z = params.tensors[spec.z.expect("weight-transform layer has z")].clone();
                 let wz = w_times_rows(&w, &z);
                 let theta = wz.clone() + b.clone();
-                Self {
+                let corrections = Vec::new();
+                Self::weight_transform(
                     theta,
-                    z: Some(z),
-                    b: Some(b),
-                    wz: Some(wz),
-                    corrections: Vec::new(),
-                }
+                    WtState {
+                        z,
+                        b,
+                        wz,
+                        corrections,
+                    },
+                )
             }
             LayerKind::Plain => {
                 let theta = Tensor::cat(vec![w.reshape([1, spec.d_in * spec.d_out]), b], 1);
                 Self::plain(theta)
             }
         }
-    }
-
-    /// W_eff^T applied to each row of `g` (`[T, P]` -> `[T, c]`).
-    fn w_eff_t_times(&self, w: &Tensor<B, 2>, g: Tensor<B, 2>) -> Tensor<B, 2> {
-        let mut m = g.clone().matmul(w.clone());
-        for c in &self.corrections {
-            m = m - c.z.clone() * row_dot(c.g.clone(), g.clone()) * c.coef.clone();
-        }
-        m
     }
 
     /// theta = W_eff z + b for these raw parameters, given `wz` = W^wt z.
@@ -152,12 +179,12 @@ impl<B: Backend> LayerState<B> {
     ) -> Self {
         let g = if first_order { g.detach() } else { g };
         let steps = step_sizes(spec, params);
-        match spec.kind {
-            LayerKind::WeightTransform => {
+        match &self.kind {
+            KindState::WeightTransform(state) => {
                 let w = &params.tensors[spec.w];
-                let (z, b) = (self.z.clone().expect("z"), self.b.clone().expect("b"));
+                let (z, b) = (state.z.clone(), state.b.clone());
                 let (a_z, a_w, a_b) = (steps[0].clone(), steps[1].clone(), steps[2].clone());
-                let mut dz = self.w_eff_t_times(w, g.clone());
+                let mut dz = state.w_eff_t_times(w, g.clone());
                 let mut z_old = z.clone();
                 if first_order {
                     dz = dz.detach();
@@ -165,7 +192,7 @@ impl<B: Backend> LayerState<B> {
                 }
                 let z_new = z - dz * a_z;
                 let b_new = b - g.clone() * a_b;
-                let mut corrections = self.corrections.clone();
+                let mut corrections = state.corrections.clone();
                 corrections.push(Correction {
                     g,
                     z: z_old,
@@ -173,15 +200,18 @@ impl<B: Backend> LayerState<B> {
                 });
                 let wz = w_times_rows(w, &z_new);
                 let theta = Self::assemble(&wz, &z_new, &b_new, &corrections);
-                Self {
+                let (z, b) = (z_new, b_new);
+                Self::weight_transform(
                     theta,
-                    z: Some(z_new),
-                    b: Some(b_new),
-                    wz: Some(wz),
-                    corrections,
-                }
+                    WtState {
+                        z,
+                        b,
+                        wz,
+                        corrections,
+                    },
+                )
             }
-            LayerKind::Plain => {
+            KindState::Plain => {
                 let nw = spec.d_in * spec.d_out;
                 let g_w = g.clone().narrow(1, 0, nw) * steps[0].clone();
                 let g_b = g.narrow(1, nw, spec.d_out) * steps[1].clone();
@@ -197,14 +227,11 @@ impl<B: Backend> LayerState<B> {
         let lerp = |a: &Tensor<B, 2>, b: &Tensor<B, 2>| {
             a.clone().detach().mul_scalar(1.0 - tau) + b.clone().detach().mul_scalar(tau)
         };
-        match spec.kind {
-            LayerKind::WeightTransform => {
-                let z = lerp(self.z.as_ref().expect("z"), other.z.as_ref().expect("z"));
-                let wz = lerp(
-                    self.wz.as_ref().expect("wz"),
-                    other.wz.as_ref().expect("wz"),
-                );
-                let b = lerp(self.b.as_ref().expect("b"), other.b.as_ref().expect("b"));
+        match (&self.kind, &other.kind) {
+            (KindState::WeightTransform(this), KindState::WeightTransform(other)) => {
+                let z = lerp(&this.z, &other.z);
+                let wz = lerp(&this.wz, &other.wz);
+                let b = lerp(&this.b, &other.b);
                 let scaled = |cs: &[Correction<B>], s: f64| {
                     cs.iter()
                         .map(|c| Correction {
@@ -214,18 +241,24 @@ impl<B: Backend> LayerState<B> {
                         })
                         .collect::<Vec<_>>()
                 };
-                let mut corrections = scaled(&self.corrections, 1.0 - tau);
+                let mut corrections = scaled(&this.corrections, 1.0 - tau);
                 corrections.extend(scaled(&other.corrections, tau));
                 let theta = Self::assemble(&wz, &z, &b, &corrections);
-                Self {
+                Self::weight_transform(
                     theta,
-                    z: Some(z),
-                    b: Some(b),
-                    wz: Some(wz),
-                    corrections,
-                }
+                    WtState {
+                        z,
+                        b,
+                        wz,
+                        corrections,
+                    },
+                )
             }
-            LayerKind::Plain => Self::plain(lerp(&self.theta, &other.theta)),
+            (KindState::Plain, KindState::Plain) => Self::plain(lerp(&self.theta, &other.theta)),
+            _ => panic!(
+                "the two states differ in kind (the layout: {:?})",
+                spec.kind
+            ),
         }
     }
 
@@ -238,25 +271,25 @@ impl<B: Backend> LayerState<B> {
         params: &Params<B>,
         tasks: usize,
     ) -> Vec<(&'static str, Tensor<B, 3>)> {
-        match spec.kind {
-            LayerKind::WeightTransform => {
+        match &self.kind {
+            KindState::WeightTransform(state) => {
                 let w = params.tensors[spec.w].clone();
                 let [p, c] = w.dims();
                 let mut w_eff: Tensor<B, 3> = w.unsqueeze::<3>().repeat_dim(0, tasks);
-                for corr in &self.corrections {
+                for corr in &state.corrections {
                     let g = corr.g.clone().reshape([tasks, p, 1]);
                     let z = corr.z.clone().expand([tasks, c]).reshape([tasks, 1, c]);
                     w_eff = w_eff - g.matmul(z) * corr.coef.clone().unsqueeze::<3>();
                 }
-                let z = self.z.clone().expect("z").expand([tasks, c]);
-                let b = self.b.clone().expect("b").expand([tasks, p]);
+                let z = state.z.clone().expand([tasks, c]);
+                let b = state.b.clone().expand([tasks, p]);
                 vec![
                     ("z", z.unsqueeze_dim(1)),
                     ("w", w_eff),
                     ("b", b.unsqueeze_dim(1)),
                 ]
             }
-            LayerKind::Plain => {
+            KindState::Plain => {
                 let nw = spec.d_in * spec.d_out;
                 let theta = self.theta.clone().expand([tasks, nw + spec.d_out]);
                 let w = theta

@@ -27,21 +27,46 @@ struct Correction {
 pub struct Layer {
     /// Effective parameters `[T or 1, 1, P]`.
     pub theta: Var,
-    z: Option<Var>,
-    b: Option<Var>,
-    wz: Option<Var>,
+    /// What the layer's kind keeps besides theta.
+    kind: KindState,
+}
+
+/// A layer's state besides theta, by kind.
+#[derive(Clone, Debug)]
+enum KindState {
+    /// A plain layer: its effective parameters are all there is.
+    Plain,
+    /// A weight-transform layer.
+    WeightTransform(WtState),
+}
+
+/// The state of a weight-transform layer besides theta.
+#[derive(Clone, Debug)]
+struct WtState {
+    /// z, `[T or 1, 1, c]`.
+    z: Var,
+    /// b^wt, `[T or 1, 1, P]`.
+    b: Var,
+    /// W^wt z with the meta-parameters' W^wt, `[T or 1, 1, P]`.
+    wz: Var,
+    /// The rank-one corrections of W^wt, one per step taken.
     corrections: Vec<Correction>,
 }
 
 impl Layer {
-    /// The state of a plain layer: its effective parameters are all there is.
+    /// The state of a plain layer.
     fn plain(theta: Var) -> Self {
         Self {
             theta,
-            z: None,
-            b: None,
-            wz: None,
-            corrections: Vec::new(),
+            kind: KindState::Plain,
+        }
+    }
+
+    /// The state of a weight-transform layer.
+    fn weight_transform(theta: Var, state: WtState) -> Self {
+        Self {
+            theta,
+            kind: KindState::WeightTransform(state),
         }
     }
 }
@@ -75,13 +100,14 @@ enum GradSource {
 }
 
 /// A first step of a weight-transform layer outside the tape: the layer's index, its W^wt,
-/// gradient, step sizes and column blocks.
+/// gradient, step sizes, column blocks and z, b^wt and W^wt z before the step.
 type StepJob<'b, R> = (
     usize,
     Var,
     GradSource,
     Vec<Var>,
     Option<&'b ColumnBlocks<R>>,
+    [Var; 3],
 );
 
 /// The values `[x^T dp ; sum dp]` of a [`GradJob`].
@@ -112,13 +138,16 @@ impl<'a, R: Real> Graph<'a, R> {
                     None => self.tape.w_times_rows(w, z),
                 };
                 let theta = self.tape.add(wz, b);
-                Layer {
+                let corrections = Vec::new();
+                Layer::weight_transform(
                     theta,
-                    z: Some(z),
-                    b: Some(b),
-                    wz: Some(wz),
-                    corrections: Vec::new(),
-                }
+                    WtState {
+                        z,
+                        b,
+                        wz,
+                        corrections,
+                    },
+                )
             }
             LayerKind::Plain => {
                 let w = self.tape.reshape(w, [1, 1, spec.d_in * spec.d_out]);
@@ -150,7 +179,7 @@ impl<'a, R: Real> Graph<'a, R> {
         (0..n).map(|i| self.tape.narrow(sp, i, 1)).collect()
     }
 
-    fn w_eff_t_times(&mut self, layer: &Layer, w: Var, g: Var) -> Var {
+    fn w_eff_t_times(&mut self, layer: &WtState, w: Var, g: Var) -> Var {
         let mut m = self.tape.g_times_w(w, g);
         for c in &layer.corrections {
             let d = self.row_dot(c.g, g);
@@ -177,10 +206,10 @@ impl<'a, R: Real> Graph<'a, R> {
         let first_order = self.first_order();
         let g = if first_order { self.tape.detach(g) } else { g };
         let steps = self.step_sizes(spec);
-        match spec.kind {
-            LayerKind::WeightTransform => {
+        match &layer.kind {
+            KindState::WeightTransform(layer) => {
                 let w = self.param(spec.w);
-                let (z, b) = (layer.z.expect("z"), layer.b.expect("b"));
+                let (z, b) = (layer.z, layer.b);
                 let (a_z, a_w, a_b) = (steps[0], steps[1], steps[2]);
                 let mut dz = self.w_eff_t_times(layer, w, g);
                 let mut z_old = z;
@@ -203,20 +232,23 @@ impl<'a, R: Real> Graph<'a, R> {
                     // product with W for z' (the sum over tasks reaches z through W z).
                     let wdz = self.tape.w_times_rows(w, dz);
                     let s = self.tape.mul(wdz, a_z);
-                    self.tape.sub(layer.wz.expect("wz"), s)
+                    self.tape.sub(layer.wz, s)
                 } else {
                     self.tape.w_times_rows(w, z_new)
                 };
                 let theta = self.assemble(wz, z_new, b_new, &corrections);
-                Layer {
+                let (z, b) = (z_new, b_new);
+                Layer::weight_transform(
                     theta,
-                    z: Some(z_new),
-                    b: Some(b_new),
-                    wz: Some(wz),
-                    corrections,
-                }
+                    WtState {
+                        z,
+                        b,
+                        wz,
+                        corrections,
+                    },
+                )
             }
-            LayerKind::Plain => {
+            KindState::Plain => {
                 let nw = spec.d_in * spec.d_out;
                 let gw = self.tape.narrow(g, 0, nw);
                 let gw = self.tape.mul(gw, steps[0]);
@@ -266,12 +298,12 @@ impl<'a, R: Real> Graph<'a, R> {
         let mut layers: Vec<Option<Layer>> = vec![None; spec.layers.len()];
         let mut jobs = Vec::new();
         for (i, ((s, l), g)) in spec.layers.iter().zip(&mlp.layers).zip(grads).enumerate() {
-            match (s.kind, l.corrections.is_empty()) {
-                (LayerKind::WeightTransform, true) => {
+            match &l.kind {
+                KindState::WeightTransform(st) if st.corrections.is_empty() => {
                     let steps = self.step_sizes(s);
                     let w = self.param(s.w);
                     let blocks = self.column_blocks.and_then(|b| b[s.w].as_ref());
-                    jobs.push((i, w, g, steps, blocks));
+                    jobs.push((i, w, g, steps, blocks, [st.z, st.b, st.wz]));
                 }
                 _ => {
                     let g = match g {
@@ -284,25 +316,21 @@ impl<'a, R: Real> Graph<'a, R> {
         }
         let first_order = self.first_order();
         let tape = &self.tape;
-        let step = |&(i, w, ref g, ref steps, blocks): &StepJob<'_, R>| {
+        let step = |&(_, w, ref g, ref steps, blocks, [z, b, wz]): &StepJob<'_, R>| {
             let g = match g {
                 GradSource::Node(v) => Cow::Borrowed(tape.value(*v)),
                 GradSource::Job(job) => Cow::Owned(weight_grad_values(tape, job)),
             };
-            let l = &mlp.layers[i];
-            let var = |v: Option<Var>| {
-                let v = v.expect("a weight-transform layer's state");
-                (tape.value(v), tape.shape(v)[0])
-            };
+            let var = |v: Var| (tape.value(v), tape.shape(v)[0]);
             let step = |k: usize| tape.value(steps[k])[0];
             let inputs = StepInputs {
                 w: tape.value(w),
                 p: tape.shape(w)[1],
                 blocks,
                 g: &g,
-                z: var(l.z),
-                b: var(l.b),
-                wz: var(l.wz),
+                z: var(z),
+                b: var(b),
+                wz: var(wz),
                 steps: [step(0), step(1), step(2)],
                 first_order,
             };
@@ -316,8 +344,7 @@ impl<'a, R: Real> Graph<'a, R> {
         };
         let costs: Vec<usize> = jobs.iter().map(|j| tape.value(j.1).len()).collect();
         let outs = super::parallel::map_largest_first(&jobs, &costs, step);
-        for ((i, w, g, steps, _), (computed, out)) in jobs.into_iter().zip(outs) {
-            let old = &mlp.layers[i];
+        for ((i, w, g, steps, _, [z_old, ..]), (computed, out)) in jobs.into_iter().zip(outs) {
             let p = self.tape.shape(w)[1];
             let t = out.theta.len() / p;
             let g = match (g, computed) {
@@ -329,17 +356,18 @@ impl<'a, R: Real> Graph<'a, R> {
             };
             let c = out.z.len() / t;
             let mut put = |v: Vec<R>, width: usize| self.tape.constant([t, 1, width], v);
-            layers[i] = Some(Layer {
-                theta: put(out.theta, p),
-                z: Some(put(out.z, c)),
-                b: Some(put(out.b, p)),
-                wz: Some(put(out.wz, p)),
+            let theta = put(out.theta, p);
+            let state = WtState {
+                z: put(out.z, c),
+                b: put(out.b, p),
+                wz: put(out.wz, p),
                 corrections: vec![Correction {
                     g,
-                    z: old.z.expect("z"),
+                    z: z_old,
                     coef: steps[1],
                 }],
-            });
+            };
+            layers[i] = Some(Layer::weight_transform(theta, state));
         }
         Mlp {
             layers: layers
@@ -361,11 +389,11 @@ impl<'a, R: Real> Graph<'a, R> {
     pub(crate) fn mix_mlp(&mut self, a: &Mlp, b: &Mlp, tau: f64, spec: &MlpSpec) -> Mlp {
         let mut layers = Vec::new();
         for ((la, lb), s) in a.layers.iter().zip(&b.layers).zip(&spec.layers) {
-            let layer = match s.kind {
-                LayerKind::WeightTransform => {
-                    let z = self.lerp(la.z.expect("z"), lb.z.expect("z"), tau);
-                    let wz = self.lerp(la.wz.expect("wz"), lb.wz.expect("wz"), tau);
-                    let bb = self.lerp(la.b.expect("b"), lb.b.expect("b"), tau);
+            let layer = match (&la.kind, &lb.kind) {
+                (KindState::WeightTransform(la), KindState::WeightTransform(lb)) => {
+                    let z = self.lerp(la.z, lb.z, tau);
+                    let wz = self.lerp(la.wz, lb.wz, tau);
+                    let bb = self.lerp(la.b, lb.b, tau);
                     let mut corrections = Vec::new();
                     for (cs, f) in [(&la.corrections, 1.0 - tau), (&lb.corrections, tau)] {
                         for c in cs.iter() {
@@ -378,15 +406,20 @@ impl<'a, R: Real> Graph<'a, R> {
                         }
                     }
                     let theta = self.assemble(wz, z, bb, &corrections);
-                    Layer {
+                    Layer::weight_transform(
                         theta,
-                        z: Some(z),
-                        b: Some(bb),
-                        wz: Some(wz),
-                        corrections,
-                    }
+                        WtState {
+                            z,
+                            b: bb,
+                            wz,
+                            corrections,
+                        },
+                    )
                 }
-                LayerKind::Plain => Layer::plain(self.lerp(la.theta, lb.theta, tau)),
+                (KindState::Plain, KindState::Plain) => {
+                    Layer::plain(self.lerp(la.theta, lb.theta, tau))
+                }
+                _ => panic!("the two states differ in kind (the layout: {:?})", s.kind),
             };
             layers.push(layer);
         }
