@@ -4,12 +4,13 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
+use crate::adapt::{adapt, AdaptOptions, InitialStates};
 use crate::batch::HostBatch;
+use crate::error::MacawError;
 use crate::host::{AdaptedThetas, HostModel};
 use crate::layout::ModelLayout;
 use crate::model::MacawModel;
 use crate::nets::PolicyState;
-use crate::MacawError;
 
 /// One dense layer y = x W + b, W row-major `d_in x d_out`.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,7 +76,7 @@ impl Actor {
     }
 
     /// Materialises a policy body from per-layer thetas in host memory (W* row-major, then b*).
-    pub fn from_host_thetas(layout: &ModelLayout, thetas: &[Vec<f32>]) -> Self {
+    pub(crate) fn from_host_thetas(layout: &ModelLayout, thetas: &[Vec<f32>]) -> Self {
         let layers: Vec<Dense> = layout
             .policy
             .layers
@@ -150,16 +151,6 @@ impl Actor {
     pub fn meta<B: Backend>(model: &MacawModel<B>) -> Self {
         let state = PolicyState::initial(&model.layout, &model.params);
         Self::from_thetas(&model.layout, &state.body.thetas(), 0).with_normalization(model)
-    }
-
-    /// Adapts a model on one task's batch (value step(s), then policy step(s)) and returns
-    /// the adapted policy. To adapt one model repeatedly, keep an [`Adapter`].
-    pub fn adapted<B: Backend>(
-        model: &MacawModel<B>,
-        batch: &HostBatch,
-        device: &B::Device,
-    ) -> Result<Self, MacawError> {
-        Adapter::new(model.clone()).adapt(batch, device)
     }
 
     fn with_normalization<B: Backend>(mut self, model: &MacawModel<B>) -> Self {
@@ -301,10 +292,10 @@ impl<B: Backend> Adapter<B> {
         let adapted = self.adapted(batch)?;
         let info = &self.model.info;
         let mut config = info.config.clone();
-        config.net.layer_kind = crate::LayerKind::Plain;
+        config.net.layer_kind = crate::config::LayerKind::Plain;
         config.net.advantage_head = false;
         let layout = crate::model::layout_for(&config, info.obs_dim, info.act_dim);
-        let mut host = crate::Params::<B>::init(&layout, 0, device).into_host();
+        let mut host = crate::params::Params::<B>::init(&layout, 0, device).into_host();
         let pairs = layout
             .value
             .layers
@@ -316,7 +307,7 @@ impl<B: Backend> Adapter<B> {
             host[spec.w] = theta[..nw].to_vec();
             host[spec.b] = theta[nw..nw + spec.d_out].to_vec();
         }
-        let params = crate::Params::from_host(&layout, &host, device);
+        let params = crate::params::Params::from_host(&layout, &host, device);
         Ok(MacawModel {
             info: crate::model::ModelInfo {
                 config,
@@ -327,14 +318,15 @@ impl<B: Backend> Adapter<B> {
         })
     }
 
-    /// Adapts on one task's batch and returns the adapted policy.
+    /// Adapts on one task's batch (checked first) and returns the adapted policy. `device` is
+    /// not read: the host engine computes in host memory.
     pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
         let adapted = self.adapted(batch)?;
         adapted_actor(&self.model, &adapted.policy, batch)
     }
 }
 
-/// A model adapted with burn's implementation ([`crate::adapt::adapt`]) on the model's own
+/// A model adapted on the tensor engine ([`crate::adapt::adapt`]) on the model's own
 /// backend, e.g. the GPU, where [`Adapter`]'s host engine (host arrays) does not run. The initial
 /// layer states (W^wt z of every layer) are computed once, here. The adapted policy is read
 /// back with [`Tensor::into_data_async`], so adaptation never blocks on the device: in a
@@ -342,14 +334,14 @@ impl<B: Backend> Adapter<B> {
 #[derive(Clone, Debug)]
 pub struct TensorAdapter<B: Backend> {
     model: MacawModel<B>,
-    initial: crate::adapt::InitialStates<B>,
+    initial: InitialStates<B>,
     device: B::Device,
 }
 
 impl<B: Backend> TensorAdapter<B> {
     /// Prepares a model that lives on `device`.
     pub fn new(model: MacawModel<B>, device: &B::Device) -> Self {
-        let initial = crate::adapt::InitialStates::new(&model.layout, &model.params);
+        let initial = InitialStates::new(&model.layout, &model.params);
         Self {
             model,
             initial,
@@ -367,15 +359,18 @@ impl<B: Backend> TensorAdapter<B> {
     pub async fn adapt(&self, batch: &HostBatch) -> Result<Actor, MacawError> {
         let model = &self.model;
         check_sizes(model, batch)?;
-        let tasks = crate::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
-        let adapted = crate::adapt::adapt_from(
+        let tasks = crate::batch::TaskBatch::from_host(std::slice::from_ref(batch), &self.device)?;
+        let options = AdaptOptions {
+            first_order: true,
+            adapt_head: false,
+        };
+        let adapted = adapt(
             &model.layout,
             model.config(),
             &model.params,
             &self.initial,
             &tasks,
-            true,
-            false,
+            options,
         );
         let mut thetas = Vec::new();
         for theta in adapted.policy.body.thetas() {

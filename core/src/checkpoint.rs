@@ -17,12 +17,12 @@ use std::collections::HashMap;
 use burn::tensor::backend::Backend;
 use serde::{Deserialize, Serialize};
 
+use crate::error::MacawError;
 use crate::meta::MetaLearner;
 use crate::model::{MacawModel, ModelInfo};
 use crate::model_file::{self, ModelFileError};
 use crate::optim::Adam;
 use crate::tensor_file::TensorFile;
-use crate::MacawError;
 
 const KEY: &str = "macaw_checkpoint";
 
@@ -74,11 +74,6 @@ pub fn content_digest(file: &TensorFile) -> String {
 pub fn sha256(bytes: &[u8]) -> [u8; 32] {
     use sha2::{Digest, Sha256};
     Sha256::digest(bytes).into()
-}
-
-/// The SHA-256 of `bytes`, lowercase hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    hex(&sha256(bytes))
 }
 
 fn hex(bytes: &[u8]) -> String {

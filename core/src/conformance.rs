@@ -12,15 +12,15 @@
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
 
-use crate::adapt::adapt;
+use crate::adapt::{adapt, AdaptOptions, InitialStates};
 use crate::batch::TaskBatch;
+use crate::error::MacawError;
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::meta::meta_gradient;
 use crate::model_file;
 use crate::nets::MlpState;
 use crate::params::Params;
 use crate::tensor_file::TensorFile;
-use crate::MacawError;
 
 use crate::batch::BATCH_FIELDS as FIELDS;
 
@@ -168,7 +168,12 @@ pub fn run<B: Backend>(
         );
     }
     let tasks = inner.tasks();
-    let adapted = adapt(layout, config, &model.params, &inner, false, true);
+    let initial = InitialStates::new(layout, &model.params);
+    let options = AdaptOptions {
+        first_order: false,
+        adapt_head: true,
+    };
+    let adapted = adapt(layout, config, &model.params, &initial, &inner, options);
     push_adapted(
         &mut file,
         layout,

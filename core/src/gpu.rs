@@ -9,7 +9,7 @@
 //! burn-wgpu panics when no adapter exists; [`adapter`] asks wgpu first, so callers can stop
 //! with a message that names the problem instead.
 
-use crate::MacawError;
+use crate::error::MacawError;
 
 /// The GPU backend: f32 floats, no fusion.
 pub type Gpu = burn_wgpu::Wgpu<f32, i32, u32>;
@@ -60,7 +60,7 @@ pub fn adapter() -> Result<AdapterDescription, MacawError> {
 }
 
 /// [`adapter`] without blocking.
-pub async fn adapter_async() -> Result<AdapterDescription, MacawError> {
+pub(crate) async fn adapter_async() -> Result<AdapterDescription, MacawError> {
     let backends = platform_backend();
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
         backends,
