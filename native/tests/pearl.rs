@@ -37,12 +37,15 @@ fn buffers(family: &PointGoal) -> Vec<TaskBuffer> {
         .collect()
 }
 
-/// Trains for `steps` steps on the family's training tasks (with blank contexts if `blind`).
-fn train(
+/// Trains with `cfg` for `steps` steps on the family's training tasks (with blank contexts
+/// if `blind`), handing each step's number and losses to `on_step`.
+fn train_with(
+    cfg: &PearlConfig,
     family: &PointGoal,
     all: &[TaskBuffer],
     steps: u64,
     blind: bool,
+    mut on_step: impl FnMut(u64, &native::pearl::learner::PearlStats),
 ) -> PearlLearner<PearlBackend> {
     let train: Vec<TaskBuffer> = family
         .train_tasks()
@@ -51,14 +54,26 @@ fn train(
         .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let mut learner =
-        PearlLearner::<PearlBackend>::new(config(), SPEC, &mut rng, &Default::default()).unwrap();
+        PearlLearner::<PearlBackend>::new(cfg.clone(), SPEC, &mut rng, &Default::default())
+            .unwrap();
     for step in 0..steps {
         let mut rng = step_rng(0, step);
-        let batch = sample_batch(&config(), &SPEC, &train, blind, &mut rng).unwrap();
+        let batch = sample_batch(cfg, &SPEC, &train, blind, &mut rng).unwrap();
         let stats = learner.step(&batch, &mut rng).unwrap();
         assert!(stats.is_finite(), "step {step}: {stats:?}");
+        on_step(step, &stats);
     }
     learner
+}
+
+/// Trains with the test configuration for `steps` steps (blank contexts if `blind`).
+fn train(
+    family: &PointGoal,
+    all: &[TaskBuffer],
+    steps: u64,
+    blind: bool,
+) -> PearlLearner<PearlBackend> {
+    train_with(&config(), family, all, steps, blind, |_, _| {})
 }
 
 /// Mean return on the held-out tasks, z inferred from 256 transitions of each (blank ones
@@ -87,25 +102,13 @@ fn late_action_gap(family: &PointGoal, all: &[TaskBuffer], steps: u64, bc_weight
         bc_weight,
         ..config()
     };
-    let train: Vec<TaskBuffer> = family
-        .train_tasks()
-        .iter()
-        .map(|&t| all[t].clone())
-        .collect();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let mut learner =
-        PearlLearner::<PearlBackend>::new(cfg.clone(), SPEC, &mut rng, &Default::default())
-            .unwrap();
     let mut late = Vec::new();
-    for step in 0..steps {
-        let mut rng = step_rng(0, step);
-        let batch = sample_batch(&cfg, &SPEC, &train, false, &mut rng).unwrap();
-        let stats = learner.step(&batch, &mut rng).unwrap();
-        assert!(stats.is_finite() && stats.action_gap >= 0.0, "{stats:?}");
+    train_with(&cfg, family, all, steps, false, |step, stats| {
+        assert!(stats.action_gap >= 0.0, "{stats:?}");
         if step + 20 >= steps {
             late.push(stats.action_gap);
         }
-    }
+    });
     late.iter().sum::<f64>() / late.len() as f64
 }
 
