@@ -43,7 +43,10 @@ fn dense(l: &Dense, x: &[f32], out: &mut [f32], relu: bool) {
         add_x_w(l, x, &mut padded[..l.d_out]);
     }
     if relu {
-        padded[..l.d_out].iter_mut().for_each(|v| *v = v.max(0.0));
+        // A comparison, not f32::max: in wasm, max is a call into the maths library.
+        padded[..l.d_out]
+            .iter_mut()
+            .for_each(|v| *v = if *v > 0.0 { *v } else { 0.0 });
     }
 }
 
@@ -231,7 +234,8 @@ impl Actor {
         a[..obs.len()].copy_from_slice(obs);
         if let (Some(m), Some(s)) = (&self.obs_mean, &self.obs_std) {
             for ((x, m), s) in a.iter_mut().zip(m).zip(s) {
-                *x = (*x - m) / s.max(1e-8);
+                // max(s, 1e-8) as a comparison (see `dense`).
+                *x = (*x - m) / if *s > 1e-8 { *s } else { 1e-8 };
             }
         }
         let (mut cur, mut next) = (a, b);

@@ -10,11 +10,10 @@
 //! by column (8 consecutive values are one column of 8 rows: an AVX2 vector). Rows and
 //! columns past P and c are zero.
 
-#[cfg(target_arch = "x86_64")]
 use std::any::TypeId;
 
 use super::kernels::{self, Real};
-#[cfg(target_arch = "x86_64")]
+use super::simd4::V4;
 use super::skinny::{as_f32, as_f32_mut};
 use crate::config::LayerKind;
 use crate::layout::ModelLayout;
@@ -43,11 +42,18 @@ impl<R: Real> ColumnBlocks<R> {
         );
         let groups = p.div_ceil(ROWS);
         let mut data = vec![R::zero(); c.div_ceil(COLS) * groups * COLS * ROWS];
-        for (q, row) in w.chunks_exact(c.max(1)).enumerate().take(p) {
-            let (group, r) = (q / ROWS, q % ROWS);
-            for (k, &v) in row.iter().enumerate() {
-                let (block, col) = (k / COLS, k % COLS);
-                data[((block * groups + group) * COLS + col) * ROWS + r] = v;
+        // Tile by tile (8 rows x 8 columns, one group of one block), so that both W and the
+        // blocks are read and written a few cache lines at a time.
+        for (group, rows) in w.chunks(ROWS * c.max(1)).enumerate() {
+            for block in 0..c.div_ceil(COLS) {
+                let tile = &mut data[(block * groups + group) * COLS * ROWS..][..COLS * ROWS];
+                let cols = (c - block * COLS).min(COLS);
+                for (r, row) in rows.chunks_exact(c).enumerate() {
+                    let src = &row[block * COLS..block * COLS + cols];
+                    for (col, &v) in src.iter().enumerate() {
+                        tile[col * ROWS + r] = v;
+                    }
+                }
             }
         }
         Self { data, p, c }
@@ -93,6 +99,19 @@ impl<R: Real> ColumnBlocks<R> {
                     as_f32_mut(&mut wv),
                 );
             }
+            wv.truncate(p);
+            return (d, wv);
+        }
+        if super::simd4::IN_USE && TypeId::of::<R>() == TypeId::of::<f32>() {
+            simd4_times_then_back(
+                as_f32(&self.data),
+                groups,
+                c,
+                as_f32(&padded),
+                &mut |k, x| to_f32(v_of(k, from_f32(x))),
+                as_f32_mut(&mut d),
+                as_f32_mut(&mut wv),
+            );
             wv.truncate(p);
             return (d, wv);
         }
@@ -144,23 +163,86 @@ pub fn of_model<R: Real>(layout: &ModelLayout, params: &[Vec<R>]) -> Vec<Option<
     blocks
 }
 
-/// Whether column blocks make adaptation's step faster here: where the AVX2 kernel runs
-/// (elsewhere the step reads W by rows, and no copy of W is kept).
+/// Whether column blocks make adaptation's step faster here: where the AVX2 kernel runs, and
+/// in wasm with SIMD ([`super::simd4`]); elsewhere the step reads W by rows, and no copy of W
+/// is kept.
 pub fn worthwhile() -> bool {
     #[cfg(target_arch = "x86_64")]
     return kernels::has_avx2_fma();
     #[cfg(not(target_arch = "x86_64"))]
-    false
+    super::simd4::IN_USE
 }
 
-#[cfg(target_arch = "x86_64")]
 fn to_f32<R: Real>(x: R) -> f32 {
     x.to_f64() as f32
 }
 
-#[cfg(target_arch = "x86_64")]
 fn from_f32<R: Real>(x: f32) -> R {
     R::from_f64(x as f64)
+}
+
+/// [`ColumnBlocks::times_then_back`] on vectors of four lanes ([`V4`]: wasm SIMD in the
+/// browser), arguments as for the AVX2 kernel. A group's 8 rows are two vectors: in the pass
+/// for `g W`, lane r of column k's accumulator sums the rows r mod 4 (the group's first
+/// vector, then its second); in the pass for `W v`, each vector of the output sums the even
+/// and the odd columns in two chains, then adds them.
+// The register blocks are arrays indexed by constant loop bounds, which the compiler unrolls
+// into registers; iterators over them would hide that.
+#[allow(clippy::needless_range_loop)]
+fn simd4_times_then_back(
+    data: &[f32],
+    groups: usize,
+    c: usize,
+    g: &[f32],
+    v_of: &mut dyn FnMut(usize, f32) -> f32,
+    d: &mut [f32],
+    wv: &mut [f32],
+) {
+    let block_len = groups * COLS * ROWS;
+    assert!(data.len() >= c.div_ceil(COLS) * block_len);
+    assert!(g.len() >= groups * ROWS && wv.len() >= groups * ROWS && d.len() >= c);
+    let (g, out) = (g.as_ptr(), wv.as_mut_ptr());
+    for block in 0..c.div_ceil(COLS) {
+        // SAFETY: the asserts above bound every index: block `block` of `data` holds `groups`
+        // groups of COLS x ROWS values; g and wv hold groups x ROWS values.
+        unsafe {
+            let w = data.as_ptr().add(block * block_len);
+            let mut acc = [V4::zero(); COLS];
+            for group in 0..groups {
+                let (g0, g1) = (
+                    V4::load(g.add(group * ROWS)),
+                    V4::load(g.add(group * ROWS + 4)),
+                );
+                let at = w.add(group * COLS * ROWS);
+                for k in 0..COLS {
+                    let col = at.add(k * ROWS);
+                    acc[k] = acc[k].mul_add(g0, V4::load(col));
+                    acc[k] = acc[k].mul_add(g1, V4::load(col.add(4)));
+                }
+            }
+            let mut v = [V4::zero(); COLS];
+            for k in 0..COLS.min(c - block * COLS) {
+                let dk = acc[k].sum();
+                d[block * COLS + k] = dk;
+                v[k] = V4::splat(v_of(block * COLS + k, dk));
+            }
+            for group in 0..groups {
+                let at = w.add(group * COLS * ROWS);
+                let o = out.add(group * ROWS);
+                let (mut even0, mut even1) = (V4::load(o), V4::load(o.add(4)));
+                let (mut odd0, mut odd1) = (V4::zero(), V4::zero());
+                for k in (0..COLS).step_by(2) {
+                    let (col, next) = (at.add(k * ROWS), at.add((k + 1) * ROWS));
+                    even0 = even0.mul_add(v[k], V4::load(col));
+                    even1 = even1.mul_add(v[k], V4::load(col.add(4)));
+                    odd0 = odd0.mul_add(v[k + 1], V4::load(next));
+                    odd1 = odd1.mul_add(v[k + 1], V4::load(next.add(4)));
+                }
+                (even0 + odd0).store(o);
+                (even1 + odd1).store(o.add(4));
+            }
+        }
+    }
 }
 
 // The register blocks are arrays indexed by constant loop bounds, which the compiler unrolls
@@ -255,6 +337,42 @@ mod tests {
                 err <= tol * (1.0 + exact.abs()),
                 "W v [{q}] off by {err:e} ({p} x {c})"
             );
+        }
+    }
+
+    /// The kernel of the browser (run here on the array form of its vectors) against the
+    /// exact products, at the sizes of the test below.
+    #[test]
+    fn simd4_kernel_equals_the_products_by_rows() {
+        for (p, c) in [(1, 1), (7, 3), (37, 13), (64, 16), (10_100, 100)] {
+            let w: Vec<f32> = (0..p * c)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.01)
+                .collect();
+            let g: Vec<f32> = (0..p).map(|i| ((i * 13) as f32).sin()).collect();
+            let blocks = ColumnBlocks::new(&w, p, c);
+            let groups = p.div_ceil(ROWS);
+            let mut padded = g.clone();
+            padded.resize(groups * ROWS, 0.0);
+            let (mut d, mut wv) = (vec![0.0f32; c], vec![0.0f32; groups * ROWS]);
+            let z = |k: usize| (k as f32 * 0.7).cos();
+            let mut v_of = |k: usize, dk: f32| z(k) - dk * 0.5;
+            simd4_times_then_back(&blocks.data, groups, c, &padded, &mut v_of, &mut d, &mut wv);
+            for k in 0..c {
+                let exact: f64 = (0..p).map(|q| g[q] as f64 * w[q * c + k] as f64).sum();
+                let err = (d[k] as f64 - exact).abs();
+                assert!(err <= 1e-4 * (1.0 + exact.abs()), "d[{k}] off by {err:e}");
+            }
+            for q in 0..p {
+                let exact: f64 = (0..c)
+                    .map(|k| w[q * c + k] as f64 * (z(k) - d[k] * 0.5) as f64)
+                    .sum();
+                let err = (wv[q] as f64 - exact).abs();
+                assert!(
+                    err <= 1e-4 * (1.0 + exact.abs()),
+                    "W v [{q}] off by {err:e}"
+                );
+            }
+            assert!(wv[p..].iter().all(|&v| v == 0.0), "padding rows stay 0");
         }
     }
 

@@ -1,9 +1,12 @@
 //! Dense kernels on row-major host slices: the matrix products of the host engine (through the
-//! `gemm` crate, which picks AVX-512 / AVX2 / NEON / wasm SIMD kernels at run time) and the
-//! scalar type they work in.
+//! `gemm` crate, which picks AVX-512 / AVX2 / NEON kernels at run time, and in wasm with SIMD
+//! through [`super::simd4`]) and the scalar type they work in.
 
+use std::any::TypeId;
 use std::fmt::Debug;
 use std::mem::MaybeUninit;
+
+use super::skinny::{as_f32, as_f32_mut};
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
 
 /// The floating-point types of the host engine: `f32` for training and adaptation, `f64` for
@@ -233,6 +236,12 @@ fn gemm<R: Real>(
     gemm_on_one_core(dst, m, n, k, lhs, lhs_strides, rhs, rhs_strides);
 }
 
+/// The fewest rows of a product that [`super::simd4::gemm`] does in wasm: products of fewer
+/// rows are the skinny products with W^wt (one row per task), for which the `gemm` crate's
+/// matrix-vector path reads W^wt once, where the register blocks of 4 rows would read it in
+/// panels.
+const SIMD4_MIN_ROWS: usize = 8;
+
 #[allow(clippy::too_many_arguments)]
 fn gemm_on_one_core<R: Real>(
     mut dst: Out<'_, R>,
@@ -250,6 +259,18 @@ fn gemm_on_one_core<R: Real>(
     }
     if k == 0 {
         dst.slice(0, m * n).put(|_| R::zero());
+        return;
+    }
+    if super::simd4::IN_USE && m >= SIMD4_MIN_ROWS && TypeId::of::<R>() == TypeId::of::<f32>() {
+        let dst = match dst {
+            // SAFETY: R is f32 (checked), so the storage is f32 storage.
+            Out::Fresh(s) => {
+                Out::Fresh(unsafe { &mut *(std::ptr::from_mut(s) as *mut [MaybeUninit<f32>]) })
+            }
+            Out::Add(s) => Out::Add(as_f32_mut(s)),
+        };
+        let (lhs, rhs) = (as_f32(lhs), as_f32(rhs));
+        super::simd4::gemm(dst, m, n, k, lhs, (lhs_rs, lhs_cs), rhs, (rhs_rs, rhs_cs));
         return;
     }
     let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;

@@ -21,7 +21,8 @@
 //! - [`adapt`]: the inner loop (advantages, value and policy steps) and [`HostModel`].
 //! - [`meta`]: the meta-objective's two halves, how they combine, the meta-gradient.
 //! - [`graph`]: the [`graph::Graph`] all of these are methods of (a tape with the parameters).
-//! - [`tape`]: the reverse-mode tape; [`kernels`] and [`skinny`]: the matrix kernels.
+//! - [`tape`]: the reverse-mode tape; [`kernels`] and [`skinny`]: the matrix kernels;
+//!   [`simd4`]: the kernels of the browser build (wasm SIMD).
 //! - [`direct`], [`column_blocks`]: adaptation's parts outside the tape; [`parallel`]: how
 //!   the two cores share the work.
 
@@ -36,6 +37,7 @@ pub mod losses;
 pub mod meta;
 pub mod nets;
 pub mod parallel;
+pub mod simd4;
 pub mod skinny;
 pub mod tape;
 

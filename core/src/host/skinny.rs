@@ -6,7 +6,6 @@
 //! in two halves of the rows of W that the two cores share when one is free
 //! ([`super::parallel`]); every other case goes to `gemm` ([`super::kernels`]).
 
-#[cfg(target_arch = "x86_64")]
 use std::any::TypeId;
 
 use super::kernels::{self, Out, Real};
@@ -57,8 +56,9 @@ pub fn rows_times_w<R: Real>(out: Out<'_, R>, g: &[R], w: &[R], t: usize, p: usi
 
 /// `y += x @ W` for one row `x [p]` and `W [p, c]` (a layer of an actor), with the row held
 /// in registers while W streams past; `y` holds c values rounded up to a multiple of 8 (the
-/// kernel stores whole vectors; the values past c are not meaningful). Returns false, having
-/// written nothing, where the AVX2 kernels do not run (then `gemm` or a plain loop does it).
+/// kernel stores whole vectors; the values past c are not meaningful). On the AVX2 kernel,
+/// or in wasm with SIMD on [`super::simd4::row_times_w`]. Returns false, having written
+/// nothing, where neither runs (then a plain loop does it).
 pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool {
     let p = x.len();
     check(
@@ -71,6 +71,10 @@ pub fn row_times_w_padded(y: &mut [f32], x: &[f32], w: &[f32], c: usize) -> bool
         // (p rows of W, p values of x) and writes (c rounded up to 8 values of y); y is a
         // unique borrow, so it overlaps neither operand.
         unsafe { avx2::axpy_task(y.as_mut_ptr(), x.as_ptr(), w.as_ptr(), 0, p, c) };
+        return true;
+    }
+    if super::simd4::IN_USE {
+        super::simd4::row_times_w(y, x, w, c);
         return true;
     }
     false
@@ -208,7 +212,6 @@ fn f32_out<R: Real>(out: &mut Out<'_, R>) -> Option<(*mut f32, bool)> {
 }
 
 /// A slice of R as f32 (only called when R is f32).
-#[cfg(target_arch = "x86_64")]
 pub(super) fn as_f32<R: Real>(x: &[R]) -> &[f32] {
     assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
     // SAFETY: R is f32 (asserted), so the layout is the same.
@@ -216,7 +219,6 @@ pub(super) fn as_f32<R: Real>(x: &[R]) -> &[f32] {
 }
 
 /// A mutable slice of R as f32 (only called when R is f32).
-#[cfg(target_arch = "x86_64")]
 pub(super) fn as_f32_mut<R: Real>(x: &mut [R]) -> &mut [f32] {
     assert_eq!(TypeId::of::<R>(), TypeId::of::<f32>());
     // SAFETY: R is f32 (asserted), so the layout is the same.
