@@ -115,16 +115,27 @@ fn adaptation_equals_reference() {
         };
         let ref_value = host(reference.value.thetas());
         let ref_policy = host(reference.policy.body.thetas());
-        for (i, (a, b)) in fast.value.iter().zip(&ref_value).enumerate() {
-            let r = rel(a, b);
-            assert!(r < 1e-5, "{name}: adapted value layer {i} differs by {r:e}");
-        }
-        for (i, (a, b)) in fast.policy.iter().zip(&ref_policy).enumerate() {
-            let r = rel(a, b);
-            assert!(
-                r < 1e-5,
-                "{name}: adapted policy layer {i} differs by {r:e}"
-            );
+        // Both forms of the policy's inner gradient (wasm computes it after the advantages).
+        let first = model
+            .clone()
+            .with_advantages_first(true)
+            .adapt(&host_batch(&batch))
+            .unwrap();
+        for (form, adapted) in [("by rows", &fast), ("advantages first", &first)] {
+            for (i, (a, b)) in adapted.value.iter().zip(&ref_value).enumerate() {
+                let r = rel(a, b);
+                assert!(
+                    r < 1e-5,
+                    "{name}, {form}: adapted value layer {i} differs by {r:e}"
+                );
+            }
+            for (i, (a, b)) in adapted.policy.iter().zip(&ref_policy).enumerate() {
+                let r = rel(a, b);
+                assert!(
+                    r < 1e-5,
+                    "{name}, {form}: adapted policy layer {i} differs by {r:e}"
+                );
+            }
         }
         // Adaptation moved the policy (the comparison is not between two unadapted copies).
         let meta = model.meta_policy();
@@ -227,11 +238,20 @@ fn standard_sizes_equal_reference() {
     let reference = adapt(&layout, &config, &params, &batch, false, false);
     let model = HostModel::new(layout.clone(), config.clone(), host);
     let adapted = model.adapt(&host_batch(&batch)).unwrap();
+    let first = model
+        .with_advantages_first(true)
+        .adapt(&host_batch(&batch))
+        .unwrap();
     let thetas = reference.policy.body.thetas();
     for (i, (a, t)) in adapted.policy.iter().zip(thetas).enumerate() {
         let b = t.into_data().to_vec::<f32>().unwrap();
         let r = rel(a, &b);
         assert!(r < 1e-4, "adapted policy layer {i} differs by {r:e}");
+        let r = rel(&first.policy[i], &b);
+        assert!(
+            r < 1e-4,
+            "advantages first: adapted policy layer {i} differs by {r:e}"
+        );
     }
 }
 

@@ -159,6 +159,10 @@ impl<'a, R: Real> Graph<'a, R> {
         let d = self.tape.scale(d, 1.0 / (n * var));
         let dm = self.tape.one_minus_sq(mean);
         let unit = self.tape.mul(d, dm);
+        if self.advantages_first {
+            return self
+                .policy_grads_after_advantages(mean, unit, body_t, trace, head_fwd, adv, batch);
+        }
         let top = layout.policy.layers.len() - 1;
         let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
         // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
@@ -209,6 +213,80 @@ impl<'a, R: Real> Graph<'a, R> {
             head_grads = Some(LayerGrads::Deferred(jobs));
         }
         (loss, body_grads, head_grads)
+    }
+
+    /// [`Graph::policy_grads_by_rows`] with the advantages read first
+    /// ([`Graph::with_advantages_first`]): the AWR gradient `unit` (per unit weight) scaled by
+    /// the weights, the head's by `out - A`, and one backward pass through the body from the
+    /// top with the head's gradient added at layer `src`. The weight gradients are returned
+    /// still to compute, as there, each with one term (factor 1).
+    #[allow(clippy::too_many_arguments)]
+    fn policy_grads_after_advantages(
+        &mut self,
+        mean: Var,
+        unit: Var,
+        body_t: &[Var],
+        trace: &Trace,
+        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
+        adv: &mut Advantage<'_, R>,
+        batch: &BatchVars,
+    ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let layout = self.layout;
+        let n = self.tape.shape(mean)[1] as f64;
+        let adv = self.resolve(adv);
+        let weights = self.awr_weights(adv);
+        let mut loss = self.awr(mean, batch.actions, weights);
+        let rows = self.tape.shape(adv);
+        let ones = self
+            .tape
+            .constant(rows, vec![R::one(); rows.iter().product()]);
+        let src = head_source_layer(layout);
+        let (mut extra, mut head_grads) = (None, None);
+        if let (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
+            (head_fwd, layout.adv_coef)
+        {
+            let out = *head_trace.pre.last().expect("a layer");
+            let coef = self.adv_coef(coef_idx);
+            let reg = self.mse(out, adv);
+            let reg = self.tape.mul(reg, coef);
+            loss = self.tape.add(loss, reg);
+            // d/d out of coef mean (out - A)^2: 2 coef (out - A) / n.
+            let f = self.tape.sub(out, adv);
+            let two = vec![R::from_f64(2.0 / n); self.tape.value(f).len()];
+            let two = self.tape.constant(self.tape.shape(f), two);
+            let d_out = self.tape.mul(two, coef);
+            let d_out = self.tape.mul(d_out, f);
+            let head_top = (spec.layers.len() - 1, d_out);
+            let (head_dps, d_input) = self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+            let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
+            extra = Some((src, e));
+            let jobs = head_dps
+                .iter()
+                .enumerate()
+                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), ones)]))
+                .collect();
+            head_grads = Some(LayerGrads::Deferred(jobs));
+        }
+        let top = self.tape.mul(unit, weights);
+        let last = layout.policy.layers.len() - 1;
+        let mut dps = vec![None; layout.policy.layers.len()];
+        self.chain(
+            &layout.policy,
+            body_t,
+            trace,
+            (last, top),
+            extra,
+            false,
+            |_, i, dp| {
+                dps[i] = Some(dp);
+            },
+        );
+        let body_jobs = dps
+            .iter()
+            .enumerate()
+            .map(|(i, dp)| (trace.inputs[i], vec![(dp.expect("every layer"), ones)]))
+            .collect();
+        (loss, LayerGrads::Deferred(body_jobs), head_grads)
     }
 
     /// The advantages as a node, waiting for them if they are still being computed.
@@ -263,6 +341,9 @@ pub struct HostModel {
     /// Every W^wt also by blocks of columns, by parameter index (where that makes the step
     /// faster: [`column_blocks::worthwhile`]; `None` elsewhere).
     column_blocks: Vec<Option<ColumnBlocks<f32>>>,
+    /// Whether the policy steps read the advantages before their backward pass
+    /// ([`Graph::with_advantages_first`]; [`HostModel::with_advantages_first`]).
+    advantages_first: bool,
 }
 
 /// Adapted effective parameters theta = (W*, b*) of every layer, one task.
@@ -316,7 +397,18 @@ impl HostModel {
             params,
             wz: [value, policy, head],
             column_blocks,
+            advantages_first: cfg!(target_family = "wasm"),
         }
+    }
+
+    /// The model with the policy's inner gradient computed after the advantages (`true`, the
+    /// default in wasm, where one thread runs the value half first and nothing overlaps the
+    /// wait) or mostly before them (`false`, the default elsewhere, where the policy half
+    /// runs on the other core while the value half computes them); see
+    /// [`Graph::with_advantages_first`]. Both give the same adapted parameters up to rounding.
+    pub fn with_advantages_first(mut self, first: bool) -> Self {
+        self.advantages_first = first;
+        self
     }
 
     /// W^wt z of MLP `i` (value, policy body, head), per layer (empty for a plain layer).
@@ -328,6 +420,7 @@ impl HostModel {
     fn graph(&self) -> Graph<'_, f32> {
         Graph::new(&self.layout, &self.config, &self.params, false)
             .with_column_blocks(&self.column_blocks)
+            .with_advantages_first(self.advantages_first)
     }
 
     /// The meta-parameters' policy body thetas.

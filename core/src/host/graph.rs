@@ -25,6 +25,9 @@ pub struct Graph<'a, R: Real> {
     leaves: Vec<Option<Var>>,
     /// Whether the parameters are differentiable leaves.
     pub(super) grad: bool,
+    /// Whether adaptation's policy steps read the advantages before their backward pass
+    /// ([`Graph::with_advantages_first`]).
+    pub(super) advantages_first: bool,
 }
 
 impl<'a, R: Real> Graph<'a, R> {
@@ -43,7 +46,18 @@ impl<'a, R: Real> Graph<'a, R> {
             column_blocks: None,
             leaves: vec![None; layout.tensors.len()],
             grad,
+            advantages_first: false,
         }
+    }
+
+    /// The graph with the policy's inner gradient on a graph without gradients computed after
+    /// the advantages (`true`): one backward pass through the body with the head's gradient
+    /// added where it enters, instead of two passes, each scaled row by row once the
+    /// advantages come (`false`, the default). The same gradient up to rounding; the first
+    /// form is for one thread, where nothing can run while the advantages are computed.
+    pub fn with_advantages_first(mut self, first: bool) -> Self {
+        self.advantages_first = first;
+        self
     }
 
     /// The graph with W^wt also by blocks of columns (indexed like the parameters; `None`

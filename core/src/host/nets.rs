@@ -80,7 +80,7 @@ impl<'a, R: Real> Graph<'a, R> {
     /// `top.0`'s pre-activation: calls `each(self, i, dp_i)` with the gradient of each layer's
     /// pre-activation (`extra` added at its layer), and returns dL/d(input) with `input_grad`.
     #[allow(clippy::too_many_arguments)]
-    fn chain(
+    pub(super) fn chain(
         &mut self,
         spec: &MlpSpec,
         thetas: &[Var],
