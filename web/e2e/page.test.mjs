@@ -50,9 +50,9 @@ const native = JSON.parse(readFileSync(`${ROOT}/${NATIVE}`, 'utf8'));
 // - Adapted: not the same policy. `native eval --batches` adapts on 256 indices drawn with
 //   replacement from the 256-transition batch (TaskBuffer::uniform_indices, its seeded RNG),
 //   the page on the batch itself (each transition once), so the two adapted policies differ
-//   (first-step rewards by up to 1.4) and single rollouts by up to 136 (task 15, where one of
+//   (first-step rewards by up to 1.4) and single rollouts by up to 144 (task 15, where one of
 //   them falls over). Only the mean adapted return over the 15 rollouts is compared, to
-//   ADAPTED_MEAN_TOL (measured: 0.7). Adaptation on the same batch is checked through the
+//   ADAPTED_MEAN_TOL (measured: 4.0). Adaptation on the same batch is checked through the
 //   actions instead (cheetah-vel.expected.json, 1e-4).
 const PREFIX_STEPS = 30;
 const PREFIX_TOL = 1e-4;
@@ -78,8 +78,8 @@ const LANDING = 23;
 //   within PREFIX_TOL (the sharp check of reward, observation, start state and model;
 //   measured at most 2.9e-5) and its return within DIR_RETURN_TOL (measured at most 72.6);
 // - adapted (also resampled by native eval, as for Cheetah-Vel above): each return within
-//   DIR_RETURN_TOL (measured at most 113.6) and the mean of the 6 within
-//   DIR_ADAPTED_MEAN_TOL (measured: page 820.7, native 791.1; 1e-9 start changes move the
+//   DIR_RETURN_TOL (measured at most 141.8) and the mean of the 6 within
+//   DIR_ADAPTED_MEAN_TOL (measured: page 846.9, native 791.1; 1e-9 start changes move the
 //   page's own mean by up to 40); the adaptation itself is checked exactly through the
 //   actions on the same batch (DIR_REFERENCE, to TOL);
 // - adaptation pays: on the backward task the adapted return beats the unadapted one by
