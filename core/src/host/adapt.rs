@@ -22,6 +22,15 @@ use crate::config::{LayerKind, MacawConfig};
 use crate::error::MacawError;
 use crate::layout::{MlpSpec, ModelLayout};
 
+/// One deferred weight-gradient job per layer: layer i's input with its pre-activation
+/// gradient `dps[i]` scaled row by row by `factor`.
+fn deferred_jobs(inputs: &[Var], dps: &[Option<Var>], factor: Var) -> Vec<GradJob> {
+    dps.iter()
+        .enumerate()
+        .map(|(i, dp)| (inputs[i], vec![(dp.expect("every layer"), factor)]))
+        .collect()
+}
+
 /// The advantages the policy steps weight by: a node, or values still being computed (by the
 /// value half on another thread) with their shape.
 pub enum Advantage<'c, R> {
@@ -164,7 +173,7 @@ impl<'a, R: Real> Graph<'a, R> {
                 .policy_grads_after_advantages(mean, unit, body_t, trace, head_fwd, adv, batch);
         }
         let top = layout.policy.layers.len() - 1;
-        let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), false);
+        let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), None, false);
         // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
         let src = head_source_layer(layout);
         let head = match (head_fwd, layout.adv_coef) {
@@ -177,9 +186,10 @@ impl<'a, R: Real> Graph<'a, R> {
                 let unit = self.tape.mul(ones, coef);
                 let head_top = (spec.layers.len() - 1, unit);
                 let (head_dps, d_input) =
-                    self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+                    self.chain_dps(spec, &head_t, &head_trace, head_top, None, true);
                 let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
-                let (body_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (src, e), false);
+                let (body_dps, _) =
+                    self.chain_dps(&layout.policy, body_t, trace, (src, e), None, false);
                 Some((out, coef, head_trace, head_dps, body_dps))
             }
             _ => None,
@@ -205,12 +215,11 @@ impl<'a, R: Real> Graph<'a, R> {
             let reg = self.mse(out, adv);
             let reg = self.tape.mul(reg, coef);
             loss = self.tape.add(loss, reg);
-            let jobs = head_dps
-                .iter()
-                .enumerate()
-                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), f)]))
-                .collect();
-            head_grads = Some(LayerGrads::Deferred(jobs));
+            head_grads = Some(LayerGrads::Deferred(deferred_jobs(
+                &head_trace.inputs,
+                &head_dps,
+                f,
+            )));
         }
         (loss, body_grads, head_grads)
     }
@@ -257,35 +266,20 @@ impl<'a, R: Real> Graph<'a, R> {
             let d_out = self.tape.mul(two, coef);
             let d_out = self.tape.mul(d_out, f);
             let head_top = (spec.layers.len() - 1, d_out);
-            let (head_dps, d_input) = self.chain_dps(spec, &head_t, &head_trace, head_top, true);
+            let (head_dps, d_input) =
+                self.chain_dps(spec, &head_t, &head_trace, head_top, None, true);
             let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
             extra = Some((src, e));
-            let jobs = head_dps
-                .iter()
-                .enumerate()
-                .map(|(i, dp)| (head_trace.inputs[i], vec![(dp.expect("every layer"), ones)]))
-                .collect();
-            head_grads = Some(LayerGrads::Deferred(jobs));
+            head_grads = Some(LayerGrads::Deferred(deferred_jobs(
+                &head_trace.inputs,
+                &head_dps,
+                ones,
+            )));
         }
         let top = self.tape.mul(unit, weights);
         let last = layout.policy.layers.len() - 1;
-        let mut dps = vec![None; layout.policy.layers.len()];
-        self.chain(
-            &layout.policy,
-            body_t,
-            trace,
-            (last, top),
-            extra,
-            false,
-            |_, i, dp| {
-                dps[i] = Some(dp);
-            },
-        );
-        let body_jobs = dps
-            .iter()
-            .enumerate()
-            .map(|(i, dp)| (trace.inputs[i], vec![(dp.expect("every layer"), ones)]))
-            .collect();
+        let (dps, _) = self.chain_dps(&layout.policy, body_t, trace, (last, top), extra, false);
+        let body_jobs = deferred_jobs(&trace.inputs, &dps, ones);
         (loss, LayerGrads::Deferred(body_jobs), head_grads)
     }
 

@@ -108,17 +108,19 @@ impl<'a, R: Real> Graph<'a, R> {
     }
 
     /// The pre-activation gradients of layers `top.0` down to 0 (indexed by layer; `None`
-    /// above `top.0`) and, with `input_grad`, the input's, as in [`Graph::chain`].
+    /// above `top.0`) and, with `input_grad`, the input's, as in [`Graph::chain`] (with its
+    /// `extra` gradient added at a lower layer).
     pub(super) fn chain_dps(
         &mut self,
         spec: &MlpSpec,
         thetas: &[Var],
         trace: &Trace,
         top: (usize, Var),
+        extra: Option<(usize, Var)>,
         input_grad: bool,
     ) -> (Vec<Option<Var>>, Option<Var>) {
         let mut dps = vec![None; spec.layers.len()];
-        let d_in = self.chain(spec, thetas, trace, top, None, input_grad, |_, i, dp| {
+        let d_in = self.chain(spec, thetas, trace, top, extra, input_grad, |_, i, dp| {
             dps[i] = Some(dp);
         });
         (dps, d_in)
