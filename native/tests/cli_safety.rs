@@ -15,6 +15,13 @@ use native::envs::EnvName;
 use native::train::TrainConfig;
 use support::tiny_run::{make_data, tiny_config, tmp};
 
+/// The committed Cheetah-Vel model, by an absolute path (the tests run the binary in other
+/// folders).
+const COMMITTED_MODEL: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../models/cheetah-vel/model.safetensors"
+);
+
 fn native_in(dir: Option<&Path>, args: &[&str], envs: &[(&str, &str)]) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_native"));
     cmd.args(args);
@@ -145,10 +152,7 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             vec![
                 "eval",
                 "--model",
-                concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/../models/cheetah-vel/model.safetensors"
-                ),
+                COMMITTED_MODEL,
                 "--tasks",
                 "2,7",
                 "--adapt-on-tasks",
@@ -160,10 +164,7 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             vec![
                 "eval",
                 "--model",
-                concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/../models/cheetah-vel/model.safetensors"
-                ),
+                COMMITTED_MODEL,
                 "--tasks",
                 "2",
                 "--adapt-on-tasks",
@@ -258,15 +259,14 @@ fn batch_file(tasks: usize, n: usize, obs: usize, act: usize) -> Vec<u8> {
 #[test]
 fn conformance_refuses_empty_batch_files() {
     let dir = tmp("safety-conformance");
-    let model =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
+    let model = Path::new(COMMITTED_MODEL);
     for (name, tasks, n) in [("no-tasks", 0, 4), ("no-transitions", 2, 0)] {
         let batch = dir.join(format!("{name}.safetensors"));
         std::fs::write(&batch, batch_file(tasks, n, 20, 6)).unwrap();
         let o = native(&[
             "conformance",
             "--model",
-            s(&model),
+            s(model),
             "--batch",
             s(&batch),
             "--out",
@@ -549,14 +549,13 @@ fn meta_train_exports_into_its_run_folder_and_survives_plot_failures() {
 #[test]
 fn eval_says_which_default_model_it_uses() {
     let dir = tmp("safety-eval");
-    let committed =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cheetah-vel/model.safetensors");
+    let committed = Path::new(COMMITTED_MODEL);
     // Neither exists: the error names the standard run's export.
     let o = native_in(Some(&dir), &["eval", "--data", "nodata"], &[]);
     fails_with(&o, "runs/cheetah-vel-macaw-seed0/export/model.safetensors");
     // Only the committed model: that one.
     std::fs::create_dir_all(dir.join("models/cheetah-vel")).unwrap();
-    std::fs::copy(&committed, dir.join("models/cheetah-vel/model.safetensors")).unwrap();
+    std::fs::copy(committed, dir.join("models/cheetah-vel/model.safetensors")).unwrap();
     let o = native_in(Some(&dir), &["eval", "--data", "nodata"], &[]);
     assert!(
         text(&o).contains("model: models/cheetah-vel/model.safetensors"),
@@ -566,7 +565,7 @@ fn eval_says_which_default_model_it_uses() {
     // The standard run's export beside it: the export.
     let export = dir.join("runs/cheetah-vel-macaw-seed0/export");
     std::fs::create_dir_all(&export).unwrap();
-    std::fs::copy(&committed, export.join("model.safetensors")).unwrap();
+    std::fs::copy(committed, export.join("model.safetensors")).unwrap();
     let o = native_in(Some(&dir), &["eval", "--data", "nodata"], &[]);
     assert!(
         text(&o).contains("model: runs/cheetah-vel-macaw-seed0/export/model.safetensors"),
@@ -580,7 +579,7 @@ fn eval_says_which_default_model_it_uses() {
         text(&o)
     );
     // ... and a model that knows its run's test tasks uses those.
-    let bytes = std::fs::read(&committed).unwrap();
+    let bytes = std::fs::read(committed).unwrap();
     let mut model =
         macaw_core::model_file::from_bytes::<macaw_core::Cpu>(&bytes, &Default::default()).unwrap();
     model.info.test_tasks = Some(vec![2, 7]);
