@@ -19,7 +19,7 @@ use crate::cli::conformance::ConformanceArgs;
 use crate::cli::eval::EvalArgs;
 use crate::cli::export::ExportArgs;
 use crate::cli::finetune::{FinetuneAlgo, FinetuneArgs};
-use crate::data::format::{read_task_file, task_path, write_atomic};
+use crate::data::format::write_atomic;
 use crate::envs::EnvName;
 
 /// Reads a model file with a message that names it.
@@ -177,19 +177,14 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
             (buffers, 1)
         }
         None => {
-            let data = sources
-                .iter()
-                .map(|&t| {
-                    let d =
-                        read_task_file(&task_path(&a.data, env, t), env, t).with_context(|| {
-                            format!("adaptation data of task {t} (collect it, or pass --batches)")
-                        })?;
-                    Ok(match a.adapt_window {
-                        Some(w) => d.window(w.window()),
-                        None => d.buffer,
-                    })
+            let data = super::load_task_data(&a.data, env, &sources)
+                .context("adaptation data (or pass --batches)")?
+                .into_iter()
+                .map(|d| match a.adapt_window {
+                    Some(w) => d.window(w.window()),
+                    None => d.buffer,
                 })
-                .collect::<Result<Vec<_>>>()?;
+                .collect();
             (data, a.rollouts)
         }
     };
