@@ -195,6 +195,23 @@ fn sizes_beyond_the_limits_are_clear_errors() {
             "--eval-rollouts must be at least 1",
         ),
         (
+            vec!["finetune", "--policy-lr", "nan"],
+            "--policy-lr must be",
+        ),
+        (vec!["finetune", "--value-lr", "2"], "--value-lr must be"),
+        (
+            vec!["finetune", "--warmup-trajectories", "0"],
+            "--warmup-trajectories",
+        ),
+        (
+            vec!["finetune", "--policy-steps", "10"],
+            "--policy-steps counts the authors'",
+        ),
+        (
+            vec!["finetune", "--algo", "pearl", "--offline-in-pool", "true"],
+            "PEARL+FT takes none of them",
+        ),
+        (
             vec!["meta-train", "--steps", "0"],
             "steps must be at least 1",
         ),

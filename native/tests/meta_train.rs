@@ -376,6 +376,56 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         r[2].1, r[1].1,
         "the first round of updates changed the policy"
     );
+
+    // Ablations of the authors' procedure (short: updates after the first trajectory, 3
+    // value steps). Naming a setting's own value changes nothing, bit for bit; replacing
+    // one changes the result.
+    use native::train::finetune::{Ablation, AUTHORS_LR};
+    let short = |ablation: Ablation| {
+        let s = FineTuneOnline {
+            report_at: vec![0, 400],
+            grad_steps: 3,
+            warmup_trajectories: 1,
+            batch_size: 16,
+            ablation,
+            ..authors.clone()
+        };
+        native::train::finetune::fine_tune_tasks(
+            EnvName::CheetahVel,
+            &models,
+            &exported,
+            &[2],
+            &buffers,
+            &s,
+        )
+        .unwrap()[0]
+            .returns[1]
+            .1
+    };
+    let plain = short(Ablation::default());
+    let own = short(Ablation {
+        value_lr: Some(AUTHORS_LR),
+        policy_lr: Some(AUTHORS_LR),
+        policy_steps: Some(6),
+        offline_in_pool: Some(false),
+    });
+    assert_eq!(own, plain, "the procedure's own settings, named");
+    for changed in [
+        Ablation {
+            policy_lr: Some(1e-3),
+            ..Ablation::default()
+        },
+        Ablation {
+            offline_in_pool: Some(true),
+            ..Ablation::default()
+        },
+        Ablation {
+            policy_steps: Some(1),
+            ..Ablation::default()
+        },
+    ] {
+        assert_ne!(short(changed.clone()), plain, "{changed:?} changed nothing");
+    }
 }
 
 #[test]

@@ -352,6 +352,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         force: false,
         seed: 0,
         procedure: Default::default(),
+        ablation: Default::default(),
     };
     let err = native::train::tools::finetune_command(&models, &args).unwrap_err();
     assert!(

@@ -53,6 +53,35 @@ pub struct FinetuneArgs {
     /// burn-in, only online transitions sampled).
     #[arg(long, value_enum, default_value = "appendix")]
     pub procedure: Procedure,
+    /// Ablations of MACAW's procedure: each flag replaces one of its settings.
+    #[command(flatten)]
+    pub ablation: AblationArgs,
+}
+
+/// `finetune`'s ablation flags: one setting of the chosen procedure replaced each, to tell
+/// which difference between the appendix's and the authors' procedures matters (MACAW only).
+#[derive(Args, Debug, Clone, Default)]
+pub struct AblationArgs {
+    /// The value function's learning rate (appendix: the outer loop's, 1e-5 in the standard
+    /// configuration; authors': 1e-5).
+    #[arg(long)]
+    pub value_lr: Option<f64>,
+    /// The policy's learning rate (appendix: the outer loop's, 1e-4 in the standard
+    /// configuration; authors': 1e-5).
+    #[arg(long)]
+    pub policy_lr: Option<f64>,
+    /// Value steps per trajectory (both procedures: 100).
+    #[arg(long)]
+    pub grad_steps: Option<usize>,
+    /// Authors' procedure: policy steps per trajectory (its own: twice the value steps).
+    #[arg(long)]
+    pub policy_steps: Option<usize>,
+    /// Trajectories gathered before the first update (appendix: 5; authors': 27).
+    #[arg(long)]
+    pub warmup_trajectories: Option<usize>,
+    /// Whether the updates also sample the offline batch (appendix: true; authors': false).
+    #[arg(long)]
+    pub offline_in_pool: Option<bool>,
 }
 
 /// The learner `finetune` continues.

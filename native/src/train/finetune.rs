@@ -92,6 +92,23 @@ pub struct FineTuneOnline {
     pub eval_rollouts: usize,
     /// Seed of the offline batch, the exploration noise and the resets.
     pub seed: u64,
+    /// Settings of the procedure replaced one at a time, to find which difference between
+    /// the two procedures matters (MACAW only; none by default).
+    #[serde(default)]
+    pub ablation: Ablation,
+}
+
+/// Overrides of a procedure's settings; `None` keeps the procedure's own.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Ablation {
+    /// The value function's learning rate (appendix: the outer loop's; authors': 1e-5).
+    pub value_lr: Option<f64>,
+    /// The policy's learning rate (appendix: the outer loop's; authors': 1e-5).
+    pub policy_lr: Option<f64>,
+    /// Policy steps per round of the authors' procedure (its own: twice the value steps).
+    pub policy_steps: Option<usize>,
+    /// Whether the steps also sample the offline batch (appendix: yes; authors': no).
+    pub offline_in_pool: Option<bool>,
 }
 
 impl Default for FineTuneOnline {
@@ -105,6 +122,7 @@ impl Default for FineTuneOnline {
             offline_batch: 256,
             eval_rollouts: 10,
             seed: 0,
+            ablation: Ablation::default(),
         }
     }
 }
@@ -270,6 +288,8 @@ struct MacawOnline {
     pool: HostBatch,
     online: TaskBuffer,
     batch_size: usize,
+    /// Authors': policy steps per round (twice the value steps unless ablated).
+    policy_steps: Option<usize>,
     /// Standard deviation of the exploration noise (the policy's fixed std).
     policy_std: f64,
     /// Discount of the Monte Carlo returns.
@@ -303,7 +323,7 @@ impl OnlineLearner for MacawOnline {
 
     fn train_round(&mut self, steps: usize) -> Result<()> {
         // Appendix: `steps` steps of both networks. Authors': `steps` value steps, then
-        // twice as many policy steps.
+        // twice as many policy steps (or the ablation's number).
         for _ in 0..steps {
             self.train_step()?;
         }
@@ -311,7 +331,8 @@ impl OnlineLearner for MacawOnline {
             return Ok(());
         };
         policy.set_params(self.learner.params.clone());
-        let result = (0..2 * steps).try_for_each(|_| {
+        let policy_steps = self.policy_steps.unwrap_or(2 * steps);
+        let result = (0..policy_steps).try_for_each(|_| {
             let batch = self.sample()?;
             let (v, p) = policy.step_losses(&batch);
             self.check(v, p)
@@ -387,16 +408,23 @@ pub fn fine_tune_task(
             &lrs,
         )
     };
-    let (learner, policy_learner, pool) = match settings.procedure {
-        Procedure::Appendix => (
-            learner_with(config.outer.value_lr, config.outer.policy_lr),
-            None,
-            initial,
-        ),
+    let ablation = &settings.ablation;
+    let (value_lr, policy_lr, offline_in_pool) = match settings.procedure {
+        Procedure::Appendix => (config.outer.value_lr, config.outer.policy_lr, true),
+        Procedure::Authors => (AUTHORS_LR, AUTHORS_LR, false),
+    };
+    let value_lr = ablation.value_lr.unwrap_or(value_lr);
+    let policy_lr = ablation.policy_lr.unwrap_or(policy_lr);
+    let pool = if ablation.offline_in_pool.unwrap_or(offline_in_pool) {
+        initial
+    } else {
+        initial.select(&[])
+    };
+    let (learner, policy_learner) = match settings.procedure {
+        Procedure::Appendix => (learner_with(value_lr, policy_lr), None),
         Procedure::Authors => (
-            learner_with(AUTHORS_LR, 0.0),
-            Some(learner_with(0.0, AUTHORS_LR)),
-            initial.select(&[]),
+            learner_with(value_lr, 0.0),
+            Some(learner_with(0.0, policy_lr)),
         ),
     };
     let mut online = MacawOnline {
@@ -407,6 +435,7 @@ pub fn fine_tune_task(
         pool,
         online: TaskBuffer::new(offline.obs_dim, offline.act_dim),
         batch_size: settings.batch_size,
+        policy_steps: ablation.policy_steps,
         policy_std: config.loss.policy_std,
         gamma: config.loss.gamma,
         rng,

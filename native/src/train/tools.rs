@@ -386,6 +386,41 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     if a.procedure != super::finetune::Procedure::Appendix && a.algo == FinetuneAlgo::Pearl {
         bail!("--procedure chooses MACAW's fine-tuning; PEARL+FT has one procedure (leave it out)");
     }
+    let ab = &a.ablation;
+    let ablated = ab.value_lr.is_some()
+        || ab.policy_lr.is_some()
+        || ab.grad_steps.is_some()
+        || ab.policy_steps.is_some()
+        || ab.warmup_trajectories.is_some()
+        || ab.offline_in_pool.is_some();
+    if ablated && a.algo == FinetuneAlgo::Pearl {
+        bail!(
+            "--value-lr, --policy-lr, --grad-steps, --policy-steps, --warmup-trajectories and \
+             --offline-in-pool ablate MACAW's fine-tuning; PEARL+FT takes none of them"
+        );
+    }
+    if ab.policy_steps.is_some() && a.procedure != super::finetune::Procedure::Authors {
+        bail!(
+            "--policy-steps counts the authors' separate policy steps; the appendix's procedure \
+             steps both networks together (--grad-steps)"
+        );
+    }
+    for (flag, lr) in [("--value-lr", ab.value_lr), ("--policy-lr", ab.policy_lr)] {
+        if let Some(lr) = lr {
+            if !(lr.is_finite() && (0.0..=1.0).contains(&lr)) {
+                bail!("{flag} must be a learning rate in [0, 1], got {lr}");
+            }
+        }
+    }
+    for (flag, n) in [
+        ("--grad-steps", ab.grad_steps),
+        ("--policy-steps", ab.policy_steps),
+        ("--warmup-trajectories", ab.warmup_trajectories),
+    ] {
+        if let Some(n) = n {
+            crate::limits::count_usize(flag, n, 100_000)?;
+        }
+    }
     crate::limits::count_usize(
         "--eval-rollouts",
         a.eval_rollouts,
@@ -451,12 +486,28 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     report_at.sort_unstable();
     report_at.dedup();
     let buffers = load_buffers(&a.data, env, &tasks)?;
-    let settings = a.procedure.settings(FineTuneOnline {
+    let mut settings = a.procedure.settings(FineTuneOnline {
         report_at: report_at.clone(),
         eval_rollouts: a.eval_rollouts,
         seed: a.seed,
+        ablation: super::finetune::Ablation {
+            value_lr: ab.value_lr,
+            policy_lr: ab.policy_lr,
+            policy_steps: ab.policy_steps,
+            offline_in_pool: ab.offline_in_pool,
+        },
         ..FineTuneOnline::default()
     });
+    settings.grad_steps = ab.grad_steps.unwrap_or(settings.grad_steps);
+    settings.warmup_trajectories = ab
+        .warmup_trajectories
+        .unwrap_or(settings.warmup_trajectories);
+    if ablated {
+        eprintln!(
+            "ablation: {:?}, {} value steps per trajectory after {} trajectories",
+            settings.ablation, settings.grad_steps, settings.warmup_trajectories
+        );
+    }
     eprintln!(
         "fine-tuning procedure: {}",
         match settings.procedure {
