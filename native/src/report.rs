@@ -13,6 +13,9 @@
 //! The README holds the generated table between the lines [`BEGIN`] and [`END`]; `report
 //! --check` fails when they differ from what the summaries give (a test runs it), `report
 //! --write` rewrites them and the figures `results/figures/<family>.png`.
+//!
+//! Online fine-tuning (Table 2) is kept in folders `results/finetune-<name>/` of CSV files as
+//! `finetune --out` writes them; each folder gets the figure `results/figures/finetune-<name>.png`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -20,7 +23,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::plot::{band_chart, Band};
+use crate::plot::{band_chart, line_chart, Band, Series};
 use crate::train::eval::EvalResult;
 use crate::train::{read_rows, EvalRow};
 
@@ -265,8 +268,101 @@ pub fn figures(runs: &[RunSummary], dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(written)
 }
 
-/// Markdown image lines for the figures of [`figures`], linked relative to the README.
-fn figure_links(runs: &[RunSummary], results: &Path, readme: &Path) -> String {
+/// One row of a `finetune --out` CSV file.
+#[derive(Deserialize)]
+struct CurveRow {
+    task: usize,
+    extra_steps: u64,
+    ret: f64,
+}
+
+/// The `results/finetune-*` folders that hold CSV files, by name.
+fn finetune_folders(results: &Path) -> Result<Vec<(String, Vec<PathBuf>)>> {
+    let mut out = Vec::new();
+    for entry in
+        std::fs::read_dir(results).with_context(|| format!("reading {}", results.display()))?
+    {
+        let dir = entry?.path();
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if !name.starts_with("finetune-") || !dir.is_dir() {
+            continue;
+        }
+        let mut csvs: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+            .collect();
+        csvs.sort();
+        if !csvs.is_empty() {
+            out.push((name, csvs));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// One fine-tuning curve: the mean return over the file's tasks at each number of extra
+/// steps that every task reports, named by the file and its number of tasks.
+pub fn finetune_series(csv: &Path) -> Result<Series> {
+    let rows: Vec<CurveRow> = read_rows(csv)?;
+    let mut by_steps: BTreeMap<u64, Vec<(usize, f64)>> = BTreeMap::new();
+    for r in &rows {
+        by_steps
+            .entry(r.extra_steps)
+            .or_default()
+            .push((r.task, r.ret));
+    }
+    let tasks: std::collections::BTreeSet<usize> = rows.iter().map(|r| r.task).collect();
+    if tasks.is_empty() {
+        bail!("{}: no fine-tuning rows", csv.display());
+    }
+    let points = by_steps
+        .into_iter()
+        .filter(|(_, v)| v.len() == tasks.len())
+        .map(|(x, v)| {
+            (
+                x as f64,
+                v.iter().map(|r| r.1).sum::<f64>() / v.len() as f64,
+            )
+        })
+        .collect();
+    let stem = csv
+        .file_stem()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok(Series {
+        name: format!("{stem} ({} goals)", tasks.len()),
+        points,
+    })
+}
+
+/// Draws `results/figures/<folder>.png` for every fine-tuning folder: one line per CSV file.
+pub fn finetune_figures(results: &Path, dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    for (name, csvs) in finetune_folders(results)? {
+        let series = csvs
+            .iter()
+            .map(|c| finetune_series(c))
+            .collect::<Result<Vec<_>>>()?;
+        let path = dir.join(format!("{name}.png"));
+        line_chart(
+            &path,
+            &format!("{name}: mean return over the goals during online fine-tuning"),
+            "extra environment steps",
+            "return",
+            &series,
+        )?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// Markdown image lines for the figures of [`figures`] and [`finetune_figures`], linked
+/// relative to the README.
+fn figure_links(runs: &[RunSummary], results: &Path, readme: &Path) -> Result<String> {
     let base = readme.parent().unwrap_or(Path::new(""));
     let dir = results.join("figures");
     let rel = dir.strip_prefix(base).unwrap_or(&dir);
@@ -280,7 +376,14 @@ fn figure_links(runs: &[RunSummary], results: &Path, readme: &Path) -> String {
             link.display().to_string().replace('\\', "/")
         ));
     }
-    out
+    for (name, _) in finetune_folders(results)? {
+        let link = rel.join(format!("{name}.png"));
+        out.push_str(&format!(
+            "\n![{name}: mean return over the goals against extra environment steps]({})\n",
+            link.display().to_string().replace('\\', "/")
+        ));
+    }
+    Ok(out)
 }
 
 /// `readme` with the text between [`BEGIN`] and [`END`] replaced by `table`.
@@ -309,7 +412,7 @@ pub enum ReportMode {
 /// table in `readme` (and with [`ReportMode::Write`] the figures `results/figures/*.png`).
 pub fn report_command(results: &Path, readme: &Path, mode: ReportMode) -> Result<()> {
     let runs = read_results(results)?;
-    let generated = format!("{}{}", table(&runs), figure_links(&runs, results, readme));
+    let generated = format!("{}{}", table(&runs), figure_links(&runs, results, readme)?);
     match mode {
         ReportMode::Print => print!("{generated}"),
         ReportMode::Check | ReportMode::Write => {
@@ -338,7 +441,11 @@ pub fn report_command(results: &Path, readme: &Path, mode: ReportMode) -> Result
                     std::fs::write(readme, updated)
                         .with_context(|| format!("writing {}", readme.display()))?;
                 }
-                for path in figures(&runs, &results.join("figures"))? {
+                let dir = results.join("figures");
+                for path in figures(&runs, &dir)?
+                    .into_iter()
+                    .chain(finetune_figures(results, &dir)?)
+                {
                     eprintln!("report: wrote {}", path.display());
                 }
                 eprintln!(
@@ -384,6 +491,31 @@ mod tests {
             },
             curve: vec![],
         }
+    }
+
+    #[test]
+    fn finetune_curves_average_the_goals_every_goal_reports() {
+        let dir = std::env::temp_dir().join(format!("macaw-report-ft-{}", std::process::id()));
+        let ft = dir.join("finetune-x");
+        std::fs::create_dir_all(&ft).unwrap();
+        std::fs::create_dir_all(dir.join("finetune-empty")).unwrap();
+        std::fs::write(
+            ft.join("a.csv"),
+            "task,extra_steps,ret\n1,0,-10\n1,100,-4\n2,0,-20\n2,100,-8\n2,200,-1\n",
+        )
+        .unwrap();
+        let s = finetune_series(&ft.join("a.csv")).unwrap();
+        // Step 200 is left out: only task 2 reports it.
+        assert_eq!(s.points, vec![(0.0, -15.0), (100.0, -6.0)]);
+        assert_eq!(s.name, "a (2 goals)");
+        let folders = finetune_folders(&dir).unwrap();
+        assert_eq!(folders.len(), 1, "folders without CSV files draw nothing");
+        let links = figure_links(&[], &dir, &dir.join("README.md")).unwrap();
+        assert!(links.contains("](figures/finetune-x.png)"), "{links}");
+        std::fs::write(ft.join("b.csv"), "task,extra_steps,ret\n").unwrap();
+        let err = format!("{:#}", finetune_series(&ft.join("b.csv")).unwrap_err());
+        assert!(err.contains("no fine-tuning rows"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
