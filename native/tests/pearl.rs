@@ -2,7 +2,8 @@
 //! does not observe): after inferring z from 256 transitions of each held-out task, its
 //! policy beats the same learner trained with blank contexts (a z-free policy) by a margin.
 //! Its checkpoints restore the learner exactly; `pearl-train`'s run folder, resume and
-//! PEARL+FT work end to end on a tiny MuJoCo data set.
+//! PEARL+FT work end to end on a tiny MuJoCo data set. All of it on both engines, and the
+//! host engine's steps follow the tensor engine's up to f32 rounding.
 
 mod support;
 
@@ -10,9 +11,13 @@ use macaw_core::batch::TaskBuffer;
 use macaw_core::synthetic::PointGoal;
 use native::pearl::agent::PearlAgent;
 use native::pearl::encoder::ContextSpec;
+use native::pearl::engine::{Learner, PearlEngine};
+use native::pearl::host::HostPearl;
 use native::pearl::learner::{PearlConfig, PearlLearner};
 use native::pearl::train::{sample_batch, step_rng, PearlBackend};
 use rand::SeedableRng;
+
+const ENGINES: [PearlEngine; 2] = [PearlEngine::Host, PearlEngine::Tensor];
 
 const SPEC: ContextSpec = ContextSpec {
     obs_dim: 2,
@@ -37,25 +42,24 @@ fn buffers(family: &PointGoal) -> Vec<TaskBuffer> {
         .collect()
 }
 
-/// Trains with `cfg` for `steps` steps on the family's training tasks (with blank contexts
-/// if `blind`), handing each step's number and losses to `on_step`.
+/// Trains with `cfg` on `engine` for `steps` steps on the family's training tasks (with
+/// blank contexts if `blind`), handing each step's number and losses to `on_step`.
 fn train_with(
+    engine: PearlEngine,
     cfg: &PearlConfig,
     family: &PointGoal,
     all: &[TaskBuffer],
     steps: u64,
     blind: bool,
     mut on_step: impl FnMut(u64, &native::pearl::learner::PearlStats),
-) -> PearlLearner<PearlBackend> {
+) -> Learner {
     let train: Vec<TaskBuffer> = family
         .train_tasks()
         .iter()
         .map(|&t| all[t].clone())
         .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let mut learner =
-        PearlLearner::<PearlBackend>::new(cfg.clone(), SPEC, &mut rng, &Default::default())
-            .unwrap();
+    let mut learner = Learner::new(engine, cfg.clone(), SPEC, &mut rng).unwrap();
     for step in 0..steps {
         let mut rng = step_rng(0, step);
         let batch = sample_batch(cfg, &SPEC, &train, blind, &mut rng).unwrap();
@@ -66,14 +70,16 @@ fn train_with(
     learner
 }
 
-/// Trains with the test configuration for `steps` steps (blank contexts if `blind`).
+/// Trains with the test configuration on `engine` for `steps` steps (blank contexts if
+/// `blind`).
 fn train(
+    engine: PearlEngine,
     family: &PointGoal,
     all: &[TaskBuffer],
     steps: u64,
     blind: bool,
-) -> PearlLearner<PearlBackend> {
-    train_with(&config(), family, all, steps, blind, |_, _| {})
+) -> Learner {
+    train_with(engine, &config(), family, all, steps, blind, |_, _| {})
 }
 
 /// Mean return on the held-out tasks, z inferred from 256 transitions of each (blank ones
@@ -103,12 +109,20 @@ fn late_action_gap(family: &PointGoal, all: &[TaskBuffer], steps: u64, bc_weight
         ..config()
     };
     let mut late = Vec::new();
-    train_with(&cfg, family, all, steps, false, |step, stats| {
-        assert!(stats.action_gap >= 0.0, "{stats:?}");
-        if step + 20 >= steps {
-            late.push(stats.action_gap);
-        }
-    });
+    train_with(
+        PearlEngine::Host,
+        &cfg,
+        family,
+        all,
+        steps,
+        false,
+        |step, stats| {
+            assert!(stats.action_gap >= 0.0, "{stats:?}");
+            if step + 20 >= steps {
+                late.push(stats.action_gap);
+            }
+        },
+    );
     late.iter().sum::<f64>() / late.len() as f64
 }
 
@@ -130,17 +144,19 @@ fn offline_pearl_beats_a_z_free_policy_on_held_out_goals() {
     let family = PointGoal::default();
     let all = buffers(&family);
     let steps = 1500;
-    let pearl = train(&family, &all, steps, false).agent().unwrap();
-    let blind = train(&family, &all, steps, true).agent().unwrap();
-    let with_z = held_out_return(&family, &all, &pearl, false);
-    let without = held_out_return(&family, &all, &blind, true);
-    eprintln!("held-out return: PEARL {with_z:.2}, z-free {without:.2}");
-    // Measured: -6.7 vs -20.0 (an episode from the origin to a goal at distance 1 returns
-    // about -4.5 at best).
-    assert!(
-        with_z > without + 5.0,
-        "PEARL {with_z:.2} should beat the z-free policy {without:.2} by 5"
-    );
+    for engine in ENGINES {
+        let pearl = train(engine, &family, &all, steps, false).agent().unwrap();
+        let blind = train(engine, &family, &all, steps, true).agent().unwrap();
+        let with_z = held_out_return(&family, &all, &pearl, false);
+        let without = held_out_return(&family, &all, &blind, true);
+        eprintln!("{engine:?}: held-out return: PEARL {with_z:.2}, z-free {without:.2}");
+        // Measured: -6.65 vs -20.03 (host), -6.67 vs -20.03 (tensor); an episode from the
+        // origin to a goal at distance 1 returns about -4.5 at best.
+        assert!(
+            with_z > without + 5.0,
+            "{engine:?}: PEARL {with_z:.2} should beat the z-free policy {without:.2} by 5"
+        );
+    }
 }
 
 #[test]
@@ -150,9 +166,20 @@ fn a_restored_checkpoint_continues_exactly() {
         ..PointGoal::default()
     };
     let all = buffers(&family);
-    let mut learner = train(&family, &all, 3, false);
+    for engine in ENGINES {
+        restored_checkpoint_continues_exactly(engine, &family, &all);
+    }
+}
+
+fn restored_checkpoint_continues_exactly(
+    engine: PearlEngine,
+    family: &PointGoal,
+    all: &[TaskBuffer],
+) {
+    let mut learner = train(engine, family, all, 3, false);
     let bytes = learner.save().unwrap();
-    let mut restored = PearlLearner::<PearlBackend>::load(&bytes, &Default::default()).unwrap();
+    let mut restored = Learner::load(&bytes).unwrap();
+    assert_eq!(restored.engine(), engine);
     assert_eq!(restored.steps(), 3);
     let train_bufs: Vec<TaskBuffer> = family
         .train_tasks()
@@ -164,18 +191,18 @@ fn a_restored_checkpoint_continues_exactly() {
         let (mut r1, mut r2) = (step_rng(0, step), step_rng(0, step));
         let a = learner.step(&batch(&mut r1), &mut r1).unwrap();
         let b = restored.step(&batch(&mut r2), &mut r2).unwrap();
-        assert_eq!(a, b, "step {step}");
+        assert_eq!(a, b, "{engine:?} step {step}");
     }
-    assert_eq!(learner.policy.flat_params(), restored.policy.flat_params());
+    assert_eq!(learner.policy_params(), restored.policy_params());
     assert_eq!(
-        learner.target_value.flat_params(),
-        restored.target_value.flat_params()
+        learner.target_value_params(),
+        restored.target_value_params()
     );
     // A truncated checkpoint is an error, not a panic.
-    let err = PearlLearner::<PearlBackend>::load(&bytes[..bytes.len() / 2], &Default::default())
+    let err = Learner::load(&bytes[..bytes.len() / 2])
         .err()
         .expect("a truncated checkpoint must not load");
-    assert!(err.to_string().contains("corrupt"), "{err}");
+    assert!(err.to_string().contains("corrupt"), "{engine:?}: {err}");
 }
 
 #[test]
@@ -192,6 +219,12 @@ fn a_batch_of_the_wrong_shape_is_an_error() {
         PearlLearner::<PearlBackend>::new(config(), SPEC, &mut rng, &Default::default()).unwrap();
     let err = learner.step(&batch, &mut rng).unwrap_err();
     assert!(err.to_string().contains("other sizes"), "{err}");
+    let mut host = HostPearl::new(config(), SPEC, &mut rng).unwrap();
+    let err = host.step(&batch, &mut rng).unwrap_err();
+    assert!(
+        err.to_string().contains("other sizes"),
+        "host engine: {err}"
+    );
     // And an agent refuses a z of the wrong size.
     let agent = learner.agent().unwrap();
     assert!(agent.actor(&[0.0; 3]).is_err());
@@ -213,7 +246,11 @@ fn a_batch_of_the_wrong_shape_is_an_error() {
     }
 }
 
-fn tiny_run_config(data: std::path::PathBuf, steps: u64) -> native::pearl::train::PearlTrainConfig {
+fn tiny_run_config(
+    engine: PearlEngine,
+    data: std::path::PathBuf,
+    steps: u64,
+) -> native::pearl::train::PearlTrainConfig {
     use native::envs::EnvName;
     let mut c = native::pearl::train::PearlTrainConfig::new(
         EnvName::CheetahVel,
@@ -231,21 +268,26 @@ fn tiny_run_config(data: std::path::PathBuf, steps: u64) -> native::pearl::train
     c.eval_batch = 16;
     c.final_rollouts = 2;
     c.steps = steps;
+    c.engine = engine;
     c
 }
 
-#[test]
-fn pearl_train_run_folder_resume_and_fine_tuning() {
+/// `pearl-train` on `engine` in a fresh run folder (returned): its files and evaluations, the
+/// refusal to continue without `--resume`, a resume from the checkpoint at step 2 that ends
+/// where the uninterrupted run does, and PEARL+FT from its checkpoint.
+fn run_resume_and_fine_tune(
+    engine: PearlEngine,
+    data: &std::path::Path,
+    models: &std::path::Path,
+) -> std::path::PathBuf {
     use native::envs::EnvName;
     use native::pearl::train::{checkpoint_path, run};
-    use support::tiny_run::{make_data, tmp};
-    let data = tmp("pearl-data");
-    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
-    let models = native::mujoco::default_models_dir();
-
-    let full_dir = tmp("pearl-full");
+    use support::tiny_run::tmp;
+    let data = data.to_path_buf();
+    let models = models.to_path_buf();
+    let full_dir = tmp(&format!("pearl-full-{}", engine.as_str()));
     let full = run(
-        &tiny_run_config(data.clone(), 4),
+        &tiny_run_config(engine, data.clone(), 4),
         &full_dir,
         &models,
         false,
@@ -261,7 +303,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         "returns.png",
         "final.json",
     ] {
-        assert!(full_dir.join(f).is_file(), "run folder has {f}");
+        assert!(full_dir.join(f).is_file(), "{engine:?}: run folder has {f}");
     }
     assert_eq!(
         full.evals.iter().map(|e| e.step).collect::<Vec<_>>(),
@@ -270,9 +312,9 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     assert!(full.last.adapted.is_finite() && full.last.unadapted.is_finite());
 
     // "Killed" after its checkpoint at step 2, resumed to step 4: the same learner.
-    let part_dir = tmp("pearl-part");
+    let part_dir = tmp(&format!("pearl-part-{}", engine.as_str()));
     run(
-        &tiny_run_config(data.clone(), 2),
+        &tiny_run_config(engine, data.clone(), 2),
         &part_dir,
         &models,
         false,
@@ -280,7 +322,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     )
     .unwrap();
     let err = run(
-        &tiny_run_config(data.clone(), 4),
+        &tiny_run_config(engine, data.clone(), 4),
         &part_dir,
         &models,
         false,
@@ -291,11 +333,11 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     assert!(err.to_string().contains("--resume"), "{err}");
     std::fs::write(
         part_dir.join("config.json"),
-        serde_json::to_string(&tiny_run_config(data.clone(), 4)).unwrap(),
+        serde_json::to_string(&tiny_run_config(engine, data.clone(), 4)).unwrap(),
     )
     .unwrap();
     let resumed = run(
-        &tiny_run_config(data.clone(), 4),
+        &tiny_run_config(engine, data.clone(), 4),
         &part_dir,
         &models,
         true,
@@ -303,9 +345,9 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     )
     .unwrap();
     assert_eq!(
-        resumed.learner.policy.flat_params(),
-        full.learner.policy.flat_params(),
-        "resumed == uninterrupted"
+        resumed.learner.policy_params(),
+        full.learner.policy_params(),
+        "{engine:?}: resumed == uninterrupted"
     );
     assert_eq!(resumed.evals, full.evals);
     assert_eq!(resumed.last, full.last);
@@ -323,6 +365,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     };
     let buffers = native::train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
     let ckpt = std::fs::read(checkpoint_path(&full_dir)).unwrap();
+    assert_eq!(Learner::load(&ckpt).unwrap().engine(), engine);
     let curves = native::pearl::finetune::fine_tune_tasks(
         EnvName::CheetahVel,
         &models,
@@ -337,8 +380,21 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     assert!(curves[0].returns.iter().all(|r| r.1.is_finite()));
     assert_ne!(
         curves[0].returns[0].1, curves[0].returns[1].1,
-        "training changed the policy"
+        "{engine:?}: training changed the policy"
     );
+    full_dir
+}
+
+#[test]
+fn pearl_train_run_folder_resume_and_fine_tuning() {
+    use native::envs::EnvName;
+    use native::pearl::train::checkpoint_path;
+    use support::tiny_run::{make_data, tmp};
+    let data = tmp("pearl-data");
+    make_data(&data, EnvName::CheetahVel, &[0, 1, 2, 3]);
+    let models = native::mujoco::default_models_dir();
+
+    let [full_dir, _] = ENGINES.map(|engine| run_resume_and_fine_tune(engine, &data, &models));
     // `finetune --algo pearl` refuses a family the run was not trained on.
     let args = native::cli::finetune::FinetuneArgs {
         algo: native::cli::finetune::FinetuneAlgo::Pearl,
@@ -367,6 +423,12 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
     let err = native::train::tools::finetune_command(&models, &authors).unwrap_err();
     assert!(format!("{err:#}").contains("--procedure"), "{err:#}");
     // A corrupt checkpoint is an error that says what it is.
+    let ckpt = std::fs::read(checkpoint_path(&full_dir)).unwrap();
+    let buffers = native::train::load_buffers(&data, EnvName::CheetahVel, &[2]).unwrap();
+    let settings = native::train::finetune::FineTuneOnline {
+        eval_rollouts: 1,
+        ..Default::default()
+    };
     let err = native::pearl::finetune::fine_tune_tasks(
         EnvName::CheetahVel,
         &models,
@@ -383,12 +445,16 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
 #[test]
 fn bad_configurations_and_folders_are_errors() {
     let mut rng = step_rng(0, 0);
-    let dev = Default::default();
+    // Both engines refuse it with the same message.
     let bad = |c: PearlConfig, rng: &mut _| {
-        PearlLearner::<PearlBackend>::new(c, SPEC, rng, &dev)
-            .err()
-            .expect("a bad configuration must be refused")
-            .to_string()
+        let [host, tensor] = ENGINES.map(|e| {
+            Learner::new(e, c.clone(), SPEC, rng)
+                .err()
+                .expect("a bad configuration must be refused")
+                .to_string()
+        });
+        assert_eq!(host, tensor);
+        host
     };
     let zero_width = bad(
         PearlConfig {
@@ -419,7 +485,7 @@ fn bad_configurations_and_folders_are_errors() {
     let dir = support::tiny_run::tmp("pearl-other-kind");
     std::fs::write(dir.join("config.json"), r#"{"variant": "macaw"}"#).unwrap();
     let err = native::pearl::train::run(
-        &tiny_run_config(dir.clone(), 2),
+        &tiny_run_config(PearlEngine::Host, dir.clone(), 2),
         &dir,
         &native::mujoco::default_models_dir(),
         false,
@@ -428,4 +494,131 @@ fn bad_configurations_and_folders_are_errors() {
     .err()
     .unwrap();
     assert!(err.to_string().contains("another kind of run"), "{err}");
+}
+
+/// Relative distance of `host` from `tensor`: ||host - tensor|| / ||tensor - start||, how far
+/// the engines drifted apart against how far the tensor engine's updates moved.
+fn relative_gap(start: &[f32], tensor: &[f32], host: &[f32]) -> f64 {
+    assert_eq!(start.len(), host.len());
+    let (mut gap, mut moved) = (0.0f64, 0.0f64);
+    for ((&s, &t), &h) in start.iter().zip(tensor).zip(host) {
+        gap += f64::from(h - t).powi(2);
+        moved += f64::from(t - s).powi(2);
+    }
+    assert!(moved > 0.0, "the steps moved the parameters");
+    (gap / moved).sqrt()
+}
+
+/// Every network's parameters of a tensor-engine learner: encoder, policy, Q1, Q2, V, V's
+/// target.
+fn tensor_nets(l: &PearlLearner<PearlBackend>) -> [Vec<f32>; 6] {
+    [
+        l.encoder.mlp.flat_params(),
+        l.policy.flat_params(),
+        l.critics.q1.flat_params(),
+        l.critics.q2.flat_params(),
+        l.value.flat_params(),
+        l.target_value.flat_params(),
+    ]
+}
+
+/// The same of a host-engine learner.
+fn host_nets(l: &HostPearl) -> [Vec<f32>; 6] {
+    [
+        l.encoder.thetas.concat(),
+        l.policy.thetas.concat(),
+        l.critics.q1.thetas.concat(),
+        l.critics.q2.thetas.concat(),
+        l.value.thetas.concat(),
+        l.target_value.thetas.concat(),
+    ]
+}
+
+/// The host engine against the tensor engine, from the same seed on the same batches with
+/// generators in the same state: the same initial networks (exactly), the same losses per
+/// step and the same parameters after the steps, up to f32 rounding. Two configurations:
+/// the test one, and one with next observations in the context, the behaviour-cloning term
+/// and terminal transitions.
+#[test]
+fn the_host_engine_follows_the_tensor_engine() {
+    let family = PointGoal {
+        tasks: 8,
+        ..PointGoal::default()
+    };
+    let all = buffers(&family);
+    let plain = (config(), SPEC);
+    let spec_next = ContextSpec {
+        next_obs: true,
+        ..SPEC
+    };
+    let varied = (
+        PearlConfig {
+            next_obs_in_context: true,
+            bc_weight: 2.0,
+            tasks_per_step: 3,
+            ..config()
+        },
+        spec_next,
+    );
+    for (cfg, spec) in [plain, varied] {
+        let dev = Default::default();
+        let mut tensor = PearlLearner::<PearlBackend>::new(
+            cfg.clone(),
+            spec,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(5),
+            &dev,
+        )
+        .unwrap();
+        let mut host = HostPearl::new(
+            cfg.clone(),
+            spec,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(5),
+        )
+        .unwrap();
+        let start = tensor_nets(&tensor);
+        assert_eq!(start, host_nets(&host), "the same initial networks");
+        let steps = 8;
+        for step in 0..steps {
+            let mut r = step_rng(1, step);
+            let mut batch = sample_batch(&cfg, &spec, &all, false, &mut r).unwrap();
+            if cfg.bc_weight > 0.0 {
+                // Every fifth transition terminal.
+                batch.terminals.iter_mut().step_by(5).for_each(|d| *d = 1.0);
+            }
+            let (mut r1, mut r2) = (r.clone(), r);
+            let a = tensor.step(&batch, &mut r1).unwrap();
+            let b = host.step(&batch, &mut r2).unwrap();
+            assert_eq!(r1, r2, "step {step}: the same generator use");
+            let pairs = [
+                ("q_loss", a.q_loss, b.q_loss),
+                ("v_loss", a.v_loss, b.v_loss),
+                ("policy_loss", a.policy_loss, b.policy_loss),
+                ("kl", a.kl, b.kl),
+                ("q_data", a.q_data, b.q_data),
+                ("q_policy", a.q_policy, b.q_policy),
+                ("log_pi", a.log_pi, b.log_pi),
+                ("action_gap", a.action_gap, b.action_gap),
+            ];
+            for (name, x, y) in pairs {
+                let tol = 1e-4 * (1.0 + x.abs().max(y.abs()));
+                assert!(
+                    (x - y).abs() <= tol,
+                    "step {step} {name}: tensor {x} vs host {y} (next obs {})",
+                    spec.next_obs
+                );
+            }
+        }
+        assert_eq!(host.steps(), steps);
+        let names = ["encoder", "policy", "Q1", "Q2", "V", "V target"];
+        let (t_end, h_end) = (tensor_nets(&tensor), host_nets(&host));
+        for (k, name) in names.iter().enumerate() {
+            let gap = relative_gap(&start[k], &t_end[k], &h_end[k]);
+            eprintln!("next obs {}: {name} relative gap {gap:.2e}", spec.next_obs);
+            assert!(
+                gap < 1e-3,
+                "{name}: relative gap {gap} (next obs {})",
+                spec.next_obs
+            );
+        }
+    }
 }

@@ -30,6 +30,11 @@ pub struct PearlTrainArgs {
     /// Override the tasks per step (the meta-batch).
     #[arg(long, display_order = 50)]
     pub tasks_per_step: Option<usize>,
+    /// The learner's implementation: the host engine (both cores on each step; the default
+    /// of a new run) or burn's autodiff (the reference it is tested against). The results
+    /// differ in f32 rounding.
+    #[arg(long, value_enum, display_order = 55)]
+    pub engine: Option<crate::pearl::engine::PearlEngine>,
 }
 
 /// `native pearl-train`.

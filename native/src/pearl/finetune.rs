@@ -10,20 +10,20 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use burn::module::AutodiffModule;
 use burn::tensor::Tensor;
 use indicatif::ProgressBar;
 use macaw_core::batch::TaskBuffer;
-use macaw_core::Actor;
+use macaw_core::{Actor, Cpu};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::agent::{context_rows, PearlAgent};
-use super::learner::{PearlConfig, PearlLearner};
-use super::train::{sample_batch, PearlBackend};
+use super::engine::Learner;
+use super::learner::PearlConfig;
+use super::train::sample_batch;
 use crate::data::agent::normals;
 use crate::data::format::select_buffer;
-use crate::data::nets::{tensor2, to_vec};
+use crate::data::nets::{tensor2, to_vec, Mlp};
 use crate::data::sac::squashed_sample;
 use crate::envs::{self, EnvName};
 use crate::train::finetune::{
@@ -44,7 +44,7 @@ fn context_indices(buf: &TaskBuffer, n: usize, rng: &mut ChaCha8Rng) -> Vec<usiz
 /// trajectory) and the generator of contexts, z, actions and batches.
 struct PearlOnline {
     task: usize,
-    learner: PearlLearner<PearlBackend>,
+    learner: Learner,
     /// The learner's configuration for one task per step.
     config: PearlConfig,
     pool: TaskBuffer,
@@ -55,7 +55,7 @@ impl PearlOnline {
     /// The posterior of z given a context from the buffer.
     fn posterior(&mut self, agent: &PearlAgent) -> Result<(Vec<f32>, Vec<f32>)> {
         let idx = context_indices(&self.pool, self.config.context_size, &mut self.rng);
-        agent.posterior(&context_rows(&self.learner.spec, &self.pool, &idx))
+        agent.posterior(&context_rows(&self.learner.spec(), &self.pool, &idx))
     }
 }
 
@@ -71,7 +71,7 @@ impl OnlineLearner for PearlOnline {
     fn gather(&mut self, env: &mut dyn envs::Env) -> Result<u64> {
         let agent = self.learner.agent()?;
         let (mean, var) = self.posterior(&agent)?;
-        let spec = self.learner.spec;
+        let spec = self.learner.spec();
         let (od, ad, zd) = (spec.obs_dim, spec.act_dim, mean.len());
         let z: Vec<f32> = mean
             .iter()
@@ -79,8 +79,8 @@ impl OnlineLearner for PearlOnline {
             .zip(normals(zd, 1.0, &mut self.rng))
             .map(|((m, v), e)| m + v.sqrt() * e)
             .collect();
-        let policy = self.learner.policy.valid();
         let device = Default::default();
+        let policy = Mlp::<Cpu>::from_host_layers(&self.learner.policy_layers(), &device);
         let rng = &mut self.rng;
         let traj = episode(env, rng.random(), |obs, action| {
             let input: Vec<f32> = obs.iter().chain(&z).copied().collect();
@@ -95,7 +95,7 @@ impl OnlineLearner for PearlOnline {
     }
 
     fn train_step(&mut self) -> Result<()> {
-        let spec = self.learner.spec;
+        let spec = self.learner.spec();
         let pool = std::slice::from_ref(&self.pool);
         let batch = sample_batch(&self.config, &spec, pool, false, &mut self.rng)?;
         let stats = self.learner.step(&batch, &mut self.rng)?;
@@ -120,9 +120,8 @@ pub fn fine_tune_task(
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
     let (initial, mut std_rng) = offline_start(offline, task, settings)?;
-    let learner = PearlLearner::<PearlBackend>::load(checkpoint, &Default::default())
-        .context("loading the PEARL checkpoint")?;
-    let spec = learner.spec;
+    let learner = Learner::load(checkpoint).context("loading the PEARL checkpoint")?;
+    let spec = learner.spec();
     anyhow::ensure!(
         (spec.obs_dim, spec.act_dim) == (env_name.obs_dim(), env_name.act_dim()),
         "the PEARL learner takes observations of {} and actions of {}, {env_name} has {} and {}",
@@ -134,7 +133,7 @@ pub fn fine_tune_task(
     let config = PearlConfig {
         tasks_per_step: 1,
         batch_size: settings.batch_size,
-        ..learner.config.clone()
+        ..learner.config().clone()
     };
     let mut online = PearlOnline {
         task,

@@ -170,6 +170,30 @@ pub struct PearlBatch {
     pub terminals: Vec<f32>,
 }
 
+impl PearlBatch {
+    /// Whether the sizes fit each other and `spec` (an error that names them if not).
+    pub fn check(&self, spec: &ContextSpec) -> Result<(), DataError> {
+        let (t, n, c) = (self.tasks, self.batch_len, self.context_len);
+        let (od, ad, w) = (spec.obs_dim, spec.act_dim, spec.width());
+        let rows = t * n;
+        let sizes_ok = t > 0
+            && n > 0
+            && c > 0
+            && self.context.len() == t * c * w
+            && self.obs.len() == rows * od
+            && self.next_obs.len() == rows * od
+            && self.actions.len() == rows * ad
+            && self.rewards.len() == rows
+            && self.terminals.len() == rows;
+        if !sizes_ok {
+            return Err(DataError::Config(format!(
+                "a PEARL batch of {t} tasks x ({c} context rows of {w}, {n} transitions of obs {od} / action {ad}) has other sizes"
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Losses of one step.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PearlStats {
@@ -303,6 +327,7 @@ impl<B: AutodiffBackend> PearlLearner<B> {
 
     /// One gradient step of every network on `b`; `rng` draws z and the policy's actions.
     pub fn step(&mut self, b: &PearlBatch, rng: &mut ChaCha8Rng) -> Result<PearlStats, DataError> {
+        b.check(&self.spec)?;
         let (t, n, c) = (b.tasks, b.batch_len, b.context_len);
         let (od, ad, zd, w) = (
             self.spec.obs_dim,
@@ -311,20 +336,6 @@ impl<B: AutodiffBackend> PearlLearner<B> {
             self.spec.width(),
         );
         let rows = t * n;
-        let sizes_ok = t > 0
-            && n > 0
-            && c > 0
-            && b.context.len() == t * c * w
-            && b.obs.len() == rows * od
-            && b.next_obs.len() == rows * od
-            && b.actions.len() == rows * ad
-            && b.rewards.len() == rows
-            && b.terminals.len() == rows;
-        if !sizes_ok {
-            return Err(DataError::Config(format!(
-                "a PEARL batch of {t} tasks x ({c} context rows of {w}, {n} transitions of obs {od} / action {ad}) has other sizes"
-            )));
-        }
         let dev = &self.device;
         let cfg = &self.config;
 

@@ -7,11 +7,15 @@
 //! posterior ([`posterior`]), the learner's regression targets ([`targets`]) and the
 //! learner itself ([`learner`]), offline training on per-task buffers with periodic
 //! evaluation ([`train`]), the trained agent that infers z and acts ([`agent`]), and online
-//! fine-tuning after inference ([`finetune`]).
+//! fine-tuning after inference ([`finetune`]). The learner has two implementations: burn's
+//! autodiff ([`learner`]) and the host engine ([`host`], the default), one type over both in
+//! [`engine`].
 
 pub mod agent;
 pub mod encoder;
+pub mod engine;
 pub mod finetune;
+pub mod host;
 pub mod learner;
 pub mod posterior;
 pub mod targets;

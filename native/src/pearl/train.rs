@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 
 use super::agent::context_rows;
 use super::encoder::ContextSpec;
-use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
+use super::engine::{Learner, PearlEngine};
+use super::learner::{PearlBatch, PearlConfig, PearlStats};
 use crate::cli::pearl_train::PearlTrainArgs;
 use crate::data::durable::{self, open_sealed, seal_bytes};
 use crate::data::format::{select_buffer, write_atomic};
@@ -42,7 +43,7 @@ use crate::train::{
     LogCadence, Preset,
 };
 
-/// The learner's backend: burn's autodiff over the CPU backend.
+/// The tensor engine's backend: burn's autodiff over the CPU backend.
 pub type PearlBackend = Autodiff<Cpu>;
 
 /// Everything a run needs; written to the run folder as `config.json`.
@@ -73,6 +74,10 @@ pub struct PearlTrainConfig {
     pub final_rollouts: usize,
     /// Seed of initialisation, sampling and evaluation.
     pub seed: u64,
+    /// The learner's implementation (`host` for new runs; runs configured before the choice
+    /// existed are `tensor`). The engines differ in f32 rounding only.
+    #[serde(default = "PearlEngine::before_the_choice")]
+    pub engine: PearlEngine,
 }
 
 impl PearlTrainConfig {
@@ -107,6 +112,7 @@ impl PearlTrainConfig {
             eval_batch: 256,
             final_rollouts: 10,
             seed,
+            engine: PearlEngine::Host,
         }
     }
 
@@ -261,7 +267,7 @@ pub struct PearlStepRow {
 /// A finished run.
 pub struct PearlOutcome {
     /// The trained learner.
-    pub learner: PearlLearner<PearlBackend>,
+    pub learner: Learner,
     /// Every periodic evaluation.
     pub evals: Vec<EvalRow>,
     /// The final evaluation with `final_rollouts` rollouts per task.
@@ -289,14 +295,21 @@ pub fn run(
 
     let train = load_buffers(&config.data_dir, env, &config.train_tasks)?;
     let test = load_buffers(&config.data_dir, env, &config.test_tasks)?;
-    let device = Default::default();
     let mut learner = if resume && ckpt_path.exists() {
         let bytes = std::fs::read(&ckpt_path)
             .with_context(|| format!("reading {}", ckpt_path.display()))?;
         let payload = open_sealed(&ckpt_path, &bytes, "PEARL checkpoint")?;
-        let l = PearlLearner::<PearlBackend>::load(payload, &device)
-            .with_context(|| format!("reading {}", ckpt_path.display()))?;
-        if l.config != config.pearl || l.spec != spec {
+        let l =
+            Learner::load(payload).with_context(|| format!("reading {}", ckpt_path.display()))?;
+        if l.engine() != config.engine {
+            bail!(
+                "{} was written by the {} engine, the run's configuration says {}",
+                ckpt_path.display(),
+                l.engine().as_str(),
+                config.engine.as_str()
+            );
+        }
+        if l.config() != &config.pearl || l.spec() != spec {
             bail!(
                 "{} holds another configuration's learner",
                 ckpt_path.display()
@@ -313,7 +326,7 @@ pub fn run(
         l
     } else {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-        PearlLearner::new(config.pearl.clone(), spec, &mut rng, &device)?
+        Learner::new(config.engine, config.pearl.clone(), spec, &mut rng)?
     };
     let start = learner.steps();
     let steps_csv = run_dir.join("steps.csv");
@@ -330,7 +343,7 @@ pub fn run(
         |r: &PearlStepRow| r.step,
     )?;
     let seconds0 = step_rows.last().map_or(0.0, |r| r.seconds);
-    let evaluate = |learner: &PearlLearner<PearlBackend>, rollouts: usize| -> Result<EvalResult> {
+    let evaluate = |learner: &Learner, rollouts: usize| -> Result<EvalResult> {
         let agent = learner.agent()?;
         let opts = EvalOptions {
             batch_size: config.eval_batch,
@@ -340,8 +353,7 @@ pub fn run(
         };
         Ok(eval::evaluate_with(env, models_dir, &agent, &config.test_tasks, &test, opts)?.0)
     };
-    let row =
-        |learner: &PearlLearner<PearlBackend>, r: &EvalResult| EvalRow::new(learner.steps(), r);
+    let row = |learner: &Learner, r: &EvalResult| EvalRow::new(learner.steps(), r);
     if start == 0 && eval_rows.is_empty() {
         eval_rows.push(row(&learner, &evaluate(&learner, 1)?));
     }
@@ -524,6 +536,9 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
     }
     if let Some(t) = args.tasks_per_step {
         config.pearl.tasks_per_step = t;
+    }
+    if let Some(e) = args.engine {
+        config.engine = e;
     }
     config.validate()?;
     Ok(config)

@@ -31,7 +31,8 @@ use super::DataError;
 pub use sac::HostSac;
 pub use td3::HostTd3;
 
-/// Which implementation of the agents a collection runs.
+/// Which implementation of the agents a collection runs (and of the learner a `pearl-train`
+/// run trains, [`crate::pearl::engine::PearlEngine`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CollectorEngine {
