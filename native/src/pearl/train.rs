@@ -546,6 +546,9 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
 
 /// `native pearl-train`.
 pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
+    // As meta-train: freed arrays stay in the heap for reuse instead of each step's large
+    // ones being mapped afresh and faulted in page by page (same numbers, less time).
+    macaw_core::tune_allocator();
     let config = resolve(args)?;
     let run_dir = args
         .common
