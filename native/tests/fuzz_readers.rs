@@ -2,7 +2,7 @@
 //! bytes in `native`: task data files (`data::format::parse_task_data`, `read_task_data`),
 //! sealed checkpoint envelopes (`data::durable::open_sealed`), packed agent states
 //! (`data::agent::unpack` and the four agents' `Agent::load`), PEARL checkpoints
-//! (`PearlLearner::load`), collector checkpoints (`RunState::load_checkpoint`), rollout JSON
+//! of both engines (`pearl::engine::Learner::load`), collector checkpoints (`RunState::load_checkpoint`), rollout JSON
 //! (`record::Rollout::load`), Omniglot archives and PNGs (`fewshot::load_omniglot`), the
 //! Meta-World worker protocol's frames (`read_response`, `f64s`, `u32s`) and conformance
 //! batch files (`train::tools::check_conformance_batch`, then the core's computation), and
@@ -39,6 +39,8 @@ use native::envs::{self, EnvName};
 use native::fewshot::{load_omniglot, resize_to_28, OMNIGLOT_SIDE};
 use native::mujoco::default_models_dir;
 use native::pearl::encoder::ContextSpec;
+use native::pearl::engine::Learner;
+use native::pearl::host::HostPearl;
 use native::pearl::learner::{PearlConfig, PearlLearner};
 use native::pearl::train::PearlBackend;
 use native::record::{Recorder, Rollout};
@@ -328,10 +330,22 @@ fn pearl_bytes() -> &'static [u8] {
     })
 }
 
+/// A host-engine PEARL learner's state of the same configuration.
+fn host_pearl_bytes() -> &'static [u8] {
+    static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    BYTES.get_or_init(|| {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        HostPearl::new(pearl_config(), PEARL_SPEC, &mut rng)
+            .unwrap()
+            .save()
+            .unwrap()
+    })
+}
+
+/// Reads `bytes` as `pearl-train` and `finetune` do ([`Learner::load`]: a host-engine
+/// checkpoint by its format section, anything else as a tensor-engine one).
 fn read_pearl(bytes: &[u8]) -> Result<(), TestCaseError> {
-    let loaded = read_within("PearlLearner::load", BURN_RECORD_ALLOC, || {
-        PearlLearner::<PearlBackend>::load(bytes, &Default::default())
-    })?;
+    let loaded = read_within("Learner::load", BURN_RECORD_ALLOC, || Learner::load(bytes))?;
     if let Ok(l) = loaded {
         // The acting parts of a restored learner can be built.
         prop_assert!(l.agent().is_ok());
@@ -750,6 +764,9 @@ fn valid_inputs_read_back_equal() {
 
     let l = PearlLearner::<PearlBackend>::load(pearl_bytes(), &Default::default()).unwrap();
     assert_eq!(l.save().unwrap(), pearl_bytes());
+    let l = Learner::load(host_pearl_bytes()).unwrap();
+    assert_eq!(l.engine(), native::pearl::engine::PearlEngine::Host);
+    assert_eq!(l.save().unwrap(), host_pearl_bytes());
 
     let env = collector_env();
     let mut s = RunState::<DefaultBackend>::new(collector_config(), &env).unwrap();
@@ -873,6 +890,17 @@ proptest! {
     #[test]
     fn pearl_section_mutated(k in pos(), ms in mutations()) {
         read_pearl(&section_mutated(pearl_bytes(), k, &ms))?;
+    }
+
+    #[test]
+    fn host_pearl_mutated(ms in mutations(), sealed in any::<bool>()) {
+        let bytes = mutated(host_pearl_bytes(), &ms);
+        read_pearl(&if sealed { seal_bytes(&bytes) } else { bytes })?;
+    }
+
+    #[test]
+    fn host_pearl_section_mutated(k in pos(), ms in mutations()) {
+        read_pearl(&section_mutated(host_pearl_bytes(), k, &ms))?;
     }
 }
 
