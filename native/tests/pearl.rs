@@ -578,6 +578,7 @@ fn the_host_engine_follows_the_tensor_engine() {
         let start = tensor_nets(&tensor);
         assert_eq!(start, host_nets(&host), "the same initial networks");
         let steps = 8;
+        let mut worst = (0.0f64, "");
         for step in 0..steps {
             let mut r = step_rng(1, step);
             let mut batch = sample_batch(&cfg, &spec, &all, false, &mut r).unwrap();
@@ -600,7 +601,11 @@ fn the_host_engine_follows_the_tensor_engine() {
                 ("action_gap", a.action_gap, b.action_gap),
             ];
             for (name, x, y) in pairs {
-                let tol = 1e-4 * (1.0 + x.abs().max(y.abs()));
+                let scale = 1.0 + x.abs().max(y.abs());
+                if (x - y).abs() / scale > worst.0 {
+                    worst = ((x - y).abs() / scale, name);
+                }
+                let tol = 1e-4 * scale;
                 assert!(
                     (x - y).abs() <= tol,
                     "step {step} {name}: tensor {x} vs host {y} (next obs {})",
@@ -609,6 +614,10 @@ fn the_host_engine_follows_the_tensor_engine() {
             }
         }
         assert_eq!(host.steps(), steps);
+        eprintln!(
+            "next obs {}: largest loss difference {:.2e} ({})",
+            spec.next_obs, worst.0, worst.1
+        );
         let names = ["encoder", "policy", "Q1", "Q2", "V", "V target"];
         let (t_end, h_end) = (tensor_nets(&tensor), host_nets(&host));
         for (k, name) in names.iter().enumerate() {
