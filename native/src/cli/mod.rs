@@ -239,6 +239,7 @@ mod tests {
                 "run",
                 "resume",
                 "seed",
+                "engine",
             ])
         );
     }

@@ -33,7 +33,7 @@ pub struct PearlTrainArgs {
     /// The learner's implementation: the host engine (both cores on each step; the default
     /// of a new run) or burn's autodiff (the reference it is tested against). The results
     /// differ in f32 rounding.
-    #[arg(long, value_enum, display_order = 55)]
+    #[arg(long, value_enum, display_order = 170)]
     pub engine: Option<crate::pearl::engine::PearlEngine>,
 }
 
