@@ -72,8 +72,8 @@ fn softplus(x: f32) -> f32 {
     x.max(0.0) + ((-x.abs()).exp() + 1.0).ln()
 }
 
-/// `[a | b]` row by row for `a [rows, ca]`, and `b` one row per task repeated over the
-/// task's `per_task` rows (`[tasks, cb]`).
+/// `[a | z]` row by row for `a [rows, ca]` and `z [tasks, cb]`, each task's row of `z`
+/// repeated over the task's `per_task` rows (burn's `per_row` and `cat`).
 fn with_task_rows(a: &[f32], ca: usize, z: &[f32], cb: usize, per_task: usize) -> Vec<f32> {
     let rows = a.len() / ca.max(1);
     let mut out = Vec::with_capacity(rows * (ca + cb));
@@ -318,6 +318,7 @@ impl HostPearl {
         }
         let d_enc = post.backward(enc.output(), c, &d_mean, &d_var);
         let (g_enc, _) = self.encoder.backward(&enc, d_enc, true, false);
+        // The tapes borrow the inputs only; freed here, before the optimisers run.
         drop((q1, q2));
         let critic_grads: Vec<Vec<f32>> = g1.into_iter().chain(g2).collect();
         self.critics.adam_step(&mut self.critic_opt, &critic_grads);
