@@ -102,27 +102,25 @@ fn held_out_return(family: &PointGoal, all: &[TaskBuffer], agent: &PearlAgent, b
 }
 
 /// The mean action gap ([`native::pearl::learner::PearlStats::action_gap`]) of the last 20
-/// of `steps` steps with `bc_weight`.
-fn late_action_gap(family: &PointGoal, all: &[TaskBuffer], steps: u64, bc_weight: f64) -> f64 {
+/// of `steps` steps with `bc_weight` on `engine`.
+fn late_action_gap(
+    engine: PearlEngine,
+    family: &PointGoal,
+    all: &[TaskBuffer],
+    steps: u64,
+    bc_weight: f64,
+) -> f64 {
     let cfg = PearlConfig {
         bc_weight,
         ..config()
     };
     let mut late = Vec::new();
-    train_with(
-        PearlEngine::Host,
-        &cfg,
-        family,
-        all,
-        steps,
-        false,
-        |step, stats| {
-            assert!(stats.action_gap >= 0.0, "{stats:?}");
-            if step + 20 >= steps {
-                late.push(stats.action_gap);
-            }
-        },
-    );
+    train_with(engine, &cfg, family, all, steps, false, |step, stats| {
+        assert!(stats.action_gap >= 0.0, "{stats:?}");
+        if step + 20 >= steps {
+            late.push(stats.action_gap);
+        }
+    });
     late.iter().sum::<f64>() / late.len() as f64
 }
 
@@ -130,13 +128,17 @@ fn late_action_gap(family: &PointGoal, all: &[TaskBuffer], steps: u64, bc_weight
 fn a_behaviour_cloning_term_keeps_the_policy_near_the_data() {
     let family = PointGoal::default();
     let all = buffers(&family);
-    let plain = late_action_gap(&family, &all, 300, 0.0);
-    let cloned = late_action_gap(&family, &all, 300, 10.0);
-    // Measured: 0.359 against 0.479 (the behaviour's own noise bounds how near it gets).
-    assert!(
-        cloned + 0.06 < plain,
-        "with bc_weight 10 the policy should sit nearer the data's actions: gap {cloned:.4} against {plain:.4} without"
-    );
+    for engine in ENGINES {
+        let plain = late_action_gap(engine, &family, &all, 300, 0.0);
+        let cloned = late_action_gap(engine, &family, &all, 300, 10.0);
+        eprintln!("{engine:?}: action gap {cloned:.4} with bc_weight 10, {plain:.4} without");
+        // Measured: 0.358 against 0.479 (host), 0.359 against 0.479 (tensor); the
+        // behaviour's own noise bounds how near it gets.
+        assert!(
+            cloned + 0.06 < plain,
+            "{engine:?}: with bc_weight 10 the policy should sit nearer the data's actions: gap {cloned:.4} against {plain:.4} without"
+        );
+    }
 }
 
 #[test]
