@@ -504,7 +504,7 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
         .unwrap_or(settings.warmup_trajectories);
     if ablated {
         eprintln!(
-            "ablation: {:?}, {} value steps per trajectory after {} trajectories",
+            "ablation: {:?}; {} gradient steps per trajectory (the authors': value steps) after {} trajectories",
             settings.ablation, settings.grad_steps, settings.warmup_trajectories
         );
     }
