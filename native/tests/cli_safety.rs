@@ -360,12 +360,12 @@ fn config_files_and_flags_merge() {
     let f = s(&file);
 
     // The file's env is used, and its data folder, seed, variant and steps without flags.
-    let c = native::train::cli_config::resolve(&parse(&["--config", f])).unwrap();
+    let c = native::cli::meta_train::resolve(&parse(&["--config", f])).unwrap();
     assert_eq!(c.env, "cheetah-dir");
     assert_eq!((c.seed, c.steps), (3, 2));
     assert_eq!(c.data_dir, dir.join("nowhere"));
     // Flags given on the command line override it.
-    let c = native::train::cli_config::resolve(&parse(&[
+    let c = native::cli::meta_train::resolve(&parse(&[
         "--config",
         f,
         "--seed",
@@ -387,31 +387,26 @@ fn config_files_and_flags_merge() {
     assert!(!c.macaw.net.advantage_head);
     assert_eq!((c.steps, c.eval_every), (4, 1));
     // The missing-data check looks at the file's family in the flag's folder.
-    assert!(native::train::cli_config::missing_tasks(&c)
-        .unwrap()
-        .is_empty());
-    let nowhere = native::train::cli_config::resolve(&parse(&["--config", f])).unwrap();
-    assert_eq!(
-        native::train::cli_config::missing_tasks(&nowhere).unwrap(),
-        vec![0, 1]
-    );
+    assert!(native::train::missing_tasks(&c).unwrap().is_empty());
+    let nowhere = native::cli::meta_train::resolve(&parse(&["--config", f])).unwrap();
+    assert_eq!(native::train::missing_tasks(&nowhere).unwrap(), vec![0, 1]);
     // A whole family is missing in `collect`'s order (0, 1, ...), not training tasks first,
     // so the main job's automatic collection is `collect --env cheetah-vel`'s.
     let empty = dir.join("no-data");
-    let whole = native::train::cli_config::resolve(&parse(&["--data", s(&empty)])).unwrap();
+    let whole = native::cli::meta_train::resolve(&parse(&["--data", s(&empty)])).unwrap();
     assert_eq!(
-        native::train::cli_config::missing_tasks(&whole).unwrap(),
+        native::train::missing_tasks(&whole).unwrap(),
         (0..40).collect::<Vec<usize>>()
     );
     // Another --env than the file's is an error; so is an unknown key.
-    let err = native::train::cli_config::resolve(&parse(&["--config", f, "--env", "ant-dir"]))
-        .unwrap_err();
+    let err =
+        native::cli::meta_train::resolve(&parse(&["--config", f, "--env", "ant-dir"])).unwrap_err();
     assert!(err.to_string().contains("disagrees"), "{err}");
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
     v["stepz"] = serde_json::json!(3);
     let typo = dir.join("typo.json");
     std::fs::write(&typo, v.to_string()).unwrap();
-    let err = native::train::cli_config::resolve(&parse(&["--config", s(&typo)])).unwrap_err();
+    let err = native::cli::meta_train::resolve(&parse(&["--config", s(&typo)])).unwrap_err();
     assert!(format!("{err:#}").contains("stepz"), "{err:#}");
     let o = native(&["meta-train", "--config", s(&typo), "--no-collect"]);
     fails_with(&o, "unknown field `stepz`");
@@ -469,7 +464,7 @@ fn every_out_flag_refuses_to_replace_what_is_there() {
 
 #[test]
 fn a_data_preset_chooses_its_own_data_folder() {
-    let resolve = |a: &[&str]| native::train::cli_config::resolve(&parse(a)).unwrap();
+    let resolve = |a: &[&str]| native::cli::meta_train::resolve(&parse(a)).unwrap();
     assert_eq!(
         resolve(&["--env", "ant-dir"]).data_dir,
         PathBuf::from("data")

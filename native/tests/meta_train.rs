@@ -247,12 +247,9 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
 
     // export from the run folder equals exporting the outcome.
     let export = tmp("tools-export");
-    train::tools::export_command(&native::cli::export::ExportArgs {
-        run: run_dir.clone(),
-        out: Some(export.clone()),
-        force: false,
-    })
-    .unwrap();
+    let exported_run = train::export_run(&run_dir, Some(&export), false).unwrap();
+    assert_eq!(exported_run.dir, export);
+    assert_eq!(exported_run.step, cfg.steps);
     let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
     assert_eq!(exported.params.to_host(), out.model.params.to_host());
 

@@ -1,5 +1,5 @@
 //! `native export`: a run's last checkpoint as a model folder (model + one batch per test
-//! task, [`crate::train::tools`]).
+//! task, [`crate::train::export_run`]).
 
 use std::path::PathBuf;
 
@@ -22,5 +22,12 @@ pub struct ExportArgs {
 
 /// `native export`.
 pub fn run(a: &ExportArgs) -> Result<()> {
-    crate::train::tools::export_command(a)
+    let done = crate::train::export_run(&a.run, a.out.as_deref(), a.force)?;
+    println!(
+        "exported step {} of {} to {}",
+        done.step,
+        a.run.display(),
+        done.dir.display()
+    );
+    Ok(())
 }

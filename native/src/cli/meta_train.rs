@@ -1,5 +1,13 @@
 //! `native meta-train`: MACAW (or a baseline or ablation) meta-trained on offline data,
 //! evaluated in MuJoCo and exported ([`crate::train`]).
+//!
+//! How the flags and `--config FILE` make one [`TrainConfig`] ([`resolve`]): with
+//! `--config FILE` the file is the starting point and every flag given on the command line
+//! overrides it: `--seed`, `--data`, `--preset` (its step counts), `--variant` (the variant
+//! and the MACAW settings it implies, when it differs from the file's), `--steps`,
+//! `--eval-every`, the task flags. The family is the file's; an `--env` that names another
+//! one is an error. Missing data is collected first ([`collect_missing`]) unless
+//! `--no-collect`.
 
 use std::path::{Path, PathBuf};
 
@@ -7,8 +15,13 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use macaw_core::meta::Engine;
 
+use super::collect::{CollectArgs, Preset as CollectPreset};
 use super::train_run::TrainRunArgs;
-use crate::train::{AdaptWindow, ScaleOut, TrainBackend, Variant};
+use crate::data::commands::collect_command;
+use crate::envs::EnvName;
+use crate::train::{
+    self, sparse_split, AdaptWindow, Preset, ScaleOut, TrainBackend, TrainConfig, Variant,
+};
 
 /// Arguments of `native meta-train` (the shared run arguments in [`TrainRunArgs`]; the
 /// display orders interleave them with this command's own, see [`super::train_run`]).
@@ -47,7 +60,7 @@ pub struct MetaTrainArgs {
     /// without --data, `competent` and `paper` data live in `data/<preset>/`, apart from the
     /// default data in `data/`.
     #[arg(long, value_enum, default_value = "default", display_order = 145)]
-    pub data_preset: crate::cli::collect::Preset,
+    pub data_preset: CollectPreset,
     /// Where meta-steps run: `cpu`, or `wgpu` for a GPU (a build with `--features wgpu`).
     /// A run may be resumed on the other backend; the results then differ in rounding.
     #[arg(long, value_enum, default_value = "cpu", display_order = 150)]
@@ -121,7 +134,195 @@ impl From<EngineArg> for Engine {
     }
 }
 
+/// The family `meta-train` uses without `--env` and without a config file.
+pub const DEFAULT_ENV: EnvName = EnvName::CheetahVel;
+
+fn parse_env(name: &str) -> Result<EnvName> {
+    name.parse::<EnvName>().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The configuration of a `meta-train` command line, validated.
+pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
+    let asked_env = args.common.env.as_deref().map(parse_env).transpose()?;
+    let mut config = match &args.common.config {
+        Some(path) => {
+            let mut config = train::read_config_file(path)?;
+            let file_env = config.env_name()?;
+            if let Some(e) = asked_env.filter(|&e| e != file_env) {
+                bail!(
+                    "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
+                    path.display()
+                );
+            }
+            if let Some(preset) = args.common.preset {
+                let p = TrainConfig::new(file_env, preset, config.variant, PathBuf::new(), 0);
+                config.steps = p.steps;
+                config.eval_every = p.eval_every;
+                config.checkpoint_every = p.checkpoint_every;
+                config.log_every = p.log_every;
+            }
+            if let Some(variant) = args.variant.filter(|&v| v != config.variant) {
+                let v = TrainConfig::new(file_env, Preset::Default, variant, PathBuf::new(), 0)
+                    .with_tasks(config.train_tasks.clone(), config.test_tasks.clone());
+                eprintln!(
+                    "--variant replaces the MACAW settings of {} with those of the variant",
+                    path.display()
+                );
+                config.variant = variant;
+                config.macaw = v.macaw;
+                config.fine_tune = v.fine_tune;
+            }
+            if let Some(d) = &args.common.data {
+                config.data_dir = d.clone();
+            }
+            if let Some(s) = args.common.seed {
+                config.seed = s;
+            }
+            config
+        }
+        None => TrainConfig::new(
+            asked_env.unwrap_or(DEFAULT_ENV),
+            args.common.preset.unwrap_or(Preset::Default),
+            args.variant.unwrap_or(Variant::Macaw),
+            args.common
+                .data
+                .clone()
+                .unwrap_or_else(|| default_data_dir(args.data_preset)),
+            args.common.seed.unwrap_or(0),
+        ),
+    };
+    let env = config.env_name()?;
+    if let Some(s) = args.common.steps {
+        config.steps = s;
+    }
+    if let Some(e) = args.common.eval_every {
+        config.eval_every = e;
+    }
+    if let Some(t) = &args.common.train_tasks {
+        config.train_tasks = t.clone();
+    }
+    if let Some(t) = &args.common.test_tasks {
+        config.test_tasks = t.clone();
+    }
+    if args.common.train_tasks.is_some() || args.common.test_tasks.is_some() {
+        let (train, test) = (config.train_tasks.clone(), config.test_tasks.clone());
+        config = config.with_tasks(train, test);
+    }
+    if let Some(n) = args.sparsity {
+        if !matches!(env, EnvName::CheetahVel) {
+            bail!("--sparsity is the Cheetah-Vel ablation; use --train-tasks for {env}");
+        }
+        let (train, test) = sparse_split(n)?;
+        config = config.with_tasks(train, test);
+    }
+    if let Some(w) = args.adapt_window {
+        config.adaptation_window = Some(w);
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+/// Where `meta-train` looks for data of `preset` without `--data`: `data/` for the default
+/// budget, `data/<preset>/` for the others.
+pub fn default_data_dir(preset: CollectPreset) -> PathBuf {
+    match preset {
+        CollectPreset::Default => "data".into(),
+        CollectPreset::Competent => "data/competent".into(),
+        CollectPreset::Paper => "data/paper".into(),
+    }
+}
+
+/// Collects the data of `missing` with the budget of `preset` (`collect --env <data env>
+/// --preset <preset> --tasks <missing> --out <data> --seed <seed> --resume`): existing files
+/// are kept, so only the missing tasks are collected.
+pub fn collect_missing(
+    models_dir: &Path,
+    config: &TrainConfig,
+    missing: &[usize],
+    preset: CollectPreset,
+) -> Result<()> {
+    let env = config.env_name()?;
+    let budget = match preset {
+        CollectPreset::Default => "the default budget",
+        CollectPreset::Competent => "collect --preset competent",
+        CollectPreset::Paper => "collect --preset paper",
+    };
+    eprintln!(
+        "no offline data for {} of the tasks in {} ({}): collecting them first ({budget})",
+        missing.len(),
+        config.data_dir.display(),
+        missing
+            .iter()
+            .map(|t| t.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    let mut args = CollectArgs::new(env.data_env(), config.data_dir.clone());
+    args.tasks = Some(missing.to_vec());
+    args.seed = config.seed;
+    args.resume = true;
+    args.preset = preset;
+    collect_command(models_dir, &args)?;
+    Ok(())
+}
+
 /// `native meta-train`.
-pub fn run(models_dir: &Path, a: &MetaTrainArgs) -> Result<()> {
-    crate::train::command(models_dir, a)
+pub fn run(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
+    macaw_core::tune_allocator();
+    let config = resolve(args)?;
+    let scale = args.scale_out()?;
+    scale.validate(config.macaw.outer.tasks_per_step)?;
+    let missing = train::missing_tasks(&config)?;
+    if !missing.is_empty() && scale.nodes > 1 {
+        bail!(
+            "{} task files of {} are missing in {}: with --nodes every node needs the whole \
+             data folder before the run (collect it first, README \"Past one machine\")",
+            missing.len(),
+            config.env,
+            config.data_dir.display()
+        );
+    }
+    if !missing.is_empty() && !args.no_collect {
+        collect_missing(models_dir, &config, &missing, args.data_preset)?;
+    }
+    let run_dir = args
+        .common
+        .run
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
+    // Only node 0 exports; its export folder is checked before the run.
+    let export_dir = scale
+        .is_leader()
+        .then(|| train::export_dir(args.out.as_deref(), &run_dir))
+        .transpose()?;
+    let outcome = train::run_scaled(
+        &config,
+        &run_dir,
+        models_dir,
+        args.common.resume,
+        !scale.is_leader(),
+        args.backend,
+        args.engine.into(),
+        &scale,
+    )?;
+    let Some(export_dir) = export_dir else {
+        train::peers::print_line(&format!(
+            "node {} of {}: {} meta-steps done; node 0 wrote the run folder and the model",
+            scale.node, scale.nodes, config.steps
+        ));
+        return Ok(());
+    };
+    train::export(&outcome.model, &config, &export_dir, config.seed)?;
+    if let Some(last) = outcome.evals.last() {
+        train::peers::print_line(&format!(
+            "step {}: mean test return adapted {:.1}, unadapted {:.1}{}; run folder {}, model in {}",
+            last.step,
+            last.adapted,
+            last.unadapted,
+            last.success_note(),
+            run_dir.display(),
+            export_dir.display()
+        ));
+    }
+    Ok(())
 }

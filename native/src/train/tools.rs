@@ -1,7 +1,7 @@
 //! The commands around a trained model: `eval` (the protocol on any task set, with rollouts
-//! recorded for the demos), `export` (a run's checkpoint to a model folder), `conformance`
-//! (the core's cross-check entry point on files) and `finetune` (online fine-tuning after
-//! offline adaptation, appendix D.4).
+//! recorded for the demos), `conformance` (the core's cross-check entry point on files) and
+//! `finetune` (online fine-tuning after offline adaptation, appendix D.4). `export` is
+//! [`super::export_run`].
 
 use std::path::{Path, PathBuf};
 
@@ -13,11 +13,9 @@ use macaw_core::{model_file, Cpu, MacawModel};
 
 use super::eval::{self, EvalOptions};
 use super::finetune::{fine_tune_tasks, FineTuneOnline};
-use super::learner::Learner;
-use super::{load_buffers, TrainConfig};
+use super::load_buffers;
 use crate::cli::conformance::ConformanceArgs;
 use crate::cli::eval::EvalArgs;
-use crate::cli::export::ExportArgs;
 use crate::cli::finetune::{FinetuneAlgo, FinetuneArgs};
 use crate::data::format::write_atomic;
 use crate::envs::EnvName;
@@ -253,35 +251,6 @@ fn batch_as_buffer(batch: &macaw_core::HostBatch) -> macaw_core::TaskBuffer {
         terminal_obs: batch.terminal_obs.clone(),
         terminal_discount: batch.terminal_discount.clone(),
     }
-}
-
-/// `native export`: the model of a run's last checkpoint and one adaptation batch per test
-/// task.
-pub fn export_command(a: &ExportArgs) -> Result<()> {
-    let config_path = a.run.join("config.json");
-    let config: TrainConfig = serde_json::from_slice(
-        &std::fs::read(&config_path)
-            .with_context(|| format!("reading {}", config_path.display()))?,
-    )
-    .with_context(|| format!("{} is not a run configuration", config_path.display()))?;
-    let ckpt = a.run.join("checkpoint.safetensors");
-    let learner = Learner::<Cpu>::from_checkpoint(
-        &std::fs::read(&ckpt).with_context(|| format!("reading {}", ckpt.display()))?,
-    )
-    .with_context(|| format!("reading {}", ckpt.display()))?;
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| super::default_export_dir(&a.run));
-    crate::output::check_fresh([out.join("model.safetensors")], a.force)?;
-    super::export(&learner.model(), &config, &out, config.seed)?;
-    println!(
-        "exported step {} of {} to {}",
-        learner.steps(),
-        a.run.display(),
-        out.display()
-    );
-    Ok(())
 }
 
 /// `native conformance`.

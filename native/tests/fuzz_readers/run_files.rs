@@ -16,7 +16,7 @@ use native::data::sac::SacConfig;
 use native::data::td3::Td3Config;
 use native::envs::EnvName;
 use native::pearl::train::PearlTrainConfig;
-use native::train::cli_config::read_config_file;
+use native::train::read_config_file;
 use native::train::{
     initial_model, kept_logs, write_rows, EvalRow, LogCadence, Preset, StepRow, TrainConfig,
     Variant,
