@@ -77,6 +77,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod conformance;
 mod error;
+pub mod families;
 pub mod fewshot;
 #[cfg(feature = "wgpu")]
 pub mod gpu;

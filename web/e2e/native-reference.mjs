@@ -7,7 +7,8 @@
 // Rust; the page cannot draw the same numbers, so it starts from these states, read from
 // www/start-states.json), the returns, the per-step rewards and the first action.
 // e2e/page.test.mjs compares the page's rollouts against them.
-// Run from the repository root after `cargo build --release -p native`:
+// Run from the repository root after `cargo build --release -p native` and scripts/web-build.sh
+// (the test tasks come from the package):
 //   node web/e2e/native-reference.mjs [path/to/native [family ...]]
 // (default target/release/native and every family whose model is committed).
 import { execFileSync } from 'node:child_process';
@@ -15,11 +16,14 @@ import { existsSync, mkdtempSync, readFileSync, rmSync, statSync, writeFileSync 
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { ROOT } from '../serve.mjs';
+import { coreFamilies } from './core.mjs';
 
 const NATIVE = process.argv[2] ?? join(ROOT, 'target/release/native');
+// The test tasks of each family, from the core (web/e2e/core.mjs).
+const CORE = await coreFamilies();
 const FAMILIES = {
-  'cheetah-vel': { name: 'Cheetah-Vel', tasks: [2, 7, 15, 23, 26] },
-  'cheetah-dir': { name: 'Cheetah-Dir', tasks: [0, 1] },
+  'cheetah-vel': { name: 'Cheetah-Vel', tasks: CORE.cheetahVel.testTasks },
+  'cheetah-dir': { name: 'Cheetah-Dir', tasks: CORE.cheetahDir.testTasks },
 };
 const SEEDS = [0, 1, 2];
 const STARTS = join(ROOT, 'web/www/start-states.json');

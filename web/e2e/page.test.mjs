@@ -34,6 +34,7 @@ import assert from 'node:assert/strict';
 import { existsSync, mkdirSync, readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import { ROOT, runPage, withPage } from './browser.mjs';
+import { coreFamilies } from './core.mjs';
 
 const OUT = fileURLToPath(new URL('../test-results/', import.meta.url));
 const DIR = process.env.MACAW_CHEETAH_DIR ?? 'models/cheetah-vel';
@@ -42,6 +43,8 @@ const REFERENCE = 'web/tests/fixtures/cheetah-vel.expected.json';
 const TOL = 1e-4;
 const NATIVE = 'web/e2e/fixtures/cheetah-vel-eval.json';
 const native = JSON.parse(readFileSync(`${ROOT}/${NATIVE}`, 'utf8'));
+// Cheetah-Vel's test split, from the core (what the page must offer and native exports).
+const VEL_TEST = (await coreFamilies()).cheetahVel.testTasks;
 // Page against native eval (same model, start states and MuJoCo version).
 // - Unadapted: the same policy. Its actions agree with native's to about 1e-6 (wasm and native
 //   sum floats in another order), so each of the 15 rollouts must match native's: the first
@@ -177,7 +180,7 @@ test('landing: the meta-policy runs at once; one click adapts and shows the gain
   assert.equal(before.family, 'cheetah-vel', 'the page opens on Cheetah-Vel');
   assert.deepEqual(before.families, ['cheetah-vel', 'cheetah-dir'], 'both committed models are offered');
   assert.deepEqual(before.open, [], 'the other parts are folded');
-  assert.deepEqual(before.tasks, [2, 7, 15, 23, 26]);
+  assert.deepEqual(before.tasks, VEL_TEST);
   assert.equal(before.task, String(LANDING));
   assert.match(before.model, /models\/cheetah-vel\/model\.safetensors/);
   assert.ok(before.colours > 20, `the scene is drawn (${before.colours} colours)`);
@@ -323,7 +326,7 @@ test('Cheetah-Vel: the page gives native eval\'s returns; adapted beats unadapte
   const c = r.cheetah;
   const s = r.cheetahSetup;
   assert.ok(s.trained && s.webgl, `trained model and WebGL: ${JSON.stringify(s)}`);
-  if (DIR === 'models/cheetah-vel') assert.deepEqual(s.tasks, [2, 7, 15, 23, 26]);
+  if (DIR === 'models/cheetah-vel') assert.deepEqual(s.tasks, VEL_TEST);
   assert.deepEqual(c.runs.map((t) => t.task), s.tasks);
   for (const t of c.runs) {
     assert.equal(t.data, 'batch');
@@ -475,7 +478,7 @@ test('family choice: Cheetah-Dir beside Cheetah-Vel (forward/backward, one click
   assert.ok(near(Number(forward.meta), nf.unadapted.ret, DIR_RETURN_TOL), `forward: ${forward.meta}, native ${nf.unadapted.ret}`);
   // Back on Cheetah-Vel: as it opened.
   assert.equal(back.family, 'cheetah-vel');
-  assert.deepEqual(back.tasks, [2, 7, 15, 23, 26]);
+  assert.deepEqual(back.tasks, VEL_TEST);
   assert.equal(back.task, String(LANDING));
   assert.equal(back.headline, vel.headline);
   assert.match(back.model, /models\/cheetah-vel\/model\.safetensors/);
@@ -503,7 +506,7 @@ test('an unknown family= is reported; the page goes on with Cheetah-Vel', async 
 // Loads the committed model and batches through the file picker and checks the page then
 // behaves as with the URLs: the tasks, the returns of native eval.
 test('your own files: file picker and drag and drop', async () => {
-  const batches = [2, 7, 15, 23, 26].map((k) => `${ROOT}/models/cheetah-vel/batches/task-${k}.safetensors`);
+  const batches = VEL_TEST.map((k) => `${ROOT}/models/cheetah-vel/batches/task-${k}.safetensors`);
   const r = await withPage('', async (page, info) => {
     await page.waitForFunction(() => window.macaw?.landing, null, { timeout: 300_000 });
     await page.click('#own summary');
@@ -549,9 +552,9 @@ test('your own files: file picker and drag and drop', async () => {
   assert.deepEqual(picked.results.errors, [], picked.status);
   assert.deepEqual(picked.results.files, {
     model: 'model.safetensors', envId: 'cheetah-vel',
-    batches: [2, 7, 15, 23, 26].map((k) => `task-${k}.safetensors`),
+    batches: VEL_TEST.map((k) => `task-${k}.safetensors`),
   });
-  assert.deepEqual(picked.tasks, [2, 7, 15, 23, 26]);
+  assert.deepEqual(picked.tasks, VEL_TEST);
   assert.match(picked.model, /^your files/);
   const run = adapted.results.cheetah.runs[0];
   assert.equal(run.task, 23);

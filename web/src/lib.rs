@@ -23,8 +23,11 @@ use wasm_bindgen::prelude::*;
 
 pub mod batch_file;
 mod clock;
+mod families;
 #[cfg(feature = "webgpu")]
 pub mod webgpu;
+
+pub use families::task_families;
 
 /// An error for JavaScript: on wasm it becomes a thrown `Error` whose `message` is the text.
 #[derive(Clone, Debug, PartialEq, Eq)]

@@ -4,35 +4,42 @@
 // (20) = qpos[1..9], qvel (9), torso position (3); episodes of 200 steps, no termination. The
 // two families differ only in the task's reward (HalfCheetah takes it as a parameter, VEL or
 // DIR below):
-// - Cheetah-Vel: reward -|v_x - goal| - 0.05 |a|^2 with goal 0.075 (task + 1), 40 tasks, test
-//   tasks 2, 7, 15, 23, 26;
+// - Cheetah-Vel: reward -|v_x - goal| - 0.05 |a|^2 with goal 0.075 (task + 1), 40 tasks and
+//   the held-out test tasks of the standard split;
 // - Cheetah-Dir: reward d v_x - 0.05 |a|^2 with d = +1 (task 0, forward) or -1 (task 1,
 //   backward); train = test = both tasks.
+// The code below does not define these numbers: useCore() takes them from the core
+// (macaw_core::families through the wasm package's taskFamilies()), which the native
+// environments are built from. main.js calls it once the package is initialised, before
+// anything below runs.
 // Start states (the same for both: same model, same reset): native's reset (qpos0 +
 // U(-0.1, 0.1), qvel 0.1 N(0, 1), drawn with Rust's ChaCha8) for seeds 0, 1, 2, read from
 // start-states.json (written by e2e/native-reference.mjs), so the page's rollouts start
 // where `native eval --seed <s>` starts; other seeds draw the same distributions with the
 // page's own generator below.
-export const OBS_DIM = 20;
-export const ACT_DIM = 6;
-export const FRAME_SKIP = 5;
-export const EPISODE_LEN = 200;
-export const CTRL_COST = 0.05;
-export const NUM_TASKS = 40;
-// The held-out tasks of the standard split (native/src/envs/cheetah.rs VEL_TEST); the
-// exporter writes one adaptation batch for each.
-export const TEST_TASKS = [2, 7, 15, 23, 26];
-export const goalVelocity = (task) => 0.075 * (task + 1);
-// Cheetah-Dir's direction of task k (native `direction`): +1 forward (task 0), -1 backward.
-export const direction = (task) => (task === 0 ? 1 : -1);
+export let OBS_DIM;
+export let ACT_DIM;
+export let FRAME_SKIP;
+export let EPISODE_LEN;
+export let CTRL_COST;
+export let NUM_TASKS;
+// The held-out tasks of the standard split; the exporter writes one adaptation batch for each.
+export let TEST_TASKS;
+let RESET_QPOS_NOISE;
+let RESET_QVEL_STD;
+let GOALS; // Cheetah-Vel's goal velocity per task
+let DIRECTIONS; // Cheetah-Dir's direction per task: +1 forward (task 0), -1 backward
+export const goalVelocity = (task) => GOALS[task];
+export const direction = (task) => DIRECTIONS[task];
 
 // The task families: what the page needs of each (the reward of a step from v_x and |a|^2,
-// the tasks, how to name a task, and the goal velocity where there is one).
+// the tasks, how to name a task, and the goal velocity where there is one). numTasks and
+// testTasks are filled in by useCore().
 export const VEL = {
   id: 'cheetah-vel',
   name: 'Cheetah-Vel',
-  numTasks: NUM_TASKS,
-  testTasks: TEST_TASKS,
+  numTasks: undefined,
+  testTasks: undefined,
   reward: (task, vx, sq) => -Math.abs(vx - goalVelocity(task)) - CTRL_COST * sq,
   goal: goalVelocity,
   describe: (task) => `goal ${goalVelocity(task).toFixed(3)} m/s`,
@@ -40,13 +47,32 @@ export const VEL = {
 export const DIR = {
   id: 'cheetah-dir',
   name: 'Cheetah-Dir',
-  numTasks: 2,
-  testTasks: [0, 1],
+  numTasks: undefined,
+  testTasks: undefined,
   reward: (task, vx, sq) => direction(task) * vx - CTRL_COST * sq,
   goal: () => null, // no goal velocity: as fast as it can in the task's direction
   describe: (task) => (direction(task) > 0 ? 'forward' : 'backward'),
 };
 export const FAMILIES = { [VEL.id]: VEL, [DIR.id]: DIR };
+
+// Takes the families' numbers from the core: `families` is JSON.parse of the wasm package's
+// taskFamilies().
+export function useCore(families) {
+  const { cheetah, cheetahVel, cheetahDir } = families;
+  OBS_DIM = cheetah.obsDim;
+  ACT_DIM = cheetah.actDim;
+  FRAME_SKIP = cheetah.frameSkip;
+  EPISODE_LEN = cheetah.episodeLen;
+  CTRL_COST = cheetah.ctrlCost;
+  RESET_QPOS_NOISE = cheetah.resetQposNoise;
+  RESET_QVEL_STD = cheetah.resetQvelStd;
+  NUM_TASKS = cheetahVel.numTasks;
+  TEST_TASKS = cheetahVel.testTasks;
+  GOALS = cheetahVel.goalVelocities;
+  DIRECTIONS = cheetahDir.directions;
+  Object.assign(VEL, { numTasks: cheetahVel.numTasks, testTasks: cheetahVel.testTasks });
+  Object.assign(DIR, { numTasks: cheetahDir.numTasks, testTasks: cheetahDir.testTasks });
+}
 
 // A small seeded generator (mulberry32) so page runs are repeatable.
 export function rng(seed) {
@@ -101,8 +127,9 @@ export class HalfCheetah {
   reset(random) {
     const { model } = this;
     const q0 = model.qpos0;
-    const qpos = Array.from({ length: model.nq }, (_, i) => q0[i] - 0.1 + 0.2 * random.uniform());
-    const qvel = Array.from({ length: model.nv }, () => 0.1 * random.normal());
+    const qpos = Array.from({ length: model.nq },
+      (_, i) => q0[i] - RESET_QPOS_NOISE + 2 * RESET_QPOS_NOISE * random.uniform());
+    const qvel = Array.from({ length: model.nv }, () => RESET_QVEL_STD * random.normal());
     this.setState(qpos, qvel);
   }
 

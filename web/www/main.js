@@ -20,6 +20,7 @@
 // feature and navigator.gpu, and falls back to the CPU where either is missing). Results are
 // collected in `window.macaw` for the end-to-end test.
 import * as wasm from './pkg/macaw_web.js';
+import * as pointGoal from './point_goal.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 import * as cheetahEnv from './cheetah.js';
 
@@ -30,12 +31,13 @@ const params = new URLSearchParams(location.search);
 // What `native meta-train` / `native export` writes for a family: models/<family>/model.safetensors
 // and models/<family>/batches/task-<k>.safetensors for every test task (Cheetah-Dir: its two
 // tasks, which are also its training tasks).
-// Name, task count and test tasks come from the environment (cheetah.js); the page adds
+// Name, task count and test tasks come from cheetah.js (the counts from the core); the page adds
 // where the files are and which task it opens on.
 const family = (id, page) => ({
   name: cheetahEnv.FAMILIES[id].name,
-  tasks: cheetahEnv.FAMILIES[id].numTasks,
-  testTasks: cheetahEnv.FAMILIES[id].testTasks,
+  // From the core, once main() has initialised the wasm package.
+  get tasks() { return cheetahEnv.FAMILIES[id].numTasks; },
+  get testTasks() { return cheetahEnv.FAMILIES[id].testTasks; },
   model: `models/${id}/model.safetensors`,
   batches: `models/${id}/batches`,
   ...page,
@@ -311,7 +313,8 @@ async function bench() {
     adaptOnce = (t) => t.adaptBatchFile(batch, 0);
   } else {
     const t0 = performance.now();
-    const p = MacawPolicy.randomInit('cheetah-vel', 20, 6, 0, undefined);
+    const { OBS_DIM: obsDim, ACT_DIM: actDim } = cheetahEnv;
+    const p = MacawPolicy.randomInit('cheetah-vel', obsDim, actDim, 0, undefined);
     initMs = performance.now() - t0;
     bytes = p.toBytes();
     p.free();
@@ -319,7 +322,7 @@ async function bench() {
     source = 'random model of the standard configuration, random data';
     const rand = (n, scale = 1, shift = 0) => Float32Array.from({ length: n }, () => shift + scale * (Math.random() * 2 - 1));
     const n = 256;
-    const batch = [rand(n * 20), rand(n * 6), rand(n, 10), rand(n * 20), rand(n, 0.5, 0.5)];
+    const batch = [rand(n * obsDim), rand(n * actDim), rand(n, 10), rand(n * obsDim), rand(n, 0.5, 0.5)];
     adaptOnce = (t) => t.adapt(...batch);
   }
   const loadMs = q.loadMs;
@@ -345,7 +348,7 @@ async function bench() {
       adaptMedianMs: gs[gs.length >> 1], adaptMinMs: gs[0], adaptMaxMs: gs[gs.length - 1],
     };
   }
-  const obs = new Float32Array(20).map((_, i) => Math.sin(i));
+  const obs = new Float32Array(cheetahEnv.OBS_DIM).map((_, i) => Math.sin(i));
   q.benchAct(obs, 1000);
   const actUs = [];
   for (let i = 0; i < 5; i++) actUs.push(q.benchAct(obs, 5000));
@@ -357,7 +360,7 @@ async function bench() {
     actMedianUs: actUs[2], runs, gpu,
   };
   results.bench = r;
-  log(`benchmark, Cheetah sizes (obs 20, act 6), standard configuration: ${source}\n` +
+  log(`benchmark, Cheetah sizes (obs ${cheetahEnv.OBS_DIM}, act ${cheetahEnv.ACT_DIM}), standard configuration: ${source}\n` +
     `  model ${(r.modelBytes / 1048576).toFixed(1)} MiB, load ${r.loadMs.toFixed(1)} ms` +
     (Number.isFinite(fetchMs) ? ` (fetched in ${fetchMs.toFixed(1)} ms)` : '') + '\n' +
     `  adaptation median ${r.adaptMedianMs.toFixed(2)} ms (min ${r.adaptMinMs.toFixed(2)}, max ${r.adaptMaxMs.toFixed(2)}, ` +
@@ -607,7 +610,8 @@ function showGain(c, r) {
   const gain = r.adapted ? r.ret - r.metaRet : NaN;
   $('ret-gain').textContent = r.adapted ? (gain >= 0 ? '+' : '') + fmt(gain) : '-';
   $('ret-gain').className = 'big ' + (r.adapted ? (gain >= 0 ? 'good' : 'bad') : '');
-  $('gain-note').textContent = `task ${r.task} (${c.sim.family.describe(r.task)}), 200 steps (10 s) from ` +
+  $('gain-note').textContent = `task ${r.task} (${c.sim.family.describe(r.task)}), ${c.env.EPISODE_LEN} steps ` +
+    `(${(c.env.EPISODE_LEN * c.sim.dt).toFixed(0)} s) from ` +
     `native's reset state of seed 0` +
     (r.adapted ? `; adapted on ${r.transitions} ${r.data === 'batch' ? 'offline' : 'recorded'} transitions ` +
       `on the ${r.adaptedOn === 'cpu' ? 'CPU' : 'GPU'} in ${fmt(r.adaptMs, 1)} ms` : '') +
@@ -654,7 +658,7 @@ function cheetahStats(c, r, t, replay) {
     `${''.padEnd(10)}${'return'.padStart(9)}${'v_x'.padStart(9)}${'mean v_x'.padStart(10)}${'dist (m)'.padStart(10)}\n` +
     (adapted === meta ? row('meta', meta) : row('adapted', adapted) + row('unadapted', meta)) +
     (r.goal === null
-      ? `task: run ${c.sim.family.describe(r.task)} (reward ${c.env.direction(r.task) > 0 ? '' : '-'}v_x - 0.05 |a|^2)`
+      ? `task: run ${c.sim.family.describe(r.task)} (reward ${c.env.direction(r.task) > 0 ? '' : '-'}v_x - ${c.env.CTRL_COST} |a|^2)`
       : `${'goal pace'.padEnd(10)}${''.padStart(9)}${r.goal.toFixed(2).padStart(9)}${r.goal.toFixed(2).padStart(10)}` +
         `${(n * c.sim.dt * r.goal).toFixed(1).padStart(10)}`);
 }
@@ -864,6 +868,11 @@ async function main() {
   const t0 = performance.now();
   await init();
   results.wasmInitMs = performance.now() - t0;
+  // The families' numbers (sizes, tasks, test split, rewards) come from the core.
+  const families = JSON.parse(wasm.taskFamilies());
+  cheetahEnv.useCore(families);
+  pointGoal.useCore(families);
+  results.families = families;
   $('info').textContent = `wasm package ready in ${results.wasmInitMs.toFixed(1)} ms; press Load`;
   $('load').onclick = guard(() => {
     batchFile = null;

@@ -1,6 +1,14 @@
-// The point-robot goal family of macaw_core::synthetic::PointGoal (defaults: 40 goals on
-// the unit circle, speed 0.1, 20 steps), to roll a policy out in the page and draw it.
-export const FAMILY = { tasks: 40, radius: 1, speed: 0.1, horizon: 20 };
+// The point-robot goal family of macaw_core::synthetic::PointGoal (its defaults: goals evenly
+// spaced on a circle, a speed per unit action and a horizon), to roll a policy out in the page
+// and draw it. The numbers come from the core: useCore() takes them from the wasm package's
+// taskFamilies() (main.js calls it once the package is initialised).
+export const FAMILY = { tasks: undefined, radius: undefined, speed: undefined, horizon: undefined };
+
+// `families`: JSON.parse of the wasm package's taskFamilies().
+export function useCore(families) {
+  const { tasks, radius, speed, horizon } = families.pointGoal;
+  Object.assign(FAMILY, { tasks, radius, speed, horizon });
+}
 
 export function goal(task) {
   const a = (2 * Math.PI * task) / FAMILY.tasks;

@@ -14,6 +14,9 @@
 //!   13 tasks). Task 26 (goal 2.025) is in neither split, which keeps a gap between the
 //!   training range and the test goals.
 //! - No termination; reset noise qpos + U(-0.1, 0.1), qvel + 0.1 N(0, 1).
+//!
+//! These numbers are defined once, in `macaw_core::families::cheetah` (re-exported here),
+//! which the demo page reads through the web package.
 
 use std::ops::RangeInclusive;
 
@@ -27,32 +30,16 @@ use super::{
 };
 use crate::mujoco::Sim;
 
-pub const NUM_VEL_TASKS: usize = 40;
-/// Cheetah-Vel test task ids.
-pub const VEL_TEST: [usize; 5] = [2, 7, 15, 23, 26];
+// The numbers that define the tasks, shared with the demo page through the core.
+pub use macaw_core::families::cheetah::{
+    direction, goal_velocity, ACT_DIM, CTRL_COST, FRAME_SKIP, NUM_DIR_TASKS, NUM_VEL_TASKS,
+    OBS_DIM, RESET_QPOS_NOISE, RESET_QVEL_STD, VEL_TEST,
+};
+
 /// Cheetah-Vel-OOD train task ids (goals <= 2).
 pub const OOD_TRAIN: RangeInclusive<usize> = 0..=25;
 /// Cheetah-Vel-OOD test task ids (13 goals in [2, 3]).
 pub const OOD_TEST: RangeInclusive<usize> = 27..=39;
-/// Weight of |a|^2 in the reward (gym's 0.5 * 1e-1).
-pub const CTRL_COST: f64 = 0.05;
-pub const RESET_QPOS_NOISE: f64 = 0.1;
-pub const RESET_QVEL_STD: f64 = 0.1;
-pub const FRAME_SKIP: usize = 5;
-
-/// Goal velocity of Cheetah-Vel task `i`.
-pub fn goal_velocity(task: usize) -> f64 {
-    0.075 * (task + 1) as f64
-}
-
-/// Direction of Cheetah-Dir task `i`: +1 forward (task 0), -1 backward (task 1).
-pub fn direction(task: usize) -> f64 {
-    if task == 0 {
-        1.0
-    } else {
-        -1.0
-    }
-}
 
 /// Cheetah-Dir reward.
 pub fn dir_reward(direction: f64, v_x: f64, action: &[f32]) -> f64 {

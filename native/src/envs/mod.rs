@@ -29,8 +29,9 @@ pub use ant::AntDir;
 pub use cheetah::Cheetah;
 pub use walker::WalkerParams;
 
-/// Steps per episode in all families.
-pub const EPISODE_LEN: usize = 200;
+/// Steps per episode in all MuJoCo families (defined in the core, which the demo page reads
+/// it from).
+pub use macaw_core::families::EPISODE_LEN;
 
 /// The task families.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -114,7 +115,7 @@ impl EnvName {
 
     pub fn obs_dim(self) -> usize {
         match self {
-            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => 20,
+            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::OBS_DIM,
             EnvName::AntDir => 27,
             EnvName::WalkerParams => 17,
             EnvName::MetaWorldMl45 => metaworld::OBS_DIM,
@@ -123,9 +124,10 @@ impl EnvName {
 
     pub fn act_dim(self) -> usize {
         match self {
+            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::ACT_DIM,
             EnvName::AntDir => 8,
+            EnvName::WalkerParams => 6,
             EnvName::MetaWorldMl45 => metaworld::ACT_DIM,
-            _ => 6,
         }
     }
 
@@ -140,7 +142,7 @@ impl EnvName {
 
     pub fn num_tasks(self) -> usize {
         match self {
-            EnvName::CheetahDir => 2,
+            EnvName::CheetahDir => cheetah::NUM_DIR_TASKS,
             EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::NUM_VEL_TASKS,
             EnvName::AntDir => ant::NUM_TASKS,
             EnvName::WalkerParams => walker::NUM_TASKS,
