@@ -64,7 +64,8 @@ cargo clippy -p native -p macaw-core --features "$FEATURES" \
 # Every test of the workspace in one build, with the optional features (one build of native
 # and its tests instead of two): the HDF5 import, the GPU backend's tests and the tensor
 # engine on burn-ndarray (core/tests/ndarray_backend.rs) and the data-parallel runs
-# (native/tests/peers.rs) run among them.
+# (native/tests/peers.rs) run among them, and the tests across the crates (tests/, the
+# workspace member macaw-tests: one test binary, about a second).
 step "cargo test --workspace --features $FEATURES"
 cargo test --workspace --features "$FEATURES"
 
