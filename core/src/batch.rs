@@ -58,6 +58,24 @@ impl TaskBuffer {
         }
     }
 
+    /// A batch as a buffer whose transitions `0..batch.len`, gathered in order, are the batch
+    /// again: what adapting on exactly that batch needs. Rewards and next observations,
+    /// which adaptation does not read, are zeros and the terminal observations.
+    pub fn from_batch(batch: &HostBatch) -> Self {
+        Self {
+            obs_dim: batch.obs_dim,
+            act_dim: batch.act_dim,
+            obs: batch.obs.clone(),
+            actions: batch.actions.clone(),
+            rewards: vec![0.0; batch.len],
+            next_obs: batch.terminal_obs.clone(),
+            terminals: vec![0.0; batch.len],
+            mc_return: batch.mc_return.clone(),
+            terminal_obs: batch.terminal_obs.clone(),
+            terminal_discount: batch.terminal_discount.clone(),
+        }
+    }
+
     /// Number of transitions.
     pub fn len(&self) -> usize {
         self.rewards.len()

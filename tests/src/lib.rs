@@ -6,15 +6,13 @@
 //! conformance` to the web package and back; the family numbers the web package hands the
 //! demo page are those of native's environments. Each crate's own tests stay in the crate.
 //!
-//! This library holds what those tests share: a tiny exported run ([`tiny_export`]) and the
-//! conversion of a batch into a buffer to adapt on ([`buffer_of`]).
+//! This library holds what those tests share: a tiny exported run ([`tiny_export`]).
 
 #![warn(missing_docs)]
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use macaw_core::{HostBatch, TaskBuffer};
 use native::envs::EnvName;
 use native::mujoco::default_models_dir;
 use native::train::{self, TrainConfig};
@@ -71,22 +69,4 @@ pub fn tiny_export() -> &'static TinyExport {
             models_dir,
         }
     })
-}
-
-/// A batch as a buffer whose transitions `0..batch.len`, gathered in order, are the batch
-/// again (what adapting on exactly that batch needs; rewards and next observations, which
-/// adaptation does not read, are zeros and the terminal observations).
-pub fn buffer_of(batch: &HostBatch) -> TaskBuffer {
-    TaskBuffer {
-        obs_dim: batch.obs_dim,
-        act_dim: batch.act_dim,
-        obs: batch.obs.clone(),
-        actions: batch.actions.clone(),
-        rewards: vec![0.0; batch.len],
-        next_obs: batch.terminal_obs.clone(),
-        terminals: vec![0.0; batch.len],
-        mc_return: batch.mc_return.clone(),
-        terminal_obs: batch.terminal_obs.clone(),
-        terminal_discount: batch.terminal_discount.clone(),
-    }
 }

@@ -169,7 +169,9 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
                         .with_context(|| format!("{} is not a batch file", path.display()))?;
                     let batch = read_batch_file(&file, 0, obs, model.info.act_dim)
                         .with_context(|| format!("reading {}", path.display()))?;
-                    Ok(batch_as_buffer(&batch))
+                    // Drawing batch.len rows uniformly reorders the batch; the adaptation
+                    // losses do not depend on the order.
+                    Ok(macaw_core::TaskBuffer::from_batch(&batch))
                 })
                 .collect::<Result<Vec<_>>>()?;
             (buffers, 1)
@@ -234,23 +236,6 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// A batch as a buffer to draw from (with exactly `batch.len` draws, a uniform draw
-/// reorders it; the adaptation losses do not depend on the order).
-fn batch_as_buffer(batch: &macaw_core::HostBatch) -> macaw_core::TaskBuffer {
-    macaw_core::TaskBuffer {
-        obs_dim: batch.obs_dim,
-        act_dim: batch.act_dim,
-        obs: batch.obs.clone(),
-        actions: batch.actions.clone(),
-        rewards: vec![0.0; batch.len],
-        next_obs: batch.terminal_obs.clone(),
-        terminals: vec![0.0; batch.len],
-        mc_return: batch.mc_return.clone(),
-        terminal_obs: batch.terminal_obs.clone(),
-        terminal_discount: batch.terminal_discount.clone(),
-    }
 }
 
 /// `native conformance`.

@@ -6,7 +6,8 @@ use macaw_core::baseline::FineTuneConfig;
 use macaw_core::batch::read_batch_file;
 use macaw_core::tensor_file::TensorFile;
 use macaw_core::Actor;
-use macaw_tests::{buffer_of, tiny_export};
+use macaw_core::TaskBuffer;
+use macaw_tests::tiny_export;
 use macaw_web::MacawPolicy;
 use native::envs::{self, EnvName};
 use native::train::{eval, tools};
@@ -50,7 +51,9 @@ fn an_exported_model_acts_in_the_web_package_as_natively() {
         let batch = read_batch_file(&file, 0, env.obs_dim(), env.act_dim()).unwrap();
         assert_eq!(batch.len, export.config.macaw.inner.batch_size);
         let all: Vec<usize> = (0..batch.len).collect();
-        let mut adapted = policy.adapted(&buffer_of(&batch), &all).unwrap();
+        let mut adapted = policy
+            .adapted(&TaskBuffer::from_batch(&batch), &all)
+            .unwrap();
         web.adapt_batch_file(&bytes, 0).unwrap();
         assert!(web.adapted());
         same_actions_along_a_rollout(&mut web, &mut adapted, task);
