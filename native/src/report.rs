@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::plot::{band_chart, line_chart, Band, Series};
 use crate::train::eval::EvalResult;
+use crate::train::tools::CurveRow;
 use crate::train::{read_rows, EvalRow};
 
 /// The line after which the README's generated results table starts.
@@ -266,14 +267,6 @@ pub fn figures(runs: &[RunSummary], dir: &Path) -> Result<Vec<PathBuf>> {
         written.push(path);
     }
     Ok(written)
-}
-
-/// One row of a `finetune --out` CSV file.
-#[derive(Deserialize)]
-struct CurveRow {
-    task: usize,
-    extra_steps: u64,
-    ret: f64,
 }
 
 /// The `results/finetune-*` folders that hold CSV files, by name.

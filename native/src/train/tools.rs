@@ -295,12 +295,15 @@ pub fn check_conformance_batch(bytes: &[u8], obs_dim: usize, act_dim: usize) -> 
     Ok(())
 }
 
-/// One row of the fine-tuning CSV.
-#[derive(serde::Serialize)]
-struct CurveRow {
-    task: usize,
-    extra_steps: u64,
-    ret: f64,
+/// One row of the fine-tuning CSV that `finetune --out` writes (and `native report` reads).
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(crate) struct CurveRow {
+    /// Task id.
+    pub(crate) task: usize,
+    /// Extra environment steps.
+    pub(crate) extra_steps: u64,
+    /// Mean deterministic return.
+    pub(crate) ret: f64,
 }
 
 /// What `finetune` continues: a MACAW model, or a PEARL checkpoint's bytes.
