@@ -79,7 +79,10 @@ fn main() {
         let r1 = rate(shape, 1, reps);
         let r2 = rate(shape, 2, reps);
         best2 = best2.max(r2);
-        println!("{:>4} x {:>4} x {:>4}     {r1:>12.1}   {r2:>14.1}", shape.0, shape.1, shape.2);
+        println!(
+            "{:>4} x {:>4} x {:>4}     {r1:>12.1}   {r2:>14.1}",
+            shape.0, shape.1, shape.2
+        );
     }
     println!(
         "a step of {macs} G multiply-adds at the best two-core rate ({best2:.1} G/s): {:.1} ms",

@@ -13,15 +13,14 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use anyhow::{bail, Context, Result};
+use indicatif::ProgressBar;
 use macaw_core::fewshot::{
     Episodes, FewShotConfig, FewShotLearner, FewShotModel, GlyphSet, IMAGE_LEN, IMAGE_SIDE,
 };
 use macaw_core::Cpu;
 use rand::SeedableRng;
 
-use crate::cli::fewshot::{FewShotArgs, ModelChoice};
 use crate::plot::{line_chart, Series};
 
 /// Side of Omniglot's image files.
@@ -289,9 +288,28 @@ pub struct EvalRow {
     pub train_accuracy: f64,
 }
 
+/// The settings of a few-shot run (`native fewshot`'s flags).
+#[derive(Clone, Debug)]
+pub struct FewShotRun {
+    /// Classes per episode.
+    pub ways: usize,
+    /// Support examples per class.
+    pub shots: usize,
+    /// Episodes per meta-step.
+    pub meta_batch: usize,
+    /// Meta-training steps per model.
+    pub steps: usize,
+    /// Evaluate every this many steps.
+    pub eval_every: usize,
+    /// Held-out episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Seed of initialisation, sampling and evaluation.
+    pub seed: u64,
+}
+
 /// Meta-trains one model and evaluates it every `eval_every` steps.
 pub fn train_model(
-    args: &FewShotArgs,
+    args: &FewShotRun,
     split: &Split,
     model: FewShotModel,
     bar: &ProgressBar,
@@ -339,77 +357,9 @@ pub fn train_model(
     Ok(rows)
 }
 
-/// `native fewshot`.
-pub fn run(args: &FewShotArgs) -> Result<()> {
-    if args.ways < 2
-        || args.shots == 0
-        || args.meta_batch == 0
-        || args.eval_every == 0
-        || args.eval_episodes == 0
-    {
-        bail!("--ways must be at least 2 and --shots, --meta-batch, --eval-every, --eval-episodes positive");
-    }
-    use crate::limits::{count_usize, MAX_EPISODES, MAX_SHOTS, MAX_WAYS};
-    count_usize("--ways", args.ways, MAX_WAYS)?;
-    count_usize("--shots", args.shots, MAX_SHOTS)?;
-    count_usize("--meta-batch", args.meta_batch, MAX_EPISODES)?;
-    count_usize("--eval-episodes", args.eval_episodes, MAX_EPISODES)?;
-    count_usize(
-        "--steps",
-        args.steps,
-        crate::limits::MAX_TRAIN_STEPS as usize,
-    )?;
-    let split = if args.data == "generated" {
-        generated_split(args.seed)
-    } else {
-        load_omniglot(Path::new(&args.data), VINYALS_TRAIN_CHARACTERS)?
-    };
-    let classes = split.train.len().min(split.test.len());
-    if args.ways > classes {
-        bail!(
-            "--ways {} is more than the {} classes of the smaller part of the data ({} training, {} test)",
-            args.ways,
-            classes,
-            split.train.len(),
-            split.test.len()
-        );
-    }
-    let models = match args.model {
-        ModelChoice::Wt => vec![FewShotModel::Wt],
-        ModelChoice::Plain => vec![FewShotModel::Plain],
-        ModelChoice::PlainWide => vec![FewShotModel::PlainWide],
-        ModelChoice::All => vec![
-            FewShotModel::Wt,
-            FewShotModel::Plain,
-            FewShotModel::PlainWide,
-        ],
-    };
-    crate::output::check_fresh(
-        ["fewshot.csv", "fewshot.png"].map(|f| args.out.join(f)),
-        args.force,
-    )?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let bar = ProgressBar::new((args.steps * models.len()) as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {per_sec}  eta {eta}  {msg}")
-            .map_err(|e| anyhow!("{e}"))?,
-    );
-    let mut rows = Vec::new();
-    for m in models {
-        rows.extend(train_model(args, &split, m, &bar)?);
-        write_outputs(&args.out, &rows, args)?;
-    }
-    bar.finish();
-    println!(
-        "wrote {} and {}",
-        args.out.join("fewshot.csv").display(),
-        args.out.join("fewshot.png").display()
-    );
-    Ok(())
-}
-
-fn write_outputs(out: &Path, rows: &[EvalRow], args: &FewShotArgs) -> Result<()> {
+/// Writes `fewshot.csv` and `fewshot.png` (held-out accuracy against steps, one line per
+/// model, titled `title`) into `out`.
+pub fn write_outputs(out: &Path, rows: &[EvalRow], title: &str) -> Result<()> {
     crate::train::write_rows(&out.join("fewshot.csv"), rows)?;
     let mut by_model: BTreeMap<&str, Vec<(f64, f64)>> = BTreeMap::new();
     for r in rows {
@@ -425,19 +375,9 @@ fn write_outputs(out: &Path, rows: &[EvalRow], args: &FewShotArgs) -> Result<()>
             points,
         })
         .collect();
-    let title = format!(
-        "{}-way {}-shot, {} data",
-        args.ways,
-        args.shots,
-        if args.data == "generated" {
-            "generated glyph"
-        } else {
-            "Omniglot"
-        }
-    );
     line_chart(
         &out.join("fewshot.png"),
-        &title,
+        title,
         "meta-training steps",
         "held-out accuracy",
         &series,

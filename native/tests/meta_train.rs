@@ -183,7 +183,7 @@ fn multitask_baseline_trains_resumes_and_evaluates() {
         json: true,
         seed: 0,
     };
-    train::tools::eval_command(&models, &args).unwrap();
+    native::cli::eval::run(&models, &args).unwrap();
 }
 
 #[test]
@@ -270,7 +270,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         json: true,
         seed: 0,
     };
-    train::tools::eval_command(&models, &args).unwrap();
+    native::cli::eval::run(&models, &args).unwrap();
     for t in [2, 3] {
         for kind in ["adapted", "unadapted"] {
             let r = native::record::Rollout::load(
@@ -283,25 +283,19 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         }
     }
     // A second eval into the same folder keeps the first's rollouts unless forced.
-    let err = format!(
-        "{:#}",
-        train::tools::eval_command(&models, &args).unwrap_err()
-    );
+    let err = format!("{:#}", native::cli::eval::run(&models, &args).unwrap_err());
     assert!(err.contains("already exists: pass --force"), "{err}");
     let forced = native::cli::eval::EvalArgs {
         force: true,
         ..args.clone()
     };
-    train::tools::eval_command(&models, &forced).unwrap();
+    native::cli::eval::run(&models, &forced).unwrap();
     // Errors name the problem.
     let bad = native::cli::eval::EvalArgs {
         model: Some(data.join("cheetah-vel/task-0.safetensors")),
         ..args.clone()
     };
-    let err = format!(
-        "{:#}",
-        train::tools::eval_command(&models, &bad).unwrap_err()
-    );
+    let err = format!("{:#}", native::cli::eval::run(&models, &bad).unwrap_err());
     assert!(err.contains("not a usable model file"), "{err}");
     let wrong_env = native::cli::eval::EvalArgs {
         env: Some("ant-dir".into()),
@@ -309,7 +303,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     };
     let err = format!(
         "{:#}",
-        train::tools::eval_command(&models, &wrong_env).unwrap_err()
+        native::cli::eval::run(&models, &wrong_env).unwrap_err()
     );
     assert!(err.contains("ant-dir"), "{err}");
 

@@ -1,10 +1,14 @@
 //! `native conformance`: the core's cross-check entry point on files, the meta-gradient and
-//! adapted parameters of a model on a batch file ([`crate::train::tools`]).
+//! adapted parameters of a model on a batch file.
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
+use macaw_core::Cpu;
+
+use crate::data::format::write_atomic;
+use crate::train::tools::{check_conformance_batch, read_model};
 
 /// Arguments of `native conformance`.
 #[derive(Args, Debug, Clone)]
@@ -25,5 +29,23 @@ pub struct ConformanceArgs {
 
 /// `native conformance`.
 pub fn run(a: &ConformanceArgs) -> Result<()> {
-    crate::train::tools::conformance_command(a)
+    crate::output::check_fresh([&a.out], a.force)?;
+    let model =
+        std::fs::read(&a.model).with_context(|| format!("reading {}", a.model.display()))?;
+    let batch =
+        std::fs::read(&a.batch).with_context(|| format!("reading {}", a.batch.display()))?;
+    let sizes = read_model(&a.model)?.info;
+    check_conformance_batch(&batch, sizes.obs_dim, sizes.act_dim)
+        .with_context(|| format!("{} is not a usable batch file", a.batch.display()))?;
+    let out = macaw_core::conformance::run::<Cpu>(&model, &batch, &Default::default())
+        .with_context(|| {
+            format!(
+                "conformance of {} on {}",
+                a.model.display(),
+                a.batch.display()
+            )
+        })?;
+    write_atomic(&a.out, &out)?;
+    println!("wrote {}", a.out.display());
+    Ok(())
 }

@@ -1,12 +1,17 @@
 //! `native eval`: the evaluation protocol on a model (adapt on offline data, roll out),
-//! optionally with the rollouts recorded for the demos ([`crate::train::tools`]).
+//! optionally with the rollouts recorded for the demos.
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
 use clap::Args;
+use macaw_core::baseline::FineTuneConfig;
+use macaw_core::batch::read_batch_file;
+use macaw_core::tensor_file::TensorFile;
 
 use super::values::env_name_parser;
+use crate::train::eval::{self, EvalOptions};
+use crate::train::tools::{chosen_model, default_tasks, model_env, read_model, recording_path};
 use crate::train::AdaptWindow;
 
 /// Arguments of `native eval`.
@@ -62,5 +67,131 @@ pub struct EvalArgs {
 
 /// `native eval`.
 pub fn run(models_dir: &Path, a: &EvalArgs) -> Result<()> {
-    crate::train::tools::eval_command(models_dir, a)
+    crate::limits::count_usize("--rollouts", a.rollouts, crate::limits::MAX_ROLLOUTS)?;
+    crate::limits::count_usize("--batch-size", a.batch_size, crate::limits::MAX_BATCH)?;
+    let path = chosen_model(
+        a.model.as_deref(),
+        a.env.as_deref().unwrap_or("cheetah-vel"),
+    );
+    let model = read_model(&path)?;
+    let env = model_env(&model, a.env.as_deref())?;
+    let tasks = default_tasks(a.tasks.as_deref(), &model.info, env);
+    for &t in &tasks {
+        env.check_task(t)?;
+    }
+    if let Some(dir) = &a.out {
+        crate::output::check_fresh(
+            tasks.iter().flat_map(|&t| {
+                ["adapted", "unadapted"].map(|kind| recording_path(dir, env, t, kind))
+            }),
+            a.force,
+        )?;
+    }
+    let sources = match &a.adapt_on_tasks {
+        None => tasks.clone(),
+        Some(_) if a.batches.is_some() => {
+            bail!("--adapt-on-tasks chooses offline data: it does not combine with --batches")
+        }
+        Some(other) if other.len() != tasks.len() => bail!(
+            "--adapt-on-tasks names {} tasks for the {} tasks evaluated ({}): give one per task, in the same order",
+            other.len(),
+            tasks.len(),
+            tasks.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(",")
+        ),
+        Some(other) => {
+            for &t in other {
+                env.check_task(t)?;
+            }
+            eprintln!(
+                "adapting on the data of other tasks: {}",
+                tasks
+                    .iter()
+                    .zip(other)
+                    .map(|(t, o)| format!("{t} on {o}'s"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            other.clone()
+        }
+    };
+    let (buffers, rollouts) = match &a.batches {
+        Some(dir) => {
+            let obs = model.info.obs_dim - model.info.task_one_hot;
+            let buffers = tasks
+                .iter()
+                .map(|&t| {
+                    let path = dir.join(format!("task-{t}.safetensors"));
+                    let bytes = std::fs::read(&path)
+                        .with_context(|| format!("reading the batch {}", path.display()))?;
+                    let file = TensorFile::from_bytes(&bytes)
+                        .with_context(|| format!("{} is not a batch file", path.display()))?;
+                    let batch = read_batch_file(&file, 0, obs, model.info.act_dim)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    // Drawing batch.len rows uniformly reorders the batch; the adaptation
+                    // losses do not depend on the order.
+                    Ok(macaw_core::TaskBuffer::from_batch(&batch))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            (buffers, 1)
+        }
+        None => {
+            let data = crate::train::load_task_data(&a.data, env, &sources)
+                .context("adaptation data (or pass --batches)")?
+                .into_iter()
+                .map(|d| match a.adapt_window {
+                    Some(w) => d.window(w.window()),
+                    None => d.buffer,
+                })
+                .collect();
+            (data, a.rollouts)
+        }
+    };
+    let batch_size = match &a.batches {
+        Some(_) => buffers.iter().map(|b| b.len()).min().unwrap_or(0),
+        None => a.batch_size,
+    };
+    let policy = eval::adaptable(model, &FineTuneConfig::default());
+    let opts = EvalOptions {
+        batch_size,
+        rollouts,
+        seed: a.seed,
+        record: a.out.is_some(),
+    };
+    let (result, recordings) =
+        eval::evaluate_with(env, models_dir, policy.as_ref(), &tasks, &buffers, opts)?;
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for r in &recordings {
+            for (kind, rollout) in [("adapted", &r.adapted), ("unadapted", &r.unadapted)] {
+                rollout.save(&recording_path(dir, env, r.task, kind))?;
+            }
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!("task  adapted  unadapted   ({rollouts} rollout(s) per task)");
+        for ((t, ad), un) in tasks
+            .iter()
+            .zip(&result.adapted_per_task)
+            .zip(&result.unadapted_per_task)
+        {
+            println!("{t:>4}  {ad:>7.1}  {un:>9.1}");
+        }
+        println!("mean  {:>7.1}  {:>9.1}", result.adapted, result.unadapted);
+        if let (Some(ad), Some(un)) = (result.adapted_success, result.unadapted_success) {
+            println!("success rate: adapted {ad:.2}, unadapted {un:.2}");
+            for ((t, a), u) in tasks
+                .iter()
+                .zip(&result.adapted_success_per_task)
+                .zip(&result.unadapted_success_per_task)
+            {
+                println!("{t:>4}  {a:>7.2}  {u:>9.2}");
+            }
+        }
+        if let Some(dir) = &a.out {
+            println!("rollouts recorded in {}", dir.display());
+        }
+    }
+    Ok(())
 }
