@@ -4,15 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// How a layer turns its parameters into a weight matrix and a bias.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LayerKind {
-    /// theta = W^wt z + b^wt, reshaped into W* and b* (the paper's appendix B).
-    WeightTransform,
-    /// An ordinary fully connected layer (the ablation without weight transform).
-    Plain,
-}
+pub use crate::layer_kind::LayerKind;
 
 /// Which meta-gradient the outer step computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -357,9 +349,7 @@ impl NetConfig {
         }
         check_widths("net.hidden", &self.hidden)?;
         check_widths("net.head_hidden", &self.head_hidden)?;
-        if self.layer_kind == LayerKind::WeightTransform || self.latent_dim != 0 {
-            check_count("net.latent_dim", self.latent_dim, MAX_WIDTH)?;
-        }
+        self.layer_kind.validate(self)?;
         check_positive("net.wt_init_range", self.wt_init_range)?;
         check_non_negative("net.z_init_scale", self.z_init_scale)
     }

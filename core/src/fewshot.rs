@@ -161,16 +161,14 @@ impl FewShotConfig {
     }
 
     /// Parameter count as the paper states it for weight-transform models (the transform
-    /// matrices alone: sum of d_in * d_out * c) or, for plain models, weights and biases.
+    /// matrices alone: sum of d_in * d_out * c) or, for plain models, weights and biases;
+    /// per layer as the layer kind defines it (`LayerKind::paper_count`).
     pub fn paper_param_count(&self) -> usize {
-        let w = self.widths();
-        match self.net.layer_kind {
-            LayerKind::WeightTransform => w
-                .windows(2)
-                .map(|p| p[0] * p[1] * self.net.latent_dim)
-                .sum(),
-            LayerKind::Plain => crate::layout::plain_mlp_params(&w),
-        }
+        let kind = self.net.layer_kind;
+        self.widths()
+            .windows(2)
+            .map(|p| kind.paper_count(&self.net, p[0], p[1]))
+            .sum()
     }
 
     /// Every network scalar (z, W^wt and b^wt of weight-transform layers; no step sizes).

@@ -4,6 +4,7 @@
 //! finite-difference checks treat every tensor alike.
 
 use crate::config::{LayerKind, NetConfig};
+use crate::layer_kind::Role;
 
 /// Which optimiser group (learning rate) a tensor belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -138,50 +139,45 @@ impl Builder<'_> {
         self.tensors.len() - 1
     }
 
+    /// An MLP of the configured kind through `widths`: each layer's tensors as
+    /// [`LayerKind::tensors`] defines them, named `{prefix}.{i}.{suffix}`.
     fn mlp(&mut self, prefix: &str, group: Group, widths: &[usize]) -> MlpSpec {
+        let kind = self.net.layer_kind;
         let mut layers = Vec::new();
         for (i, pair) in widths.windows(2).enumerate() {
             let (d_in, d_out) = (pair[0], pair[1]);
-            let name = |t: &str| format!("{prefix}.{i}.{t}");
-            let step_raw = Init::Constant(self.step_init_raw);
-            let layer = match self.net.layer_kind {
-                LayerKind::WeightTransform => {
-                    let c = self.net.latent_dim;
-                    let p = d_in * d_out + d_out;
-                    let r = self.net.wt_init_range;
-                    let z_std = self.net.z_init_scale / d_out as f64;
-                    let z = self.push(name("z"), [1, c], true, group, Init::Normal(z_std));
-                    let w = self.push(name("w"), [p, c], false, group, Init::Uniform(r));
-                    let b = self.push(name("b"), [1, p], true, group, Init::Uniform(r));
-                    let step = self.push(name("step"), [1, 3], true, Group::Adaptation, step_raw);
-                    LayerSpec {
-                        kind: LayerKind::WeightTransform,
-                        d_in,
-                        d_out,
-                        z: Some(z),
-                        w,
-                        b,
-                        step,
-                    }
-                }
-                LayerKind::Plain => {
-                    // PyTorch's nn.Linear initialisation: U(-1/sqrt(d_in), 1/sqrt(d_in)).
-                    let r = 1.0 / (d_in as f64).sqrt();
-                    let w = self.push(name("w"), [d_in, d_out], false, group, Init::Uniform(r));
-                    let b = self.push(name("b"), [1, d_out], true, group, Init::Uniform(r));
-                    let step = self.push(name("step"), [1, 2], true, Group::Adaptation, step_raw);
-                    LayerSpec {
-                        kind: LayerKind::Plain,
-                        d_in,
-                        d_out,
-                        z: None,
-                        w,
-                        b,
-                        step,
-                    }
-                }
-            };
-            layers.push(layer);
+            let tensors = kind
+                .tensors(self.net, d_in as u64, d_out as u64, self.step_init_raw)
+                .expect("a layer of these sizes overflows u64");
+            let (mut z, mut w, mut b, mut step) = (None, None, None, None);
+            for t in tensors {
+                let shape = t
+                    .shape
+                    .map(|n| usize::try_from(n).expect("a tensor of this shape fits usize"));
+                let group = if t.role == Role::Step {
+                    Group::Adaptation
+                } else {
+                    group
+                };
+                let name = format!("{prefix}.{i}.{}", t.role.suffix());
+                let at = self.push(name, shape, t.role.is_vector(), group, t.init);
+                let slot = match t.role {
+                    Role::Z => &mut z,
+                    Role::W => &mut w,
+                    Role::B => &mut b,
+                    Role::Step => &mut step,
+                };
+                *slot = Some(at);
+            }
+            layers.push(LayerSpec {
+                kind,
+                d_in,
+                d_out,
+                z,
+                w: w.expect("every layer kind has a weight tensor"),
+                b: b.expect("every layer kind has a bias tensor"),
+                step: step.expect("every layer kind has step sizes"),
+            });
         }
         MlpSpec { layers }
     }
@@ -292,7 +288,12 @@ pub(crate) fn single_mlp(
     (b.tensors, mlp)
 }
 
-/// Number of parameters of a plain MLP with the given widths (weights and biases).
+/// Number of parameters of a plain MLP with the given widths (weights and biases, as
+/// [`LayerKind::Plain`]'s tensors define them; no step sizes).
 pub fn plain_mlp_params(widths: &[usize]) -> usize {
-    widths.windows(2).map(|p| p[0] * p[1] + p[1]).sum()
+    let net = NetConfig::default();
+    widths
+        .windows(2)
+        .map(|p| LayerKind::Plain.paper_count(&net, p[0], p[1]))
+        .sum()
 }

@@ -82,6 +82,7 @@ pub mod fewshot;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
 pub mod host;
+mod layer_kind;
 pub mod layers;
 pub mod layout;
 pub mod losses;

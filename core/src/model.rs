@@ -67,14 +67,9 @@ pub fn checked_size(
             "a model of these sizes would exceed {MAX_SCALARS} scalars"
         ))
     };
-    let c = config.net.latent_dim as u64;
-    let layer = |d_in: u64, d_out: u64| -> Option<u64> {
-        let p = d_in.checked_mul(d_out)?.checked_add(d_out)?;
-        match config.net.layer_kind {
-            crate::config::LayerKind::WeightTransform => p.checked_mul(c + 1)?.checked_add(c + 3),
-            crate::config::LayerKind::Plain => p.checked_add(2),
-        }
-    };
+    // Every tensor of a layer, step sizes included, as its kind defines them.
+    let net = &config.net;
+    let layer = |d_in: u64, d_out: u64| net.layer_kind.scalars(net, d_in, d_out, true);
     let mlp = |widths: &[u64]| {
         widths
             .windows(2)
