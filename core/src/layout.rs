@@ -90,6 +90,22 @@ impl MlpSpec {
     }
 }
 
+/// One of the model's MLPs, by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Net {
+    /// The value function.
+    Value,
+    /// The policy body.
+    Policy,
+    /// The policy's advantage head.
+    Head,
+}
+
+impl Net {
+    /// Every MLP a model may have, in file order.
+    pub(crate) const ALL: [Net; 3] = [Net::Value, Net::Policy, Net::Head];
+}
+
 /// Layout of a whole model: value function, policy body, optional advantage head.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelLayout {
@@ -262,6 +278,15 @@ impl ModelLayout {
     /// Number of scalars of the value function without step sizes.
     pub fn value_params(&self) -> usize {
         self.count(Group::Value)
+    }
+
+    /// The MLP `net`, `None` for a head the model does not have.
+    pub(crate) fn mlp(&self, net: Net) -> Option<&MlpSpec> {
+        match net {
+            Net::Value => Some(&self.value),
+            Net::Policy => Some(&self.policy),
+            Net::Head => self.head.as_ref(),
+        }
     }
 
     /// Position of a tensor by name.

@@ -15,7 +15,7 @@ use crate::adapt::{adapt_policy, adapt_value, advantages};
 use crate::batch::TaskBatch;
 use crate::config::{MacawConfig, MetaGradient};
 use crate::error::MacawError;
-use crate::layout::{Group, ModelLayout};
+use crate::layout::{Group, ModelLayout, Net};
 use crate::losses;
 use crate::nets::{self, policy_mean, MlpState, PolicyState};
 use crate::optim::Adam;
@@ -410,7 +410,7 @@ impl<B: Backend> MetaLearner<B> {
         let report = self.apply(r.objective, r.grads_finite, terms, |adam, host| {
             let products = adam.update_with_products(host, &r.grads, &pairs);
             for (&(mlp, layer, _, _), wz) in layers.iter().zip(products) {
-                let per_layer = &mut cached_wz[mlp];
+                let per_layer = cached_wz.get_mut(mlp);
                 per_layer.resize(per_layer.len().max(layer + 1), Vec::new());
                 per_layer[layer] = wz.unwrap_or_default();
             }
@@ -490,19 +490,18 @@ impl<B: Backend> MetaLearner<B> {
     }
 }
 
-/// `(MLP, layer, W^wt index, z index)` of every weight-transform layer, the MLPs numbered as
-/// in [`crate::host::CachedWz`].
-fn weight_transform_layers(layout: &ModelLayout) -> Vec<(usize, usize, usize, usize)> {
-    let mlps = [
-        Some(&layout.value),
-        Some(&layout.policy),
-        layout.head.as_ref(),
-    ];
+/// `(MLP, layer, W^wt index, z index)` of every weight-transform layer.
+fn weight_transform_layers(layout: &ModelLayout) -> Vec<(Net, usize, usize, usize)> {
     let mut out = Vec::new();
-    for (m, mlp) in mlps.iter().enumerate() {
-        for (i, l) in mlp.iter().flat_map(|s| s.layers.iter()).enumerate() {
+    for net in Net::ALL {
+        for (i, l) in layout
+            .mlp(net)
+            .iter()
+            .flat_map(|s| s.layers.iter())
+            .enumerate()
+        {
             if let (crate::config::LayerKind::WeightTransform, Some(z)) = (l.kind, l.z) {
-                out.push((m, i, l.w, z));
+                out.push((net, i, l.w, z));
             }
         }
     }

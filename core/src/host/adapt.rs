@@ -20,7 +20,7 @@ use super::tape::Var;
 use crate::batch::HostBatch;
 use crate::config::{LayerKind, MacawConfig};
 use crate::error::MacawError;
-use crate::layout::{MlpSpec, ModelLayout};
+use crate::layout::{MlpSpec, ModelLayout, Net};
 
 /// One deferred weight-gradient job per layer: layer i's input with its pre-activation
 /// gradient `dps[i]` scaled row by row by `factor`.
@@ -389,7 +389,11 @@ impl HostModel {
             layout,
             config,
             params,
-            wz: [value, policy, head],
+            wz: super::CachedWz {
+                value,
+                policy,
+                head,
+            },
             column_blocks,
             advantages_first: cfg!(target_family = "wasm"),
         }
@@ -405,9 +409,9 @@ impl HostModel {
         self
     }
 
-    /// W^wt z of MLP `i` (value, policy body, head), per layer (empty for a plain layer).
-    fn cached(&self, i: usize) -> Option<&[Vec<f32>]> {
-        Some(&self.wz[i])
+    /// W^wt z of MLP `net`, per layer (empty for a plain layer).
+    fn cached(&self, net: Net) -> Option<&[Vec<f32>]> {
+        Some(self.wz.get(net))
     }
 
     /// A graph without gradients over the model's parameters and column blocks.
@@ -420,7 +424,7 @@ impl HostModel {
     /// The meta-parameters' policy body thetas.
     pub fn meta_policy(&self) -> Vec<Vec<f32>> {
         let mut g = Graph::new(&self.layout, &self.config, &self.params, false);
-        let body = g.initial_mlp(&self.layout.policy, self.cached(1));
+        let body = g.initial_mlp(&self.layout.policy, self.cached(Net::Policy));
         body.layers
             .iter()
             .map(|l| g.tape.value(l.theta).to_vec())
@@ -449,7 +453,7 @@ impl HostModel {
         let layout = &self.layout;
         let mut g = self.graph();
         let b = g.batch(tasks);
-        let v0 = g.initial_mlp(&layout.value, self.cached(0));
+        let v0 = g.initial_mlp(&layout.value, self.cached(Net::Value));
         let (v1, _) = g.adapt_value(&v0, &b);
         let v1_thetas = g.thetas(&v1, false);
         let a = g.advantages(&v1_thetas, &b);
@@ -468,11 +472,11 @@ impl HostModel {
         let layout = &self.layout;
         let mut g = self.graph();
         let b = g.batch(tasks);
-        let body0 = g.initial_mlp(&layout.policy, self.cached(1));
+        let body0 = g.initial_mlp(&layout.policy, self.cached(Net::Policy));
         let head0 = layout
             .head
             .as_ref()
-            .map(|h| g.initial_mlp(h, self.cached(2)));
+            .map(|h| g.initial_mlp(h, self.cached(Net::Head)));
         let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(adv));
         let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
         let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();

@@ -15,7 +15,7 @@ use super::kernels::{self, Real};
 use super::parallel::{self, Give, Take};
 use super::tape::{Factors, Var};
 use crate::config::MacawConfig;
-use crate::layout::ModelLayout;
+use crate::layout::{ModelLayout, Net};
 
 /// The gradient of one parameter tensor: its values, or (a W^wt) the factors it is the sum
 /// of, which the optimiser turns into rows as it goes (`Adam::update_with_products`).
@@ -67,9 +67,36 @@ pub struct FastMetaGradient<G> {
 }
 
 /// W^wt z of the weight-transform layers computed beforehand (by the optimiser, see
-/// `Adam::update_with_products`), per MLP (value, policy body, advantage head)
-/// and layer; an empty vector where there is none.
-pub type CachedWz<R> = [Vec<Vec<R>>; 3];
+/// `Adam::update_with_products`), per MLP and layer; an empty vector where there is none.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CachedWz<R> {
+    /// The value function's layers.
+    pub value: Vec<Vec<R>>,
+    /// The policy body's layers.
+    pub policy: Vec<Vec<R>>,
+    /// The advantage head's layers.
+    pub head: Vec<Vec<R>>,
+}
+
+impl<R> CachedWz<R> {
+    /// The layers of MLP `net`.
+    pub(crate) fn get(&self, net: Net) -> &[Vec<R>] {
+        match net {
+            Net::Value => &self.value,
+            Net::Policy => &self.policy,
+            Net::Head => &self.head,
+        }
+    }
+
+    /// The layers of MLP `net`, to fill in.
+    pub(crate) fn get_mut(&mut self, net: Net) -> &mut Vec<Vec<R>> {
+        match net {
+            Net::Value => &mut self.value,
+            Net::Policy => &mut self.policy,
+            Net::Head => &mut self.head,
+        }
+    }
+}
 
 /// One half's gradients, by layout index (`None` where none arrived).
 type HalfGrads<R> = Vec<Option<TensorGrad<R>>>;
@@ -169,7 +196,7 @@ fn value_half<R: Real>(
 ) -> Half<R> {
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
-    let v0 = g.initial_mlp(&layout.value, cached.map(|c| c[0].as_slice()));
+    let v0 = g.initial_mlp(&layout.value, cached.map(|c| c.get(Net::Value)));
     let (v1, value_losses) = g.adapt_value(&v0, &bi);
     let v1_thetas = g.thetas(&v1, false);
     // Advantages: inner from the adapted V, outer bootstrapped from it.
@@ -213,11 +240,11 @@ fn policy_half<R: Real>(
 ) -> Half<R> {
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
-    let body0 = g.initial_mlp(&layout.policy, cached.map(|c| c[1].as_slice()));
+    let body0 = g.initial_mlp(&layout.policy, cached.map(|c| c.get(Net::Policy)));
     let head0 = layout
         .head
         .as_ref()
-        .map(|h| g.initial_mlp(h, cached.map(|c| c[2].as_slice())));
+        .map(|h| g.initial_mlp(h, cached.map(|c| c.get(Net::Head))));
     let mut adv_inner = Advantage::Later([inner.tasks, inner.len, 1], Box::new(adv_inner));
     let (body1, _, losses) = g.adapt_policy(&body0, head0.as_ref(), &mut adv_inner, &bi, false);
     let adv_outer = g.tape.constant([outer.tasks, outer.len, 1], adv_outer());
