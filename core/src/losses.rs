@@ -1,11 +1,17 @@
 //! The MACAW losses, each with its derivative with respect to the network output (the inner
-//! loop uses the derivatives; the outer loop lets autodiff differentiate the losses).
-//! Every loss is returned per task (`[T]`): a mean over the task's batch.
+//! loop uses the derivatives; the outer loop lets autodiff differentiate the losses), and the
+//! two outer losses made of them, `value_outer_loss` and `policy_outer_loss`, which
+//! [`crate::meta`] calls. Every loss is returned per task (`[T]`): a mean over the task's
+//! batch. A new term of an outer loss is a function here added in one of the two; autodiff
+//! differentiates it.
 
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 
+use crate::batch::TaskBatch;
 use crate::config::{LossConfig, PolicyLoss};
+use crate::layout::ModelLayout;
+use crate::nets::{policy_mean, MlpState};
 
 fn per_task<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 1> {
     let t = x.dims()[0];
@@ -15,6 +21,31 @@ fn per_task<B: Backend>(x: Tensor<B, 3>) -> Tensor<B, 1> {
 /// Mean squared error of predictions `[T, N, 1]` against targets `[T, N, 1]`.
 pub fn mse<B: Backend>(pred: Tensor<B, 3>, target: Tensor<B, 3>) -> Tensor<B, 1> {
     per_task((pred - target).powi_scalar(2))
+}
+
+/// The value function's outer loss per task: the mean squared error of its outer predictions
+/// `v` (`[T, N, 1]`) against their bootstrapped target `target` (no gradient). `_cfg` holds
+/// the coefficients of any further term.
+pub(crate) fn value_outer_loss<B: Backend>(
+    v: Tensor<B, 3>,
+    target: Tensor<B, 3>,
+    _cfg: &LossConfig,
+) -> Tensor<B, 1> {
+    mse(v, target)
+}
+
+/// The policy's outer loss per task: the AWR loss of the adapted policy body `body` on the
+/// outer batch, weighted by the AWR weights of the batch's advantages `adv` (no gradient).
+pub(crate) fn policy_outer_loss<B: Backend>(
+    layout: &ModelLayout,
+    body: &MlpState<B>,
+    outer: &TaskBatch<B>,
+    adv: Tensor<B, 3>,
+    cfg: &LossConfig,
+) -> Tensor<B, 1> {
+    let weights = awr_weights(adv, cfg);
+    let (mean, _) = policy_mean(layout, &body.thetas(), outer.obs.clone());
+    awr(mean, outer.actions.clone(), weights, cfg)
 }
 
 /// d mse / d pred.

@@ -17,7 +17,7 @@ use crate::config::{MacawConfig, MetaGradient};
 use crate::error::MacawError;
 use crate::layout::{Group, ModelLayout, Net};
 use crate::losses;
-use crate::nets::{self, policy_mean, MlpState, PolicyState};
+use crate::nets::{self, MlpState, PolicyState};
 use crate::optim::Adam;
 use crate::params::{scalar, Params};
 
@@ -30,7 +30,7 @@ pub struct MetaTerms<B: Backend> {
     pub policy_inner: Tensor<B, 1>,
     /// Outer value loss of the adapted value function.
     pub value_outer: Tensor<B, 1>,
-    /// Outer AWR loss of the adapted policy.
+    /// Outer policy loss (AWR and any further term) of the adapted policy.
     pub policy_outer: Tensor<B, 1>,
 }
 
@@ -102,9 +102,9 @@ fn value_adaptation<B: Backend>(
     }
 }
 
-/// Outer value loss per task against the bootstrapped target of the soft-updated target
-/// network; returns it with the target.
-fn value_outer_loss<B: Backend>(
+/// Outer value loss per task ([`losses::value_outer_loss`]) against the bootstrapped target
+/// of the soft-updated target network; returns it with the target.
+fn value_outer<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
     va: &ValueAdaptation<B>,
@@ -119,11 +119,13 @@ fn value_outer_loss<B: Backend>(
             (outer.mc_return.clone() + outer.terminal_discount.clone() * v_term).detach()
         }
     };
-    (losses::mse(va.v_outer.clone(), y.clone()), y)
+    let loss = losses::value_outer_loss(va.v_outer.clone(), y.clone(), &config.loss);
+    (loss, y)
 }
 
-/// The policy half: adaptation with the given advantages, then the outer AWR loss of the
-/// adapted policy. Returns (outer loss, inner loss before the first step), each `[T]`.
+/// The policy half: adaptation with the given advantages, then the outer policy loss of the
+/// adapted policy ([`losses::policy_outer_loss`]). Returns (outer loss, inner loss before the
+/// first step), each `[T]`.
 fn policy_half<B: Backend>(
     layout: &ModelLayout,
     config: &MacawConfig,
@@ -145,12 +147,8 @@ fn policy_half<B: Backend>(
         first_order,
         false,
     );
-    let weights = losses::awr_weights(adv_outer, &config.loss);
-    let (mean, _) = policy_mean(layout, &p1.body.thetas(), outer.obs.clone());
-    (
-        losses::awr(mean, outer.actions.clone(), weights, &config.loss),
-        policy_inner[0].clone(),
-    )
+    let loss = losses::policy_outer_loss(layout, &p1.body, outer, adv_outer, &config.loss);
+    (loss, policy_inner[0].clone())
 }
 
 /// `meta_objective` that also returns its stop-gradient quantities, or uses given ones.
@@ -164,7 +162,7 @@ pub fn meta_objective_with<B: Backend>(
 ) -> (Tensor<B, 1>, MetaTerms<B>, StopGradients<B>) {
     let tasks = inner.tasks() as f64;
     let va = value_adaptation(layout, config, params, inner, outer, fixed);
-    let (value_outer, value_target) = value_outer_loss(layout, config, &va, outer, fixed);
+    let (value_outer, value_target) = value_outer(layout, config, &va, outer, fixed);
     let (policy_outer, policy_inner) = policy_half(
         layout,
         config,
@@ -203,7 +201,7 @@ pub struct MetaReport {
     pub policy_inner: f64,
     /// Outer value loss after adaptation.
     pub value_outer: f64,
-    /// Outer AWR loss after adaptation.
+    /// Outer policy loss (AWR and any further term) after adaptation.
     pub policy_outer: f64,
 }
 

@@ -1,11 +1,15 @@
 //! The MACAW losses on the host engine, per task, with their derivatives with respect to the
 //! network output (for the inner loop), the AWR weights of the advantages, the advantage
-//! head's coefficient, and the bootstrapped return the outer value loss is scored against.
-//! The twin of [`crate::losses`].
+//! head's coefficient, the bootstrapped return the outer value loss is scored against, and
+//! the two outer losses made of them (`Graph::value_outer_loss`, `Graph::policy_outer_loss`),
+//! which `host/meta.rs` calls. The twin of [`crate::losses`]. A new term of an outer loss is
+//! a method here added in one of the two; built from tape operations, it needs no backward
+//! code.
 
 use super::batch::BatchVars;
 use super::graph::Graph;
 use super::kernels::Real;
+use super::layers::Mlp;
 use super::tape::Var;
 use crate::config::{LossConfig, PolicyLoss};
 
@@ -15,6 +19,23 @@ impl<'a, R: Real> Graph<'a, R> {
         let d = self.tape.sub(pred, target);
         let s = self.tape.square(d);
         self.tape.task_mean(s)
+    }
+
+    /// The value function's outer loss per task `[T, 1, 1]`: the mean squared error of its
+    /// outer predictions `v` against their bootstrapped target `target` (constant), as
+    /// [`crate::losses::value_outer_loss`].
+    pub(super) fn value_outer_loss(&mut self, v: Var, target: Var) -> Var {
+        self.mse(v, target)
+    }
+
+    /// The policy's outer loss per task `[T, 1, 1]`: the AWR loss of the adapted policy body
+    /// `body` on the outer batch, weighted by the AWR weights of the batch's advantages `adv`
+    /// (constant), as [`crate::losses::policy_outer_loss`].
+    pub(super) fn policy_outer_loss(&mut self, body: &Mlp, outer: &BatchVars, adv: Var) -> Var {
+        let weights = self.awr_weights(adv);
+        let thetas = self.thetas(body, false);
+        let (mean, _) = self.policy_mean(&thetas, outer.obs);
+        self.awr(mean, outer.actions, weights)
     }
 
     pub(super) fn mse_grad(&mut self, pred: Var, target: Var) -> Var {

@@ -58,7 +58,7 @@ pub struct FastMetaGradient<G> {
     pub policy_inner: Vec<f64>,
     /// Outer value loss, per task.
     pub value_outer: Vec<f64>,
-    /// Outer AWR loss, per task.
+    /// Outer policy loss (AWR and any further term), per task.
     pub policy_outer: Vec<f64>,
     /// Gradient of the objective with respect to every parameter tensor.
     pub grads: Vec<G>,
@@ -213,7 +213,7 @@ fn value_half<R: Real>(
     let target_thetas = g.thetas(&target, true);
     let y = g.bootstrapped_return(&target_thetas, &bo);
     let y = g.tape.detach(y);
-    let loss = g.mse(v_outer, y);
+    let loss = g.value_outer_loss(v_outer, y);
     let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks, factored);
     Half {
         inner_loss: values(&g, value_losses[0]),
@@ -223,9 +223,10 @@ fn value_half<R: Real>(
     }
 }
 
-/// The policy half: adapt on the inner batch with its advantages, AWR loss of the adapted
-/// policy on the outer batch. `adv_inner` and `adv_outer` deliver the advantages of the two
-/// batches when they are needed (the value half computes them on another thread).
+/// The policy half: adapt on the inner batch with its advantages, then the outer policy loss
+/// (`Graph::policy_outer_loss`) of the adapted policy on the outer batch. `adv_inner` and
+/// `adv_outer` deliver the advantages of the two batches when they are needed (the value half
+/// computes them on another thread).
 #[allow(clippy::too_many_arguments)]
 fn policy_half<R: Real>(
     layout: &ModelLayout,
@@ -248,10 +249,7 @@ fn policy_half<R: Real>(
     let mut adv_inner = Advantage::Later([inner.tasks, inner.len, 1], Box::new(adv_inner));
     let (body1, _, losses) = g.adapt_policy(&body0, head0.as_ref(), &mut adv_inner, &bi, false);
     let adv_outer = g.tape.constant([outer.tasks, outer.len, 1], adv_outer());
-    let weights = g.awr_weights(adv_outer);
-    let thetas = g.thetas(&body1, false);
-    let (mean, _) = g.policy_mean(&thetas, bo.obs);
-    let loss = g.awr(mean, bo.actions, weights);
+    let loss = g.policy_outer_loss(&body1, &bo, adv_outer);
     let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks, factored);
     Half {
         inner_loss: values(&g, losses[0]),
