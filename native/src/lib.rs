@@ -18,6 +18,7 @@ pub mod pearl;
 pub mod plot;
 pub mod record;
 pub mod report;
+pub mod rl;
 pub mod train;
 
 pub use envs::{Env, EnvError, EnvName, StepResult, TaskParams, TaskSplit, EPISODE_LEN};

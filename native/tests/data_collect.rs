@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use native::data::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions, RunState};
-use native::data::host::CollectorEngine;
 use native::data::{read_task_data, TaskData};
 use native::envs::{self, EnvName};
 use native::mujoco;
+use native::rl::host::CollectorEngine;
 
 fn small(env: EnvName, tasks: Vec<usize>, mode: Mode, algo: Algo, steps: u64) -> RunConfig {
     let mut c = RunConfig::new(env, tasks, mode, algo, 11);

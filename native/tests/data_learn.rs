@@ -2,11 +2,11 @@
 //! averaging, state save/load.
 
 use burn::tensor::Tensor;
-use native::data::agent::{Agent, Minibatch};
 use native::data::collect::DefaultBackend;
-use native::data::nets::{tensor2, to_vec, Mlp};
-use native::data::sac::{squashed_sample, Sac, SacConfig};
-use native::data::td3::{Td3, Td3Config};
+use native::rl::agent::{Agent, Minibatch};
+use native::rl::nets::{tensor2, to_vec, Mlp};
+use native::rl::sac::{squashed_sample, Sac, SacConfig};
+use native::rl::td3::{Td3, Td3Config};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

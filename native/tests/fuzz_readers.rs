@@ -1,7 +1,7 @@
 //! Fuzz targets (property tests over arbitrary and mutated bytes) for every reader of outside
 //! bytes in `native`: task data files (`data::format::parse_task_data`, `read_task_data`),
 //! sealed checkpoint envelopes (`data::durable::open_sealed`), packed agent states
-//! (`data::agent::unpack` and the four agents' `Agent::load`), PEARL checkpoints
+//! (`rl::agent::unpack` and the four agents' `Agent::load`), PEARL checkpoints
 //! of both engines (`pearl::engine::Learner::load`), collector checkpoints (`RunState::load_checkpoint`), rollout JSON
 //! (`record::Rollout::load`), Omniglot archives and PNGs (`fewshot::load_omniglot`), the
 //! Meta-World worker protocol's frames (`read_response`, `f64s`, `u32s`) and conformance
@@ -26,13 +26,9 @@ use macaw_core::checkpoint;
 use macaw_core::fewshot::IMAGE_LEN;
 use macaw_core::tensor_file::TensorFile;
 use macaw_core::{Cpu, MacawConfig, MacawModel};
-use native::data::agent::{pack, unpack, Agent};
 use native::data::collect::{Algo, DefaultBackend, Mode, RunConfig, RunState};
 use native::data::durable::{open_sealed, seal_bytes};
 use native::data::format::{parse_task_data, task_data_bytes};
-use native::data::host::{CollectorEngine, HostSac, HostTd3};
-use native::data::sac::{Sac, SacConfig};
-use native::data::td3::{Td3, Td3Config};
 use native::data::{read_task_data, DataMeta, TaskData};
 use native::envs::metaworld::protocol::{self, read_response, Response};
 use native::envs::{self, EnvName};
@@ -44,6 +40,10 @@ use native::pearl::host::HostPearl;
 use native::pearl::learner::{PearlConfig, PearlLearner};
 use native::pearl::train::PearlBackend;
 use native::record::{Recorder, Rollout};
+use native::rl::agent::{pack, unpack, Agent};
+use native::rl::host::{CollectorEngine, HostSac, HostTd3};
+use native::rl::sac::{Sac, SacConfig};
+use native::rl::td3::{Td3, Td3Config};
 use native::train::tools::check_conformance_batch;
 use proptest::prelude::*;
 use rand::SeedableRng;

@@ -3,13 +3,13 @@
 //! run of updates on the same minibatches the same parameters and losses up to f32 rounding;
 //! their state round-trips exactly and bad state is refused with a named error.
 
-use native::data::agent::{Agent, Minibatch};
 use native::data::collect::DefaultBackend;
-use native::data::host::mlp::HostMlp;
-use native::data::host::{HostCritics, HostSac, HostTd3};
-use native::data::nets::Mlp;
-use native::data::sac::{Critics, Sac, SacConfig};
-use native::data::td3::{Td3, Td3Config};
+use native::rl::agent::{Agent, Minibatch};
+use native::rl::host::mlp::HostMlp;
+use native::rl::host::{HostCritics, HostSac, HostTd3};
+use native::rl::nets::Mlp;
+use native::rl::sac::{Critics, Sac, SacConfig};
+use native::rl::td3::{Td3, Td3Config};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

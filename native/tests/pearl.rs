@@ -238,8 +238,8 @@ fn a_batch_of_the_wrong_shape_is_an_error() {
     let input: Vec<f32> = obs.iter().chain(&z).copied().collect();
     let out = learner
         .policy
-        .forward(native::data::nets::tensor2(input, 7, &Default::default()));
-    let direct: Vec<f32> = native::data::nets::to_vec(out)[..2]
+        .forward(native::rl::nets::tensor2(input, 7, &Default::default()));
+    let direct: Vec<f32> = native::rl::nets::to_vec(out)[..2]
         .iter()
         .map(|m| m.tanh())
         .collect();

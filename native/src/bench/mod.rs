@@ -13,8 +13,10 @@
 //! compare like with like.
 //!
 //! [`pool`] holds the batch: the environments spread over a fixed set of spinning worker
-//! threads.
+//! threads. [`agents`] is the other benchmark, `native bench-agents`: gradient updates per
+//! second of the RL agents.
 
+pub mod agents;
 pub mod pool;
 
 use std::path::Path;

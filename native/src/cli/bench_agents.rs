@@ -1,11 +1,11 @@
 //! `native bench-agents`: gradient updates per second of the collectors' agents (SAC, TD3)
-//! on the host and the tensor engine ([`crate::data::agent_bench`]), optionally beside
+//! on the host and the tensor engine ([`crate::bench::agents`]), optionally beside
 //! PyTorch's.
 
 use anyhow::{bail, Result};
 use clap::Args;
 
-use crate::data::agent_bench::{bench_agents, TorchBench};
+use crate::bench::agents::{bench_agents, TorchBench};
 
 /// Arguments of `native bench-agents`.
 #[derive(Args, Debug, Clone)]

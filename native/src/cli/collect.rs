@@ -7,8 +7,8 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 
 use super::values::env_parser;
-use crate::data::host::CollectorEngine;
 use crate::envs::EnvName;
+use crate::rl::host::CollectorEngine;
 
 /// The budget of `collect --preset`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

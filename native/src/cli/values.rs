@@ -8,8 +8,8 @@
 use clap::builder::{PossibleValue, TypedValueParser};
 use clap::ValueEnum;
 
-use crate::data::host::CollectorEngine;
 use crate::envs::EnvName;
+use crate::rl::host::CollectorEngine;
 use crate::train::finetune::Procedure;
 use crate::train::{Preset, TrainBackend, Variant};
 

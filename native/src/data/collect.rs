@@ -36,15 +36,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::agent::{pack, unpack, Agent, Minibatch};
 use super::collect_env::{self, CollectEnv, Episode};
 use super::durable::{self, DirLock};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
-use super::host::{CollectorEngine, HostSac, HostTd3};
-use super::sac::{Sac, SacConfig};
-use super::td3::{Td3, Td3Config};
 use super::DataError;
 use crate::envs::{EnvName, TaskParams};
+use crate::rl::agent::{pack, unpack, Agent, Minibatch};
+use crate::rl::host::{CollectorEngine, HostSac, HostTd3};
+use crate::rl::sac::{Sac, SacConfig};
+use crate::rl::td3::{Td3, Td3Config};
 
 /// The default backend of the collectors.
 pub type DefaultBackend = burn::backend::Autodiff<burn_flex::Flex>;

@@ -9,10 +9,10 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use super::collect::{self, Algo, DefaultBackend, Mode, RunConfig, RunOptions};
 use super::format::{read_task_data, TaskData};
-use super::host::CollectorEngine;
 use super::DataError;
 use crate::cli::collect::{AlgoArg, CollectArgs, ModeArg, Preset};
 use crate::envs::EnvName;
+use crate::rl::host::CollectorEngine;
 
 /// Cheetah-Vel task whose goal is 1.5 (v = 0.075 (i + 1)).
 pub const CHECK_TASK: usize = 19;

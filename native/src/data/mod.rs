@@ -1,10 +1,8 @@
-//! Offline data for MACAW: the RL agents that gather it (SAC, TD3), the collector, Meta-World's
-//! scripted-expert buffers, and the per-task dataset file.
+//! Offline data for MACAW: the collector (which trains the RL agents of [`crate::rl`] online),
+//! Meta-World's scripted-expert buffers, and the per-task dataset file.
 //!
 //! See native/README.md, section "Offline data", for the commands, budgets and measurements.
 
-pub mod agent;
-pub mod agent_bench;
 pub mod collect;
 pub mod collect_env;
 pub mod commands;
@@ -13,11 +11,7 @@ pub mod expert;
 pub mod format;
 #[cfg(feature = "hdf5")]
 pub mod hdf5_import;
-pub mod host;
-pub mod nets;
 pub mod quality;
-pub mod sac;
-pub mod td3;
 
 use std::path::PathBuf;
 
@@ -84,6 +78,8 @@ pub enum DataError {
     Config(String),
     #[error(transparent)]
     Env(#[from] EnvError),
+    #[error(transparent)]
+    Rl(#[from] crate::rl::RlError),
     #[error(transparent)]
     MetaWorld(#[from] crate::envs::metaworld::MetaWorldError),
 }

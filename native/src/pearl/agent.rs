@@ -10,8 +10,8 @@ use macaw_core::{Actor, Cpu};
 
 use super::encoder::{ContextEncoder, ContextSpec};
 use crate::data::format::select_buffer;
-use crate::data::nets::{to_vec, HostLayer, Mlp};
 use crate::data::DataError;
+use crate::rl::nets::{to_vec, HostLayer, Mlp};
 use crate::train::eval::Adaptable;
 
 /// Encoder and policy of a trained PEARL learner, in host memory.

@@ -9,7 +9,7 @@ use burn::tensor::Tensor;
 use rand::Rng;
 
 use super::posterior::Gaussian;
-use crate::data::nets::{widths, Mlp};
+use crate::rl::nets::{widths, Mlp};
 
 /// What one context transition holds: `[s, a, r]`, or `[s, a, r, s']` with `next_obs`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -11,11 +11,11 @@ use super::encoder::ContextSpec;
 use super::host::{host_layers, HostPearl};
 use super::learner::{PearlBatch, PearlConfig, PearlLearner, PearlStats};
 use super::train::PearlBackend;
-use crate::data::nets::HostLayer;
 use crate::data::DataError;
+use crate::rl::nets::HostLayer;
 
 /// Which implementation of the learner a run uses (`host` or `tensor`).
-pub use crate::data::host::CollectorEngine as PearlEngine;
+pub use crate::rl::host::CollectorEngine as PearlEngine;
 
 /// A PEARL learner on either engine.
 pub enum Learner {

@@ -21,11 +21,11 @@ use super::agent::{context_rows, PearlAgent};
 use super::engine::Learner;
 use super::learner::PearlConfig;
 use super::train::sample_batch;
-use crate::data::agent::normals;
 use crate::data::format::select_buffer;
-use crate::data::nets::{tensor2, to_vec, Mlp};
-use crate::data::sac::squashed_sample;
 use crate::envs::{self, EnvName};
+use crate::rl::agent::normals;
+use crate::rl::nets::{tensor2, to_vec, Mlp};
+use crate::rl::sac::squashed_sample;
 use crate::train::finetune::{
     episode, offline_start, online_loop, over_tasks, FineTuneOnline, OnlineLearner, TaskCurve,
 };

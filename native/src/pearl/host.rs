@@ -1,7 +1,7 @@
 //! PEARL's learner on the host engine: the step of [`super::learner::PearlLearner`] (whose
 //! doc reads it top to bottom) with the networks as plain row-major slices, the matrix
 //! products of `macaw-core`'s host engine and hand-written backward passes
-//! ([`crate::data::host`], the collectors' engine), on the pool so that both cores share each
+//! ([`crate::rl::host`], the collectors' engine), on the pool so that both cores share each
 //! product (a product's halves depend on its sizes alone, so a run does not depend on the
 //! scheduling).
 //!
@@ -19,15 +19,15 @@ use super::agent::PearlAgent;
 use super::encoder::{ContextEncoder, ContextSpec};
 use super::learner::{PearlBatch, PearlConfig, PearlStats};
 use super::posterior::MIN_VARIANCE;
-use crate::data::agent::{normals, pack, unpack};
-use crate::data::host::mlp::{cols_of, HostMlp};
-use crate::data::host::sac::squash;
-use crate::data::host::{
+use crate::data::DataError;
+use crate::rl::agent::{normals, pack, unpack};
+use crate::rl::host::mlp::{cols_of, HostMlp};
+use crate::rl::host::sac::squash;
+use crate::rl::host::{
     adam, adam_bytes, adam_step, load_adam, load_critics, load_net, net_tensors, tensor_bytes,
     HostCritics,
 };
-use crate::data::nets::{widths, HostLayer, Mlp};
-use crate::data::DataError;
+use crate::rl::nets::{widths, HostLayer, Mlp};
 use macaw_core::Cpu;
 
 /// The first section of a host-engine checkpoint (a tensor-engine one starts with its JSON
@@ -67,7 +67,7 @@ struct Header {
     steps: u64,
 }
 
-/// burn's overflow-free softplus ([`crate::data::nets::softplus`]), op for op.
+/// burn's overflow-free softplus ([`crate::rl::nets::softplus`]), op for op.
 fn softplus(x: f32) -> f32 {
     x.max(0.0) + ((-x.abs()).exp() + 1.0).ln()
 }
@@ -87,10 +87,10 @@ fn with_task_rows(a: &[f32], ca: usize, z: &[f32], cb: usize, per_task: usize) -
 
 /// `[a | b]` row by row.
 fn cat(a: &[f32], ca: usize, b: &[f32], cb: usize) -> Vec<f32> {
-    crate::data::host::mlp::concat_cols(a, ca, b, cb, a.len() / ca.max(1))
+    crate::rl::host::mlp::concat_cols(a, ca, b, cb, a.len() / ca.max(1))
 }
 
-/// The layers of a host network as [`crate::data::nets::Mlp::host_layers`] gives them.
+/// The layers of a host network as [`crate::rl::nets::Mlp::host_layers`] gives them.
 pub fn host_layers(net: &HostMlp<f32>) -> Vec<HostLayer> {
     net.widths
         .windows(2)

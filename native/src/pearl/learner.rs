@@ -16,10 +16,10 @@ use serde::{Deserialize, Serialize};
 
 use super::encoder::{ContextEncoder, ContextSpec};
 use super::targets::{q_target, v_target};
-use crate::data::agent::{normals, pack, unpack};
-use crate::data::nets::{self, tensor2, to_vec, Mlp};
-use crate::data::sac::{squashed_sample, Critics};
 use crate::data::DataError;
+use crate::rl::agent::{normals, pack, unpack};
+use crate::rl::nets::{self, tensor2, to_vec, Mlp};
+use crate::rl::sac::{squashed_sample, Critics};
 
 /// PEARL's hyperparameters; the defaults are the appendix's Table 3 (and PEARL's code where
 /// the table is silent).

@@ -4,7 +4,7 @@
 //! keeps it near the prior N(0, I); z is drawn with the reparameterisation trick, so the
 //! encoder learns from the losses of whatever is conditioned on z.
 
-use crate::data::nets::softplus;
+use crate::rl::nets::softplus;
 use burn::tensor::backend::Backend;
 use burn::tensor::Tensor;
 

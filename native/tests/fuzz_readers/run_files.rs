@@ -12,10 +12,10 @@
 use std::path::{Path, PathBuf};
 
 use macaw_core::{Adapter, HostBatch};
-use native::data::sac::SacConfig;
-use native::data::td3::Td3Config;
 use native::envs::EnvName;
 use native::pearl::train::PearlTrainConfig;
+use native::rl::sac::SacConfig;
+use native::rl::td3::Td3Config;
 use native::train::read_config_file;
 use native::train::{
     initial_model, kept_logs, write_rows, EvalRow, LogCadence, Preset, StepRow, TrainConfig,

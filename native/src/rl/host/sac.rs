@@ -1,4 +1,4 @@
-//! SAC on the host engine, the algorithm of [`crate::data::sac`] (whose doc gives the
+//! SAC on the host engine, the algorithm of [`crate::rl::sac`] (whose doc gives the
 //! defaults) with the same generator use: per update `n x act` normals for the next actions,
 //! then `n x act` for the actor's reparameterised sample.
 
@@ -10,10 +10,10 @@ use super::{
     adam, adam_bytes, adam_step, by_halves, critic_step, load_adam, load_critics, load_net,
     net_tensors, sum_grads, tensor_bytes, HostCritics,
 };
-use crate::data::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
-use crate::data::nets::widths;
-use crate::data::sac::SacConfig;
-use crate::data::DataError;
+use crate::rl::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
+use crate::rl::nets::widths;
+use crate::rl::sac::SacConfig;
+use crate::rl::RlError;
 use macaw_core::optim::Adam;
 
 const FORMAT: &[u8] = b"macaw-host-sac-1";
@@ -39,7 +39,7 @@ fn softplus(x: f32) -> f32 {
 
 /// From the actor's raw output `[rows, 2 act]` (mean, then log std) and standard normal
 /// noise `[rows, act]`: the action tanh(mu + sigma eps) and its log-density, computed as
-/// [`crate::data::sac::squashed_sample`] computes them.
+/// [`crate::rl::sac::squashed_sample`] computes them.
 pub fn squash(out: &[f32], eps: &[f32], act: usize) -> Squashed {
     let rows = eps.len() / act.max(1);
     let n = rows * act;
@@ -96,7 +96,7 @@ pub struct HostSac {
 }
 
 impl HostSac {
-    /// A fresh agent, drawn from `rng` as [`crate::data::sac::Sac::new`] draws it.
+    /// A fresh agent, drawn from `rng` as [`crate::rl::sac::Sac::new`] draws it.
     pub fn new(obs_dim: usize, act_dim: usize, config: SacConfig, rng: &mut ChaCha8Rng) -> Self {
         let actor = HostMlp::new(&widths(obs_dim, &config.hidden, 2 * act_dim), rng);
         let critics = HostCritics::new(obs_dim, act_dim, &config.hidden, rng);
@@ -228,12 +228,12 @@ impl Agent for HostSac {
         self.updates
     }
 
-    fn save(&self) -> Result<Vec<u8>, DataError> {
+    fn save(&self) -> Result<Vec<u8>, RlError> {
         let scalars = serde_json::to_vec(&Scalars {
             updates: self.updates,
             log_alpha: self.log_alpha,
         })
-        .map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        .map_err(|e| RlError::Checkpoint(e.to_string()))?;
         Ok(pack(&[
             FORMAT,
             &scalars,
@@ -246,18 +246,18 @@ impl Agent for HostSac {
         ]))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), DataError> {
+    fn load(&mut self, bytes: &[u8]) -> Result<(), RlError> {
         let s = unpack(bytes)?;
         if s.len() != 8 || s[0] != FORMAT {
-            return Err(DataError::Checkpoint(
+            return Err(RlError::Checkpoint(
                 "not a host-engine SAC state (a TD3 checkpoint, or one of `--engine tensor`?)"
                     .into(),
             ));
         }
         let sc: Scalars =
-            serde_json::from_slice(s[1]).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+            serde_json::from_slice(s[1]).map_err(|e| RlError::Checkpoint(e.to_string()))?;
         if !sc.log_alpha.is_finite() {
-            return Err(DataError::Checkpoint(
+            return Err(RlError::Checkpoint(
                 "SAC state: log alpha is not finite".into(),
             ));
         }

@@ -10,7 +10,7 @@ use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
 use rand::Rng;
 
-use super::DataError;
+use super::RlError;
 
 /// A ReLU MLP: `widths[0] -> widths[1] -> ... -> widths[last]`, ReLU between layers, none on
 /// the output.
@@ -153,10 +153,10 @@ pub fn to_vec<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
 }
 
 /// A module's parameters (with their ids) as bytes.
-pub fn module_bytes<B: Backend, M: Module<B>>(m: &M) -> Result<Vec<u8>, DataError> {
+pub fn module_bytes<B: Backend, M: Module<B>>(m: &M) -> Result<Vec<u8>, RlError> {
     BinBytesRecorder::<FullPrecisionSettings>::default()
         .record(m.clone().into_record(), ())
-        .map_err(|e| DataError::Checkpoint(format!("recording a network: {e}")))
+        .map_err(|e| RlError::Checkpoint(format!("recording a network: {e}")))
 }
 
 /// Decodes record bytes as [`BinBytesRecorder`] writes them (bincode's standard
@@ -172,7 +172,7 @@ fn decode_record<B: Backend, R: burn::record::Record<B>>(
     what: &str,
     bytes: &[u8],
     device: &B::Device,
-) -> Result<R, DataError> {
+) -> Result<R, RlError> {
     use burn::record::BurnRecord;
     type Item<B, R> = BurnRecord<<R as burn::record::Record<B>>::Item<FullPrecisionSettings>, B>;
     fn with_limit<const LIMIT: usize, T: serde::de::DeserializeOwned>(
@@ -181,7 +181,7 @@ fn decode_record<B: Backend, R: burn::record::Record<B>>(
         let config = bincode::config::standard().with_limit::<LIMIT>();
         bincode::serde::decode_from_slice(bytes, config).map(|(v, _)| v)
     }
-    let corrupt = |why: String| DataError::Checkpoint(format!("{what}: {why}"));
+    let corrupt = |why: String| RlError::Checkpoint(format!("{what}: {why}"));
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let record: Item<B, R> = match bytes.len() {
             n if n <= 1 << 20 => with_limit::<{ 32 << 20 }, _>(bytes),
@@ -217,19 +217,19 @@ pub fn load_module<B: Backend, M: Module<B>>(
     m: M,
     bytes: &[u8],
     device: &B::Device,
-) -> Result<M, DataError> {
+) -> Result<M, RlError> {
     let expected = param_shapes(&m);
     let record: M::Record = decode_record("loading a network", bytes, device)?;
     // burn asserts that a record has as many layers as the module (a panic otherwise).
     let fit = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| m.load_record(record)));
     let Ok(loaded) = fit else {
-        return Err(DataError::Checkpoint(
+        return Err(RlError::Checkpoint(
             "loading a network: it has another structure than this network".into(),
         ));
     };
     let found = param_shapes(&loaded);
     if found != expected {
-        return Err(DataError::Checkpoint(format!(
+        return Err(RlError::Checkpoint(format!(
             "loading a network: its parameters have shapes {found:?}, this network's are \
              {expected:?}"
         )));
@@ -238,17 +238,17 @@ pub fn load_module<B: Backend, M: Module<B>>(
 }
 
 /// Any burn record (an optimiser state) as bytes.
-pub fn record_bytes<B: Backend, R: burn::record::Record<B>>(r: R) -> Result<Vec<u8>, DataError> {
+pub fn record_bytes<B: Backend, R: burn::record::Record<B>>(r: R) -> Result<Vec<u8>, RlError> {
     BinBytesRecorder::<FullPrecisionSettings>::default()
         .record(r, ())
-        .map_err(|e| DataError::Checkpoint(format!("recording optimiser state: {e}")))
+        .map_err(|e| RlError::Checkpoint(format!("recording optimiser state: {e}")))
 }
 
 /// The inverse of [`record_bytes`] (bytes that do not decode are an error).
 pub fn load_record<B: Backend, R: burn::record::Record<B>>(
     bytes: &[u8],
     device: &B::Device,
-) -> Result<R, DataError> {
+) -> Result<R, RlError> {
     decode_record("loading optimiser state", bytes, device)
 }
 

@@ -1,4 +1,4 @@
-//! TD3 on the host engine, the algorithm of [`crate::data::td3`] (whose doc gives the
+//! TD3 on the host engine, the algorithm of [`crate::rl::td3`] (whose doc gives the
 //! defaults) with the same generator use: per update `n x act` normals of the target policy's
 //! smoothing noise.
 
@@ -9,10 +9,10 @@ use super::{
     adam, adam_bytes, adam_step, by_halves, critic_step, load_adam, load_critics, load_net,
     net_tensors, sum_grads, tensor_bytes, HostCritics,
 };
-use crate::data::agent::{pack, unpack, Agent, Minibatch, UpdateStats};
-use crate::data::nets::widths;
-use crate::data::td3::Td3Config;
-use crate::data::DataError;
+use crate::rl::agent::{pack, unpack, Agent, Minibatch, UpdateStats};
+use crate::rl::nets::widths;
+use crate::rl::td3::Td3Config;
+use crate::rl::RlError;
 use macaw_core::optim::Adam;
 
 const FORMAT: &[u8] = b"macaw-host-td3-1";
@@ -37,7 +37,7 @@ pub struct HostTd3 {
 }
 
 impl HostTd3 {
-    /// A fresh agent, drawn from `rng` as [`crate::data::td3::Td3::new`] draws it.
+    /// A fresh agent, drawn from `rng` as [`crate::rl::td3::Td3::new`] draws it.
     pub fn new(obs_dim: usize, act_dim: usize, config: Td3Config, rng: &mut ChaCha8Rng) -> Self {
         let actor = HostMlp::new(&widths(obs_dim, &config.hidden, act_dim), rng);
         let critics = HostCritics::new(obs_dim, act_dim, &config.hidden, rng);
@@ -131,7 +131,7 @@ impl Agent for HostTd3 {
         self.updates
     }
 
-    fn save(&self) -> Result<Vec<u8>, DataError> {
+    fn save(&self) -> Result<Vec<u8>, RlError> {
         Ok(pack(&[
             FORMAT,
             &self.updates.to_le_bytes(),
@@ -144,10 +144,10 @@ impl Agent for HostTd3 {
         ]))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), DataError> {
+    fn load(&mut self, bytes: &[u8]) -> Result<(), RlError> {
         let s = unpack(bytes)?;
         if s.len() != 8 || s[0] != FORMAT || s[1].len() != 8 {
-            return Err(DataError::Checkpoint(
+            return Err(RlError::Checkpoint(
                 "not a host-engine TD3 state (a SAC checkpoint, or one of `--engine tensor`?)"
                     .into(),
             ));

@@ -1,6 +1,6 @@
 //! A ReLU MLP in host memory with its hand-written backward pass: the collectors' actor and
 //! critics. Layer `l` is `theta_l = [W (d_in x d_out, row-major) ; b]`, the layout of burn's
-//! `Linear` in [`crate::data::nets::Mlp`], so both engines start from the same draws.
+//! `Linear` in [`crate::rl::nets::Mlp`], so both engines start from the same draws.
 
 use macaw_core::host::kernels::{affine, fresh_vec, param_grad, times_wt, wide, Real};
 use rand::Rng;
@@ -43,7 +43,7 @@ impl<R> Tape<'_, R> {
 
 impl HostMlp<f32> {
     /// PyTorch's `nn.Linear` initialisation, weights then bias of each layer drawn from
-    /// U(-1/sqrt(fan_in), 1/sqrt(fan_in)) in the order [`crate::data::nets::Mlp::new`] draws
+    /// U(-1/sqrt(fan_in), 1/sqrt(fan_in)) in the order [`crate::rl::nets::Mlp::new`] draws
     /// them.
     pub fn new(widths: &[usize], rng: &mut impl Rng) -> Self {
         let thetas = widths
@@ -143,7 +143,7 @@ impl<R: Real> HostMlp<R> {
     }
 
     /// `self <- (1 - tau) self + tau source`, elementwise (as burn computes it in
-    /// [`crate::data::nets::Mlp::polyak`]: both factors rounded to `R` first).
+    /// [`crate::rl::nets::Mlp::polyak`]: both factors rounded to `R` first).
     pub fn polyak(&mut self, source: &HostMlp<R>, tau: f64) {
         let (keep, take) = (R::from_f64(1.0 - tau), R::from_f64(tau));
         for (t, s) in self.thetas.iter_mut().zip(&source.thetas) {

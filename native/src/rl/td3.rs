@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
 use super::nets::{self, tensor2, to_vec, Mlp};
 use super::sac::Critics;
-use super::DataError;
+use super::RlError;
 
 /// TD3's hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -197,7 +197,7 @@ impl<B: AutodiffBackend> Agent for Td3<B> {
         self.updates
     }
 
-    fn save(&self) -> Result<Vec<u8>, DataError> {
+    fn save(&self) -> Result<Vec<u8>, RlError> {
         let scalars = self.updates.to_le_bytes();
         let actor = nets::module_bytes(&self.actor)?;
         let critics = nets::module_bytes(&self.critics)?;
@@ -208,10 +208,10 @@ impl<B: AutodiffBackend> Agent for Td3<B> {
         Ok(pack(&[&scalars, &actor, &critics, &ta, &tc, &aopt, &copt]))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), DataError> {
+    fn load(&mut self, bytes: &[u8]) -> Result<(), RlError> {
         let s = unpack(bytes)?;
         if s.len() != 7 || s[0].len() != 8 {
-            return Err(DataError::Checkpoint(
+            return Err(RlError::Checkpoint(
                 "not a TD3 state (a SAC checkpoint?)".into(),
             ));
         }

@@ -6,8 +6,8 @@
 //!
 //! Why not burn: at the collectors' sizes (batch 256, 2 x 256 hidden) an update through burn's
 //! autodiff graph costs about twice its multiply-adds on one core, and it cannot share one
-//! update between the cores. The tensor-engine agents ([`crate::data::sac`],
-//! [`crate::data::td3`]) stay as the reference these are tested against (same
+//! update between the cores. The tensor-engine agents ([`crate::rl::sac`],
+//! [`crate::rl::td3`]) stay as the reference these are tested against (same
 //! initialisation draws, same generator use, the same parameters after updates up to f32
 //! rounding: `native/tests/host_agents.rs`) and as `collect --engine tensor`. The speed of
 //! both is measured by `native bench-agents`.
@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use self::mlp::{add_into, concat_cols, HostMlp, Tape};
 use super::agent::Minibatch;
 use super::nets::widths;
-use super::DataError;
+use crate::rl::RlError;
 
 pub use sac::HostSac;
 pub use td3::HostTd3;
@@ -59,7 +59,7 @@ impl CollectorEngine {
 }
 
 /// Twin Q networks on `[obs, act]`, initialised `q1` then `q2` as
-/// [`crate::data::sac::Critics::new`].
+/// [`crate::rl::sac::Critics::new`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct HostCritics {
     /// First critic (the one TD3's actor maximises).
@@ -198,14 +198,10 @@ pub fn tensor_bytes(tensors: &[&[f32]]) -> Vec<u8> {
 }
 
 /// The inverse of [`tensor_bytes`] for tensors of these sizes; the error names `what`.
-pub fn bytes_tensors(
-    bytes: &[u8],
-    sizes: &[usize],
-    what: &str,
-) -> Result<Vec<Vec<f32>>, DataError> {
+pub fn bytes_tensors(bytes: &[u8], sizes: &[usize], what: &str) -> Result<Vec<Vec<f32>>, RlError> {
     let total: usize = sizes.iter().sum();
     if bytes.len() != total * 4 {
-        return Err(DataError::Checkpoint(format!(
+        return Err(RlError::Checkpoint(format!(
             "{what}: {} bytes, expected {} for tensors of sizes {sizes:?}",
             bytes.len(),
             total * 4
@@ -219,7 +215,7 @@ pub fn bytes_tensors(
             .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
             .collect();
         if let Some(i) = t.iter().position(|v| !v.is_finite()) {
-            return Err(DataError::Checkpoint(format!(
+            return Err(RlError::Checkpoint(format!(
                 "{what}: a NaN or infinite value at flat index {}",
                 pos / 4 + i
             )));
@@ -241,14 +237,14 @@ pub fn adam_bytes(opt: &Adam) -> Vec<u8> {
 }
 
 /// Restores [`adam_bytes`] into `opt` (same sizes); second moments must not be negative.
-pub fn load_adam(opt: &mut Adam, bytes: &[u8], what: &str) -> Result<(), DataError> {
+pub fn load_adam(opt: &mut Adam, bytes: &[u8], what: &str) -> Result<(), RlError> {
     let sizes: Vec<usize> = opt.m.iter().map(Vec::len).collect();
     let (step, rest) = bytes
         .split_at_checked(8)
-        .ok_or_else(|| DataError::Checkpoint(format!("{what}: truncated optimiser state")))?;
+        .ok_or_else(|| RlError::Checkpoint(format!("{what}: truncated optimiser state")))?;
     let total: usize = sizes.iter().sum();
     if rest.len() != 8 * total {
-        return Err(DataError::Checkpoint(format!(
+        return Err(RlError::Checkpoint(format!(
             "{what}: optimiser state of {} bytes, expected {}",
             bytes.len(),
             8 + 8 * total
@@ -258,7 +254,7 @@ pub fn load_adam(opt: &mut Adam, bytes: &[u8], what: &str) -> Result<(), DataErr
     let m = bytes_tensors(m, &sizes, what)?;
     let v = bytes_tensors(v, &sizes, what)?;
     if v.iter().flatten().any(|&x| x < 0.0) {
-        return Err(DataError::Checkpoint(format!(
+        return Err(RlError::Checkpoint(format!(
             "{what}: a negative second moment in the optimiser state"
         )));
     }
@@ -269,13 +265,13 @@ pub fn load_adam(opt: &mut Adam, bytes: &[u8], what: &str) -> Result<(), DataErr
 }
 
 /// A network's tensors restored from [`tensor_bytes`].
-pub fn load_net(net: &mut HostMlp<f32>, bytes: &[u8], what: &str) -> Result<(), DataError> {
+pub fn load_net(net: &mut HostMlp<f32>, bytes: &[u8], what: &str) -> Result<(), RlError> {
     net.thetas = bytes_tensors(bytes, &net.sizes(), what)?;
     Ok(())
 }
 
 /// Both critics restored from [`tensor_bytes`] of [`HostCritics::tensors`].
-pub fn load_critics(c: &mut HostCritics, bytes: &[u8], what: &str) -> Result<(), DataError> {
+pub fn load_critics(c: &mut HostCritics, bytes: &[u8], what: &str) -> Result<(), RlError> {
     let all = bytes_tensors(bytes, &c.sizes(), what)?;
     c.set(all);
     Ok(())

@@ -10,11 +10,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::agent::{Agent, Minibatch};
-use super::collect::{Algo, DefaultBackend};
-use super::host::{CollectorEngine, HostSac, HostTd3};
-use super::sac::{Sac, SacConfig};
-use super::td3::{Td3, Td3Config};
+use crate::data::collect::{Algo, DefaultBackend};
+use crate::rl::agent::{Agent, Minibatch};
+use crate::rl::host::{CollectorEngine, HostSac, HostTd3};
+use crate::rl::sac::{Sac, SacConfig};
+use crate::rl::td3::{Td3, Td3Config};
 
 /// One agent on one engine.
 #[derive(Clone, Debug, Serialize)]

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use super::agent::{normals, pack, unpack, Agent, Minibatch, UpdateStats};
 use super::nets::{self, tensor2, to_vec, Mlp};
-use super::DataError;
+use super::RlError;
 
 /// SAC's hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -254,7 +254,7 @@ impl<B: AutodiffBackend> Agent for Sac<B> {
         self.updates
     }
 
-    fn save(&self) -> Result<Vec<u8>, DataError> {
+    fn save(&self) -> Result<Vec<u8>, RlError> {
         let scalars = serde_json::to_vec(&SacScalars {
             updates: self.updates,
             log_alpha: self.log_alpha,
@@ -262,7 +262,7 @@ impl<B: AutodiffBackend> Agent for Sac<B> {
             alpha_m: self.alpha_opt.m[0][0],
             alpha_v: self.alpha_opt.v[0][0],
         })
-        .map_err(|e| DataError::Checkpoint(e.to_string()))?;
+        .map_err(|e| RlError::Checkpoint(e.to_string()))?;
         let actor = nets::module_bytes(&self.actor)?;
         let critics = nets::module_bytes(&self.critics)?;
         let target = nets::module_bytes(&self.target)?;
@@ -271,16 +271,16 @@ impl<B: AutodiffBackend> Agent for Sac<B> {
         Ok(pack(&[&scalars, &actor, &critics, &target, &aopt, &copt]))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), DataError> {
+    fn load(&mut self, bytes: &[u8]) -> Result<(), RlError> {
         let s = unpack(bytes)?;
         if s.len() != 6 {
-            return Err(DataError::Checkpoint(format!(
+            return Err(RlError::Checkpoint(format!(
                 "SAC state has {} sections, expected 6 (a TD3 checkpoint?)",
                 s.len()
             )));
         }
         let sc: SacScalars =
-            serde_json::from_slice(s[0]).map_err(|e| DataError::Checkpoint(e.to_string()))?;
+            serde_json::from_slice(s[0]).map_err(|e| RlError::Checkpoint(e.to_string()))?;
         let dev = self.device.clone();
         self.actor = nets::load_module(self.actor.clone(), s[1], &dev)?;
         self.critics = nets::load_module(self.critics.clone(), s[2], &dev)?;

@@ -2,7 +2,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use super::DataError;
+use super::RlError;
 
 /// A minibatch of transitions in host memory, row-major.
 #[derive(Clone, Debug, Default)]
@@ -42,9 +42,9 @@ pub trait Agent: Send {
     /// Gradient updates done so far.
     fn updates(&self) -> u64;
     /// The whole state: networks, target networks, optimiser moments, entropy coefficient.
-    fn save(&self) -> Result<Vec<u8>, DataError>;
+    fn save(&self) -> Result<Vec<u8>, RlError>;
     /// Restores a state written by [`Agent::save`] of an agent with the same configuration.
-    fn load(&mut self, bytes: &[u8]) -> Result<(), DataError>;
+    fn load(&mut self, bytes: &[u8]) -> Result<(), RlError>;
 }
 
 /// Concatenates byte sections with u64 length prefixes.
@@ -59,10 +59,10 @@ pub fn pack(sections: &[&[u8]]) -> Vec<u8> {
 }
 
 /// The inverse of [`pack`].
-pub fn unpack(bytes: &[u8]) -> Result<Vec<&[u8]>, DataError> {
-    let bad = || DataError::Checkpoint("truncated or corrupt agent state".into());
+pub fn unpack(bytes: &[u8]) -> Result<Vec<&[u8]>, RlError> {
+    let bad = || RlError::Checkpoint("truncated or corrupt agent state".into());
     let mut pos = 0usize;
-    let read_u64 = |pos: &mut usize| -> Result<u64, DataError> {
+    let read_u64 = |pos: &mut usize| -> Result<u64, RlError> {
         let b = bytes.get(*pos..*pos + 8).ok_or_else(bad)?;
         *pos += 8;
         Ok(u64::from_le_bytes(b.try_into().expect("8 bytes")))
