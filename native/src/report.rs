@@ -24,8 +24,8 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::plot::{band_chart, line_chart, Band, Series};
+use crate::tools::CurveRow;
 use crate::train::eval::EvalResult;
-use crate::train::tools::CurveRow;
 use crate::train::{read_rows, EvalRow};
 
 /// The line after which the README's generated results table starts.

@@ -5,7 +5,7 @@
 //! of both engines (`pearl::engine::Learner::load`), collector checkpoints (`RunState::load_checkpoint`), rollout JSON
 //! (`record::Rollout::load`), Omniglot archives and PNGs (`fewshot::load_omniglot`), the
 //! Meta-World worker protocol's frames (`read_response`, `f64s`, `u32s`) and conformance
-//! batch files (`train::tools::check_conformance_batch`, then the core's computation), and
+//! batch files (`tools::check_conformance_batch`, then the core's computation), and
 //! in `fuzz_readers/run_files.rs` a run folder's `config.json` and CSV logs.
 //!
 //! Each reader must return `Ok` or a typed error, never panic, abort or ask for a huge
@@ -44,7 +44,7 @@ use native::rl::agent::{pack, unpack, Agent};
 use native::rl::host::{CollectorEngine, HostSac, HostTd3};
 use native::rl::sac::{Sac, SacConfig};
 use native::rl::td3::{Td3, Td3Config};
-use native::train::tools::check_conformance_batch;
+use native::tools::check_conformance_batch;
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use native::data::format::task_path;
 use native::envs::{self, EnvName};
 use native::mujoco::default_models_dir;
+use native::tools;
 use native::train::{self, Preset, TrainConfig, Variant};
 use support::tiny_run::{make_data, tiny_config, tmp};
 
@@ -183,7 +184,7 @@ fn multitask_baseline_trains_resumes_and_evaluates() {
         json: true,
         seed: 0,
     };
-    train::tools::eval_command(&models, &args).unwrap();
+    tools::eval_command(&models, &args).unwrap();
 }
 
 #[test]
@@ -250,7 +251,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     let exported_run = train::export_run(&run_dir, Some(&export), false).unwrap();
     assert_eq!(exported_run.dir, export);
     assert_eq!(exported_run.step, cfg.steps);
-    let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
+    let exported = tools::read_model(&export.join("model.safetensors")).unwrap();
     assert_eq!(exported.params.to_host(), out.model.params.to_host());
 
     // eval --out writes the pair of rollouts the demos read.
@@ -270,7 +271,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         json: true,
         seed: 0,
     };
-    train::tools::eval_command(&models, &args).unwrap();
+    tools::eval_command(&models, &args).unwrap();
     for t in [2, 3] {
         for kind in ["adapted", "unadapted"] {
             let r = native::record::Rollout::load(
@@ -283,25 +284,19 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
         }
     }
     // A second eval into the same folder keeps the first's rollouts unless forced.
-    let err = format!(
-        "{:#}",
-        train::tools::eval_command(&models, &args).unwrap_err()
-    );
+    let err = format!("{:#}", tools::eval_command(&models, &args).unwrap_err());
     assert!(err.contains("already exists: pass --force"), "{err}");
     let forced = native::cli::eval::EvalArgs {
         force: true,
         ..args.clone()
     };
-    train::tools::eval_command(&models, &forced).unwrap();
+    tools::eval_command(&models, &forced).unwrap();
     // Errors name the problem.
     let bad = native::cli::eval::EvalArgs {
         model: Some(data.join("cheetah-vel/task-0.safetensors")),
         ..args.clone()
     };
-    let err = format!(
-        "{:#}",
-        train::tools::eval_command(&models, &bad).unwrap_err()
-    );
+    let err = format!("{:#}", tools::eval_command(&models, &bad).unwrap_err());
     assert!(err.contains("not a usable model file"), "{err}");
     let wrong_env = native::cli::eval::EvalArgs {
         env: Some("ant-dir".into()),
@@ -309,7 +304,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     };
     let err = format!(
         "{:#}",
-        train::tools::eval_command(&models, &wrong_env).unwrap_err()
+        tools::eval_command(&models, &wrong_env).unwrap_err()
     );
     assert!(err.contains("ant-dir"), "{err}");
 

@@ -412,7 +412,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         procedure: Default::default(),
         ablation: Default::default(),
     };
-    let err = native::train::tools::finetune_command(&models, &args).unwrap_err();
+    let err = native::tools::finetune_command(&models, &args).unwrap_err();
     assert!(
         format!("{err:#}").contains("trained on cheetah-vel"),
         "{err:#}"
@@ -423,7 +423,7 @@ fn pearl_train_run_folder_resume_and_fine_tuning() {
         procedure: native::train::finetune::Procedure::Authors,
         ..args
     };
-    let err = native::train::tools::finetune_command(&models, &authors).unwrap_err();
+    let err = native::tools::finetune_command(&models, &authors).unwrap_err();
     assert!(format!("{err:#}").contains("--procedure"), "{err:#}");
     // A corrupt checkpoint is an error that says what it is.
     let ckpt = std::fs::read(checkpoint_path(&full_dir)).unwrap();

@@ -1,5 +1,5 @@
 //! `native conformance`: the core's cross-check entry point on files, the meta-gradient and
-//! adapted parameters of a model on a batch file ([`crate::train::tools`]).
+//! adapted parameters of a model on a batch file ([`crate::tools`]).
 
 use std::path::PathBuf;
 
@@ -25,5 +25,5 @@ pub struct ConformanceArgs {
 
 /// `native conformance`.
 pub fn run(a: &ConformanceArgs) -> Result<()> {
-    crate::train::tools::conformance_command(a)
+    crate::tools::conformance_command(a)
 }

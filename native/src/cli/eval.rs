@@ -1,5 +1,5 @@
 //! `native eval`: the evaluation protocol on a model (adapt on offline data, roll out),
-//! optionally with the rollouts recorded for the demos ([`crate::train::tools`]).
+//! optionally with the rollouts recorded for the demos ([`crate::tools`]).
 
 use std::path::{Path, PathBuf};
 
@@ -62,5 +62,5 @@ pub struct EvalArgs {
 
 /// `native eval`.
 pub fn run(models_dir: &Path, a: &EvalArgs) -> Result<()> {
-    crate::train::tools::eval_command(models_dir, a)
+    crate::tools::eval_command(models_dir, a)
 }

@@ -1,5 +1,5 @@
 //! `native finetune`: online fine-tuning after offline adaptation (appendix D.4, Table 2)
-//! of a MACAW model or a PEARL checkpoint ([`crate::train::tools`]).
+//! of a MACAW model or a PEARL checkpoint ([`crate::tools`]).
 
 use std::path::{Path, PathBuf};
 
@@ -95,5 +95,5 @@ pub enum FinetuneAlgo {
 
 /// `native finetune`.
 pub fn run(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
-    crate::train::tools::finetune_command(models_dir, a)
+    crate::tools::finetune_command(models_dir, a)
 }

@@ -20,8 +20,8 @@
 //! offline data of a run's tasks (`buffers`), the run folder (`run_folder`), the CSV logs
 //! (`logs`), the curves (`plots`), the progress bar (`progress`), the loop (`runner`) and the
 //! export (`export`); beside them the learners ([`learner`]), evaluation ([`eval`]), online
-//! fine-tuning ([`finetune`]), data-parallel peers ([`peers`]) and the commands around a
-//! trained model ([`tools`]).
+//! fine-tuning ([`finetune`]) and data-parallel peers ([`peers`]). The commands around a
+//! trained model are [`crate::tools`].
 
 mod buffers;
 mod config;
@@ -35,7 +35,6 @@ mod plots;
 mod progress;
 mod run_folder;
 mod runner;
-pub mod tools;
 
 pub use buffers::{load_buffers, load_split_buffers, load_task_data};
 pub use config::{

@@ -11,7 +11,7 @@ use macaw_tests::{tiny_export, tiny_run};
 use macaw_web::{batch_file, MacawPolicy};
 use native::cli::conformance::ConformanceArgs;
 use native::envs::EnvName;
-use native::train::tools;
+use native::tools;
 
 /// How closely the conformance output's adapted policy must act like the web package's
 /// adaptation: the output comes from the tensor engine, the web package adapts with the host

@@ -10,7 +10,8 @@ use macaw_core::TaskBuffer;
 use macaw_tests::tiny_export;
 use macaw_web::MacawPolicy;
 use native::envs::{self, EnvName};
-use native::train::{eval, tools};
+use native::tools;
+use native::train::eval;
 
 /// Rolls one episode of `task` out with native's actor and asks both policies for an action
 /// at every observation: they must give the same numbers, since both run the core's actor on

@@ -1,7 +1,9 @@
 //! The commands around a trained model: `eval` (the protocol on any task set, with rollouts
 //! recorded for the demos), `conformance` (the core's cross-check entry point on files) and
-//! `finetune` (online fine-tuning after offline adaptation, appendix D.4). `export` is
-//! [`super::export_run`].
+//! `finetune` (online fine-tuning after offline adaptation, appendix D.4, of a MACAW model
+//! ([`crate::train::finetune`]) or a PEARL checkpoint ([`crate::pearl::finetune`])). They sit
+//! above both [`crate::train`] and [`crate::pearl`], so neither imports the other's commands.
+//! `export` is [`crate::train::export_run`].
 
 use std::path::{Path, PathBuf};
 
@@ -11,14 +13,14 @@ use macaw_core::batch::read_batch_file;
 use macaw_core::tensor_file::TensorFile;
 use macaw_core::{model_file, Cpu, MacawModel};
 
-use super::eval::{self, EvalOptions};
-use super::finetune::{fine_tune_tasks, FineTuneOnline};
-use super::load_buffers;
 use crate::cli::conformance::ConformanceArgs;
 use crate::cli::eval::EvalArgs;
 use crate::cli::finetune::{FinetuneAlgo, FinetuneArgs};
 use crate::data::format::write_atomic;
 use crate::envs::EnvName;
+use crate::train::eval::{self, EvalOptions};
+use crate::train::finetune::{self as macaw_finetune, fine_tune_tasks, FineTuneOnline};
+use crate::train::load_buffers;
 
 /// Reads a model file with a message that names it.
 pub fn read_model(path: &Path) -> Result<MacawModel<Cpu>> {
@@ -177,7 +179,7 @@ pub fn eval_command(models_dir: &Path, a: &EvalArgs) -> Result<()> {
             (buffers, 1)
         }
         None => {
-            let data = super::load_task_data(&a.data, env, &sources)
+            let data = crate::train::load_task_data(&a.data, env, &sources)
                 .context("adaptation data (or pass --batches)")?
                 .into_iter()
                 .map(|d| match a.adapt_window {
@@ -340,7 +342,7 @@ fn pearl_env(checkpoint: &Path, asked: Option<&str>) -> Result<EnvName> {
 
 /// `native finetune`.
 pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
-    if a.procedure != super::finetune::Procedure::Appendix && a.algo == FinetuneAlgo::Pearl {
+    if a.procedure != macaw_finetune::Procedure::Appendix && a.algo == FinetuneAlgo::Pearl {
         bail!("--procedure chooses MACAW's fine-tuning; PEARL+FT has one procedure (leave it out)");
     }
     let ab = &a.ablation;
@@ -356,7 +358,7 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
              --offline-in-pool ablate MACAW's fine-tuning; PEARL+FT takes none of them"
         );
     }
-    if ab.policy_steps.is_some() && a.procedure != super::finetune::Procedure::Authors {
+    if ab.policy_steps.is_some() && a.procedure != macaw_finetune::Procedure::Authors {
         bail!(
             "--policy-steps counts the authors' separate policy steps; the appendix's procedure \
              steps both networks together (--grad-steps)"
@@ -447,7 +449,7 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
         report_at: report_at.clone(),
         eval_rollouts: a.eval_rollouts,
         seed: a.seed,
-        ablation: super::finetune::Ablation {
+        ablation: macaw_finetune::Ablation {
             value_lr: ab.value_lr,
             policy_lr: ab.policy_lr,
             policy_steps: ab.policy_steps,
@@ -468,8 +470,8 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     eprintln!(
         "fine-tuning procedure: {}",
         match settings.procedure {
-            super::finetune::Procedure::Appendix => "appendix (the paper's D.4)",
-            super::finetune::Procedure::Authors => "authors (the authors' code)",
+            macaw_finetune::Procedure::Appendix => "appendix (the paper's D.4)",
+            macaw_finetune::Procedure::Authors => "authors (the authors' code)",
         }
     );
     let curves = match &learner {
@@ -506,7 +508,7 @@ pub fn finetune_command(models_dir: &Path, a: &FinetuneArgs) -> Result<()> {
     }
     println!();
     if let Some(out) = &a.out {
-        super::write_rows(out, &rows)?;
+        crate::train::write_rows(out, &rows)?;
     }
     Ok(())
 }
