@@ -1,6 +1,6 @@
 """PyTorch TD3 and SAC updates at the collectors' sizes, timed for `native bench-agents --torch`.
 
-Written from the algorithms as native/src/data/td3.rs and sac.rs describe them (2 x 256 ReLU
+Written from the algorithms as native/src/rl/td3.rs and sac.rs describe them (2 x 256 ReLU
 MLPs, Adam 3e-4, twin critics, batch 256; TD3's actor every 2nd update; SAC with automatic
 entropy tuning), in the usual PyTorch style: autograd, torch.optim.Adam, no torch.compile.
 Prints one JSON object: {"threads": T, "rows": [{"algo", "ms_per_update", "updates_per_s"}]}

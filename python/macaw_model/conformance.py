@@ -1,6 +1,6 @@
 """Adapted policies through the native conformance command.
 
-``native conformance --model M --batch B --out O`` (``native/src/train/tools.rs``, computed
+``native conformance --model M --batch B --out O`` (``native/src/tools.rs``, computed
 by ``core/src/conformance.rs``) adapts the model on every task of a batch file with one
 value step then one policy step (``macaw_core::adapt::adapt``, second order, the head
 adapted too) and writes a safetensors file with, among others,
