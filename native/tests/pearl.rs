@@ -499,6 +499,82 @@ fn bad_configurations_and_folders_are_errors() {
     assert!(err.to_string().contains("another kind of run"), "{err}");
 }
 
+/// The library's PEARL+FT refuses, naming it, every setting of MACAW's fine-tuning it does not
+/// have, before it reads the checkpoint (so an empty one serves here).
+#[test]
+fn pearl_fine_tuning_names_the_settings_it_does_not_support() {
+    use native::train::finetune::{Ablation, FineTuneOnline, Procedure};
+    let models = native::mujoco::default_models_dir();
+    let refused = |settings: FineTuneOnline| {
+        let err = native::pearl::finetune::fine_tune_tasks(
+            native::envs::EnvName::CheetahVel,
+            &models,
+            &[],
+            &[],
+            &[],
+            &settings,
+        )
+        .expect_err("an unsupported setting must be refused");
+        format!("{err:#}")
+    };
+    let ablated = |ablation: Ablation| FineTuneOnline {
+        ablation,
+        ..Default::default()
+    };
+    let cases = [
+        (
+            ablated(Ablation {
+                value_lr: Some(1e-4),
+                ..Default::default()
+            }),
+            "ablation.value_lr",
+        ),
+        (
+            ablated(Ablation {
+                policy_lr: Some(1e-4),
+                ..Default::default()
+            }),
+            "ablation.policy_lr",
+        ),
+        (
+            ablated(Ablation {
+                policy_steps: Some(3),
+                ..Default::default()
+            }),
+            "ablation.policy_steps",
+        ),
+        (
+            ablated(Ablation {
+                offline_in_pool: Some(false),
+                ..Default::default()
+            }),
+            "ablation.offline_in_pool",
+        ),
+        (
+            FineTuneOnline {
+                procedure: Procedure::Authors,
+                ..Default::default()
+            },
+            "procedure",
+        ),
+    ];
+    for (settings, name) in cases {
+        let err = refused(settings);
+        assert!(
+            err.contains(&format!("does not support the setting `{name}`")),
+            "{name}: {err}"
+        );
+    }
+    // The settings both fine-tunings have pass the check (the empty checkpoint is then the
+    // error).
+    let both = FineTuneOnline {
+        grad_steps: 3,
+        warmup_trajectories: 1,
+        ..Default::default()
+    };
+    assert!(native::pearl::finetune::check_settings(&both).is_ok());
+}
+
 /// Relative distance of `host` from `tensor`: ||host - tensor|| / ||tensor - start||, how far
 /// the engines drifted apart against how far the tensor engine's updates moved.
 fn relative_gap(start: &[f32], tensor: &[f32], host: &[f32]) -> f64 {

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use burn::tensor::Tensor;
 use indicatif::ProgressBar;
 use macaw_core::batch::TaskBuffer;
@@ -27,7 +27,8 @@ use crate::rl::agent::normals;
 use crate::rl::nets::{tensor2, to_vec, Mlp};
 use crate::rl::sac::squashed_sample;
 use crate::train::finetune::{
-    episode, offline_start, online_loop, over_tasks, FineTuneOnline, OnlineLearner, TaskCurve,
+    episode, offline_start, online_loop, over_tasks, FineTuneOnline, OnlineLearner, Procedure,
+    TaskCurve,
 };
 
 /// Up to `n` transitions of `buf` for a context: all of them when there are no more than
@@ -108,8 +109,45 @@ impl OnlineLearner for PearlOnline {
     }
 }
 
+/// Refuses the settings of [`FineTuneOnline`] that only MACAW's fine-tuning has, naming the
+/// first one set: PEARL+FT has one procedure (the appendix's loop above) and no ablation.
+/// `grad_steps`, `warmup_trajectories`, `batch_size`, `offline_batch`, `eval_rollouts`,
+/// `report_at` and `seed` apply to both.
+pub fn check_settings(settings: &FineTuneOnline) -> Result<()> {
+    if settings.procedure != Procedure::Appendix {
+        bail!(
+            "PEARL+FT does not support the setting `procedure` ({:?}, --procedure): it has one \
+             procedure, the appendix's",
+            settings.procedure
+        );
+    }
+    let ab = &settings.ablation;
+    for (name, flag, set) in [
+        ("ablation.value_lr", "--value-lr", ab.value_lr.is_some()),
+        ("ablation.policy_lr", "--policy-lr", ab.policy_lr.is_some()),
+        (
+            "ablation.policy_steps",
+            "--policy-steps",
+            ab.policy_steps.is_some(),
+        ),
+        (
+            "ablation.offline_in_pool",
+            "--offline-in-pool",
+            ab.offline_in_pool.is_some(),
+        ),
+    ] {
+        if set {
+            bail!(
+                "PEARL+FT does not support the setting `{name}` ({flag}): it ablates MACAW's \
+                 fine-tuning only"
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Fine-tunes the PEARL learner saved in `checkpoint` online on one task, starting from its
-/// offline buffer.
+/// offline buffer. Settings PEARL+FT does not have are an error ([`check_settings`]).
 pub fn fine_tune_task(
     env_name: EnvName,
     models_dir: &Path,
@@ -119,6 +157,7 @@ pub fn fine_tune_task(
     settings: &FineTuneOnline,
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
+    check_settings(settings)?;
     let (initial, mut std_rng) = offline_start(offline, task, settings)?;
     let learner = Learner::load(checkpoint).context("loading the PEARL checkpoint")?;
     let spec = learner.spec();
@@ -146,7 +185,7 @@ pub fn fine_tune_task(
 }
 
 /// Fine-tunes on every task and returns the curves; one progress bar over all environment
-/// steps.
+/// steps. Settings PEARL+FT does not have are an error ([`check_settings`]).
 pub fn fine_tune_tasks(
     env_name: EnvName,
     models_dir: &Path,
@@ -155,6 +194,7 @@ pub fn fine_tune_tasks(
     buffers: &[TaskBuffer],
     settings: &FineTuneOnline,
 ) -> Result<Vec<TaskCurve>> {
+    check_settings(settings)?;
     over_tasks(tasks, buffers, settings, |task, buf, bar| {
         fine_tune_task(env_name, models_dir, checkpoint, task, buf, settings, bar)
     })
