@@ -391,8 +391,8 @@ fn sac_collection_through_a_worker_resumes_exactly() {
     use native::data::collect::{
         self, Algo, DefaultBackend, Mode, RunConfig, RunOptions, RunState,
     };
-    use native::data::collect_env::MetaWorldEpisodes;
     use native::data::read_task_data;
+    use native::envs::metaworld::episodes::MetaWorldEpisodes;
     use native::envs::{EnvName, TaskParams};
 
     let mut c = RunConfig::new(

@@ -1,6 +1,6 @@
 //! The collector: trains an RL agent from scratch and keeps its whole replay history, in
 //! order, as the offline data of each task (MACAW appendix D.2), on a MuJoCo family or on
-//! Meta-World through one Python worker ([`super::collect_env`]).
+//! Meta-World through one Python worker ([`crate::envs::episodes`]).
 //!
 //! Two modes:
 //! - **per-task** (the paper): one agent per task, trained on that task alone; its replay
@@ -36,10 +36,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::collect_env::{self, CollectEnv, Episode};
 use super::durable::{self, DirLock};
 use super::format::{self, write_atomic, DataMeta, TaskData, MAX_EXACT};
 use super::DataError;
+use crate::envs::episodes::{self, Episode, TaskEpisodes};
 use crate::envs::{EnvName, TaskParams};
 use crate::rl::agent::{pack, unpack, Agent, Minibatch};
 use crate::rl::host::{CollectorEngine, HostSac, HostTd3};
@@ -399,7 +399,7 @@ pub struct RunStats {
 
 impl<B: AutodiffBackend> RunState<B> {
     /// A fresh run.
-    pub fn new(config: RunConfig, env: &dyn CollectEnv) -> Result<Self, DataError> {
+    pub fn new(config: RunConfig, env: &dyn TaskEpisodes) -> Result<Self, DataError> {
         config.check()?;
         let task_params: Vec<TaskParams> = config
             .tasks
@@ -504,7 +504,7 @@ impl<B: AutodiffBackend> RunState<B> {
     }
 
     /// Collects one episode (with the updates that go with its steps).
-    pub fn run_episode(&mut self, env: &mut dyn CollectEnv) -> Result<Progress, DataError> {
+    pub fn run_episode(&mut self, env: &mut dyn TaskEpisodes) -> Result<Progress, DataError> {
         let slot = self.next_slot();
         let task = self.config.tasks[slot];
         let seed = reset_seed(self.config.seed, task, self.episodes_done);
@@ -571,7 +571,7 @@ impl<B: AutodiffBackend> RunState<B> {
     /// seeds apart from the collection's; the run's generator is not touched).
     pub fn evaluate(
         &self,
-        env: &mut dyn CollectEnv,
+        env: &mut dyn TaskEpisodes,
         slot: usize,
         episodes: u64,
     ) -> Result<f64, DataError> {
@@ -783,10 +783,10 @@ pub fn run<B: AutodiffBackend>(
     out: &Path,
     mut opts: RunOptions,
 ) -> Result<RunOutput, DataError> {
-    let mut env = collect_env::make(config.env, models_dir, config.tasks[0])?;
+    let mut env = episodes::make(config.env, models_dir, config.tasks[0])?;
     let mut eval_env = match opts.eval_every {
         0 => None,
-        _ => Some(collect_env::make(config.env, models_dir, config.tasks[0])?),
+        _ => Some(episodes::make(config.env, models_dir, config.tasks[0])?),
     };
     let ckpt = checkpoint_path(out, &config);
     let lock = DirLock::acquire(

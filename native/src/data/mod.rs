@@ -4,7 +4,6 @@
 //! See native/README.md, section "Offline data", for the commands, budgets and measurements.
 
 pub mod collect;
-pub mod collect_env;
 pub mod commands;
 pub mod durable;
 pub mod expert;

@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::format::TaskData;
-use crate::envs::{self, EnvName, EPISODE_LEN};
+use crate::envs::{self, EnvName, Family, EPISODE_LEN};
 use crate::record::{record_episode, SimplePolicy};
 
 /// Random-action episodes averaged for [`TaskQuality::random`] unless asked otherwise.
@@ -77,10 +77,10 @@ pub fn task_quality(
         )
     })?;
     let env: EnvName = data.meta.env.parse()?;
-    let random = if env.is_mujoco() {
-        Some(random_return(models_dir, env, data.meta.task, episodes)?)
-    } else {
-        None
+    // A random-action return needs an environment of its own: the MuJoCo families'.
+    let random = match env.family() {
+        Family::Mujoco => Some(random_return(models_dir, env, data.meta.task, episodes)?),
+        Family::MetaWorld => None,
     };
     Ok(TaskQuality {
         env: data.meta.env.clone(),

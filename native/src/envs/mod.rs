@@ -14,6 +14,7 @@
 
 pub mod ant;
 pub mod cheetah;
+pub mod episodes;
 pub mod metaworld;
 pub mod walker;
 
@@ -48,6 +49,16 @@ pub enum EnvName {
     MetaWorldMl45,
 }
 
+/// How a family's environments run; the places that differ between the two
+/// ([`episodes::make`], evaluation) match on it rather than on a family's name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Family {
+    /// Simulated here on MuJoCo ([`make`] builds them).
+    Mujoco,
+    /// Stepped by Python workers ([`metaworld`]).
+    MetaWorld,
+}
+
 impl EnvName {
     /// Every family.
     pub const ALL: [EnvName; 6] = [
@@ -68,9 +79,12 @@ impl EnvName {
         EnvName::WalkerParams,
     ];
 
-    /// Whether [`make`] builds this family (everything but Meta-World).
-    pub fn is_mujoco(self) -> bool {
-        self != EnvName::MetaWorldMl45
+    /// How this family's environments run.
+    pub fn family(self) -> Family {
+        match self {
+            EnvName::MetaWorldMl45 => Family::MetaWorld,
+            _ => Family::Mujoco,
+        }
     }
 
     /// Steps per episode: [`EPISODE_LEN`], Meta-World's 150.
@@ -285,6 +299,8 @@ pub enum EnvError {
     Batch(String),
     #[error(transparent)]
     Mujoco(#[from] MujocoError),
+    #[error(transparent)]
+    MetaWorld(#[from] metaworld::MetaWorldError),
     #[error(
         "{0} is not simulated here on MuJoCo: its environments run in Python workers \
          (native::envs::metaworld)"
@@ -404,7 +420,7 @@ pub(crate) fn sum_sq(a: &[f32]) -> f64 {
 
 /// Loads a family's model from `models_dir` and makes an environment on `task`.
 pub fn make(name: EnvName, models_dir: &Path, task: usize) -> Result<Box<dyn Env>, EnvError> {
-    if !name.is_mujoco() {
+    if name.family() != Family::Mujoco {
         return Err(EnvError::NotMujoco(name));
     }
     name.check_task(task)?;

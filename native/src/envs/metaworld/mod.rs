@@ -15,6 +15,7 @@
 //! the current release's (v3) rewards, which lie in [0, 10] per step.
 
 pub mod bench;
+pub mod episodes;
 pub mod pool;
 pub mod protocol;
 
