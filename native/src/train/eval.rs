@@ -12,7 +12,7 @@ use macaw_core::batch::TaskBuffer;
 use macaw_core::{Actor, Adapter, Cpu, MacawModel};
 use rand::SeedableRng;
 
-use crate::envs::{self, EnvName};
+use crate::envs::{self, EnvName, Family};
 use crate::record::{Recorder, Rollout};
 
 /// Returns of one evaluation.
@@ -187,7 +187,7 @@ pub fn evaluate_with(
         buffers.len()
     );
     anyhow::ensure!(opts.rollouts > 0, "at least one rollout per task");
-    if env == EnvName::MetaWorldMl45 {
+    if env.family() == Family::MetaWorld {
         anyhow::ensure!(!opts.record, "recording rollouts needs a MuJoCo family");
         return Ok((
             evaluate_metaworld(policy, tasks, buffers, opts)?,
@@ -255,7 +255,8 @@ fn evaluate_metaworld(
     buffers: &[TaskBuffer],
     opts: EvalOptions,
 ) -> Result<EvalResult> {
-    use crate::envs::metaworld::{EpisodeStart, MetaWorld, MetaWorldStep, PoolConfig, OBS_DIM};
+    use crate::envs::metaworld::evaluation::evaluation_round;
+    use crate::envs::metaworld::{MetaWorld, PoolConfig};
     let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
     // The draws in the order of evaluate_with: task by task, rollout by rollout.
     let mut draws = Vec::with_capacity(tasks.len());
@@ -269,24 +270,16 @@ fn evaluate_metaworld(
     }
     let mut pool = MetaWorld::start(&PoolConfig::new(tasks.len()))?;
     let n = tasks.len();
-    let (mut returns, mut successes) = (vec![[0.0f64; 2]; n], vec![[0.0f64; 2]; n]);
-    let mut out = MetaWorldStep::default();
-    let act_dim = crate::envs::metaworld::ACT_DIM;
-    let mut actions = vec![0.0f32; n * act_dim];
-    let mut obs = vec![0.0f32; OBS_DIM];
+    // Indexed [kind][task]: kind 0 the adapted policy, 1 the unadapted one.
+    let (mut returns, mut successes) = (
+        [vec![0.0f64; n], vec![0.0f64; n]],
+        [vec![0.0f64; n], vec![0.0f64; n]],
+    );
     // By rollout, then task.
     let rounds: Vec<Vec<&Vec<usize>>> = (0..opts.rollouts)
         .map(|r| draws.iter().map(|d| &d[r]).collect())
         .collect();
     for (r, round) in rounds.iter().enumerate() {
-        let starts: Vec<EpisodeStart> = tasks
-            .iter()
-            .map(|&task| EpisodeStart {
-                task,
-                setup: pool.held_out_setup(r),
-                seed: opts.seed.wrapping_add(r as u64),
-            })
-            .collect();
         for (kind, adapted) in [(0, true), (1, false)] {
             let mut actors = Vec::with_capacity(n);
             for (i, &task) in tasks.iter().enumerate() {
@@ -298,29 +291,23 @@ fn evaluate_metaworld(
                     policy.unadapted()?
                 });
             }
-            pool.reset(&starts, &mut out)?;
-            let mut succeeded = vec![false; n];
-            while !out.truncated {
-                for (i, actor) in actors.iter_mut().enumerate() {
-                    out.obs_f32(i, &mut obs);
-                    let a = &mut actions[i * act_dim..][..act_dim];
-                    actor.act_into(&obs, a)?;
-                    a.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
-                }
-                pool.step(&actions, &mut out)?;
-                for i in 0..n {
-                    returns[i][kind] += out.rewards[i];
-                    succeeded[i] |= out.success[i];
-                }
-            }
+            let seed = opts.seed.wrapping_add(r as u64);
+            let succeeded = evaluation_round(
+                &mut pool,
+                tasks,
+                r,
+                seed,
+                &mut returns[kind],
+                |i, obs, a| actors[i].act_into(obs, a).map_err(anyhow::Error::from),
+            )?;
             for i in 0..n {
-                successes[i][kind] += f64::from(u8::from(succeeded[i]));
+                successes[kind][i] += f64::from(u8::from(succeeded[i]));
             }
         }
     }
     pool.close()?;
-    let per_task = |v: &[[f64; 2]], kind: usize| -> Vec<f64> {
-        v.iter().map(|x| x[kind] / opts.rollouts as f64).collect()
+    let per_task = |v: &[Vec<f64>; 2], kind: usize| -> Vec<f64> {
+        v[kind].iter().map(|x| x / opts.rollouts as f64).collect()
     };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let (ad, un) = (per_task(&returns, 0), per_task(&returns, 1));

@@ -16,6 +16,7 @@
 
 pub mod bench;
 pub mod episodes;
+pub mod evaluation;
 pub mod pool;
 pub mod protocol;
 
