@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use native::data::format::task_path;
 use native::envs::{self, EnvName};
 use native::mujoco::default_models_dir;
+use native::tools;
 use native::train::{self, Preset, TrainConfig, Variant};
 use support::tiny_run::{make_data, tiny_config, tmp};
 
@@ -250,7 +251,7 @@ fn eval_records_rollouts_export_and_finetune_report_returns() {
     let exported_run = train::export_run(&run_dir, Some(&export), false).unwrap();
     assert_eq!(exported_run.dir, export);
     assert_eq!(exported_run.step, cfg.steps);
-    let exported = train::tools::read_model(&export.join("model.safetensors")).unwrap();
+    let exported = tools::read_model(&export.join("model.safetensors")).unwrap();
     assert_eq!(exported.params.to_host(), out.model.params.to_host());
 
     // eval --out writes the pair of rollouts the demos read.

@@ -8,7 +8,7 @@ use clap::Args;
 use macaw_core::Cpu;
 
 use crate::data::format::write_atomic;
-use crate::train::tools::{check_conformance_batch, read_model};
+use crate::tools::{check_conformance_batch, read_model};
 
 /// Arguments of `native conformance`.
 #[derive(Args, Debug, Clone)]

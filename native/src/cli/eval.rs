@@ -10,8 +10,8 @@ use macaw_core::batch::read_batch_file;
 use macaw_core::tensor_file::TensorFile;
 
 use super::values::env_name_parser;
+use crate::tools::{chosen_model, default_tasks, model_env, read_model, recording_path};
 use crate::train::eval::{self, EvalOptions};
-use crate::train::tools::{chosen_model, default_tasks, model_env, read_model, recording_path};
 use crate::train::AdaptWindow;
 
 /// Arguments of `native eval`.

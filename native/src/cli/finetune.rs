@@ -9,9 +9,9 @@ use macaw_core::{Cpu, MacawModel};
 
 use super::values::env_name_parser;
 use crate::envs::EnvName;
+use crate::tools::{chosen_model, default_tasks, model_env, read_model, CurveRow};
 use crate::train::finetune::{fine_tune_tasks, FineTuneOnline, Procedure};
 use crate::train::load_buffers;
-use crate::train::tools::{chosen_model, default_tasks, model_env, read_model, CurveRow};
 
 /// Arguments of `native finetune`.
 #[derive(Args, Debug, Clone)]
