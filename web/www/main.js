@@ -19,13 +19,12 @@
 // backend=cpu|webgpu (where adaptation runs; WebGPU needs a package built with the `webgpu`
 // feature and navigator.gpu, and falls back to the CPU where either is missing). Results are
 // collected in `window.macaw` for the end-to-end test.
-import * as wasm from './pkg/macaw_web.js';
+import { MacawPolicy } from './pkg/macaw_web.js';
 import * as pointGoal from './point_goal.js';
 import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 import * as cheetahEnv from './cheetah.js';
-
-const ROOT = new URL('../../', import.meta.url);
-const params = new URLSearchParams(location.search);
+import { adaptOn, backendInUse, freePolicy, loadWasm, newGpuAdapter, setupBackendChoice, webgpuName } from './backend.js';
+import { $, ROOT, clog, exists, fail, fetchBytes, fmt, guard, log, mean, params, results } from './page.js';
 
 // --- The Cheetah families: the exported models and their per-task batches ---
 // What `native meta-train` / `native export` writes for a family: models/<family>/model.safetensors
@@ -78,102 +77,6 @@ const FALLBACK = {
   batch: 'web/tests/fixtures/quick.batch.safetensors',
   goalTask: 2, // the fixture's batch comes from point-goal task 2 of 40
 };
-
-const $ = (id) => document.getElementById(id);
-const results = { errors: [] };
-window.macaw = results;
-
-function log(line) {
-  $('log').textContent += line + '\n';
-}
-function fail(e) {
-  const msg = e instanceof Error ? e.message : String(e);
-  results.errors.push(msg);
-  $('status').textContent = 'error: ' + msg;
-  const el = document.createElement('div');
-  el.className = 'error';
-  el.textContent = 'error: ' + msg;
-  $('log').appendChild(el);
-}
-async function fetchBytes(path) {
-  const res = await fetch(new URL(path, ROOT));
-  if (!res.ok) throw new Error(`${path}: HTTP ${res.status}`);
-  return new Uint8Array(await res.arrayBuffer());
-}
-async function exists(path) {
-  try {
-    return (await fetch(new URL(path, ROOT), { method: 'HEAD' })).ok;
-  } catch {
-    return false;
-  }
-}
-
-const { default: init, MacawPolicy } = wasm;
-
-// --- Where adaptation runs: the CPU (default) or WebGPU, falling back to the CPU ---
-// Acting always runs on the CPU: an adapted policy from the GPU becomes the MacawPolicy's own.
-let webgpuName = null; // the adapter, once set up
-let webgpuError = null; // why WebGPU cannot be used, once known
-const gpuAdapters = new Map(); // MacawPolicy -> { gpu: GpuAdapter, steps }
-
-function webgpuOffered() {
-  return Boolean(navigator.gpu) && typeof wasm.initWebGpu === 'function';
-}
-
-// 'webgpu' when it is chosen and works, otherwise 'cpu' (saying why once).
-async function backendInUse() {
-  if ($('backend').value !== 'webgpu') return 'cpu';
-  if (!webgpuName && !webgpuError) {
-    try {
-      if (!webgpuOffered()) {
-        throw new Error(navigator.gpu ? 'this wasm package was built without the webgpu feature'
-          : 'this browser has no WebGPU (navigator.gpu is missing)');
-      }
-      webgpuName = await wasm.initWebGpu();
-      log(`WebGPU adapter: ${webgpuName}`);
-    } catch (e) {
-      webgpuError = e instanceof Error ? e.message : String(e);
-      log(`WebGPU is not available (${webgpuError}); adapting on the CPU`);
-    }
-  }
-  results.webgpu = { adapter: webgpuName, error: webgpuError };
-  if (webgpuError) {
-    $('backend').value = 'cpu';
-    return 'cpu';
-  }
-  return 'webgpu';
-}
-
-// The GPU copy of a policy's model (made again when its inner steps change).
-function gpuAdapterOf(p) {
-  let entry = gpuAdapters.get(p);
-  if (!entry || entry.steps !== p.innerSteps) {
-    entry?.gpu.free();
-    entry = { gpu: new wasm.GpuAdapter(p), steps: p.innerSteps };
-    gpuAdapters.set(p, entry);
-  }
-  return entry.gpu;
-}
-
-function freePolicy(p) {
-  gpuAdapters.get(p)?.gpu.free();
-  gpuAdapters.delete(p);
-  p?.free();
-}
-
-// Adapts `p` with `call(target)`, where target is the policy itself (CPU: returns the
-// milliseconds) or its GpuAdapter (WebGPU: a promise of an AdaptedPolicy); returns the
-// milliseconds and where it ran.
-async function adaptOn(p, call) {
-  const where = await backendInUse();
-  if (where === 'cpu') return { ms: call(p), where };
-  const adapted = await call(gpuAdapterOf(p));
-  try {
-    return { ms: p.useAdapted(adapted), where };
-  } finally {
-    adapted.free();
-  }
-}
 
 let policy = null;
 let metaPolicy = null; // the same model, never adapted: the baseline of the rollout
@@ -333,7 +236,7 @@ async function bench() {
   let gpu = null;
   if ((await backendInUse()) === 'webgpu') {
     const t1 = performance.now();
-    const g = new wasm.GpuAdapter(q);
+    const g = newGpuAdapter(q);
     const uploadMs = performance.now() - t1;
     const gt = [];
     for (let i = 0; i < runs + 2; i++) {
@@ -374,12 +277,6 @@ async function bench() {
 // --- The Cheetah families in MuJoCo (@mujoco/mujoco, three.js) ---
 let cheetah = null;
 let cheetahSetup = null;
-
-function clog(line) {
-  $('cheetah-log').textContent += line + '\n';
-}
-const fmt = (x, d = 1) => (Number.isFinite(x) ? x.toFixed(d) : '-');
-const mean = (v) => v.reduce((a, b) => a + b, 0) / v.length;
 
 // MuJoCo, the scene, the start states and the committed model of the family the page opens on
 // (or a random one where the export is missing); once.
@@ -839,16 +736,6 @@ function setupFiles() {
   }));
 }
 
-function guard(f) {
-  return async (...args) => {
-    try {
-      await f(...args);
-    } catch (e) {
-      fail(e);
-    }
-  };
-}
-
 async function main() {
   $('model-url').value = params.get('model') ?? DEFAULTS.model;
   $('batch-url').value = params.get('batch') ?? DEFAULTS.batch;
@@ -859,17 +746,9 @@ async function main() {
   if (params.has('steps')) $('steps').value = params.get('steps');
   if (params.has('goal')) $('goal').value = params.get('goal');
   if (params.has('cheetahData')) $('cheetah-data').value = params.get('cheetahData');
-  // WebGPU is offered where the browser has it and the package was built with it.
-  $('backend').querySelector('option[value=webgpu]').disabled = !webgpuOffered();
-  if (params.has('backend')) $('backend').value = params.get('backend');
-  $('backend').onchange = () => {
-    webgpuError = null; // try again when chosen again
-  };
-  const t0 = performance.now();
-  await init();
-  results.wasmInitMs = performance.now() - t0;
+  setupBackendChoice();
+  const families = await loadWasm();
   // The families' numbers (sizes, tasks, test split, rewards) come from the core.
-  const families = JSON.parse(wasm.taskFamilies());
   cheetahEnv.useCore(families);
   pointGoal.useCore(families);
   results.families = families;
