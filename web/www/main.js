@@ -21,260 +21,21 @@
 // collected in `window.macaw` for the end-to-end test.
 import { MacawPolicy } from './pkg/macaw_web.js';
 import * as pointGoal from './point_goal.js';
-import { pointGoalRollout, drawPointGoal } from './point_goal.js';
 import * as cheetahEnv from './cheetah.js';
-import { adaptOn, backendInUse, freePolicy, loadWasm, newGpuAdapter, setupBackendChoice, webgpuName } from './backend.js';
-import { $, ROOT, clog, exists, fail, fetchBytes, fmt, guard, log, mean, params, results } from './page.js';
+import { adaptOn, freePolicy, loadWasm, setupBackendChoice } from './backend.js';
+import { bench } from './bench.js';
+import {
+  BAD_FAMILY, FAMILIES, START_FAMILY, URL_FAMILY, batchLength, batchTasksOf, batchUrlOf, modelUrlOf,
+} from './families.js';
+import { adapt, fillForm, loadModel, resetToMeta, rollout, useBatchFile } from './model_form.js';
+import { $, ROOT, clog, exists, fail, fetchBytes, fmt, guard, mean, params, results } from './page.js';
 
-// --- The Cheetah families: the exported models and their per-task batches ---
-// What `native meta-train` / `native export` writes for a family: models/<family>/model.safetensors
-// and models/<family>/batches/task-<k>.safetensors for every test task (Cheetah-Dir: its two
-// tasks, which are also its training tasks).
-// Name, task count and test tasks come from cheetah.js (the counts from the core); the page adds
-// where the files are and which task it opens on.
-const family = (id, page) => ({
-  name: cheetahEnv.FAMILIES[id].name,
-  // From the core, once main() has initialised the wasm package.
-  get tasks() { return cheetahEnv.FAMILIES[id].numTasks; },
-  get testTasks() { return cheetahEnv.FAMILIES[id].testTasks; },
-  model: `models/${id}/model.safetensors`,
-  batches: `models/${id}/batches`,
-  ...page,
-});
-const FAMILIES = {
-  'cheetah-vel': family('cheetah-vel', {
-    landingTask: 23, // the task the page opens on (where it has a batch)
-    formTask: 15, // the model form's batch
-  }),
-  'cheetah-dir': family('cheetah-dir', {
-    landingTask: 1, // backward: the meta-policy runs forward (web/README.md)
-    formTask: 1,
-  }),
-};
+// --- The Cheetah families in MuJoCo (@mujoco/mujoco, three.js) ---
 const CHEETAH = {
   xml: 'models/mjcf/half_cheetah.xml',
   seed: 1,
   noise: 0.3, // exploration noise of the episodes recorded in the page
 };
-// The family of the query (family=), to which cheetah=, cheetahBatches= and cheetahTask= apply.
-const URL_FAMILY = params.get('family') ?? 'cheetah-vel';
-const BAD_FAMILY = FAMILIES[URL_FAMILY] ? null
-  : `unknown family=${URL_FAMILY}: one of ${Object.keys(FAMILIES).join(', ')}`;
-const START_FAMILY = BAD_FAMILY ? 'cheetah-vel' : URL_FAMILY;
-const modelUrlOf = (f) => (f === URL_FAMILY ? params.get('cheetah') ?? FAMILIES[f].model : FAMILIES[f].model);
-const batchDirOf = (f) => (f === URL_FAMILY ? params.get('cheetahBatches') ?? FAMILIES[f].batches : FAMILIES[f].batches);
-const batchUrlOf = (f, task) => `${batchDirOf(f)}/task-${task}.safetensors`;
-
-// What the model form loads by default: the family's model and one of its batches; until a
-// trained model is there the page falls back to the test fixture (point-robot goals,
-// quick-start network).
-const DEFAULTS = {
-  model: FAMILIES[START_FAMILY].model,
-  batch: `${FAMILIES[START_FAMILY].batches}/task-${FAMILIES[START_FAMILY].formTask}.safetensors`,
-};
-const FALLBACK = {
-  model: 'web/tests/fixtures/quick.model.safetensors',
-  batch: 'web/tests/fixtures/quick.batch.safetensors',
-  goalTask: 2, // the fixture's batch comes from point-goal task 2 of 40
-};
-
-let policy = null;
-let metaPolicy = null; // the same model, never adapted: the baseline of the rollout
-let usingFallback = false;
-
-// The form's model: from its URL, or `file` ({ name, bytes }) from the file picker.
-let batchFile = null; // { name, bytes } from the file picker, used instead of the batch URL
-
-async function loadModel(file = null) {
-  let modelUrl = file ? file.name : $('model-url').value.trim();
-  if (!file && !params.has('model') && modelUrl === DEFAULTS.model && !(await exists(modelUrl))) {
-    log(`${DEFAULTS.model} is not there yet; using the test fixture (point-robot goals)`);
-    modelUrl = FALLBACK.model;
-    $('model-url').value = modelUrl;
-    $('batch-url').value = FALLBACK.batch;
-  }
-  usingFallback = modelUrl === FALLBACK.model;
-  const t0 = performance.now();
-  const bytes = file ? file.bytes : await fetchBytes(modelUrl);
-  const fetchMs = performance.now() - t0;
-  const fresh = new MacawPolicy(bytes); // throws for a bad model before the old one goes
-  if (policy) freePolicy(policy);
-  if (metaPolicy) freePolicy(metaPolicy);
-  policy = fresh;
-  metaPolicy = new MacawPolicy(bytes);
-  const info = JSON.parse(policy.infoJson());
-  $('info').textContent =
-    `env ${policy.envId}, obs ${policy.obsDim}, act ${policy.actDim}, ` +
-    `inner steps ${policy.innerSteps}, adaptation batch ${policy.batchSize}, ` +
-    `meta-training steps ${policy.trainSteps}\n` +
-    `model file ${(bytes.length / 1024).toFixed(0)} KiB, fetched in ${fetchMs.toFixed(1)} ms, ` +
-    `loaded in ${policy.loadMs.toFixed(1)} ms\n` +
-    `hidden ${JSON.stringify(info.config.net.hidden)}, layers ${info.config.net.layer_kind}, ` +
-    `latent ${info.config.net.latent_dim}`;
-  results.model = {
-    url: modelUrl, envId: policy.envId, obsDim: policy.obsDim, actDim: policy.actDim,
-    bytes: bytes.length, fetchMs, loadMs: policy.loadMs,
-  };
-  for (const id of ['adapt', 'reset', 'rollout']) $(id).disabled = false;
-}
-
-async function adapt() {
-  const steps = $('steps').value.trim();
-  if (steps !== '') policy.setInnerSteps(Number(steps));
-  const bytes = batchFile ? batchFile.bytes : await fetchBytes($('batch-url').value.trim());
-  const task = Number($('task').value || 0);
-  const { ms, where } = await adaptOn(policy, (t) => t.adaptBatchFile(bytes, task));
-  log(`adapted (${policy.innerSteps} value + ${policy.innerSteps} policy step(s)) on the ` +
-    `${where === 'cpu' ? 'CPU' : 'GPU (WebGPU)'} in ${ms.toFixed(2)} ms`);
-  results.adaptMs = ms;
-  results.adaptedOn = where;
-}
-
-function rollout() {
-  if (policy.envId === 'point-goal') {
-    const task = Number(params.get('goal') || $('goal').value || FALLBACK.goalTask);
-    report(pointGoalRollout(policy, task), pointGoalRollout(metaPolicy, task), task);
-    return;
-  }
-  // Other environments: act on zero observations; Cheetah models roll out in the MuJoCo part.
-  const g = $('view').getContext('2d');
-  g.clearRect(0, 0, $('view').width, $('view').height);
-  g.fillStyle = '#555';
-  g.font = '14px sans-serif';
-  g.fillText(`${policy.envId}: no rollout here`, 16, 30);
-  g.fillText('(Cheetah models: use the simulation above)', 16, 52);
-  const obs = new Float32Array(policy.obsDim);
-  const act = policy.act(obs);
-  log(`action for a zero observation: [${Array.from(act, (v) => v.toFixed(3)).join(', ')}]`);
-  results.action = Array.from(act);
-}
-
-function report(run, meta, task) {
-  drawPointGoal($('view'), task, [
-    { path: meta.path, color: '#999', label: `meta-policy ${meta.ret.toFixed(1)}` },
-    { path: run.path, color: '#1565c0', label: `current policy ${run.ret.toFixed(1)}` },
-  ]);
-  log(`point-goal task ${task}: return ${run.ret.toFixed(2)} (current), ${meta.ret.toFixed(2)} (meta-policy)`);
-  results.rollout = { task, ret: run.ret, metaRet: meta.ret };
-}
-
-// The tasks of family `f` that have an exported batch, found by HEAD requests (once per
-// family): the test tasks of the standard split, or where none of them has one, all tasks.
-const batchTasks = new Map();
-function batchTasksOf(f) {
-  const probe = async (ks) => (await Promise.all(ks.map(async (k) => ((await exists(batchUrlOf(f, k))) ? k : -1))))
-    .filter((k) => k >= 0);
-  if (!batchTasks.has(f)) {
-    batchTasks.set(f, probe(FAMILIES[f].testTasks).then(async (found) =>
-      found.length ? found : probe(Array.from({ length: FAMILIES[f].tasks }, (_, k) => k))));
-  }
-  return batchTasks.get(f);
-}
-
-// Transitions in a single-task batch file (the length of its `mc_return`), from the
-// safetensors header; an Error naming `name` where the bytes are no such file (too short, no
-// JSON header, no `mc_return` tensor).
-function batchLength(bytes, name = 'the batch file') {
-  const not = (why) => new Error(`${name} is not a batch file (${why}); a batch file is a task-<k>.safetensors ` +
-    'that native meta-train exports next to the model');
-  if (bytes.length < 8) throw not(`${bytes.length} bytes`);
-  const n = Number(new DataView(bytes.buffer, bytes.byteOffset, 8).getBigUint64(0, true));
-  if (n < 2 || 8 + n > bytes.length) throw not('no safetensors header');
-  let header;
-  try {
-    header = JSON.parse(new TextDecoder().decode(bytes.subarray(8, 8 + n)));
-  } catch {
-    throw not('its safetensors header is not JSON');
-  }
-  const len = header?.mc_return?.shape?.[0];
-  if (!Number.isInteger(len) || len < 1) throw not('no mc_return tensor');
-  return len;
-}
-
-// Adaptation (one value + one policy step on 256 transitions) and acting at Cheetah sizes with
-// the standard configuration: the trained Cheetah-Vel model and a test task's exported batch
-// when they are there, otherwise a random model of the same configuration and random data
-// (the cost is the same).
-async function bench() {
-  const runs = Number(params.get('runs') ?? 20);
-  const tasks = await batchTasksOf('cheetah-vel');
-  const modelUrl = modelUrlOf('cheetah-vel');
-  let q;
-  let source;
-  let adaptOnce;
-  let fetchMs = NaN;
-  let initMs = NaN;
-  let bytes;
-  if (tasks.length && (await exists(modelUrl))) {
-    const t0 = performance.now();
-    bytes = await fetchBytes(modelUrl);
-    fetchMs = performance.now() - t0;
-    const task = tasks.includes(15) ? 15 : tasks[0];
-    const batch = await fetchBytes(batchUrlOf('cheetah-vel', task));
-    q = new MacawPolicy(bytes);
-    source = `${modelUrl}, batch of task ${task}`;
-    adaptOnce = (t) => t.adaptBatchFile(batch, 0);
-  } else {
-    const t0 = performance.now();
-    const { OBS_DIM: obsDim, ACT_DIM: actDim } = cheetahEnv;
-    const p = MacawPolicy.randomInit('cheetah-vel', obsDim, actDim, 0, undefined);
-    initMs = performance.now() - t0;
-    bytes = p.toBytes();
-    p.free();
-    q = new MacawPolicy(bytes);
-    source = 'random model of the standard configuration, random data';
-    const rand = (n, scale = 1, shift = 0) => Float32Array.from({ length: n }, () => shift + scale * (Math.random() * 2 - 1));
-    const n = 256;
-    const batch = [rand(n * obsDim), rand(n * actDim), rand(n, 10), rand(n * obsDim), rand(n, 0.5, 0.5)];
-    adaptOnce = (t) => t.adapt(...batch);
-  }
-  const loadMs = q.loadMs;
-  const times = [];
-  for (let i = 0; i < runs + 2; i++) times.push(adaptOnce(q));
-  const sorted = times.slice(2).sort((a, b) => a - b); // two warm-up runs
-  // With WebGPU chosen (and working): the same adaptations on the GPU, read-back included.
-  let gpu = null;
-  if ((await backendInUse()) === 'webgpu') {
-    const t1 = performance.now();
-    const g = newGpuAdapter(q);
-    const uploadMs = performance.now() - t1;
-    const gt = [];
-    for (let i = 0; i < runs + 2; i++) {
-      const a = await adaptOnce(g);
-      gt.push(a.adaptMs);
-      a.free();
-    }
-    g.free();
-    const gs = gt.slice(2).sort((a, b) => a - b);
-    gpu = {
-      adapter: webgpuName, uploadMs, firstAdaptMs: gt[0],
-      adaptMedianMs: gs[gs.length >> 1], adaptMinMs: gs[0], adaptMaxMs: gs[gs.length - 1],
-    };
-  }
-  const obs = new Float32Array(cheetahEnv.OBS_DIM).map((_, i) => Math.sin(i));
-  q.benchAct(obs, 1000);
-  const actUs = [];
-  for (let i = 0; i < 5; i++) actUs.push(q.benchAct(obs, 5000));
-  actUs.sort((a, b) => a - b);
-  q.free();
-  const r = {
-    source, modelBytes: bytes.length, fetchMs, initMs, loadMs, firstAdaptMs: times[0],
-    adaptMedianMs: sorted[sorted.length >> 1], adaptMinMs: sorted[0], adaptMaxMs: sorted[sorted.length - 1],
-    actMedianUs: actUs[2], runs, gpu,
-  };
-  results.bench = r;
-  log(`benchmark, Cheetah sizes (obs ${cheetahEnv.OBS_DIM}, act ${cheetahEnv.ACT_DIM}), standard configuration: ${source}\n` +
-    `  model ${(r.modelBytes / 1048576).toFixed(1)} MiB, load ${r.loadMs.toFixed(1)} ms` +
-    (Number.isFinite(fetchMs) ? ` (fetched in ${fetchMs.toFixed(1)} ms)` : '') + '\n' +
-    `  adaptation median ${r.adaptMedianMs.toFixed(2)} ms (min ${r.adaptMinMs.toFixed(2)}, max ${r.adaptMaxMs.toFixed(2)}, ` +
-    `${runs} runs; first ${r.firstAdaptMs.toFixed(2)})\n` +
-    `  act median ${r.actMedianUs.toFixed(2)} us` +
-    (gpu ? `\n  WebGPU (${gpu.adapter}): adaptation median ${gpu.adaptMedianMs.toFixed(2)} ms ` +
-      `(min ${gpu.adaptMinMs.toFixed(2)}, max ${gpu.adaptMaxMs.toFixed(2)}; first ${gpu.firstAdaptMs.toFixed(1)}; ` +
-      `model to the GPU ${gpu.uploadMs.toFixed(1)} ms)` : ''));
-}
-
-// --- The Cheetah families in MuJoCo (@mujoco/mujoco, three.js) ---
 let cheetah = null;
 let cheetahSetup = null;
 
@@ -708,11 +469,11 @@ async function loadFiles(fileList) {
     $('cheetah').scrollIntoView?.();
     return;
   }
-  batchFile = batches[0] ?? null;
+  const batch = batches[0] ?? null;
+  useBatchFile(batch);
   $('own').open = true;
-  if (batchFile) $('batch-url').value = `(file) ${batchFile.name}`;
   await loadModel(m);
-  if (batchFile) await adapt();
+  if (batch) await adapt();
   rollout();
 }
 
@@ -737,14 +498,7 @@ function setupFiles() {
 }
 
 async function main() {
-  $('model-url').value = params.get('model') ?? DEFAULTS.model;
-  $('batch-url').value = params.get('batch') ?? DEFAULTS.batch;
-  $('batch-url').oninput = () => {
-    batchFile = null; // a typed URL replaces a batch file from the picker
-  };
-  if (params.has('task')) $('task').value = params.get('task');
-  if (params.has('steps')) $('steps').value = params.get('steps');
-  if (params.has('goal')) $('goal').value = params.get('goal');
+  fillForm();
   if (params.has('cheetahData')) $('cheetah-data').value = params.get('cheetahData');
   setupBackendChoice();
   const families = await loadWasm();
@@ -754,14 +508,11 @@ async function main() {
   results.families = families;
   $('info').textContent = `wasm package ready in ${results.wasmInitMs.toFixed(1)} ms; press Load`;
   $('load').onclick = guard(() => {
-    batchFile = null;
+    useBatchFile(null);
     return loadModel();
   });
   $('adapt').onclick = guard(adapt);
-  $('reset').onclick = guard(() => {
-    policy.reset();
-    log('back to the meta-policy');
-  });
+  $('reset').onclick = guard(resetToMeta);
   $('rollout').onclick = guard(rollout);
   $('bench').onclick = guard(async () => {
     $('bench-fold').open = true;
