@@ -63,7 +63,7 @@ const UNADAPTED_TOL = 1e-2;
 const ADAPTED_MEAN_TOL = 10;
 // The page's displayed returns have one decimal.
 const SHOWN_TOL = 0.05 + UNADAPTED_TOL;
-// The task the page opens on (www/main.js FAMILIES['cheetah-vel'].landingTask).
+// The task the page opens on (www/families.js FAMILIES['cheetah-vel'].landingTask).
 const LANDING = 23;
 
 // Cheetah-Dir against native eval (e2e/fixtures/cheetah-dir-eval.json: tasks 0 and 1, seeds 0,
