@@ -617,7 +617,8 @@ struct WrapPearl {
 
 #[test]
 fn pearl_config_files_and_flags_merge() {
-    use native::pearl::train::{resolve, PearlTrainConfig};
+    use native::cli::pearl_train::resolve;
+    use native::pearl::train::PearlTrainConfig;
     let dir = tmp("safety-pearl-config");
     let mut cfg = PearlTrainConfig::new(
         EnvName::CheetahDir,

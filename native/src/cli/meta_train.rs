@@ -15,9 +15,9 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use macaw_core::meta::Engine;
 
+use super::collect::collect_command;
 use super::collect::{CollectArgs, Preset as CollectPreset};
 use super::train_run::TrainRunArgs;
-use crate::data::commands::collect_command;
 use crate::envs::EnvName;
 use crate::train::{
     self, sparse_split, AdaptWindow, Preset, ScaleOut, TrainBackend, TrainConfig, Variant,

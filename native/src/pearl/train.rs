@@ -32,7 +32,6 @@ use super::agent::context_rows;
 use super::encoder::ContextSpec;
 use super::engine::{Learner, PearlEngine};
 use super::learner::{PearlBatch, PearlConfig, PearlStats};
-use crate::cli::pearl_train::PearlTrainArgs;
 use crate::data::durable::{self, open_sealed, seal_bytes};
 use crate::data::format::{select_buffer, write_atomic};
 use crate::envs::EnvName;
@@ -479,105 +478,4 @@ fn plots(
         &format!("z inferred from {eval_batch} transitions"),
         "z = 0 (prior mean)",
     )
-}
-
-/// The configuration of a `pearl-train` command line: the `--config` file (or the preset's)
-/// with every flag given on the command line on top; the family is the file's.
-pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
-    let parse = |n: &str| n.parse::<EnvName>().map_err(|e| anyhow::anyhow!("{e}"));
-    let asked_env = args.common.env.as_deref().map(parse).transpose()?;
-    let mut config = match &args.common.config {
-        Some(path) => {
-            let mut config: PearlTrainConfig = serde_json::from_slice(
-                &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
-            )
-            .with_context(|| format!("{} is not a PearlTrainConfig", path.display()))?;
-            let file_env = config.env_name()?;
-            if let Some(e) = asked_env.filter(|&e| e != file_env) {
-                bail!(
-                    "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
-                    path.display()
-                );
-            }
-            if let Some(preset) = args.common.preset {
-                let p = PearlTrainConfig::new(file_env, preset, PathBuf::new(), 0);
-                config.steps = p.steps;
-                config.eval_every = p.eval_every;
-                config.checkpoint_every = p.checkpoint_every;
-                config.log_every = p.log_every;
-            }
-            if let Some(d) = &args.common.data {
-                config.data_dir = d.clone();
-            }
-            if let Some(s) = args.common.seed {
-                config.seed = s;
-            }
-            config
-        }
-        None => PearlTrainConfig::new(
-            asked_env.unwrap_or(EnvName::CheetahVel),
-            args.common.preset.unwrap_or(Preset::Default),
-            args.common.data.clone().unwrap_or_else(|| "data".into()),
-            args.common.seed.unwrap_or(0),
-        ),
-    };
-    if let Some(s) = args.common.steps {
-        config.steps = s;
-    }
-    if let Some(e) = args.common.eval_every {
-        config.eval_every = e;
-    }
-    if let Some(t) = &args.common.train_tasks {
-        config.train_tasks = t.clone();
-        config.pearl.tasks_per_step = config.pearl.tasks_per_step.min(t.len());
-    }
-    if let Some(t) = &args.common.test_tasks {
-        config.test_tasks = t.clone();
-    }
-    if let Some(t) = args.tasks_per_step {
-        config.pearl.tasks_per_step = t;
-    }
-    if let Some(e) = args.engine {
-        config.engine = e;
-    }
-    config.validate()?;
-    Ok(config)
-}
-
-/// `native pearl-train`.
-pub fn command(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
-    // As meta-train: freed arrays stay in the heap for reuse instead of each step's large
-    // ones being mapped afresh and faulted in page by page (same numbers, less time).
-    macaw_core::tune_allocator();
-    let config = resolve(args)?;
-    let run_dir = args
-        .common
-        .run
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(config.run_name()));
-    let out = run(&config, &run_dir, models_dir, args.common.resume, false)?;
-    let last = &out.last;
-    println!(
-        "step {}: mean test return with z inferred from {} transitions {:.1}, with z = 0 {:.1}{} ({} rollouts per task); run folder {}",
-        out.learner.steps(),
-        config.eval_batch,
-        last.adapted,
-        last.unadapted,
-        EvalRow::new(out.learner.steps(), last).success_note(),
-        config.final_rollouts,
-        run_dir.display()
-    );
-    for (i, t) in config.test_tasks.iter().enumerate() {
-        let (a, u) = (last.adapted_per_task[i], last.unadapted_per_task[i]);
-        match (
-            last.adapted_success_per_task.get(i),
-            last.unadapted_success_per_task.get(i),
-        ) {
-            (Some(sa), Some(su)) => {
-                println!("  task {t}: {a:.1} / {u:.1} (success {sa:.2} / {su:.2})")
-            }
-            _ => println!("  task {t}: {a:.1} / {u:.1}"),
-        }
-    }
-    Ok(())
 }
