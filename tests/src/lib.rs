@@ -4,7 +4,8 @@
 //! exports loads in the web package (`macaw-web`, built natively) and acts there as native's
 //! evaluation policy does; the conformance files go from the core through `native
 //! conformance` to the web package and back; the family numbers the web package hands the
-//! demo page are those of native's environments. Each crate's own tests stay in the crate.
+//! demo page are those of native's environments; the commands the READMEs show parse with
+//! `native`'s command line. Each crate's own tests stay in the crate.
 //!
 //! This library holds what those tests share: a tiny exported run ([`tiny_export`]).
 

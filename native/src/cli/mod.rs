@@ -65,6 +65,16 @@ impl Cli {
     pub fn from_env() -> Self {
         Self::parse()
     }
+
+    /// Parses `args` (the program's name first) as the command line, or says why it does
+    /// not parse (clap's message). The README's commands are checked with it.
+    pub fn try_from_args<I, T>(args: I) -> Result<Self, String>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<std::ffi::OsString> + Clone,
+    {
+        Self::try_parse_from(args).map_err(|e| e.to_string())
+    }
 }
 
 /// The subcommands.

@@ -5,3 +5,4 @@
 mod conformance_files;
 mod export_to_web;
 mod families;
+mod readme_commands;
