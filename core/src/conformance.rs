@@ -2,6 +2,10 @@
 //! parameters of every task and the meta-gradient of every tensor, so that any other
 //! implementation can be compared tensor by tensor.
 //!
+//! Either engine computes the same file: [`run_host`] the host engine ([`crate::host`], the
+//! one that trains and adapts by default), [`run`] the tensor engine (burn's autodiff, on any
+//! backend). Both compute in f32.
+//!
 //! Batch file (safetensors, f32): `inner.obs` `[T, N, obs]`, `inner.actions` `[T, N, act]`,
 //! `inner.mc_return` `[T, N]`, `inner.terminal_obs` `[T, N, obs]`, `inner.terminal_discount`
 //! `[T, N]`, and the same five under `outer.`.
@@ -13,8 +17,10 @@ use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
 
 use crate::adapt::{adapt, AdaptOptions, InitialStates};
+use crate::backend::Cpu;
 use crate::batch::TaskBatch;
 use crate::error::MacawError;
+use crate::host::{HostModel, HostTasks};
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::meta::meta_gradient;
 use crate::model_file;
@@ -146,7 +152,8 @@ fn push_adapted<B: Backend>(
     }
 }
 
-/// Runs the conformance computation on file contents and returns the output file's bytes.
+/// Runs the conformance computation on file contents with the tensor engine (burn's autodiff
+/// on backend `B`) and returns the output file's bytes.
 pub fn run<B: Backend>(
     model_bytes: &[u8],
     batch_bytes: &[u8],
@@ -202,5 +209,47 @@ pub fn run<B: Backend>(
         file.insert(format!("loss.{name}"), vec![tasks], host(t));
     }
     file.insert("objective", vec![1], vec![objective as f32]);
+    Ok(file.to_bytes())
+}
+
+/// Runs the conformance computation on file contents with the host engine ([`crate::host`]:
+/// [`crate::host::meta_gradient`] and [`crate::host::HostModel`]'s adaptation, f32) and
+/// returns the output file's bytes: the same tensors, shapes and meaning as [`run`] writes.
+pub fn run_host(model_bytes: &[u8], batch_bytes: &[u8]) -> Result<Vec<u8>, MacawError> {
+    let device = Default::default();
+    let model = model_file::from_bytes::<Cpu>(model_bytes, &device)?;
+    let batch = TensorFile::from_bytes(batch_bytes)
+        .map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
+    let (inner, outer) =
+        read_batch_file::<Cpu>(&batch, model.info.obs_dim, model.info.act_dim, &device)?;
+    let (inner, outer) = (
+        HostTasks::from_task_batch(&inner),
+        HostTasks::from_task_batch(&outer),
+    );
+    let (layout, config) = (&model.layout, model.config());
+    let params = model.params.to_host();
+    let r = crate::host::meta_gradient(layout, config, &params, &inner, &outer);
+    let mut file = TensorFile::default();
+    for (spec, g) in layout.tensors.iter().zip(r.grads) {
+        file.insert(format!("grad.{}", spec.name), spec.file_shape.clone(), g);
+    }
+    let tasks = inner.tasks;
+    let adapted = HostModel::new(layout.clone(), config.clone(), params).adapt_raw(&inner);
+    for (idx, values) in adapted {
+        let spec = &layout.tensors[idx];
+        let mut shape = vec![tasks];
+        shape.extend(&spec.file_shape);
+        file.insert(format!("adapted.{}", spec.name), shape, values);
+    }
+    let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect();
+    for (name, v) in [
+        ("value_inner", r.value_inner),
+        ("policy_inner", r.policy_inner),
+        ("value_outer", r.value_outer),
+        ("policy_outer", r.policy_outer),
+    ] {
+        file.insert(format!("loss.{name}"), vec![tasks], f32s(v));
+    }
+    file.insert("objective", vec![1], vec![r.objective as f32]);
     Ok(file.to_bytes())
 }

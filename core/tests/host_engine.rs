@@ -1,7 +1,8 @@
 //! The host engine ([`macaw_core::host`]) computes the same mathematics as the burn reference:
 //! the same losses, adapted parameters and meta-gradients (f32 tolerance) on random networks
 //! and batches, for one and two inner steps, weight-transform and plain layers, with and
-//! without the advantage head, second and first order.
+//! without the advantage head, second and first order; and the two engines' conformance files
+//! agree.
 
 mod common;
 
@@ -11,7 +12,9 @@ use macaw_core::config::{LayerKind, MetaGradient, PolicyLoss};
 use macaw_core::host::{self, HostModel, HostTasks};
 use macaw_core::meta::{meta_gradient, Engine};
 use macaw_core::model::layout_for;
-use macaw_core::{Cpu, MacawConfig, MetaLearner, Params};
+use macaw_core::tensor_file::TensorFile;
+use macaw_core::{conformance, model_file};
+use macaw_core::{Cpu, MacawConfig, MacawModel, MetaLearner, Params};
 
 const OBS: usize = 4;
 const ACT: usize = 3;
@@ -151,6 +154,73 @@ fn adaptation_equals_reference() {
             "{name}: policy did not move"
         );
     }
+}
+
+/// The largest gaps between two conformance outputs, each relative to the tensor's largest
+/// magnitude in `reference` ([`rel`]), among the gradients, the adapted tensors and the losses
+/// (with the objective): `(kind, gap, tensor)`; after checking that both hold the same
+/// tensors with the same shapes.
+fn conformance_gaps(fast: &[u8], reference: &[u8], what: &str) -> Vec<(&'static str, f64, String)> {
+    let (a, b) = (
+        TensorFile::from_bytes(fast).unwrap(),
+        TensorFile::from_bytes(reference).unwrap(),
+    );
+    let names = |f: &TensorFile| f.tensors.keys().cloned().collect::<Vec<_>>();
+    assert_eq!(names(&a), names(&b), "{what}: tensor names");
+    let mut worst: Vec<_> = ["grad", "adapted", "loss"]
+        .into_iter()
+        .map(|k| (k, 0.0, String::new()))
+        .collect();
+    for (name, t) in &b.tensors {
+        let h = &a.tensors[name];
+        assert_eq!(h.shape, t.shape, "{what}: shape of {name}");
+        assert!(h.data.iter().all(|v| v.is_finite()), "{what}: {name}");
+        let r = rel(&h.data, &t.data);
+        let kind = name.split('.').next().unwrap();
+        let w = worst
+            .iter_mut()
+            .find(|w| w.0 == kind || (w.0 == "loss" && kind == "objective"))
+            .unwrap_or_else(|| panic!("{what}: unexpected tensor {name}"));
+        if r >= w.1 {
+            (w.1, w.2) = (r, name.clone());
+        }
+    }
+    worst
+}
+
+/// `conformance::run_host` writes the file `conformance::run` (the tensor engine) writes: the
+/// same tensors and shapes, the same values to f32 rounding, for every configuration above
+/// (both layer kinds, one to three inner steps, first order, no head) and at the standard
+/// sizes, where the host engine's own kernels run.
+#[test]
+fn conformance_files_of_both_engines_agree() {
+    let device = Default::default();
+    let mut cases: Vec<_> = configs()
+        .into_iter()
+        .map(|(name, c)| (name, c, OBS, ACT, 3, 7))
+        .collect();
+    cases.push(("standard sizes", MacawConfig::default(), 20, 6, 5, 256));
+    for (name, config, obs, act, tasks, n) in cases {
+        let model = MacawModel::<Cpu>::init("test-env", obs, act, config, 7, &device).unwrap();
+        let model = model_file::to_bytes(&model);
+        let inner = random_batch(51, tasks, n, obs, act);
+        let outer = random_batch(52, tasks, n + 2, obs, act);
+        let batch = conformance::batch_file(&inner, &outer).to_bytes();
+        let fast = conformance::run_host(&model, &batch).unwrap();
+        let reference = conformance::run::<Cpu>(&model, &batch, &device).unwrap();
+        for (kind, gap, tensor) in conformance_gaps(&fast, &reference, name) {
+            println!("{name}: largest {kind} gap {gap:.2e} ({tensor})");
+            assert!(gap < 1e-4, "{name}: {tensor} differs by {gap:e}");
+        }
+    }
+    // The host engine reads the batch file as the tensor engine does.
+    let model = MacawModel::<Cpu>::init("test-env", OBS, ACT, small_config(), 7, &device);
+    let model = model_file::to_bytes(&model.unwrap());
+    let inner = random_batch(51, 2, 5, OBS, ACT);
+    let mut bad = conformance::batch_file(&inner, &inner);
+    bad.tensors.remove("outer.obs");
+    let err = conformance::run_host(&model, &bad.to_bytes()).unwrap_err();
+    assert!(err.to_string().contains("outer.obs"), "{err}");
 }
 
 #[test]

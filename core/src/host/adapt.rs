@@ -441,15 +441,67 @@ impl HostModel {
         let tasks = HostTasks::from_batches(std::slice::from_ref(batch))?;
         let tasks = &tasks;
         let (value, policy) = halves(
-            |[adv]: [Give<Vec<f32>>; 1]| self.value_half(tasks, |a| adv.give(a)),
-            |[adv]: [Take<Vec<f32>>; 1]| self.policy_half(tasks, move || adv.take()),
+            |[adv]: [Give<Vec<f32>>; 1]| {
+                self.value_half(tasks, |a| adv.give(a), |g, _, thetas| read(g, thetas))
+            },
+            |[adv]: [Take<Vec<f32>>; 1]| {
+                self.policy_half(
+                    tasks,
+                    move || adv.take(),
+                    false,
+                    |g, body, _| {
+                        let policy = body.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
+                        read(g, &policy)
+                    },
+                )
+            },
         );
         Ok(AdaptedThetas { value, policy })
     }
 
-    /// The value half of an adaptation: the adapted value function's thetas; on the way it
-    /// gives the policy half the advantages of the batch (`adv`).
-    fn value_half(&self, tasks: &HostTasks<f32>, adv: impl FnOnce(Vec<f32>)) -> Vec<Vec<f32>> {
+    /// Adapts on every task of `tasks` as [`HostModel::adapt`] does, the advantage head
+    /// stepping on the last step too (as the tensor engine's `AdaptOptions::adapt_head`), and
+    /// returns the adapted raw tensors of value function, policy body and head
+    /// ([`Graph::raw_values`]): by parameter index, `[T, ...]` each. For the conformance
+    /// output.
+    pub(crate) fn adapt_raw(&self, tasks: &HostTasks<f32>) -> Vec<(usize, Vec<f32>)> {
+        let t = tasks.tasks;
+        let (mut value, policy) = halves(
+            |[adv]: [Give<Vec<f32>>; 1]| {
+                self.value_half(
+                    tasks,
+                    |a| adv.give(a),
+                    |g, v1, _| g.raw_mlp(&self.layout.value, v1, t),
+                )
+            },
+            |[adv]: [Take<Vec<f32>>; 1]| {
+                self.policy_half(
+                    tasks,
+                    move || adv.take(),
+                    true,
+                    |g, body, head| {
+                        let mut raw = g.raw_mlp(&self.layout.policy, body, t);
+                        if let (Some(spec), Some(head)) = (&self.layout.head, head) {
+                            raw.extend(g.raw_mlp(spec, head, t));
+                        }
+                        raw
+                    },
+                )
+            },
+        );
+        value.extend(policy);
+        value
+    }
+
+    /// The value half of an adaptation: `out` of the graph, the adapted value function's state
+    /// and its thetas; on the way it gives the policy half the advantages of the batch
+    /// (`adv`).
+    fn value_half<T>(
+        &self,
+        tasks: &HostTasks<f32>,
+        adv: impl FnOnce(Vec<f32>),
+        out: impl FnOnce(&mut Graph<'_, f32>, &Mlp, &[Var]) -> T,
+    ) -> T {
         let layout = &self.layout;
         let mut g = self.graph();
         let b = g.batch(tasks);
@@ -458,17 +510,19 @@ impl HostModel {
         let v1_thetas = g.thetas(&v1, false);
         let a = g.advantages(&v1_thetas, &b);
         adv(g.tape.value(a).to_vec());
-        read(&g, &v1_thetas)
+        out(&mut g, &v1, &v1_thetas)
     }
 
-    /// The policy half of an adaptation: the adapted policy body's thetas, with the advantages
-    /// that `adv` delivers when they are needed (the value half computes them on another
-    /// thread).
-    fn policy_half<'s>(
+    /// The policy half of an adaptation: `out` of the graph and the adapted states of policy
+    /// body and head (the head's last step only with `adapt_head`), with the advantages that
+    /// `adv` delivers when they are needed (the value half computes them on another thread).
+    fn policy_half<'s, T>(
         &'s self,
         tasks: &HostTasks<f32>,
         adv: impl FnOnce() -> Vec<f32> + Send + 's,
-    ) -> Vec<Vec<f32>> {
+        adapt_head: bool,
+        out: impl FnOnce(&mut Graph<'_, f32>, &Mlp, Option<&Mlp>) -> T,
+    ) -> T {
         let layout = &self.layout;
         let mut g = self.graph();
         let b = g.batch(tasks);
@@ -478,9 +532,8 @@ impl HostModel {
             .as_ref()
             .map(|h| g.initial_mlp(h, self.cached(Net::Head)));
         let mut adv = Advantage::Later([tasks.tasks, tasks.len, 1], Box::new(adv));
-        let (body1, _, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, false);
-        let policy = body1.layers.iter().map(|l| l.theta).collect::<Vec<_>>();
-        read(&g, &policy)
+        let (body1, head1, _) = g.adapt_policy(&body0, head0.as_ref(), &mut adv, &b, adapt_head);
+        out(&mut g, &body1, head1.as_ref())
     }
 }
 

@@ -377,6 +377,79 @@ impl<'a, R: Real> Graph<'a, R> {
         }
     }
 
+    /// The raw tensors of a layer's state for `tasks` tasks, each with its parameter index and
+    /// its values `[T, ...]` in the parameter's layout: z, the effective W^wt (the
+    /// meta-parameters' W^wt less every rank-one correction) and b^wt of a weight-transform
+    /// layer, W and b of a plain one. What [`crate::layers::LayerState::raw`] gives; read from
+    /// the tape's values, for the conformance output, never on a hot path.
+    pub(crate) fn raw_values(
+        &mut self,
+        spec: &LayerSpec,
+        layer: &Layer,
+        tasks: usize,
+    ) -> Vec<(usize, Vec<R>)> {
+        // Row `t` of a `[T or 1, 1, width]` node.
+        fn row<'v, R: Real>(tape: &'v Tape<'_, R>, v: Var, t: usize) -> &'v [R] {
+            let [rows, _, width] = tape.shape(v);
+            let values = tape.value(v);
+            let r = if rows == 1 { 0 } else { t };
+            &values[r * width..(r + 1) * width]
+        }
+        let every_task = |tape: &Tape<'_, R>, v: Var| -> Vec<R> {
+            (0..tasks).flat_map(|t| row(tape, v, t).to_vec()).collect()
+        };
+        match &layer.kind {
+            KindState::WeightTransform(state) => {
+                let w = self.param(spec.w);
+                let tape = &self.tape;
+                let (w, [_, p, c]) = (tape.value(w), tape.shape(w));
+                let mut w_eff = Vec::with_capacity(tasks * p * c);
+                for t in 0..tasks {
+                    let mut wt = w.to_vec();
+                    for corr in &state.corrections {
+                        let (g, z) = (row(tape, corr.g, t), row(tape, corr.z, t));
+                        let coef = tape.value(corr.coef)[0];
+                        for (i, &gi) in g.iter().enumerate() {
+                            for (j, &zj) in z.iter().enumerate() {
+                                wt[i * c + j] -= gi * zj * coef;
+                            }
+                        }
+                    }
+                    w_eff.extend(wt);
+                }
+                vec![
+                    (spec.z.expect("z"), every_task(tape, state.z)),
+                    (spec.w, w_eff),
+                    (spec.b, every_task(tape, state.b)),
+                ]
+            }
+            KindState::Plain => {
+                let nw = spec.d_in * spec.d_out;
+                let theta = every_task(&self.tape, layer.theta);
+                let width = nw + spec.d_out;
+                let (w, b) = theta
+                    .chunks(width)
+                    .map(|r| (r[..nw].to_vec(), r[nw..].to_vec()))
+                    .unzip::<_, _, Vec<_>, Vec<_>>();
+                vec![(spec.w, w.concat()), (spec.b, b.concat())]
+            }
+        }
+    }
+
+    /// [`Graph::raw_values`] of every layer of an MLP.
+    pub(crate) fn raw_mlp(
+        &mut self,
+        spec: &MlpSpec,
+        mlp: &Mlp,
+        tasks: usize,
+    ) -> Vec<(usize, Vec<R>)> {
+        spec.layers
+            .iter()
+            .zip(&mlp.layers)
+            .flat_map(|(s, l)| self.raw_values(s, l, tasks))
+            .collect()
+    }
+
     fn lerp(&mut self, a: Var, b: Var, tau: f64) -> Var {
         let a = self.tape.detach(a);
         let b = self.tape.detach(b);
