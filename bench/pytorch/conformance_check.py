@@ -1,9 +1,10 @@
-"""Independent cross-check of `native conformance` (macaw_core::conformance::run): the
-meta-gradient of every tensor, the adapted parameters of every task and the losses of the
-committed Cheetah-Vel model, computed here in PyTorch float64 and compared with the Rust
-engine's float32 output.
+"""Independent cross-check of `native conformance` (macaw_core::conformance: the host engine
+by default, the one that trains; `--engine tensor` for burn's autodiff): the meta-gradient of
+every tensor, the adapted parameters of every task and the losses of the committed
+Cheetah-Vel model, computed here in PyTorch float64 and compared with the Rust engine's
+float32 output.
 
-    python conformance_check.py [--native BIN] [--model M] [--out DIR]
+    python conformance_check.py [--native BIN] [--model M] [--out DIR] [--engine host|tensor]
 
 prints, per tensor group, the largest relative difference (see `rel_diff`). The pytest test in
 tests/test_conformance.py runs the same comparison with asserted tolerances.
@@ -62,9 +63,11 @@ def conformance_batch(seed: int = 0) -> dict:
     return out
 
 
-def run_native(native: str, model: str, batch_path: str, out_path: str) -> dict:
+def run_native(native: str, model: str, batch_path: str, out_path: str, engine: str = "host") -> dict:
+    """`native conformance` with the core's engine `engine` (`host` or `tensor`)."""
     r = subprocess.run(
-        [native, "conformance", "--model", model, "--batch", batch_path, "--out", out_path, "--force"],
+        [native, "conformance", "--model", model, "--batch", batch_path, "--out", out_path, "--force",
+         "--engine", engine],
         capture_output=True,
         text=True,
         timeout=1800,
@@ -163,6 +166,8 @@ def main() -> None:
     ap.add_argument("--model", default=MODEL)
     ap.add_argument("--out")
     ap.add_argument("--f32", action="store_true", help="also compute in float32 (rounding scale)")
+    ap.add_argument("--engine", choices=("host", "tensor"), default="host",
+                    help="the core's engine that computes native's side (default: host)")
     a = ap.parse_args()
     if not a.native:
         sys.exit("no native binary: cargo build --release -p native, or set MACAW_NATIVE")
@@ -171,7 +176,7 @@ def main() -> None:
     batch = conformance_batch()
     bp, op = os.path.join(out_dir, "batch.safetensors"), os.path.join(out_dir, "rust.safetensors")
     mt.write_safetensors(bp, batch)
-    rust = run_native(a.native, a.model, bp, op)
+    rust = run_native(a.native, a.model, bp, op, a.engine)
     ours = torch_side(a.model, batch)
     diffs = by_group(compare(ours, rust))
     emul = by_group(compare(torch_side(a.model, batch, softplus="f32_log_exp"), rust))

@@ -1,9 +1,11 @@
 """Adapted policies through the native conformance command.
 
-``native conformance --model M --batch B --out O`` (``native/src/tools.rs``, computed
-by ``core/src/conformance.rs``) adapts the model on every task of a batch file with one
-value step then one policy step (``macaw_core::adapt::adapt``, second order, the head
-adapted too) and writes a safetensors file with, among others,
+``native conformance --model M --batch B --out O`` (``native/src/cli/conformance.rs``,
+computed by ``core/src/conformance.rs``) adapts the model on every task of a batch file with
+one value step then one policy step (by default with the host engine, the one that trains and
+adapts, ``macaw_core::host::HostModel``; ``--engine tensor`` with burn's
+``macaw_core::adapt::adapt``; second order, the head adapted too) and writes a safetensors
+file with, among others,
 
 * ``adapted.<tensor>`` ``[T, ...]`` for every network tensor: for a weight-transform layer
   ``adapted.<p>.z`` ``[T, c]``, ``adapted.<p>.w`` ``[T, P, c]`` (the adapted W^wt, its
@@ -94,14 +96,19 @@ def run_conformance(
     native: PathLike | None = None,
     timeout: float | None = 1800,
     force: bool = False,
+    engine: str | None = None,
 ) -> Path:
     """Runs ``native conformance --model M --batch B --out O`` and returns ``O``; an
-    existing ``O`` is an error unless ``force`` (native's ``--force``)."""
+    existing ``O`` is an error unless ``force`` (native's ``--force``). ``engine``
+    (``"host"`` or ``"tensor"``) is native's ``--engine``; ``None`` leaves native's default,
+    the host engine."""
     exe = Path(native) if native else find_native()
     if exe is None:
         raise FileNotFoundError("no native binary: build it (cargo build -p native) or set MACAW_NATIVE")
     cmd = [os.fspath(exe), "conformance", "--model", os.fspath(model), "--batch",
            os.fspath(batch), "--out", os.fspath(out)] + (["--force"] if force else [])
+    if engine is not None:
+        cmd += ["--engine", engine]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     if done.returncode != 0:
         raise RuntimeError(

@@ -2,10 +2,11 @@
 
 The fixture's `adapted` actions come from web/examples/cheetah_reference.rs:
 `macaw_core::Adapter::adapt` (the fast host path) on models/cheetah-vel/batches/task-15.
-`native conformance` adapts with `macaw_core::adapt::adapt` (burn's tensors, second order,
-one value step then one policy step with the learned step sizes) on the same batch: the same
-function (core/tests/adaptation.rs checks the two actors agree to 1e-5), so the actions of
-the adapted parameters it writes must match the fixture.
+`native conformance` adapts with the same host engine by default (`HostModel`, second order,
+one value step then one policy step with the learned step sizes) on the same batch, and with
+`--engine tensor` with `macaw_core::adapt::adapt` (burn's tensors; core/tests/adaptation.rs
+checks the two actors agree to 1e-5), so the actions of the adapted parameters it writes
+must match the fixture.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Cross-check of `native conformance` (macaw_core::conformance::run: the burn engine, float32)
+"""Cross-check of `native conformance` (macaw_core::conformance, float32: by default the host
+engine, the one that trains; $MACAW_CONFORMANCE_ENGINE=tensor checks burn's autodiff instead)
 against the independent PyTorch float64 implementation in bench/pytorch/macaw_torch.py.
 
 Runs only where torch is installed (scripts/setup-torch.sh makes .venv-torch/, about 5 GB; not
@@ -48,6 +49,8 @@ import conformance_check as cc  # noqa: E402
 import macaw_torch as mt  # noqa: E402
 
 NATIVE = cc.find_native()
+# The core's engine that computes native's side (`native conformance --engine`).
+ENGINE = os.environ.get("MACAW_CONFORMANCE_ENGINE", "host")
 needs_native = pytest.mark.skipif(
     NATIVE is None,
     reason="no native binary: run `cargo build --release -p native` or set MACAW_NATIVE",
@@ -81,7 +84,7 @@ class Run:
         self.batch = cc.conformance_batch()
         bp = os.path.join(tmp, "batch.safetensors")
         mt.write_safetensors(bp, self.batch)
-        self.rust = cc.run_native(NATIVE, model, bp, os.path.join(tmp, "rust.safetensors"))
+        self.rust = cc.run_native(NATIVE, model, bp, os.path.join(tmp, "rust.safetensors"), ENGINE)
         self.ours = {m: cc.torch_side(model, self.batch, softplus=m) for m in SOFTPLUS_MODES}
         self.diffs = {m: cc.compare(self.ours[m], self.rust) for m in SOFTPLUS_MODES}
         # The softplus Rust uses: the variant that agrees best overall.
@@ -122,7 +125,8 @@ def test_every_tensor_agrees(which, request):
     print(f"{which}: Rust's softplus looks like {run.mode!r}; {run.report(run.mode)}")
     bad = {k: v for k, v in run.diffs[run.mode].items() if v > TOL}
     assert not bad, f"{which} ({run.mode} softplus): {bad}; all groups: {run.report(run.mode)}"
-    # The burn engine's step sizes and c use the stable softplus (core/src/layers.rs).
+    # Both engines' step sizes and c use the stable softplus (core/src/layers.rs and
+    # core/src/host/kernels.rs).
     assert run.mode == "exact", run.report(run.mode)
 
 
