@@ -23,6 +23,7 @@ use crate::error::MacawError;
 use crate::host::{HostModel, HostTasks};
 use crate::layout::{MlpSpec, ModelLayout};
 use crate::meta::meta_gradient;
+use crate::model::MacawModel;
 use crate::model_file;
 use crate::nets::MlpState;
 use crate::params::Params;
@@ -144,12 +145,64 @@ fn push_adapted<B: Backend>(
                 "w" => l.w,
                 _ => l.b,
             };
-            let t_spec = &layout.tensors[idx];
-            let mut shape = vec![tasks];
-            shape.extend(&t_spec.file_shape);
-            file.insert(format!("adapted.{}", t_spec.name), shape, host(t));
+            insert_adapted(file, layout, idx, tasks, host(t));
         }
     }
+}
+
+/// Writes task-by-task values `[T, ...]` of parameter `idx` as `adapted.<name>`.
+fn insert_adapted(
+    file: &mut TensorFile,
+    layout: &ModelLayout,
+    idx: usize,
+    tasks: usize,
+    values: Vec<f32>,
+) {
+    let spec = &layout.tensors[idx];
+    let mut shape = vec![tasks];
+    shape.extend(&spec.file_shape);
+    file.insert(format!("adapted.{}", spec.name), shape, values);
+}
+
+/// Writes the meta-gradient (`grad.<name>`, in layout order), the four losses per task
+/// (`loss.*`, `[T]`) and the objective: what both engines write besides the adapted tensors.
+fn insert_gradient_and_losses(
+    file: &mut TensorFile,
+    layout: &ModelLayout,
+    grads: impl IntoIterator<Item = Vec<f32>>,
+    tasks: usize,
+    [value_inner, policy_inner, value_outer, policy_outer]: [Vec<f32>; 4],
+    objective: f64,
+) {
+    for (spec, g) in layout.tensors.iter().zip(grads) {
+        file.insert(format!("grad.{}", spec.name), spec.file_shape.clone(), g);
+    }
+    for (name, v) in [
+        ("value_inner", value_inner),
+        ("policy_inner", policy_inner),
+        ("value_outer", value_outer),
+        ("policy_outer", policy_outer),
+    ] {
+        file.insert(format!("loss.{name}"), vec![tasks], v);
+    }
+    file.insert("objective", vec![1], vec![objective as f32]);
+}
+
+/// A conformance run's model and its inner and outer batches.
+type Inputs<B> = (MacawModel<B>, TaskBatch<B>, TaskBatch<B>);
+
+/// The model and the inner and outer batches of a conformance run, read and checked.
+fn read_inputs<B: Backend>(
+    model_bytes: &[u8],
+    batch_bytes: &[u8],
+    device: &B::Device,
+) -> Result<Inputs<B>, MacawError> {
+    let model = model_file::from_bytes::<B>(model_bytes, device)?;
+    let batch = TensorFile::from_bytes(batch_bytes)
+        .map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
+    let (inner, outer) =
+        read_batch_file::<B>(&batch, model.info.obs_dim, model.info.act_dim, device)?;
+    Ok((model, inner, outer))
 }
 
 /// Runs the conformance computation on file contents with the tensor engine (burn's autodiff
@@ -159,22 +212,25 @@ pub fn run<B: Backend>(
     batch_bytes: &[u8],
     device: &B::Device,
 ) -> Result<Vec<u8>, MacawError> {
-    let model = model_file::from_bytes::<B>(model_bytes, device)?;
-    let batch = TensorFile::from_bytes(batch_bytes)
-        .map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
-    let (inner, outer) =
-        read_batch_file::<B>(&batch, model.info.obs_dim, model.info.act_dim, device)?;
+    let (model, inner, outer) = read_inputs::<B>(model_bytes, batch_bytes, device)?;
     let (layout, config) = (&model.layout, model.config());
     let (objective, terms, grads) = meta_gradient(layout, config, &model.params, &inner, &outer);
-    let mut file = TensorFile::default();
-    for (spec, g) in layout.tensors.iter().zip(grads.tensors) {
-        file.insert(
-            format!("grad.{}", spec.name),
-            spec.file_shape.clone(),
-            host(g),
-        );
-    }
     let tasks = inner.tasks();
+    let mut file = TensorFile::default();
+    insert_gradient_and_losses(
+        &mut file,
+        layout,
+        grads.tensors.into_iter().map(host),
+        tasks,
+        [
+            terms.value_inner,
+            terms.policy_inner,
+            terms.value_outer,
+            terms.policy_outer,
+        ]
+        .map(host),
+        objective,
+    );
     let initial = InitialStates::new(layout, &model.params);
     let options = AdaptOptions {
         first_order: false,
@@ -200,15 +256,6 @@ pub fn run<B: Backend>(
     if let (Some(spec), Some(state)) = (&layout.head, &adapted.policy.head) {
         push_adapted(&mut file, layout, spec, state, &model.params, tasks);
     }
-    for (name, t) in [
-        ("value_inner", terms.value_inner),
-        ("policy_inner", terms.policy_inner),
-        ("value_outer", terms.value_outer),
-        ("policy_outer", terms.policy_outer),
-    ] {
-        file.insert(format!("loss.{name}"), vec![tasks], host(t));
-    }
-    file.insert("objective", vec![1], vec![objective as f32]);
     Ok(file.to_bytes())
 }
 
@@ -216,12 +263,7 @@ pub fn run<B: Backend>(
 /// [`crate::host::meta_gradient`] and [`crate::host::HostModel`]'s adaptation, f32) and
 /// returns the output file's bytes: the same tensors, shapes and meaning as [`run`] writes.
 pub fn run_host(model_bytes: &[u8], batch_bytes: &[u8]) -> Result<Vec<u8>, MacawError> {
-    let device = Default::default();
-    let model = model_file::from_bytes::<Cpu>(model_bytes, &device)?;
-    let batch = TensorFile::from_bytes(batch_bytes)
-        .map_err(|e| MacawError::Data(format!("batch file: {e}")))?;
-    let (inner, outer) =
-        read_batch_file::<Cpu>(&batch, model.info.obs_dim, model.info.act_dim, &device)?;
+    let (model, inner, outer) = read_inputs::<Cpu>(model_bytes, batch_bytes, &Default::default())?;
     let (inner, outer) = (
         HostTasks::from_task_batch(&inner),
         HostTasks::from_task_batch(&outer),
@@ -229,27 +271,20 @@ pub fn run_host(model_bytes: &[u8], batch_bytes: &[u8]) -> Result<Vec<u8>, Macaw
     let (layout, config) = (&model.layout, model.config());
     let params = model.params.to_host();
     let r = crate::host::meta_gradient(layout, config, &params, &inner, &outer);
-    let mut file = TensorFile::default();
-    for (spec, g) in layout.tensors.iter().zip(r.grads) {
-        file.insert(format!("grad.{}", spec.name), spec.file_shape.clone(), g);
-    }
     let tasks = inner.tasks;
+    let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<f32>>();
+    let mut file = TensorFile::default();
+    insert_gradient_and_losses(
+        &mut file,
+        layout,
+        r.grads,
+        tasks,
+        [r.value_inner, r.policy_inner, r.value_outer, r.policy_outer].map(f32s),
+        r.objective,
+    );
     let adapted = HostModel::new(layout.clone(), config.clone(), params).adapt_raw(&inner);
     for (idx, values) in adapted {
-        let spec = &layout.tensors[idx];
-        let mut shape = vec![tasks];
-        shape.extend(&spec.file_shape);
-        file.insert(format!("adapted.{}", spec.name), shape, values);
+        insert_adapted(&mut file, layout, idx, tasks, values);
     }
-    let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect();
-    for (name, v) in [
-        ("value_inner", r.value_inner),
-        ("policy_inner", r.policy_inner),
-        ("value_outer", r.value_outer),
-        ("policy_outer", r.policy_outer),
-    ] {
-        file.insert(format!("loss.{name}"), vec![tasks], f32s(v));
-    }
-    file.insert("objective", vec![1], vec![r.objective as f32]);
     Ok(file.to_bytes())
 }
