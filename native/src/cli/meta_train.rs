@@ -17,7 +17,7 @@ use macaw_core::meta::Engine;
 
 use super::collect::collect_command;
 use super::collect::{CollectArgs, Preset as CollectPreset};
-use super::train_run::TrainRunArgs;
+use super::train_run::{RunFields, TrainRunArgs};
 use crate::envs::EnvName;
 use crate::train::{
     self, sparse_split, AdaptWindow, Preset, ScaleOut, TrainBackend, TrainConfig, Variant,
@@ -148,19 +148,11 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
         Some(path) => {
             let mut config = train::read_config_file(path)?;
             let file_env = config.env_name()?;
-            if let Some(e) = asked_env.filter(|&e| e != file_env) {
-                bail!(
-                    "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
-                    path.display()
-                );
-            }
-            if let Some(preset) = args.common.preset {
-                let p = TrainConfig::new(file_env, preset, config.variant, PathBuf::new(), 0);
-                config.steps = p.steps;
-                config.eval_every = p.eval_every;
-                config.checkpoint_every = p.checkpoint_every;
-                config.log_every = p.log_every;
-            }
+            let variant = config.variant;
+            args.common
+                .apply_to_file(&mut config, path, asked_env, file_env, |p| {
+                    TrainConfig::new(file_env, p, variant, PathBuf::new(), 0)
+                })?;
             if let Some(variant) = args.variant.filter(|&v| v != config.variant) {
                 let v = TrainConfig::new(file_env, Preset::Default, variant, PathBuf::new(), 0)
                     .with_tasks(config.train_tasks.clone(), config.test_tasks.clone());
@@ -171,12 +163,6 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
                 config.variant = variant;
                 config.macaw = v.macaw;
                 config.fine_tune = v.fine_tune;
-            }
-            if let Some(d) = &args.common.data {
-                config.data_dir = d.clone();
-            }
-            if let Some(s) = args.common.seed {
-                config.seed = s;
             }
             config
         }
@@ -192,12 +178,7 @@ pub fn resolve(args: &MetaTrainArgs) -> Result<TrainConfig> {
         ),
     };
     let env = config.env_name()?;
-    if let Some(s) = args.common.steps {
-        config.steps = s;
-    }
-    if let Some(e) = args.common.eval_every {
-        config.eval_every = e;
-    }
+    args.common.apply_schedule(&mut config);
     if let Some(t) = &args.common.train_tasks {
         config.train_tasks = t.clone();
     }
@@ -325,4 +306,23 @@ pub fn run(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+impl RunFields for TrainConfig {
+    fn schedule(&mut self) -> [&mut u64; 4] {
+        [
+            &mut self.steps,
+            &mut self.eval_every,
+            &mut self.checkpoint_every,
+            &mut self.log_every,
+        ]
+    }
+
+    fn data_dir(&mut self) -> &mut PathBuf {
+        &mut self.data_dir
+    }
+
+    fn seed(&mut self) -> &mut u64 {
+        &mut self.seed
+    }
 }

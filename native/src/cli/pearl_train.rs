@@ -3,10 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::Args;
 
-use super::train_run::TrainRunArgs;
+use super::train_run::{RunFields, TrainRunArgs};
 use crate::envs::EnvName;
 use crate::pearl::train::{run as train, PearlTrainConfig};
 use crate::train::{EvalRow, Preset};
@@ -52,25 +52,10 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
             )
             .with_context(|| format!("{} is not a PearlTrainConfig", path.display()))?;
             let file_env = config.env_name()?;
-            if let Some(e) = asked_env.filter(|&e| e != file_env) {
-                bail!(
-                    "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
-                    path.display()
-                );
-            }
-            if let Some(preset) = args.common.preset {
-                let p = PearlTrainConfig::new(file_env, preset, PathBuf::new(), 0);
-                config.steps = p.steps;
-                config.eval_every = p.eval_every;
-                config.checkpoint_every = p.checkpoint_every;
-                config.log_every = p.log_every;
-            }
-            if let Some(d) = &args.common.data {
-                config.data_dir = d.clone();
-            }
-            if let Some(s) = args.common.seed {
-                config.seed = s;
-            }
+            args.common
+                .apply_to_file(&mut config, path, asked_env, file_env, |p| {
+                    PearlTrainConfig::new(file_env, p, PathBuf::new(), 0)
+                })?;
             config
         }
         None => PearlTrainConfig::new(
@@ -80,12 +65,7 @@ pub fn resolve(args: &PearlTrainArgs) -> Result<PearlTrainConfig> {
             args.common.seed.unwrap_or(0),
         ),
     };
-    if let Some(s) = args.common.steps {
-        config.steps = s;
-    }
-    if let Some(e) = args.common.eval_every {
-        config.eval_every = e;
-    }
+    args.common.apply_schedule(&mut config);
     if let Some(t) = &args.common.train_tasks {
         config.train_tasks = t.clone();
         config.pearl.tasks_per_step = config.pearl.tasks_per_step.min(t.len());
@@ -139,4 +119,23 @@ pub fn run(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+impl RunFields for PearlTrainConfig {
+    fn schedule(&mut self) -> [&mut u64; 4] {
+        [
+            &mut self.steps,
+            &mut self.eval_every,
+            &mut self.checkpoint_every,
+            &mut self.log_every,
+        ]
+    }
+
+    fn data_dir(&mut self) -> &mut PathBuf {
+        &mut self.data_dir
+    }
+
+    fn seed(&mut self) -> &mut u64 {
+        &mut self.seed
+    }
 }

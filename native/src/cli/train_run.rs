@@ -7,11 +7,13 @@
 //! `display_order`, so that `--help` lists the shared and the own flags interleaved as each
 //! command always has (ties, such as the global `--models-dir` beside `--env`, go by name).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use anyhow::{bail, Result};
 use clap::Args;
 
 use super::values::env_name_parser;
+use crate::envs::EnvName;
 use crate::train::Preset;
 
 /// The run arguments of `meta-train` and `pearl-train`.
@@ -52,4 +54,61 @@ pub struct TrainRunArgs {
     /// Seed of initialisation, sampling and evaluation (default: 0, or the --config file's).
     #[arg(long, display_order = 160)]
     pub seed: Option<u64>,
+}
+
+/// The fields of a run's configuration (`TrainConfig`, `PearlTrainConfig`) that the shared run
+/// arguments set.
+pub trait RunFields {
+    /// Training steps, evaluation, checkpoint and log intervals, in that order.
+    fn schedule(&mut self) -> [&mut u64; 4];
+    /// The offline data folder.
+    fn data_dir(&mut self) -> &mut PathBuf;
+    /// The run's seed.
+    fn seed(&mut self) -> &mut u64;
+}
+
+impl TrainRunArgs {
+    /// The flags on a configuration read from the `--config` file `path`, of family
+    /// `file_env`: `--env` must name that family; an explicit `--preset` replaces the file's
+    /// step counts with those of `preset(p)` (a configuration of that preset); `--data` and
+    /// `--seed` replace the file's.
+    pub fn apply_to_file<C: RunFields>(
+        &self,
+        config: &mut C,
+        path: &Path,
+        asked_env: Option<EnvName>,
+        file_env: EnvName,
+        preset: impl FnOnce(Preset) -> C,
+    ) -> Result<()> {
+        if let Some(e) = asked_env.filter(|&e| e != file_env) {
+            bail!(
+                "--env {e} disagrees with {}, whose env is {file_env}: leave out --env or edit the file",
+                path.display()
+            );
+        }
+        if let Some(p) = self.preset {
+            let mut from = preset(p);
+            for (to, from) in config.schedule().into_iter().zip(from.schedule()) {
+                *to = *from;
+            }
+        }
+        if let Some(d) = &self.data {
+            *config.data_dir() = d.clone();
+        }
+        if let Some(s) = self.seed {
+            *config.seed() = s;
+        }
+        Ok(())
+    }
+
+    /// `--steps` and `--eval-every` on a configuration from either source.
+    pub fn apply_schedule<C: RunFields>(&self, config: &mut C) {
+        let [steps, eval_every, ..] = config.schedule();
+        if let Some(s) = self.steps {
+            *steps = s;
+        }
+        if let Some(e) = self.eval_every {
+            *eval_every = e;
+        }
+    }
 }
