@@ -204,29 +204,6 @@ pub struct QuickStartData {
 type B = crate::backend::Cpu;
 
 impl QuickStart {
-    /// Runs the steps of `examples/quick_start.rs`, which shows them one by one:
-    /// [`offline_data`](Self::offline_data), [`new_model`](Self::new_model),
-    /// `meta_steps` meta-steps, [`multitask_baseline`](Self::multitask_baseline) and
-    /// [`evaluate`](Self::evaluate); calls `progress` after every meta-step.
-    pub fn run(
-        &self,
-        mut progress: impl FnMut(&crate::meta::MetaReport),
-    ) -> Result<QuickStartReport, MacawError> {
-        let data = self.offline_data();
-        let (mut model, mut learner) = self.new_model()?;
-        let mut rng = self.sampling_rng();
-        let mut last = crate::meta::MetaReport::default();
-        for _ in 0..self.meta_steps {
-            let MetaBatch { inner, outer, .. } = self.sample(&data, &mut rng)?;
-            last = learner.step_host(&inner, &outer)?;
-            progress(&last);
-        }
-        model.params = learner.params();
-        model.info.train_steps = self.meta_steps as u64;
-        let multitask = self.multitask_baseline(&data, &model, &mut rng)?;
-        self.evaluate(&data, &model, &multitask, last, &mut rng)
-    }
-
     /// Behaviour data of every task (`trajectories_per_task` episodes each).
     pub fn offline_data(&self) -> QuickStartData {
         let f = &self.family;
