@@ -65,20 +65,10 @@ cargo clippy -p native -p macaw-core --features "$FEATURES" \
 # and its tests instead of two): the HDF5 import, the GPU backend's tests and the tensor
 # engine on burn-ndarray (core/tests/ndarray_backend.rs) and the data-parallel runs
 # (native/tests/peers.rs) run among them, and the tests across the crates (tests/, the
-# workspace member macaw-tests: one test binary, about a second).
+# workspace member macaw-tests: one test binary; it runs the README's main job at smoke
+# size on tiny data, about half a minute).
 step "cargo test --workspace --features $FEATURES"
 cargo test --workspace --features "$FEATURES"
-
-# The main job, as a newcomer runs it, on tiny data: collection, meta-training, evaluation
-# and export must work end to end and leave every tracked file as it was (checked below).
-step "main-job smoke (collect + meta-train --preset smoke + eval on tiny data)"
-smoke="$(mktemp -d)"
-target/debug/native collect --env cheetah-vel --tasks 0,1,2,7 --steps 400 --out "$smoke/data"
-target/debug/native meta-train --preset smoke --data "$smoke/data" --train-tasks 0,1 \
-    --test-tasks 2,7 --no-collect --run "$smoke/run"
-target/debug/native eval --model "$smoke/run/export/model.safetensors" --data "$smoke/data" \
-    --tasks 2,7 --rollouts 1
-rm -rf "$smoke"
 
 step "demo/viser (pytest in .venv-viser)"
 scripts/setup-viser.sh
@@ -109,7 +99,7 @@ step "web page end to end (dev package, headless Chromium)"
 scripts/web-build.sh --dev
 (cd web && node --test e2e/)
 
-# Nothing the tests, the smoke run or the set-up scripts did may change a tracked file or leave
+# Nothing the tests or the set-up scripts did may change a tracked file or leave
 # an untracked one that .gitignore does not cover.
 step "git status --porcelain (the tree is as it was)"
 if [ -d .git ] || git rev-parse --git-dir >/dev/null 2>&1; then

@@ -5,7 +5,8 @@
 //! evaluation policy does; the conformance files go from the core through `native
 //! conformance` to the web package and back; the family numbers the web package hands the
 //! demo page are those of native's environments; the commands the READMEs show parse with
-//! `native`'s command line. Each crate's own tests stay in the crate.
+//! `native`'s command line, and the README's main job runs at smoke size. Each crate's own
+//! tests stay in the crate.
 //!
 //! This library holds what those tests share: a tiny exported run ([`tiny_export`]).
 

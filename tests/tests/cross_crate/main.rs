@@ -6,3 +6,4 @@ mod conformance_files;
 mod export_to_web;
 mod families;
 mod readme_commands;
+mod readme_main_job;

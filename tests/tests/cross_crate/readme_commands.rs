@@ -1,8 +1,8 @@
 //! The commands the READMEs show still parse: every `cargo run ... -p native ... -- <args>`
 //! line of a `sh` block in README.md and native/README.md is parsed by `native`'s own command
 //! line, and every `--example NAME` names an example that exists. A renamed flag or
-//! subcommand then fails here, not in a newcomer's first hour. (Running them is the job of
-//! the test command's smoke run and of each command's own tests.)
+//! subcommand then fails here, not in a newcomer's first hour. (The main job's commands
+//! run in `readme_main_job`; the others run in each command's own tests.)
 //!
 //! Synopses are read in their fullest form: `[--flag V]` as `--flag V`, `a|b` as `a`, and
 //! the placeholders `N` (any one capital letter), `NAME` and `0,1,...` as values of their kind.
@@ -11,13 +11,20 @@ use std::path::{Path, PathBuf};
 
 use native::cli::Cli;
 
-fn root() -> PathBuf {
+/// The workspace's root folder.
+pub(super) fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 /// The lines of the `sh` code blocks of a Markdown file, with their line numbers.
 fn sh_lines(path: &Path) -> Vec<(usize, String)> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    sh_lines_of(&text)
+}
+
+/// The lines of the `sh` code blocks of Markdown text, with their line numbers (a line
+/// ending in `\` joined with the next).
+pub(super) fn sh_lines_of(text: &str) -> Vec<(usize, String)> {
     let mut inside = false;
     let mut out: Vec<(usize, String)> = Vec::new();
     let mut continued = false;
@@ -49,7 +56,7 @@ fn sh_lines(path: &Path) -> Vec<(usize, String)> {
 
 /// The part of a shell line that is one `cargo run` command: from `cargo run` to the first
 /// `#`, `&&`, `|`, `;` or `>` after it, split on white space.
-fn cargo_run(line: &str) -> Option<Vec<String>> {
+pub(super) fn cargo_run(line: &str) -> Option<Vec<String>> {
     let start = line.find("cargo run")?;
     let rest = &line[start..];
     let end = [" #", "&&", " | ", ";", " > "]
