@@ -11,6 +11,8 @@
 //! `wasm32-unknown-unknown` (`wasm-pack build web`); `wasm_bindgen` attributes apply on wasm
 //! only.
 
+#![warn(missing_docs)]
+
 use std::fmt;
 
 use macaw_core::{
