@@ -54,7 +54,7 @@ fn main() {
             .map(|_| {
                 std::thread::sleep(std::time::Duration::from_micros(pause));
                 let t0 = std::time::Instant::now();
-                std::hint::black_box(adapter.adapt(&batch, &device).unwrap());
+                std::hint::black_box(adapter.adapt(&batch).unwrap());
                 t0.elapsed().as_secs_f64() * 1e3
             })
             .collect();
@@ -72,7 +72,7 @@ fn main() {
     }
     let t0 = std::time::Instant::now();
     for _ in 0..n {
-        std::hint::black_box(adapter.adapt(&batch, &device).unwrap());
+        std::hint::black_box(adapter.adapt(&batch).unwrap());
     }
     eprintln!(
         "{:.2} ms per adaptation",

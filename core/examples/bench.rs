@@ -269,10 +269,10 @@ fn bench<B: Backend>(name: &str, reps: usize, torch: &mut Option<Torch>) -> serd
     // thetas computed then), each adaptation uploads the batch, adapts, materialises the actor.
     let adapter = Adapter::new(model.clone());
     let t = time(reps * 4, 1, torch, "adaptation", 1, || {
-        std::hint::black_box(adapter.adapt(&one, &device).unwrap());
+        std::hint::black_box(adapter.adapt(&one).unwrap());
     });
     record("adaptation", t);
-    let mut actor = adapter.adapt(&one, &device).unwrap();
+    let mut actor = adapter.adapt(&one).unwrap();
     let obs = vec![0.1f32; OBS];
     let mut act = vec![0.0f32; ACT];
     let per_call = 1000;

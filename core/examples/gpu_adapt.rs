@@ -72,7 +72,7 @@ fn main() {
         (
             "host engine, CPU",
             time_ms(reps, || {
-                fast.adapt(&batch, &Default::default()).unwrap();
+                fast.adapt(&batch).unwrap();
             }),
         ),
         (

@@ -322,9 +322,9 @@ impl<B: Backend> Adapter<B> {
         })
     }
 
-    /// Adapts on one task's batch (checked first) and returns the adapted policy. `device` is
-    /// not read: the host engine computes in host memory.
-    pub fn adapt(&self, batch: &HostBatch, _device: &B::Device) -> Result<Actor, MacawError> {
+    /// Adapts on one task's batch (checked first) and returns the adapted policy (computed
+    /// in host memory, whatever the model's backend).
+    pub fn adapt(&self, batch: &HostBatch) -> Result<Actor, MacawError> {
         let adapted = self.adapted(batch)?;
         adapted_actor(&self.model, &adapted.policy, batch)
     }

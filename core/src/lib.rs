@@ -51,7 +51,7 @@
 //! let batch = buffer.gather(&buffer.uniform_indices(64, &mut rng));
 //!
 //! let adapter = Adapter::new(model.clone());
-//! let mut adapted = adapter.adapt(&batch, &device)?;
+//! let mut adapted = adapter.adapt(&batch)?;
 //! let obs = [0.5, -0.25];
 //! let action = adapted.act(&obs)?;
 //! assert_eq!(action.len(), ACT_DIM);

@@ -305,7 +305,7 @@ impl QuickStart {
         for &t in &test {
             let buffer = &data.buffers[t];
             let batch = buffer.gather(&buffer.uniform_indices(n_in, rng));
-            let mut actor = adapter.adapt(&batch, &Default::default())?;
+            let mut actor = adapter.adapt(&batch)?;
             adapted.push(f.rollout(t, &mut actor)?);
             unadapted += f.rollout(t, &mut meta_actor)?;
             multitask_sum += f.rollout(t, &mut mt_actor)?;

@@ -229,7 +229,7 @@ fn adapted_plain_model_is_the_adapted_networks() {
     assert_eq!(plain.config().net.layer_kind, macaw_core::LayerKind::Plain);
     assert!(plain.layout.head.is_none());
     // The plain model's policy acts like the adapted policy.
-    let mut adapted = adapter.adapt(&batch, &Default::default()).unwrap();
+    let mut adapted = adapter.adapt(&batch).unwrap();
     let mut from_plain = Actor::meta(&plain);
     for obs in [[0.1f32, -0.3, 0.5, 0.2], [1.0, 1.0, -1.0, 0.0]] {
         let (a, b) = (
@@ -271,7 +271,7 @@ fn tensor_adapter_acts_like_the_fast_adapter() {
     let batch = buf.gather(&buf.uniform_indices(128, &mut rand::rngs::StdRng::seed_from_u64(3)));
     let fast = macaw_core::Adapter::new(model.clone());
     let tensor = macaw_core::TensorAdapter::new(model, &Default::default());
-    let mut a = fast.adapt(&batch, &Default::default()).unwrap();
+    let mut a = fast.adapt(&batch).unwrap();
     let mut b = futures_lite::future::block_on(tensor.adapt(&batch)).unwrap();
     let mut meta = fast.meta_actor();
     let mut moved = 0.0f32;

@@ -44,7 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let adapter = Adapter::new(model);
     let mut meta_actor = adapter.meta_actor();
-    let mut adapted_actor = adapter.adapt(&batch, &device)?;
+    let mut adapted_actor = adapter.adapt(&batch)?;
     let actions = |actor: &mut macaw_core::Actor| -> Result<Vec<Vec<f32>>, macaw_core::MacawError> {
         obs.iter().map(|x| actor.act(x)).collect()
     };

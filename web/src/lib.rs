@@ -317,7 +317,7 @@ impl MacawPolicy {
     pub fn adapt_host(&mut self, batch: &HostBatch) -> WebResult<f64> {
         check_batch(self.info(), batch)?;
         let start = clock::now_ms();
-        let actor = self.adapter.adapt(batch, &Default::default())?;
+        let actor = self.adapter.adapt(batch)?;
         self.adapt_ms = clock::now_ms() - start;
         self.actor = actor;
         self.adapted = true;

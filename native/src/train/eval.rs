@@ -56,7 +56,7 @@ impl Adaptable for MacawPolicy {
         Ok(self.0.meta_actor())
     }
     fn adapted(&self, buf: &TaskBuffer, idx: &[usize]) -> Result<Actor> {
-        Ok(self.0.adapt(&buf.gather(idx), &Default::default())?)
+        Ok(self.0.adapt(&buf.gather(idx))?)
     }
 }
 

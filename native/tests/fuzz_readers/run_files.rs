@@ -143,9 +143,7 @@ fn read_train_config(bytes: &[u8]) -> Result<(), TestCaseError> {
     {
         let made = read("initial_model", || initial_model(&config))?;
         if let Ok(model) = made {
-            let adapted = read("Adapter::adapt", || {
-                Adapter::new(model).adapt(&batch(), &Default::default())
-            })?;
+            let adapted = read("Adapter::adapt", || Adapter::new(model).adapt(&batch()))?;
             if let Ok(mut actor) = adapted {
                 if let Ok(a) = actor.act(&batch().obs[..EnvName::CheetahVel.obs_dim()]) {
                     prop_assert!(a.iter().all(|v| v.is_finite()), "actions {:?}", a);
@@ -273,9 +271,7 @@ fn valid_run_files_read_back() {
     assert_eq!(c, train_config());
     c.validate().unwrap();
     let model = initial_model(&c).unwrap();
-    let mut actor = Adapter::new(model)
-        .adapt(&batch(), &Default::default())
-        .unwrap();
+    let mut actor = Adapter::new(model).adapt(&batch()).unwrap();
     let a = actor
         .act(&batch().obs[..EnvName::CheetahVel.obs_dim()])
         .unwrap();
