@@ -5,7 +5,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
 
-use native::envs::{self, EnvName};
+use native::envs::{self, MujocoEnv};
 use native::record::Recorder;
 
 struct Counting;
@@ -38,7 +38,7 @@ fn allocations() -> usize {
 #[test]
 fn stepping_and_recording_do_not_allocate() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mjcf");
-    for name in EnvName::MUJOCO {
+    for name in MujocoEnv::ALL {
         let mut env = envs::make(name, &dir, 1).unwrap();
         let mut rec = Recorder::for_episode(env.as_ref());
         let action = vec![0.3f32; name.act_dim()];

@@ -177,7 +177,7 @@ fn resume_continues_exactly() {
         // Interrupted: 3 episodes, checkpoint after 2 (the third is lost with the "kill").
         let out = out_dir("resumed");
         let dir = mujoco::default_models_dir();
-        let mut env = envs::make(c.env, &dir, 1).unwrap();
+        let mut env = envs::make(c.env.mujoco().unwrap(), &dir, 1).unwrap();
         let mut s = RunState::<DefaultBackend>::new(c.clone(), &env).unwrap();
         s.run_episode(&mut env).unwrap();
         s.run_episode(&mut env).unwrap();

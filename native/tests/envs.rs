@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use native::bench::pool::{BatchEnv, BatchStep};
-use native::envs::{self, Env, EnvError, EnvName, TaskParams, EPISODE_LEN};
+use native::envs::{self, Env, EnvError, EnvName, Family, MujocoEnv, TaskParams, EPISODE_LEN};
 use native::mujoco::{self, MujocoError};
 use native::record::{self, Rollout, SimplePolicy};
 use native::record::{RecordError, Recorder};
@@ -13,7 +13,7 @@ fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mjcf")
 }
 
-fn make(name: EnvName, task: usize) -> Box<dyn Env> {
+fn make(name: MujocoEnv, task: usize) -> Box<dyn Env> {
     envs::make(name, &models(), task).unwrap()
 }
 
@@ -47,12 +47,12 @@ fn run(env: &mut dyn Env, seed: u64, acts: &[Vec<f32>]) -> (Vec<f64>, Vec<f64>, 
 
 #[test]
 fn models_have_the_documented_sizes() {
-    for name in EnvName::MUJOCO {
+    for name in MujocoEnv::ALL {
         let env = make(name, 0);
         assert_eq!(env.observation().len(), name.obs_dim(), "{name}");
         let (nq, nv, dt) = match name {
-            EnvName::AntDir => (15, 14, 0.05),
-            EnvName::WalkerParams => (9, 9, 0.016),
+            MujocoEnv::AntDir => (15, 14, 0.05),
+            MujocoEnv::WalkerParams => (9, 9, 0.016),
             _ => (9, 9, 0.05),
         };
         assert_eq!((env.nq(), env.nv()), (nq, nv), "{name}");
@@ -62,7 +62,7 @@ fn models_have_the_documented_sizes() {
 
 #[test]
 fn same_seed_same_episode_and_different_seed_differs() {
-    for name in EnvName::MUJOCO {
+    for name in MujocoEnv::ALL {
         let acts = actions(name.act_dim(), 50, 1);
         let mut a = make(name, 1);
         let mut b = make(name, 1);
@@ -81,9 +81,9 @@ fn same_seed_same_episode_and_different_seed_differs() {
 fn reset_noise_has_the_documented_size() {
     // (family, qpos half-width, qvel: Some(std) for Gaussian or None for uniform half-width)
     let cases = [
-        (EnvName::CheetahVel, 0.1, Some(0.1), 0.1),
-        (EnvName::AntDir, 0.1, Some(0.1), 0.1),
-        (EnvName::WalkerParams, 0.005, None, 0.005),
+        (MujocoEnv::CheetahVel, 0.1, Some(0.1), 0.1),
+        (MujocoEnv::AntDir, 0.1, Some(0.1), 0.1),
+        (MujocoEnv::WalkerParams, 0.005, None, 0.005),
     ];
     for (name, qpos_w, qvel_std, qvel_w) in cases {
         let mut env = make(name, 0);
@@ -128,7 +128,7 @@ fn reset_noise_has_the_documented_size() {
 #[test]
 fn task_parameters_and_rewards_depend_on_the_task() {
     // Cheetah-Vel goals follow 0.075 (i + 1).
-    let env = make(EnvName::CheetahVel, 0);
+    let env = make(MujocoEnv::CheetahVel, 0);
     for t in [0, 7, 39] {
         assert_eq!(
             env.task_params_of(t).unwrap(),
@@ -139,8 +139,8 @@ fn task_parameters_and_rewards_depend_on_the_task() {
     }
     // Same trajectory, different task: the reward changes as the formula says.
     let acts = actions(6, 30, 2);
-    let mut fwd = make(EnvName::CheetahDir, 0);
-    let mut bwd = make(EnvName::CheetahDir, 1);
+    let mut fwd = make(MujocoEnv::CheetahDir, 0);
+    let mut bwd = make(MujocoEnv::CheetahDir, 1);
     let (rf, sf, _) = run(fwd.as_mut(), 5, &acts);
     let (rb, sb, _) = run(bwd.as_mut(), 5, &acts);
     assert_eq!(sf, sb, "the task must not change the physics");
@@ -150,8 +150,8 @@ fn task_parameters_and_rewards_depend_on_the_task() {
         assert!((f + b + 2.0 * ctrl).abs() < 1e-9);
     }
     // Ant: 50 fixed directions, the same for every instance.
-    let a1 = make(EnvName::AntDir, 0);
-    let a2 = make(EnvName::AntDir, 3);
+    let a1 = make(MujocoEnv::AntDir, 0);
+    let a2 = make(MujocoEnv::AntDir, 3);
     for t in 0..50 {
         assert_eq!(a1.task_params_of(t).unwrap(), a2.task_params_of(t).unwrap());
     }
@@ -204,7 +204,7 @@ fn walker_tasks_are_written_into_the_model() {
     let acts = actions(6, 40, 3);
     let first = run(&mut env, 9, &acts);
     env.set_task(3).unwrap();
-    let mut fresh3 = make(EnvName::WalkerParams, 3);
+    let mut fresh3 = make(MujocoEnv::WalkerParams, 3);
     assert_eq!(run(&mut env, 9, &acts), run(fresh3.as_mut(), 9, &acts));
     env.set_task(12).unwrap();
     assert_eq!(run(&mut env, 9, &acts), first);
@@ -215,7 +215,7 @@ fn walker_tasks_are_written_into_the_model() {
 #[test]
 fn termination_rules_fire_in_the_simulation() {
     // Walker with no action falls over within an episode.
-    let mut w = make(EnvName::WalkerParams, 0);
+    let mut w = make(MujocoEnv::WalkerParams, 0);
     w.reset(0);
     let mut fell = None;
     for t in 0..EPISODE_LEN {
@@ -233,7 +233,7 @@ fn termination_rules_fire_in_the_simulation() {
     );
 
     // Ant: a torso below 0.2 m terminates; a normal standing start does not.
-    let mut a = make(EnvName::AntDir, 0);
+    let mut a = make(MujocoEnv::AntDir, 0);
     a.reset(0);
     assert!(!a.step(&[0.0; 8]).unwrap().terminated);
     let mut qpos = a.qpos().to_vec();
@@ -243,7 +243,7 @@ fn termination_rules_fire_in_the_simulation() {
     assert!(a.step(&[0.0; 8]).unwrap().terminated);
 
     // Cheetah never terminates, even upside down.
-    let mut c = make(EnvName::CheetahVel, 0);
+    let mut c = make(MujocoEnv::CheetahVel, 0);
     let mut qpos = vec![0.0; 9];
     qpos[2] = std::f64::consts::PI;
     c.set_state(&qpos, &[0.0; 9]).unwrap();
@@ -254,7 +254,7 @@ fn termination_rules_fire_in_the_simulation() {
 
 #[test]
 fn episodes_are_truncated_after_200_steps() {
-    let mut env = make(EnvName::CheetahVel, 0);
+    let mut env = make(MujocoEnv::CheetahVel, 0);
     env.reset(1);
     for t in 1..=EPISODE_LEN {
         let s = env.step(&[0.0; 6]).unwrap();
@@ -268,7 +268,7 @@ fn episodes_are_truncated_after_200_steps() {
 
 #[test]
 fn bad_actions_are_typed_errors_and_change_nothing() {
-    for name in EnvName::MUJOCO {
+    for name in MujocoEnv::ALL {
         let mut env = make(name, 0);
         env.reset(3);
         let before = (
@@ -313,7 +313,7 @@ fn bad_actions_are_typed_errors_and_change_nothing() {
 
 #[test]
 fn bad_states_tasks_names_and_files_are_typed_errors() {
-    let mut env = make(EnvName::AntDir, 0);
+    let mut env = make(MujocoEnv::AntDir, 0);
     assert!(matches!(
         env.set_state(&[0.0; 3], &[0.0; 14]),
         Err(EnvError::StateLength {
@@ -348,7 +348,7 @@ fn bad_states_tasks_names_and_files_are_typed_errors() {
         Err(EnvError::UnknownTask { .. })
     ));
     assert!(matches!(
-        envs::make(EnvName::CheetahDir, &models(), 2),
+        envs::make(MujocoEnv::CheetahDir, &models(), 2),
         Err(EnvError::UnknownTask {
             task: 2,
             count: 2,
@@ -356,19 +356,25 @@ fn bad_states_tasks_names_and_files_are_typed_errors() {
         })
     ));
     assert!(matches!(
-        envs::make(EnvName::CheetahVel, &models(), 40),
+        envs::make(MujocoEnv::CheetahVel, &models(), 40),
         Err(EnvError::UnknownTask { .. })
     ));
 
     let e = "cheetah-run".parse::<EnvName>().unwrap_err();
     assert!(matches!(e, EnvError::UnknownEnv(ref s) if s == "cheetah-run"));
     assert!(e.to_string().contains("cheetah-vel"), "{e}");
-    for name in EnvName::MUJOCO {
-        assert_eq!(name.as_str().parse::<EnvName>().unwrap(), name);
+    for name in MujocoEnv::ALL {
+        let parsed = name.as_str().parse::<EnvName>().unwrap();
+        assert_eq!(parsed, EnvName::from(name));
+        assert_eq!(parsed.family(), Family::Mujoco(name));
+        assert_eq!(parsed.mujoco().unwrap(), name);
     }
+    let e = EnvName::MetaWorldMl45.mujoco().unwrap_err();
+    assert!(matches!(e, EnvError::NotMujoco(EnvName::MetaWorldMl45)));
+    assert!(e.to_string().contains("Python workers"), "{e}");
 
     let missing = Path::new("/nonexistent/macaw-models");
-    match envs::make(EnvName::WalkerParams, missing, 0) {
+    match envs::make(MujocoEnv::WalkerParams, missing, 0) {
         Err(EnvError::Mujoco(MujocoError::ModelNotFound { path })) => {
             assert_eq!(path, missing.join("walker2d.xml"))
         }
@@ -395,7 +401,7 @@ fn bad_states_tasks_names_and_files_are_typed_errors() {
     })
     .unwrap();
     assert!(matches!(
-        envs::make_from_model(EnvName::CheetahVel, empty, 0),
+        envs::make_from_model(MujocoEnv::CheetahVel, empty, 0),
         Err(EnvError::Mujoco(MujocoError::MissingBody { .. }))
     ));
 }
@@ -409,10 +415,10 @@ fn library_is_the_expected_version() {
 #[test]
 fn batch_equals_stepping_one_by_one() {
     let cases = [
-        (EnvName::CheetahVel, 2),
-        (EnvName::AntDir, 3),
-        (EnvName::WalkerParams, 1),
-        (EnvName::CheetahDir, 8), // more threads than environments
+        (MujocoEnv::CheetahVel, 2),
+        (MujocoEnv::AntDir, 3),
+        (MujocoEnv::WalkerParams, 1),
+        (MujocoEnv::CheetahDir, 8), // more threads than environments
     ];
     for (name, threads) in cases {
         let tasks: Vec<usize> = (0..7).map(|t| t % name.num_tasks()).collect();
@@ -464,7 +470,7 @@ fn batch_equals_stepping_one_by_one() {
     // One family per batch, at least one env.
     assert!(BatchEnv::new(Vec::new(), None).is_err());
     assert!(BatchEnv::new(
-        vec![make(EnvName::CheetahVel, 0), make(EnvName::AntDir, 0)],
+        vec![make(MujocoEnv::CheetahVel, 0), make(MujocoEnv::AntDir, 0)],
         None
     )
     .is_err());
@@ -474,15 +480,15 @@ fn batch_equals_stepping_one_by_one() {
 fn rollouts_round_trip_and_replay_exactly() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     for (name, task) in [
-        (EnvName::CheetahVel, 3),
-        (EnvName::AntDir, 6),
-        (EnvName::WalkerParams, 2),
+        (MujocoEnv::CheetahVel, 3),
+        (MujocoEnv::AntDir, 6),
+        (MujocoEnv::WalkerParams, 2),
     ] {
         let mut env = make(name, task);
         let r = record::record_episode(env.as_mut(), 7, EPISODE_LEN, SimplePolicy::Random).unwrap();
         assert!(r.steps > 0 && r.steps <= EPISODE_LEN);
         assert_eq!(r.qpos.len(), r.steps + 1);
-        if name == EnvName::CheetahVel {
+        if name == MujocoEnv::CheetahVel {
             assert_eq!(r.steps, EPISODE_LEN, "cheetah episodes run the full length");
         }
         assert!(r.actions.iter().flatten().all(|a| (-1.0..=1.0).contains(a)));
@@ -500,7 +506,7 @@ fn rollouts_round_trip_and_replay_exactly() {
         ));
     }
     // The zero policy records zeros.
-    let mut env = make(EnvName::CheetahDir, 0);
+    let mut env = make(MujocoEnv::CheetahDir, 0);
     let r = record::record_episode(env.as_mut(), 1, 10, SimplePolicy::Zero).unwrap();
     assert_eq!(r.steps, 10);
     assert!(r.actions.iter().flatten().all(|&a| a == 0.0));

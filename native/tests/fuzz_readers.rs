@@ -31,7 +31,7 @@ use native::data::durable::{open_sealed, seal_bytes};
 use native::data::format::{parse_task_data, task_data_bytes};
 use native::data::{read_task_data, DataMeta, TaskData};
 use native::envs::metaworld::protocol::{self, read_response, Response};
-use native::envs::{self, EnvName};
+use native::envs::{self, EnvName, MujocoEnv};
 use native::fewshot::{load_omniglot, resize_to_28, OMNIGLOT_SIDE};
 use native::mujoco::default_models_dir;
 use native::pearl::encoder::ContextSpec;
@@ -371,7 +371,7 @@ fn collector_config() -> RunConfig {
 }
 
 fn collector_env() -> Box<dyn envs::Env> {
-    envs::make(EnvName::CheetahVel, &default_models_dir(), 1).unwrap()
+    envs::make(MujocoEnv::CheetahVel, &default_models_dir(), 1).unwrap()
 }
 
 /// A collector checkpoint after one episode of 200 steps (a few updates done).

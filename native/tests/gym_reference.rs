@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use native::envs::{self, EnvName, TaskParams};
+use native::envs::{self, MujocoEnv, TaskParams};
 use serde_json::{json, Value};
 
 const STATE_TOL: f64 = 1e-5;
@@ -136,10 +136,10 @@ fn compare(env: &mut dyn envs::Env, r: &Value, reward_key: &str) -> Report {
 #[test]
 fn trajectories_rewards_and_observations_match_gymnasium() {
     let dir = models();
-    let mut cheetah_vel = envs::make(EnvName::CheetahVel, &dir, 3).unwrap();
-    let mut cheetah_dir = envs::make(EnvName::CheetahDir, &dir, 1).unwrap();
-    let mut ant = envs::make(EnvName::AntDir, &dir, 6).unwrap();
-    let mut walker = envs::make(EnvName::WalkerParams, &dir, 12).unwrap();
+    let mut cheetah_vel = envs::make(MujocoEnv::CheetahVel, &dir, 3).unwrap();
+    let mut cheetah_dir = envs::make(MujocoEnv::CheetahDir, &dir, 1).unwrap();
+    let mut ant = envs::make(MujocoEnv::AntDir, &dir, 6).unwrap();
+    let mut walker = envs::make(MujocoEnv::WalkerParams, &dir, 12).unwrap();
 
     let TaskParams::Velocity { goal_velocity } = cheetah_vel.task_params() else {
         panic!("cheetah-vel has velocity tasks")

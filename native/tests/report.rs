@@ -155,7 +155,13 @@ fn data_info_quality_gives_random_and_best_returns() {
         assert_eq!(r.best, best);
         // Two trajectories: the top tenth is the best one.
         assert_eq!(r.top10, best);
-        let random = random_return(&default_models_dir(), env, r.task, RANDOM_EPISODES).unwrap();
+        let random = random_return(
+            &default_models_dir(),
+            env.mujoco().unwrap(),
+            r.task,
+            RANDOM_EPISODES,
+        )
+        .unwrap();
         assert_eq!(r.random, Some(random));
         assert!(
             random < 0.0,

@@ -27,12 +27,16 @@ use rand::Rng;
 use serde::Serialize;
 
 use self::pool::{BatchEnv, BatchStep};
-use crate::envs::{self, EnvError, EnvName, EPISODE_LEN};
+use crate::envs::{self, EnvError, MujocoEnv, EPISODE_LEN};
 use crate::mujoco;
 
 /// The families the benchmark runs (Cheetah-Dir and -OOD share Cheetah-Vel's model and
 /// code path).
-pub const FAMILIES: [EnvName; 3] = [EnvName::CheetahVel, EnvName::AntDir, EnvName::WalkerParams];
+pub const FAMILIES: [MujocoEnv; 3] = [
+    MujocoEnv::CheetahVel,
+    MujocoEnv::AntDir,
+    MujocoEnv::WalkerParams,
+];
 
 const ACTION_POOL: usize = 4096;
 
@@ -78,7 +82,7 @@ fn timed(seconds: f64, mut episode: impl FnMut(usize)) -> f64 {
 /// Benchmarks one family: `repeat` rounds of the three measurements, keeping the best
 /// rate of each (the machine is shared; the best of a few rounds is the least disturbed).
 pub fn bench_family(
-    name: EnvName,
+    name: MujocoEnv,
     models_dir: &Path,
     seconds: f64,
     threads: Option<usize>,
@@ -104,7 +108,7 @@ pub fn bench_family(
 }
 
 fn bench_once(
-    name: EnvName,
+    name: MujocoEnv,
     models_dir: &Path,
     seconds: f64,
     threads: Option<usize>,

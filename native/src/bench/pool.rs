@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::envs::{check_action, Env, EnvError, EnvName};
+use crate::envs::{check_action, Env, EnvError, MujocoEnv};
 
 /// How long a worker (and the caller, waiting for the workers) spins before it sleeps.
 pub const SPIN: Duration = Duration::from_millis(2);
@@ -158,7 +158,7 @@ pub struct BatchEnv {
     workers: Vec<Worker>,
     /// Start index of each chunk (own first, then the workers'), plus the total at the end.
     starts: Vec<usize>,
-    name: EnvName,
+    name: MujocoEnv,
     epoch: u64,
 }
 
@@ -247,7 +247,7 @@ impl BatchEnv {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-    pub fn name(&self) -> EnvName {
+    pub fn name(&self) -> MujocoEnv {
         self.name
     }
     /// Threads that step environments, the calling one included.
@@ -286,7 +286,7 @@ impl BatchEnv {
         let act_dim = self.name.act_dim();
         if actions.len() != self.len() * act_dim {
             return Err(EnvError::ActionLength {
-                env: self.name,
+                env: self.name.into(),
                 expected: self.len() * act_dim,
                 got: actions.len(),
             });

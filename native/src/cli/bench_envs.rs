@@ -45,7 +45,10 @@ pub fn run(dir: &Path, a: &BenchEnvsArgs) -> Result<()> {
     if let Some(t) = a.threads {
         limits::count_usize("--threads", t, limits::MAX_THREADS)?;
     }
-    let names: Vec<EnvName> = a.env.map_or(bench::FAMILIES.to_vec(), |e| vec![e]);
+    let names = match a.env {
+        Some(e) => vec![e.mujoco()?],
+        None => bench::FAMILIES.to_vec(),
+    };
     let mut rows: Vec<BenchRow> = Vec::new();
     for &name in &names {
         if !json {

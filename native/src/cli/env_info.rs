@@ -7,7 +7,7 @@ use clap::Args;
 use serde_json::json;
 
 use super::values::env_parser;
-use crate::envs::{self, EnvName};
+use crate::envs::{self, EnvName, MujocoEnv};
 use crate::mujoco;
 
 /// Arguments of `native env-info`.
@@ -26,7 +26,10 @@ pub struct EnvInfoArgs {
 
 /// `native env-info`.
 pub fn run(dir: &Path, a: &EnvInfoArgs) -> Result<()> {
-    let names: Vec<EnvName> = a.env.map_or(EnvName::MUJOCO.to_vec(), |e| vec![e]);
+    let names = match a.env {
+        Some(e) => vec![e.mujoco()?],
+        None => MujocoEnv::ALL.to_vec(),
+    };
     let mut out = Vec::new();
     for name in names {
         let env = envs::make(name, dir, 0)?;

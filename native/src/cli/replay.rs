@@ -21,7 +21,7 @@ pub fn run(dir: &Path, a: &ReplayArgs) -> Result<()> {
     let file = &a.file;
     let r = Rollout::load(file)?;
     let name: EnvName = r.env.parse()?;
-    let mut env = envs::make(name, dir, r.task)?;
+    let mut env = envs::make(name.mujoco()?, dir, r.task)?;
     let err = r.replay_error(env.as_mut())?;
     if !err.is_finite() {
         bail!(

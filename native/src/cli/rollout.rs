@@ -50,7 +50,7 @@ pub enum PolicyArg {
 pub fn run(dir: &Path, a: &RolloutArgs) -> Result<()> {
     crate::output::check_fresh([&a.out], a.force)?;
     limits::count_usize("--steps", a.steps, limits::MAX_ROLLOUT_STEPS)?;
-    let mut env = envs::make(a.env, dir, a.task)?;
+    let mut env = envs::make(a.env.mujoco()?, dir, a.task)?;
     let policy = match a.policy {
         PolicyArg::Random => SimplePolicy::Random,
         PolicyArg::Zero => SimplePolicy::Zero,

@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::format::TaskData;
-use crate::envs::{self, EnvName, Family, EPISODE_LEN};
+use crate::envs::{self, EnvName, Family, MujocoEnv, EPISODE_LEN};
 use crate::record::{record_episode, SimplePolicy};
 
 /// Random-action episodes averaged for [`TaskQuality::random`] unless asked otherwise.
@@ -49,7 +49,7 @@ pub fn best_and_top10(returns: &[f64]) -> Option<(f64, f64)> {
 /// (reset seeds 0..episodes; an episode that terminates early counts what it earned).
 pub fn random_return(
     models_dir: &Path,
-    env: EnvName,
+    env: MujocoEnv,
     task: usize,
     episodes: usize,
 ) -> anyhow::Result<f64> {
@@ -79,7 +79,7 @@ pub fn task_quality(
     let env: EnvName = data.meta.env.parse()?;
     // A random-action return needs an environment of its own: the MuJoCo families'.
     let random = match env.family() {
-        Family::Mujoco => Some(random_return(models_dir, env, data.meta.task, episodes)?),
+        Family::Mujoco(m) => Some(random_return(models_dir, m, data.meta.task, episodes)?),
         Family::MetaWorld => None,
     };
     Ok(TaskQuality {

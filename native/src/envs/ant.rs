@@ -22,7 +22,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 
 use super::{
-    check_action, check_state, rng, sum_sq, Env, EnvError, EnvName, StepResult, TaskParams,
+    check_action, check_state, rng, sum_sq, Env, EnvError, MujocoEnv, StepResult, TaskParams,
     EPISODE_LEN,
 };
 use crate::mujoco::Sim;
@@ -85,8 +85,8 @@ pub struct AntDir {
 
 impl AntDir {
     pub fn new(model: MjModel, task: usize) -> Result<Self, EnvError> {
-        EnvName::AntDir.check_task(task)?;
-        let sim = Sim::new(model, FRAME_SKIP, EnvName::AntDir.model_file())?;
+        MujocoEnv::AntDir.check_task(task)?;
+        let sim = Sim::new(model, FRAME_SKIP, MujocoEnv::AntDir.model_file())?;
         let torso = sim.body_id("torso")?;
         let (nq, nv) = (sim.nq(), sim.nv());
         let mut env = Self {
@@ -94,7 +94,7 @@ impl AntDir {
             task,
             angles: task_angles(),
             torso,
-            obs: vec![0.0; EnvName::AntDir.obs_dim()],
+            obs: vec![0.0; MujocoEnv::AntDir.obs_dim()],
             elapsed: 0,
             scratch_qpos: vec![0.0; nq],
             scratch_qvel: vec![0.0; nv],
@@ -112,8 +112,8 @@ impl AntDir {
 }
 
 impl Env for AntDir {
-    fn name(&self) -> EnvName {
-        EnvName::AntDir
+    fn name(&self) -> MujocoEnv {
+        MujocoEnv::AntDir
     }
     fn dt(&self) -> f64 {
         self.sim.dt()
@@ -134,12 +134,12 @@ impl Env for AntDir {
         self.task
     }
     fn set_task(&mut self, task: usize) -> Result<(), EnvError> {
-        EnvName::AntDir.check_task(task)?;
+        MujocoEnv::AntDir.check_task(task)?;
         self.task = task;
         Ok(())
     }
     fn task_params_of(&self, task: usize) -> Result<TaskParams, EnvError> {
-        EnvName::AntDir.check_task(task)?;
+        MujocoEnv::AntDir.check_task(task)?;
         Ok(TaskParams::Angle {
             angle: self.angles[task],
         })
@@ -159,14 +159,14 @@ impl Env for AntDir {
         &self.obs
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<&[f32], EnvError> {
-        check_state(EnvName::AntDir, qpos, qvel, self.sim.nq(), self.sim.nv())?;
+        check_state(MujocoEnv::AntDir, qpos, qvel, self.sim.nq(), self.sim.nv())?;
         self.sim.set_state(qpos, qvel);
         self.elapsed = 0;
         self.write_obs();
         Ok(&self.obs)
     }
     fn step(&mut self, action: &[f32]) -> Result<StepResult<'_>, EnvError> {
-        check_action(EnvName::AntDir, action)?;
+        check_action(MujocoEnv::AntDir, action)?;
         let before = self.sim.body_xpos(self.torso);
         self.sim.step(action);
         self.sim.rne_post_constraint();
@@ -216,7 +216,7 @@ mod tests {
 
     #[test]
     fn split() {
-        let s = EnvName::AntDir.split();
+        let s = MujocoEnv::AntDir.split();
         assert_eq!(s.test, vec![6, 17, 23, 30, 41]);
         assert_eq!(s.train.len(), 45);
         assert!(s.train.iter().all(|t| !s.test.contains(t)));

@@ -25,7 +25,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 
 use super::{
-    check_action, check_state, rng, sum_sq, Env, EnvError, EnvName, StepResult, TaskParams,
+    check_action, check_state, rng, sum_sq, Env, EnvError, MujocoEnv, StepResult, TaskParams,
     EPISODE_LEN,
 };
 use crate::mujoco::Sim;
@@ -54,7 +54,7 @@ pub fn vel_reward(goal: f64, v_x: f64, action: &[f32]) -> f64 {
 /// Cheetah-Dir, Cheetah-Vel or Cheetah-Vel-OOD.
 #[derive(Debug)]
 pub struct Cheetah {
-    name: EnvName,
+    name: MujocoEnv,
     sim: Sim,
     task: usize,
     torso: usize,
@@ -65,10 +65,10 @@ pub struct Cheetah {
 }
 
 impl Cheetah {
-    pub fn new(name: EnvName, model: MjModel, task: usize) -> Result<Self, EnvError> {
+    pub fn new(name: MujocoEnv, model: MjModel, task: usize) -> Result<Self, EnvError> {
         assert!(matches!(
             name,
-            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod
+            MujocoEnv::CheetahDir | MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod
         ));
         name.check_task(task)?;
         let sim = Sim::new(model, FRAME_SKIP, name.model_file())?;
@@ -100,14 +100,14 @@ impl Cheetah {
 
     fn reward(&self, v_x: f64, action: &[f32]) -> f64 {
         match self.name {
-            EnvName::CheetahDir => dir_reward(direction(self.task), v_x, action),
+            MujocoEnv::CheetahDir => dir_reward(direction(self.task), v_x, action),
             _ => vel_reward(goal_velocity(self.task), v_x, action),
         }
     }
 }
 
 impl Env for Cheetah {
-    fn name(&self) -> EnvName {
+    fn name(&self) -> MujocoEnv {
         self.name
     }
     fn dt(&self) -> f64 {
@@ -136,7 +136,7 @@ impl Env for Cheetah {
     fn task_params_of(&self, task: usize) -> Result<TaskParams, EnvError> {
         self.name.check_task(task)?;
         Ok(match self.name {
-            EnvName::CheetahDir => TaskParams::Direction {
+            MujocoEnv::CheetahDir => TaskParams::Direction {
                 direction: direction(task),
             },
             _ => TaskParams::Velocity {
@@ -224,11 +224,11 @@ mod tests {
 
     #[test]
     fn splits() {
-        let s = EnvName::CheetahVel.split();
+        let s = MujocoEnv::CheetahVel.split();
         assert_eq!(s.test, vec![2, 7, 15, 23, 26]);
         assert_eq!(s.train.len(), 35);
         assert!(s.train.iter().all(|t| !s.test.contains(t)));
-        let d = EnvName::CheetahDir.split();
+        let d = MujocoEnv::CheetahDir.split();
         assert_eq!(d.train, vec![0, 1]);
         assert_eq!(d.test, vec![0, 1]);
         assert_eq!(direction(0), 1.0);
@@ -237,7 +237,7 @@ mod tests {
 
     #[test]
     fn ood_split_is_out_of_distribution() {
-        let s = EnvName::CheetahVelOod.split();
+        let s = MujocoEnv::CheetahVelOod.split();
         assert_eq!(s.test.len(), 13);
         assert_eq!(s.train.len(), 26);
         for &t in &s.train {

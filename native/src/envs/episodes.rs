@@ -55,7 +55,7 @@ pub fn make(
     task: usize,
 ) -> Result<Box<dyn TaskEpisodes>, EnvError> {
     match env.family() {
-        Family::Mujoco => Ok(Box::new(super::make(env, models_dir, task)?)),
+        Family::Mujoco(m) => Ok(Box::new(super::make(m, models_dir, task)?)),
         Family::MetaWorld => {
             env.check_task(task)?;
             Ok(Box::new(MetaWorldEpisodes::start()?))

@@ -2,6 +2,9 @@
 //! split), Ant-Dir and Walker-Params; and Meta-World ML45, whose environments run in Python
 //! workers ([`metaworld`]).
 //!
+//! [`EnvName`] is the name users give a family; [`EnvName::family`] says how it runs: on
+//! MuJoCo here ([`MujocoEnv`]) or in Meta-World's workers.
+//!
 //! Every MuJoCo family implements [`Env`]: tasks are numbered `0..num_tasks()`, [`Env::split`]
 //! gives the train/test task ids, [`Env::reset`] starts an episode from a seed,
 //! [`Env::step`] advances one environment step (frame skip physics steps) and reports the
@@ -34,7 +37,7 @@ pub use walker::WalkerParams;
 /// it from).
 pub use macaw_core::families::EPISODE_LEN;
 
-/// The task families.
+/// The task families: the name users give (`--env`, `config.json`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EnvName {
@@ -49,12 +52,23 @@ pub enum EnvName {
     MetaWorldMl45,
 }
 
+/// The families simulated here on MuJoCo: those [`make`] builds and [`Env`] implements.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MujocoEnv {
+    CheetahDir,
+    CheetahVel,
+    /// Cheetah-Vel with the out-of-distribution split of the paper's appendix C.2.
+    CheetahVelOod,
+    AntDir,
+    WalkerParams,
+}
+
 /// How a family's environments run; the places that differ between the two
 /// ([`episodes::make`], evaluation) match on it rather than on a family's name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Family {
     /// Simulated here on MuJoCo ([`make`] builds them).
-    Mujoco,
+    Mujoco(MujocoEnv),
     /// Stepped by Python workers ([`metaworld`]).
     MetaWorld,
 }
@@ -70,31 +84,35 @@ impl EnvName {
         EnvName::MetaWorldMl45,
     ];
 
-    /// The families simulated here on MuJoCo (those [`make`] builds).
-    pub const MUJOCO: [EnvName; 5] = [
-        EnvName::CheetahDir,
-        EnvName::CheetahVel,
-        EnvName::CheetahVelOod,
-        EnvName::AntDir,
-        EnvName::WalkerParams,
-    ];
-
-    /// How this family's environments run.
+    /// How this family's environments run: the one place that maps a name to its family.
     pub fn family(self) -> Family {
         match self {
+            EnvName::CheetahDir => Family::Mujoco(MujocoEnv::CheetahDir),
+            EnvName::CheetahVel => Family::Mujoco(MujocoEnv::CheetahVel),
+            EnvName::CheetahVelOod => Family::Mujoco(MujocoEnv::CheetahVelOod),
+            EnvName::AntDir => Family::Mujoco(MujocoEnv::AntDir),
+            EnvName::WalkerParams => Family::Mujoco(MujocoEnv::WalkerParams),
             EnvName::MetaWorldMl45 => Family::MetaWorld,
-            _ => Family::Mujoco,
+        }
+    }
+
+    /// The MuJoCo family of this name, or [`EnvError::NotMujoco`] for Meta-World.
+    pub fn mujoco(self) -> Result<MujocoEnv, EnvError> {
+        match self.family() {
+            Family::Mujoco(m) => Ok(m),
+            Family::MetaWorld => Err(EnvError::NotMujoco(self)),
         }
     }
 
     /// Steps per episode: [`EPISODE_LEN`], Meta-World's 150.
     pub fn episode_len(self) -> usize {
-        match self {
-            EnvName::MetaWorldMl45 => metaworld::EPISODE_LEN,
-            _ => EPISODE_LEN,
+        match self.family() {
+            Family::Mujoco(_) => EPISODE_LEN,
+            Family::MetaWorld => metaworld::EPISODE_LEN,
         }
     }
 
+    /// The name as users write it (`--env`, `config.json`).
     pub fn as_str(self) -> &'static str {
         match self {
             EnvName::CheetahDir => "cheetah-dir",
@@ -115,72 +133,35 @@ impl EnvName {
         }
     }
 
-    /// The MJCF file in `models/mjcf` (Meta-World's models ship with its package).
-    pub fn model_file(self) -> &'static str {
-        match self {
-            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => {
-                "half_cheetah.xml"
-            }
-            EnvName::AntDir => "ant.xml",
-            EnvName::WalkerParams => "walker2d.xml",
-            EnvName::MetaWorldMl45 => "(in the metaworld package)",
-        }
-    }
-
+    /// Length of an observation.
     pub fn obs_dim(self) -> usize {
-        match self {
-            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::OBS_DIM,
-            EnvName::AntDir => 27,
-            EnvName::WalkerParams => 17,
-            EnvName::MetaWorldMl45 => metaworld::OBS_DIM,
+        match self.family() {
+            Family::Mujoco(m) => m.obs_dim(),
+            Family::MetaWorld => metaworld::OBS_DIM,
         }
     }
 
+    /// Length of an action.
     pub fn act_dim(self) -> usize {
-        match self {
-            EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::ACT_DIM,
-            EnvName::AntDir => 8,
-            EnvName::WalkerParams => 6,
-            EnvName::MetaWorldMl45 => metaworld::ACT_DIM,
+        match self.family() {
+            Family::Mujoco(m) => m.act_dim(),
+            Family::MetaWorld => metaworld::ACT_DIM,
         }
     }
 
-    /// Physics steps per environment step: 5, except Walker-Params' 4 (with its timestep
-    /// of 0.004, as the reference's `rand_param_envs`).
-    pub fn frame_skip(self) -> usize {
-        match self {
-            EnvName::WalkerParams => walker::FRAME_SKIP,
-            _ => 5,
-        }
-    }
-
+    /// Number of tasks (ids `0..num_tasks()`).
     pub fn num_tasks(self) -> usize {
-        match self {
-            EnvName::CheetahDir => cheetah::NUM_DIR_TASKS,
-            EnvName::CheetahVel | EnvName::CheetahVelOod => cheetah::NUM_VEL_TASKS,
-            EnvName::AntDir => ant::NUM_TASKS,
-            EnvName::WalkerParams => walker::NUM_TASKS,
-            EnvName::MetaWorldMl45 => metaworld::TRAIN_CLASSES + metaworld::TEST_CLASSES,
+        match self.family() {
+            Family::Mujoco(m) => m.num_tasks(),
+            Family::MetaWorld => metaworld::TRAIN_CLASSES + metaworld::TEST_CLASSES,
         }
     }
 
     /// The train/test task ids (see the family modules for where they come from).
     pub fn split(self) -> TaskSplit {
-        match self {
-            EnvName::CheetahDir => TaskSplit {
-                train: vec![0, 1],
-                test: vec![0, 1],
-            },
-            EnvName::CheetahVel => {
-                TaskSplit::complement(cheetah::NUM_VEL_TASKS, &cheetah::VEL_TEST)
-            }
-            EnvName::CheetahVelOod => TaskSplit {
-                train: cheetah::OOD_TRAIN.collect(),
-                test: cheetah::OOD_TEST.collect(),
-            },
-            EnvName::AntDir => TaskSplit::complement(ant::NUM_TASKS, &ant::TEST_TASKS),
-            EnvName::WalkerParams => TaskSplit::complement(walker::NUM_TASKS, &walker::TEST_TASKS),
-            EnvName::MetaWorldMl45 => metaworld::split(),
+        match self.family() {
+            Family::Mujoco(m) => m.split(),
+            Family::MetaWorld => metaworld::split(),
         }
     }
 
@@ -198,7 +179,119 @@ impl EnvName {
     }
 }
 
+impl MujocoEnv {
+    /// Every MuJoCo family.
+    pub const ALL: [MujocoEnv; 5] = [
+        MujocoEnv::CheetahDir,
+        MujocoEnv::CheetahVel,
+        MujocoEnv::CheetahVelOod,
+        MujocoEnv::AntDir,
+        MujocoEnv::WalkerParams,
+    ];
+
+    /// The name as users write it.
+    pub fn as_str(self) -> &'static str {
+        EnvName::from(self).as_str()
+    }
+
+    /// The MJCF file in `models/mjcf`.
+    pub fn model_file(self) -> &'static str {
+        match self {
+            MujocoEnv::CheetahDir | MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod => {
+                "half_cheetah.xml"
+            }
+            MujocoEnv::AntDir => "ant.xml",
+            MujocoEnv::WalkerParams => "walker2d.xml",
+        }
+    }
+
+    /// Length of an observation.
+    pub fn obs_dim(self) -> usize {
+        match self {
+            MujocoEnv::CheetahDir | MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod => {
+                cheetah::OBS_DIM
+            }
+            MujocoEnv::AntDir => 27,
+            MujocoEnv::WalkerParams => 17,
+        }
+    }
+
+    /// Length of an action.
+    pub fn act_dim(self) -> usize {
+        match self {
+            MujocoEnv::CheetahDir | MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod => {
+                cheetah::ACT_DIM
+            }
+            MujocoEnv::AntDir => 8,
+            MujocoEnv::WalkerParams => 6,
+        }
+    }
+
+    /// Physics steps per environment step: 5, except Walker-Params' 4 (with its timestep
+    /// of 0.004, as the reference's `rand_param_envs`).
+    pub fn frame_skip(self) -> usize {
+        match self {
+            MujocoEnv::WalkerParams => walker::FRAME_SKIP,
+            _ => 5,
+        }
+    }
+
+    /// Number of tasks (ids `0..num_tasks()`).
+    pub fn num_tasks(self) -> usize {
+        match self {
+            MujocoEnv::CheetahDir => cheetah::NUM_DIR_TASKS,
+            MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod => cheetah::NUM_VEL_TASKS,
+            MujocoEnv::AntDir => ant::NUM_TASKS,
+            MujocoEnv::WalkerParams => walker::NUM_TASKS,
+        }
+    }
+
+    /// The train/test task ids (see the family modules for where they come from).
+    pub fn split(self) -> TaskSplit {
+        match self {
+            MujocoEnv::CheetahDir => TaskSplit {
+                train: vec![0, 1],
+                test: vec![0, 1],
+            },
+            MujocoEnv::CheetahVel => {
+                TaskSplit::complement(cheetah::NUM_VEL_TASKS, &cheetah::VEL_TEST)
+            }
+            MujocoEnv::CheetahVelOod => TaskSplit {
+                train: cheetah::OOD_TRAIN.collect(),
+                test: cheetah::OOD_TEST.collect(),
+            },
+            MujocoEnv::AntDir => TaskSplit::complement(ant::NUM_TASKS, &ant::TEST_TASKS),
+            MujocoEnv::WalkerParams => {
+                TaskSplit::complement(walker::NUM_TASKS, &walker::TEST_TASKS)
+            }
+        }
+    }
+
+    /// Checks a task id against this family's task count.
+    pub fn check_task(self, task: usize) -> Result<(), EnvError> {
+        EnvName::from(self).check_task(task)
+    }
+}
+
+impl From<MujocoEnv> for EnvName {
+    fn from(m: MujocoEnv) -> Self {
+        match m {
+            MujocoEnv::CheetahDir => EnvName::CheetahDir,
+            MujocoEnv::CheetahVel => EnvName::CheetahVel,
+            MujocoEnv::CheetahVelOod => EnvName::CheetahVelOod,
+            MujocoEnv::AntDir => EnvName::AntDir,
+            MujocoEnv::WalkerParams => EnvName::WalkerParams,
+        }
+    }
+}
+
 impl fmt::Display for EnvName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl fmt::Display for MujocoEnv {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
     }
@@ -327,7 +420,8 @@ impl StepResult<'_> {
 
 /// One task family on one simulation.
 pub trait Env: Send {
-    fn name(&self) -> EnvName;
+    /// The family.
+    fn name(&self) -> MujocoEnv;
     fn num_tasks(&self) -> usize {
         self.name().num_tasks()
     }
@@ -375,10 +469,10 @@ pub trait Env: Send {
 }
 
 /// Checks an action's length and finiteness, without allocating.
-pub(crate) fn check_action(env: EnvName, action: &[f32]) -> Result<(), EnvError> {
+pub(crate) fn check_action(env: MujocoEnv, action: &[f32]) -> Result<(), EnvError> {
     if action.len() != env.act_dim() {
         return Err(EnvError::ActionLength {
-            env,
+            env: env.into(),
             expected: env.act_dim(),
             got: action.len(),
         });
@@ -391,7 +485,7 @@ pub(crate) fn check_action(env: EnvName, action: &[f32]) -> Result<(), EnvError>
 
 /// Checks a state given to `set_state`.
 pub(crate) fn check_state(
-    env: EnvName,
+    env: MujocoEnv,
     qpos: &[f64],
     qvel: &[f64],
     nq: usize,
@@ -400,7 +494,7 @@ pub(crate) fn check_state(
     for (what, values, expected) in [("qpos", qpos, nq), ("qvel", qvel, nv)] {
         if values.len() != expected {
             return Err(EnvError::StateLength {
-                env,
+                env: env.into(),
                 what,
                 expected,
                 got: values.len(),
@@ -419,10 +513,7 @@ pub(crate) fn sum_sq(a: &[f32]) -> f64 {
 }
 
 /// Loads a family's model from `models_dir` and makes an environment on `task`.
-pub fn make(name: EnvName, models_dir: &Path, task: usize) -> Result<Box<dyn Env>, EnvError> {
-    if name.family() != Family::Mujoco {
-        return Err(EnvError::NotMujoco(name));
-    }
+pub fn make(name: MujocoEnv, models_dir: &Path, task: usize) -> Result<Box<dyn Env>, EnvError> {
     name.check_task(task)?;
     let model = mujoco::load_model(&models_dir.join(name.model_file()))?;
     make_from_model(name, model, task)
@@ -430,18 +521,17 @@ pub fn make(name: EnvName, models_dir: &Path, task: usize) -> Result<Box<dyn Env
 
 /// Makes an environment on an already loaded model (e.g. a clone, for batches).
 pub fn make_from_model(
-    name: EnvName,
+    name: MujocoEnv,
     model: mujoco_rs::prelude::MjModel,
     task: usize,
 ) -> Result<Box<dyn Env>, EnvError> {
     name.check_task(task)?;
     Ok(match name {
-        EnvName::CheetahDir | EnvName::CheetahVel | EnvName::CheetahVelOod => {
+        MujocoEnv::CheetahDir | MujocoEnv::CheetahVel | MujocoEnv::CheetahVelOod => {
             Box::new(Cheetah::new(name, model, task)?)
         }
-        EnvName::AntDir => Box::new(AntDir::new(model, task)?),
-        EnvName::WalkerParams => Box::new(WalkerParams::new(model, task)?),
-        EnvName::MetaWorldMl45 => return Err(EnvError::NotMujoco(name)),
+        MujocoEnv::AntDir => Box::new(AntDir::new(model, task)?),
+        MujocoEnv::WalkerParams => Box::new(WalkerParams::new(model, task)?),
     })
 }
 

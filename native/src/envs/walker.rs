@@ -18,7 +18,7 @@ use mujoco_rs::prelude::MjModel;
 use rand::Rng;
 
 use super::{
-    check_action, check_state, rng, sum_sq, Env, EnvError, EnvName, PhysicsScales, StepResult,
+    check_action, check_state, rng, sum_sq, Env, EnvError, MujocoEnv, PhysicsScales, StepResult,
     TaskParams, EPISODE_LEN,
 };
 use crate::mujoco::Sim;
@@ -97,7 +97,7 @@ pub struct WalkerParams {
 
 impl WalkerParams {
     pub fn new(model: MjModel, task: usize) -> Result<Self, EnvError> {
-        EnvName::WalkerParams.check_task(task)?;
+        MujocoEnv::WalkerParams.check_task(task)?;
         let base = BaseParams {
             body_mass: model.body_mass().to_vec(),
             body_inertia: model.body_inertia().to_vec(),
@@ -109,14 +109,14 @@ impl WalkerParams {
             base.dof_damping.len(),
             base.geom_friction.len(),
         );
-        let sim = Sim::new(model, FRAME_SKIP, EnvName::WalkerParams.model_file())?;
+        let sim = Sim::new(model, FRAME_SKIP, MujocoEnv::WalkerParams.model_file())?;
         let (nq, nv) = (sim.nq(), sim.nv());
         let mut env = Self {
             sim,
             task,
             base,
             scales,
-            obs: vec![0.0; EnvName::WalkerParams.obs_dim()],
+            obs: vec![0.0; MujocoEnv::WalkerParams.obs_dim()],
             elapsed: 0,
             scratch_qpos: vec![0.0; nq],
             scratch_qvel: vec![0.0; nv],
@@ -183,8 +183,8 @@ impl WalkerParams {
 }
 
 impl Env for WalkerParams {
-    fn name(&self) -> EnvName {
-        EnvName::WalkerParams
+    fn name(&self) -> MujocoEnv {
+        MujocoEnv::WalkerParams
     }
     fn dt(&self) -> f64 {
         self.sim.dt()
@@ -205,13 +205,13 @@ impl Env for WalkerParams {
         self.task
     }
     fn set_task(&mut self, task: usize) -> Result<(), EnvError> {
-        EnvName::WalkerParams.check_task(task)?;
+        MujocoEnv::WalkerParams.check_task(task)?;
         self.task = task;
         self.apply_task();
         Ok(())
     }
     fn task_params_of(&self, task: usize) -> Result<TaskParams, EnvError> {
-        EnvName::WalkerParams.check_task(task)?;
+        MujocoEnv::WalkerParams.check_task(task)?;
         Ok(TaskParams::Physics(self.scales[task].clone()))
     }
     fn reset(&mut self, seed: u64) -> &[f32] {
@@ -229,7 +229,7 @@ impl Env for WalkerParams {
     }
     fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<&[f32], EnvError> {
         check_state(
-            EnvName::WalkerParams,
+            MujocoEnv::WalkerParams,
             qpos,
             qvel,
             self.sim.nq(),
@@ -241,7 +241,7 @@ impl Env for WalkerParams {
         Ok(&self.obs)
     }
     fn step(&mut self, action: &[f32]) -> Result<StepResult<'_>, EnvError> {
-        check_action(EnvName::WalkerParams, action)?;
+        check_action(MujocoEnv::WalkerParams, action)?;
         let x_before = self.sim.qpos()[0];
         self.sim.step(action);
         let reward = reward(x_before, self.sim.qpos()[0], self.sim.dt(), action);
@@ -334,7 +334,7 @@ mod tests {
 
     #[test]
     fn split() {
-        let s = EnvName::WalkerParams.split();
+        let s = MujocoEnv::WalkerParams.split();
         assert_eq!(s.test, vec![2, 12, 15, 39, 43]);
         assert_eq!(s.train.len(), 45);
     }

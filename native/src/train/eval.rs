@@ -12,7 +12,7 @@ use macaw_core::batch::TaskBuffer;
 use macaw_core::{Actor, Adapter, Cpu, MacawModel};
 use rand::SeedableRng;
 
-use crate::envs::{self, EnvName, Family};
+use crate::envs::{self, EnvName, Family, MujocoEnv};
 use crate::record::{Recorder, Rollout};
 
 /// Returns of one evaluation.
@@ -108,7 +108,7 @@ pub fn adaptable(model: MacawModel<Cpu>, fine_tune: &FineTuneConfig) -> Box<dyn 
 /// One deterministic episode of `actor` on `task`: its return and, when `record` names the
 /// policy, the recorded rollout (qpos/qvel per step, actions, rewards) for the demos.
 pub fn rollout(
-    env_name: EnvName,
+    env_name: MujocoEnv,
     models_dir: &Path,
     task: usize,
     actor: &mut Actor,
@@ -187,13 +187,16 @@ pub fn evaluate_with(
         buffers.len()
     );
     anyhow::ensure!(opts.rollouts > 0, "at least one rollout per task");
-    if env.family() == Family::MetaWorld {
-        anyhow::ensure!(!opts.record, "recording rollouts needs a MuJoCo family");
-        return Ok((
-            evaluate_metaworld(policy, tasks, buffers, opts)?,
-            Vec::new(),
-        ));
-    }
+    let env = match env.family() {
+        Family::Mujoco(m) => m,
+        Family::MetaWorld => {
+            anyhow::ensure!(!opts.record, "recording rollouts needs a MuJoCo family");
+            return Ok((
+                evaluate_metaworld(policy, tasks, buffers, opts)?,
+                Vec::new(),
+            ));
+        }
+    };
     let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
     let mut meta = policy.unadapted()?;
     let mut out = EvalResult::default();

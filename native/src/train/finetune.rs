@@ -30,7 +30,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use super::eval::rollout;
-use crate::envs::{self, EnvName};
+use crate::envs::{self, EnvName, MujocoEnv};
 
 /// Which online fine-tuning MACAW runs (see the module documentation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -138,7 +138,7 @@ pub struct TaskCurve {
 
 /// Mean return of `n` deterministic episodes of `actor` on `task`.
 pub(crate) fn mean_return(
-    env: EnvName,
+    env: MujocoEnv,
     models_dir: &Path,
     task: usize,
     actor: &mut Actor,
@@ -235,7 +235,8 @@ pub(crate) fn online_loop(
     bar: &ProgressBar,
 ) -> Result<TaskCurve> {
     let eval_seed = settings.seed.wrapping_add(1_000_003);
-    let mut env = envs::make(env_name, models_dir, task)?;
+    let mujoco = env_name.mujoco()?;
+    let mut env = envs::make(mujoco, models_dir, task)?;
     let mut curve = TaskCurve {
         task,
         returns: Vec::new(),
@@ -250,7 +251,7 @@ pub(crate) fn online_loop(
             }
             let mut actor = learner.policy()?;
             let r = mean_return(
-                env_name,
+                mujoco,
                 models_dir,
                 task,
                 &mut actor,

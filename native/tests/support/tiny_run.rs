@@ -22,7 +22,7 @@ pub fn tmp(name: &str) -> PathBuf {
 pub fn make_data(dir: &Path, env: EnvName, tasks: &[usize]) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     for &task in tasks {
-        let mut e = envs::make(env, &default_models_dir(), task).unwrap();
+        let mut e = envs::make(env.mujoco().unwrap(), &default_models_dir(), task).unwrap();
         let mut data = TaskData::new(DataMeta::new(env, task, 0.99, "random", "test", 0));
         for ep in 0..2u64 {
             let mut traj = Trajectory {

@@ -18,7 +18,7 @@ use native::train::eval;
 /// the same parameters.
 fn same_actions_along_a_rollout(web: &mut MacawPolicy, native: &mut Actor, task: usize) {
     let env_name = EnvName::CheetahVel;
-    let mut env = envs::make(env_name, &tiny_export().models_dir, task).unwrap();
+    let mut env = envs::make(env_name.mujoco().unwrap(), &tiny_export().models_dir, task).unwrap();
     let mut obs = env.reset(7).to_vec();
     for t in 0..env_name.episode_len() {
         let a = native.act(&obs).unwrap();

@@ -45,10 +45,13 @@ fn the_page_gets_the_numbers_of_natives_cheetah_environments() {
         assert_eq!(usizes(&family["testTasks"]), name.split().test, "{name}");
         assert_eq!(c["obsDim"].as_u64(), Some(name.obs_dim() as u64));
         assert_eq!(c["actDim"].as_u64(), Some(name.act_dim() as u64));
-        assert_eq!(c["frameSkip"].as_u64(), Some(name.frame_skip() as u64));
+        assert_eq!(
+            c["frameSkip"].as_u64(),
+            Some(name.mujoco().unwrap().frame_skip() as u64)
+        );
         assert_eq!(c["episodeLen"].as_u64(), Some(name.episode_len() as u64));
 
-        let mut env = envs::make(name, models, task).unwrap();
+        let mut env = envs::make(name.mujoco().unwrap(), models, task).unwrap();
         for k in 0..name.num_tasks() {
             let want = match env.task_params_of(k).unwrap() {
                 TaskParams::Velocity { goal_velocity } => (goal_velocity, "goalVelocities"),
