@@ -18,7 +18,7 @@ use crate::data::commands::{
     check_run_config, competent, existing_task_files, CHECK_RETURN, CHECK_TASK,
 };
 use crate::data::DataError;
-use crate::envs::EnvName;
+use crate::envs::{EnvName, Family};
 use crate::rl::host::CollectorEngine;
 
 /// The budget of `collect --preset`.
@@ -341,7 +341,7 @@ fn style() -> ProgressStyle {
 
 /// `native collect`.
 pub fn collect_command(models_dir: &Path, a: &CollectArgs) -> Result<(), DataError> {
-    if a.env == EnvName::MetaWorldMl45 && a.preset == Preset::Default && a.algo.is_none() {
+    if a.env.family() == Family::MetaWorld && a.preset == Preset::Default && a.algo.is_none() {
         return collect_metaworld(a);
     }
     let configs = keep_existing(a, run_configs(a)?)?;

@@ -34,7 +34,7 @@ use super::engine::{Learner, PearlEngine};
 use super::learner::{PearlBatch, PearlConfig, PearlStats};
 use crate::data::durable::{self, open_sealed, seal_bytes};
 use crate::data::format::{select_buffer, write_atomic};
-use crate::envs::EnvName;
+use crate::envs::{EnvName, Family};
 use crate::plot::line_chart;
 use crate::train::eval::{self, EvalOptions, EvalResult};
 use crate::train::{
@@ -90,7 +90,7 @@ impl PearlTrainConfig {
         };
         let split = env.split();
         let mut pearl = PearlConfig::default();
-        if env == EnvName::MetaWorldMl45 {
+        if env.family() == Family::MetaWorld {
             // Table 3's Meta-World column.
             pearl.tasks_per_step = 16;
             pearl.context_size = 750;

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::logs::LogCadence;
 use crate::data::format::{task_path, Window};
-use crate::envs::EnvName;
+use crate::envs::{EnvName, Family};
 
 /// Scale of a run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -194,7 +194,7 @@ impl TrainConfig {
             Variant::Macaw | Variant::MetaBc | Variant::MtFt => {}
         }
         let mut fine_tune = FineTuneConfig::default();
-        if env == EnvName::MetaWorldMl45 {
+        if env.family() == Family::MetaWorld {
             metaworld_config(variant, &mut macaw, &mut fine_tune);
         }
         let (steps, eval_every, checkpoint_every, log_every) = match preset {
