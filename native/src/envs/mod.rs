@@ -55,11 +55,15 @@ pub enum EnvName {
 /// The families simulated here on MuJoCo: those [`make`] builds and [`Env`] implements.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum MujocoEnv {
+    /// Cheetah-Dir ([`Cheetah`]).
     CheetahDir,
+    /// Cheetah-Vel ([`Cheetah`]).
     CheetahVel,
     /// Cheetah-Vel with the out-of-distribution split of the paper's appendix C.2.
     CheetahVelOod,
+    /// Ant-Dir ([`AntDir`]).
     AntDir,
+    /// Walker-Params ([`WalkerParams`]).
     WalkerParams,
 }
 
