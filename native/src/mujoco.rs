@@ -21,23 +21,47 @@ pub const MODELS_DIR_VAR: &str = "MACAW_MJCF_DIR";
 /// Errors from the MuJoCo layer.
 #[derive(Debug, thiserror::Error)]
 pub enum MujocoError {
+    /// The linked library is not [`MUJOCO_VERSION`].
     #[error(
         "the linked MuJoCo library is version {found}, but this build needs {MUJOCO_VERSION}: \
          delete .mujoco/ and run scripts/setup-mujoco.sh, then rebuild"
     )]
-    WrongVersion { found: String },
+    WrongVersion {
+        /// Version string of the linked library.
+        found: String,
+    },
+    /// The MJCF file does not exist.
     #[error(
         "model file {} not found: pass --models-dir or set {MODELS_DIR_VAR} to the folder \
          holding half_cheetah.xml, ant.xml and walker2d.xml (models/mjcf in the repository)",
         path.display()
     )]
-    ModelNotFound { path: PathBuf },
+    ModelNotFound {
+        /// The path that was looked for.
+        path: PathBuf,
+    },
+    /// MuJoCo rejected the MJCF file.
     #[error("MuJoCo could not load {}: {message}", path.display())]
-    LoadFailed { path: PathBuf, message: String },
+    LoadFailed {
+        /// The MJCF file.
+        path: PathBuf,
+        /// MuJoCo's error message.
+        message: String,
+    },
+    /// MuJoCo could not allocate the simulation data.
     #[error("MuJoCo could not allocate simulation data for {model}")]
-    Allocation { model: String },
+    Allocation {
+        /// The name given to [`Sim::new`].
+        model: String,
+    },
+    /// The model has no body of the requested name.
     #[error("model {model} has no body named '{body}'")]
-    MissingBody { model: String, body: String },
+    MissingBody {
+        /// The name given to [`Sim::new`].
+        model: String,
+        /// The body name that was looked up.
+        body: String,
+    },
 }
 
 /// The version string reported by the linked library.
@@ -119,6 +143,7 @@ pub struct Sim {
 }
 
 impl Sim {
+    /// Wraps `model` with freshly allocated data; `name` labels its errors.
     pub fn new(model: MjModel, frame_skip: usize, name: &str) -> Result<Self, MujocoError> {
         let data = MjData::try_new(Box::new(model)).map_err(|_| MujocoError::Allocation {
             model: name.to_string(),
@@ -130,9 +155,11 @@ impl Sim {
         })
     }
 
+    /// The label given to [`Sim::new`].
     pub fn name(&self) -> &str {
         &self.name
     }
+    /// The model, including any task parameters written into it.
     pub fn model(&self) -> &MjModel {
         self.data.model()
     }
@@ -146,21 +173,27 @@ impl Sim {
         // changes, so the data stays consistent with the model.
         unsafe { self.data.model_mut() }
     }
+    /// The simulation data (state, contacts, derived quantities).
     pub fn data(&self) -> &MjData<Box<MjModel>> {
         &self.data
     }
+    /// Number of generalised coordinates (length of `qpos`).
     pub fn nq(&self) -> usize {
         self.model().ffi().nq as usize
     }
+    /// Number of degrees of freedom (length of `qvel`).
     pub fn nv(&self) -> usize {
         self.model().ffi().nv as usize
     }
+    /// Number of actuators (length of the controls).
     pub fn nu(&self) -> usize {
         self.model().ffi().nu as usize
     }
+    /// Physics steps per environment step.
     pub fn frame_skip(&self) -> usize {
         self.frame_skip
     }
+    /// Physics timestep in seconds.
     pub fn timestep(&self) -> f64 {
         self.model().opt().timestep
     }
@@ -168,15 +201,19 @@ impl Sim {
     pub fn dt(&self) -> f64 {
         self.timestep() * self.frame_skip as f64
     }
+    /// Generalised coordinates of the current state.
     pub fn qpos(&self) -> &[f64] {
         self.data.qpos()
     }
+    /// Generalised velocities of the current state.
     pub fn qvel(&self) -> &[f64] {
         self.data.qvel()
     }
+    /// The model's reference configuration (`qpos0`), which resets add noise to.
     pub fn qpos0(&self) -> &[f64] {
         self.model().qpos0()
     }
+    /// Index of the body named `body`, or [`MujocoError::MissingBody`].
     pub fn body_id(&self, body: &str) -> Result<usize, MujocoError> {
         self.model()
             .name_to_id(MjtObjBase::mjOBJ_BODY, body)
@@ -216,6 +253,8 @@ impl Sim {
         self.data.rne_post_constraint();
     }
 
+    /// External (contact) force on each body: 6 values, torque then force, in MuJoCo's
+    /// com-based coordinates; filled by [`Sim::rne_post_constraint`].
     pub fn cfrc_ext(&self) -> &[[f64; 6]] {
         self.data.cfrc_ext()
     }

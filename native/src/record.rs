@@ -40,25 +40,43 @@ use crate::mujoco::MUJOCO_VERSION;
 /// The largest state value a rollout may hold (MuJoCo's `mjMAXVAL`).
 pub const MAX_STATE: f64 = 1e10;
 
+/// The `format` tag of every rollout file.
 pub const FORMAT: &str = "macaw-rollout";
+/// The version of the rollout file format that this crate writes and reads.
 pub const VERSION: u32 = 1;
 
+/// Errors from saving, loading, validating and replaying rollouts.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
+    /// The file could not be written.
     #[error("could not write {path}: {source}")]
     Write {
+        /// The file, as displayed.
         path: String,
+        /// The underlying I/O error.
         source: std::io::Error,
     },
+    /// The file could not be read.
     #[error("could not read {path}: {source}")]
     Read {
+        /// The file, as displayed.
         path: String,
+        /// The underlying I/O error.
         source: std::io::Error,
     },
+    /// The file is not JSON of the rollout layout.
     #[error("{path} is not a rollout file: {message}")]
-    Parse { path: String, message: String },
+    Parse {
+        /// The file, as displayed.
+        path: String,
+        /// What the JSON parser reported.
+        message: String,
+    },
+    /// The rollout is inconsistent (format tag, lengths, values MuJoCo cannot simulate), or
+    /// replaying it on the given environment is impossible or gives non-finite deviations.
     #[error("rollout file is inconsistent: {0}")]
     Invalid(String),
+    /// The environment rejected the recorded state or an action.
     #[error(transparent)]
     Env(#[from] EnvError),
 }
@@ -66,28 +84,51 @@ pub enum RecordError {
 /// One recorded episode (see the module docs for the file layout).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Rollout {
+    /// Always [`FORMAT`].
     pub format: String,
+    /// Always [`VERSION`].
     pub version: u32,
+    /// Environment family name, as on the command line (e.g. `cheetah-vel`).
     pub env: String,
+    /// Task id within the family.
     pub task: usize,
+    /// The task's parameters (goal velocity, direction, physics scales, ...).
     pub task_params: TaskParams,
+    /// File name of the MJCF model in `models/mjcf`.
     pub model_file: String,
+    /// MuJoCo version the episode was simulated with.
     pub mujoco_version: String,
+    /// Physics timestep in seconds.
     pub timestep: f64,
+    /// Physics steps per environment step.
     pub frame_skip: usize,
+    /// Seconds per environment step (`timestep * frame_skip`); one replay frame.
     pub dt: f64,
+    /// Length of each `qpos` row (generalised coordinates).
     pub nq: usize,
+    /// Length of each `qvel` row (degrees of freedom).
     pub nv: usize,
+    /// Observation length of the environment.
     pub obs_dim: usize,
+    /// Length of each `actions` row.
     pub act_dim: usize,
+    /// Seed the environment was reset with.
     pub seed: u64,
+    /// What chose the actions: `random`, `zero` or the name of a trained policy.
     pub policy: String,
+    /// Number of environment steps T.
     pub steps: usize,
+    /// T + 1 rows of `nq` values: the start state, then the state after each step.
     pub qpos: Vec<Vec<f64>>,
+    /// T + 1 rows of `nv` values, like `qpos`.
     pub qvel: Vec<Vec<f64>>,
+    /// T rows of `act_dim` values: the action passed to each step.
     pub actions: Vec<Vec<f32>>,
+    /// T per-step rewards.
     pub rewards: Vec<f64>,
+    /// T flags: whether the family's termination rule fired at that step.
     pub terminated: Vec<bool>,
+    /// Sum of `rewards`.
     pub total_reward: f64,
 }
 
@@ -121,6 +162,7 @@ impl Recorder {
         }
     }
 
+    /// Room for one full episode of [`EPISODE_LEN`] steps.
     pub fn for_episode(env: &dyn Env) -> Self {
         Self::new(env, EPISODE_LEN)
     }
@@ -145,6 +187,7 @@ impl Recorder {
         self.terminated.push(terminated);
     }
 
+    /// Number of steps recorded since the last [`Recorder::start`].
     pub fn steps(&self) -> usize {
         self.rewards.len()
     }
@@ -185,6 +228,7 @@ impl Recorder {
 }
 
 impl Rollout {
+    /// Writes the rollout to `path` as JSON.
     pub fn save(&self, path: &Path) -> Result<(), RecordError> {
         let text = serde_json::to_string(self).expect("a rollout always serialises");
         std::fs::write(path, text).map_err(|source| RecordError::Write {
@@ -193,6 +237,7 @@ impl Rollout {
         })
     }
 
+    /// Reads a rollout file and checks it with [`Rollout::validate`].
     pub fn load(path: &Path) -> Result<Self, RecordError> {
         let text = std::fs::read_to_string(path).map_err(|source| RecordError::Read {
             path: path.display().to_string(),
@@ -298,6 +343,7 @@ pub enum SimplePolicy {
 }
 
 impl SimplePolicy {
+    /// The name written into a rollout's `policy` field.
     pub fn as_str(self) -> &'static str {
         match self {
             SimplePolicy::Random => "random",

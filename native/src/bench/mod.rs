@@ -36,9 +36,12 @@ pub const FAMILIES: [EnvName; 3] = [EnvName::CheetahVel, EnvName::AntDir, EnvNam
 
 const ACTION_POOL: usize = 4096;
 
+/// One family's result of `bench-envs` (a row of its table and JSON output).
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchRow {
+    /// Family name, as on the command line.
     pub env: String,
+    /// Physics steps per environment step.
     pub frame_skip: usize,
     /// Environment steps per second of bare physics (ctrl + frame_skip x mj_step).
     pub bare_physics: f64,
@@ -46,7 +49,9 @@ pub struct BenchRow {
     pub single_env: f64,
     /// Environment steps per second over all environments of the batch.
     pub batched: f64,
+    /// Environments in the batch (one per task).
     pub batch_envs: usize,
+    /// Threads that stepped the batch, the calling one included.
     pub threads: usize,
     /// single_env / bare_physics (target >= 0.9).
     pub single_vs_bare: f64,

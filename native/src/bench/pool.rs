@@ -27,9 +27,13 @@ pub const SPIN: Duration = Duration::from_millis(2);
 /// Outputs of one batched step (or reset), reused between steps.
 #[derive(Clone, Debug, Default)]
 pub struct BatchStep {
+    /// `[n, obs_dim]`: each environment's observation after the step or reset.
     pub obs: Vec<f32>,
+    /// `[n]`: each environment's reward (0 after a reset).
     pub rewards: Vec<f64>,
+    /// `[n]`: whether the family's termination rule fired (false after a reset).
     pub terminated: Vec<bool>,
+    /// `[n]`: whether the episode reached `EPISODE_LEN` steps (false after a reset).
     pub truncated: Vec<bool>,
 }
 
@@ -152,6 +156,7 @@ fn worker_loop(shared: Arc<Shared>, chunk: Chunk, act_dim: usize, obs_dim: usize
     }
 }
 
+/// Environments of one family stepped together on a fixed set of threads (see the module docs).
 pub struct BatchEnv {
     /// Chunk 0, stepped by the calling thread.
     own: Vec<Box<dyn Env>>,
@@ -241,12 +246,15 @@ impl BatchEnv {
         })
     }
 
+    /// Number of environments.
     pub fn len(&self) -> usize {
         *self.starts.last().expect("starts is never empty")
     }
+    /// Whether there are no environments (never true: [`BatchEnv::new`] refuses an empty batch).
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+    /// The environment family of every member.
     pub fn name(&self) -> EnvName {
         self.name
     }

@@ -55,6 +55,7 @@ pub struct Cli {
     /// repository's models/mjcf).
     #[arg(long, global = true)]
     pub models_dir: Option<PathBuf>,
+    /// The subcommand to run.
     #[command(subcommand)]
     pub command: Command,
 }

@@ -57,22 +57,32 @@ pub const MAX_EXACT: u64 = 1 << 24;
 /// What a file says about its data.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DataMeta {
+    /// Always [`FORMAT`].
     pub format: String,
+    /// Always [`FORMAT_VERSION`].
     pub format_version: u32,
+    /// Environment family name, as on the command line (e.g. `cheetah-vel`).
     pub env: String,
+    /// Task id within the family.
     pub task: usize,
+    /// The task's parameters; `None` where the source did not record them (imports).
     pub task_params: Option<TaskParams>,
+    /// Discount factor of the derived fields (`mc_return`, `terminal_discount`).
     pub gamma: f64,
     /// "sac", "td3", or where the data came from ("hdf5-import").
     pub algo: String,
     /// "per-task" or "conditioned".
     pub mode: String,
+    /// Seed of the run that collected the data (0 for imports).
     pub seed: u64,
+    /// Observation length of the environment (no task conditioning).
     pub obs_dim: usize,
+    /// Action length of the environment.
     pub act_dim: usize,
 }
 
 impl DataMeta {
+    /// Metadata for `env` and `task` with the environment's dimensions and no task parameters.
     pub fn new(env: EnvName, task: usize, gamma: f64, algo: &str, mode: &str, seed: u64) -> Self {
         Self {
             format: FORMAT.into(),
@@ -94,7 +104,9 @@ impl DataMeta {
 /// each was collected.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TaskData {
+    /// Where the data comes from (see [`DataMeta`]).
     pub meta: DataMeta,
+    /// The transitions with their derived fields.
     pub buffer: TaskBuffer,
     /// Per transition: the agent's gradient updates when it acted.
     pub train_step: Vec<u64>,
@@ -105,9 +117,11 @@ pub struct TaskData {
 /// A window of trajectories (the data-quality ablation: first / middle / last n).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Window {
+    /// The first n trajectories.
     First(usize),
     /// The n trajectories around the middle: from (count - n) / 2.
     Middle(usize),
+    /// The last n trajectories.
     Last(usize),
 }
 
@@ -127,6 +141,7 @@ impl TaskData {
         self.buffer.len()
     }
 
+    /// Whether there are no transitions.
     pub fn is_empty(&self) -> bool {
         self.buffer.is_empty()
     }

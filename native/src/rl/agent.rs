@@ -25,6 +25,7 @@ pub struct Minibatch {
 /// Losses and coefficients of one update (for logging and tests).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct UpdateStats {
+    /// Sum of the two critics' mean squared TD errors.
     pub critic_loss: f32,
     /// `None` on TD3 steps without a (delayed) policy update.
     pub actor_loss: Option<f32>,

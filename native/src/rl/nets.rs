@@ -16,6 +16,7 @@ use super::RlError;
 /// the output.
 #[derive(Module, Debug)]
 pub struct Mlp<B: Backend> {
+    /// The affine layers, input first.
     pub layers: Vec<Linear<B>>,
 }
 
@@ -48,6 +49,7 @@ impl<B: Backend> Mlp<B> {
         Self { layers }
     }
 
+    /// Applies the layers to a batch `[n, widths[0]]`, giving `[n, widths[last]]`.
     pub fn forward(&self, mut x: Tensor<B, 2>) -> Tensor<B, 2> {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {

@@ -24,10 +24,15 @@ use super::RlError;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SacConfig {
+    /// Hidden layer widths of the actor and of each critic (1 to 64 layers).
     pub hidden: Vec<usize>,
+    /// Adam learning rate of the actor, the critics and log alpha, in (0, 1].
     pub lr: f64,
+    /// Discount factor, in (0, 1].
     pub gamma: f64,
+    /// Polyak rate of the target critics, applied after every update, in [0, 1].
     pub tau: f64,
+    /// Entropy coefficient alpha before any update (> 0).
     pub init_alpha: f64,
     /// `None`: -act_dim.
     pub target_entropy: Option<f64>,
@@ -70,11 +75,15 @@ impl SacConfig {
 /// Twin Q networks on `[obs, act]`.
 #[derive(Module, Debug)]
 pub struct Critics<B: Backend> {
+    /// First Q network, `[obs, act] -> 1`.
     pub q1: Mlp<B>,
+    /// Second Q network, same shape; the targets use the smaller of the two.
     pub q2: Mlp<B>,
 }
 
 impl<B: Backend> Critics<B> {
+    /// Both networks on `obs_dim + act_dim` inputs with the hidden widths `hidden`, initialised
+    /// from `rng`.
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
@@ -89,11 +98,14 @@ impl<B: Backend> Critics<B> {
         }
     }
 
+    /// Q values of both networks for a batch of `[n, obs_dim]` observations and `[n, act_dim]`
+    /// actions, each `[n, 1]`.
     pub fn forward(&self, obs: Tensor<B, 2>, act: Tensor<B, 2>) -> (Tensor<B, 2>, Tensor<B, 2>) {
         let x = Tensor::cat(vec![obs, act], 1);
         (self.q1.forward(x.clone()), self.q2.forward(x))
     }
 
+    /// Both networks moved towards `source` by `tau` (see [`Mlp::polyak`]).
     pub fn polyak(self, source: &Critics<B>, tau: f64) -> Self {
         Self {
             q1: self.q1.polyak(&source.q1, tau),
@@ -124,13 +136,18 @@ pub fn squashed_sample<B: Backend>(
     (u.tanh(), gauss - squash)
 }
 
+/// A SAC agent: actor, twin critics with target copies, and the learned entropy coefficient.
 pub struct Sac<B: AutodiffBackend> {
+    /// The hyperparameters it was built with.
     pub config: SacConfig,
     obs_dim: usize,
     act_dim: usize,
     device: B::Device,
+    /// Policy network, `obs -> [mean, log std]` (`2 act_dim` outputs) of the pre-tanh Gaussian.
     pub actor: Mlp<B>,
+    /// The online critics.
     pub critics: Critics<B>,
+    /// The target critics (no gradient), Polyak-averaged towards the online ones.
     pub target: Critics<B::InnerBackend>,
     actor_opt: OptimizerAdaptor<Adam, Mlp<B>, B>,
     critic_opt: OptimizerAdaptor<Adam, Critics<B>, B>,
@@ -141,6 +158,7 @@ pub struct Sac<B: AutodiffBackend> {
 }
 
 impl<B: AutodiffBackend> Sac<B> {
+    /// A fresh agent with networks initialised from `rng` and alpha at `config.init_alpha`.
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
@@ -169,6 +187,7 @@ impl<B: AutodiffBackend> Sac<B> {
         }
     }
 
+    /// The current entropy coefficient alpha (`exp(log alpha)`).
     pub fn alpha(&self) -> f32 {
         self.log_alpha.exp()
     }

@@ -22,13 +22,22 @@ use super::RlError;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Td3Config {
+    /// Hidden layer widths of the actor and of each critic (1 to 64 layers).
     pub hidden: Vec<usize>,
+    /// Adam learning rate of the actor and the critics, in (0, 1].
     pub lr: f64,
+    /// Discount factor, in (0, 1].
     pub gamma: f64,
+    /// Polyak rate of the target networks, applied at every actor update, in [0, 1].
     pub tau: f64,
+    /// Standard deviation of the target policy smoothing noise, in action units (actions lie in
+    /// [-1, 1]); at least 0.
     pub policy_noise: f64,
+    /// Bound on the smoothing noise's magnitude, in action units; at least 0.
     pub noise_clip: f64,
+    /// Standard deviation of the Gaussian noise added to actions while exploring; at least 0.
     pub exploration_noise: f64,
+    /// Critic updates per actor and target update, in 1..=1000.
     pub policy_delay: u64,
 }
 
@@ -89,15 +98,20 @@ impl Td3Config {
     }
 }
 
+/// A TD3 agent: deterministic actor and twin critics, each with a target copy.
 pub struct Td3<B: AutodiffBackend> {
+    /// The hyperparameters it was built with.
     pub config: Td3Config,
     obs_dim: usize,
     act_dim: usize,
     device: B::Device,
     /// Raw output; the action is tanh of it.
     pub actor: Mlp<B>,
+    /// The online critics.
     pub critics: Critics<B>,
+    /// The target actor (no gradient), Polyak-averaged towards [`Td3::actor`].
     pub target_actor: Mlp<B::InnerBackend>,
+    /// The target critics (no gradient), Polyak-averaged towards [`Td3::critics`].
     pub target_critics: Critics<B::InnerBackend>,
     actor_opt: OptimizerAdaptor<Adam, Mlp<B>, B>,
     critic_opt: OptimizerAdaptor<Adam, Critics<B>, B>,
@@ -105,6 +119,7 @@ pub struct Td3<B: AutodiffBackend> {
 }
 
 impl<B: AutodiffBackend> Td3<B> {
+    /// A fresh agent with networks initialised from `rng`; the targets start as copies.
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
