@@ -49,14 +49,18 @@ use crate::rl::td3::{Td3, Td3Config};
 /// The default backend of the collectors.
 pub type DefaultBackend = burn::backend::Autodiff<burn_flex::Flex>;
 
+/// The RL algorithm whose agent collects the data.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
+    /// Soft actor-critic ([`Sac`], or [`HostSac`] on the host engine).
     Sac,
+    /// TD3 ([`Td3`], or [`HostTd3`] on the host engine).
     Td3,
 }
 
 impl Algo {
+    /// The name as the data's metadata records it (`sac`, `td3`).
     pub fn as_str(self) -> &'static str {
         match self {
             Algo::Sac => "sac",
@@ -72,14 +76,18 @@ impl Algo {
     }
 }
 
+/// How a run's agents map to its tasks (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mode {
+    /// One agent per task, trained on that task alone (the paper's).
     PerTask,
+    /// One agent for all tasks of the run, its observation extended by [`task_features`].
     Conditioned,
 }
 
 impl Mode {
+    /// The name as the data's metadata records it (`per-task`, `conditioned`).
     pub fn as_str(self) -> &'static str {
         match self {
             Mode::PerTask => "per-task",
@@ -91,11 +99,15 @@ impl Mode {
 /// Everything that determines a run (one agent).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
+    /// The family collected on.
     pub env: EnvName,
     /// Per-task mode: one task; conditioned: all tasks of the run.
     pub tasks: Vec<usize>,
+    /// One agent per task or one conditioned agent.
     pub mode: Mode,
+    /// The agent's algorithm.
     pub algo: Algo,
+    /// The run's seed: the agent's generator and every episode's reset seed derive from it.
     pub seed: u64,
     /// Environment steps per task (the last episode is completed).
     pub steps_per_task: u64,
@@ -105,12 +117,19 @@ pub struct RunConfig {
     pub update_after: u64,
     /// Gradient updates per environment step (1 in the papers).
     pub updates_per_step: u32,
+    /// Transitions per gradient update's minibatch.
     pub batch_size: usize,
+    /// Minibatches are drawn from the last this many transitions (the whole history is kept
+    /// for the data all the same).
     pub replay_capacity: usize,
     /// Checkpoint every this many episodes (0: never).
     pub checkpoint_every: u64,
+    /// Discount of the returns written into the task files (`mc_return`,
+    /// `terminal_discount`); the agent's own discount is in `sac` or `td3`.
     pub gamma: f64,
+    /// The SAC agent's settings (used when `algo` is SAC).
     pub sac: SacConfig,
+    /// The TD3 agent's settings (used when `algo` is TD3).
     pub td3: Td3Config,
     /// The agents' implementation (checkpoints written before the choice existed are the
     /// tensor engine's).
@@ -226,11 +245,17 @@ fn agent_seed(c: &RunConfig) -> u64 {
 /// The whole history: one row per environment step, in collection order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Replay {
+    /// Length of an observation (without the conditioning features).
     pub obs_dim: usize,
+    /// Length of an action.
     pub act_dim: usize,
+    /// Observations before each step, `obs_dim` per row.
     pub obs: Vec<f32>,
+    /// The actions taken, `act_dim` per row.
     pub actions: Vec<f32>,
+    /// The steps' rewards.
     pub rewards: Vec<f32>,
+    /// Observations after each step, `obs_dim` per row.
     pub next_obs: Vec<f32>,
     /// 1 where the step terminated the episode.
     pub terminals: Vec<f32>,
@@ -238,13 +263,16 @@ pub struct Replay {
     pub slot: Vec<u32>,
     /// The run's episode counter.
     pub episode: Vec<u32>,
+    /// The agent's update count when the step was taken (before that step's updates).
     pub train_step: Vec<u64>,
 }
 
 impl Replay {
+    /// Rows (environment steps) held.
     pub fn len(&self) -> usize {
         self.rewards.len()
     }
+    /// Whether no step is held yet.
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
     }
@@ -358,12 +386,18 @@ struct CheckpointHeader {
 
 /// Where a run is.
 pub struct RunState<B: AutodiffBackend> {
+    /// The run's settings.
     pub config: RunConfig,
+    /// The agent being trained.
     pub agent: Box<dyn Agent>,
+    /// The whole history so far.
     pub replay: Replay,
     rng: ChaCha8Rng,
+    /// Episodes collected so far, over all tasks.
     pub episodes_done: u64,
+    /// Environment steps taken so far, over all tasks.
     pub env_steps: u64,
+    /// Environment steps taken so far per slot (index into `config.tasks`).
     pub task_steps: Vec<u64>,
     /// Evaluations so far: (env steps, mean deterministic return).
     pub evals: Vec<(u64, f64)>,
@@ -377,23 +411,36 @@ pub struct RunState<B: AutodiffBackend> {
 /// Progress reported after each episode.
 #[derive(Clone, Debug)]
 pub struct Progress {
+    /// Environment steps of the run so far, this episode's included.
     pub env_steps: u64,
+    /// Environment steps the run aims at: steps per task times tasks (the last episode
+    /// of a task may go past its share).
     pub total_steps: u64,
+    /// Gradient updates the agent has made so far.
     pub updates: u64,
+    /// Episodes of the run so far, this one included.
     pub episode: u64,
+    /// The episode's undiscounted sum of rewards.
     pub episode_return: f64,
     /// Whether the episode met the task's success test (Meta-World).
     pub success: Option<bool>,
+    /// The episode's task id.
     pub task: usize,
 }
 
 /// Speed of a finished run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunStats {
+    /// Environment steps taken by this invocation (after a resume, those since it).
     pub env_steps: u64,
+    /// Gradient updates made by this invocation.
     pub updates: u64,
+    /// Wall-clock seconds of the collection loop (evaluations and checkpoints included,
+    /// the final evaluation and the writing of the task files not).
     pub seconds: f64,
+    /// `env_steps / seconds`.
     pub env_steps_per_s: f64,
+    /// `updates / seconds`.
     pub updates_per_s: f64,
 }
 
@@ -456,6 +503,7 @@ impl<B: AutodiffBackend> RunState<B> {
         })
     }
 
+    /// Whether every task has its `steps_per_task` environment steps.
     pub fn finished(&self) -> bool {
         self.task_steps
             .iter()
@@ -751,6 +799,8 @@ pub type EvalHook = Box<dyn FnMut(u64, f64)>;
 /// Options of [`run`] that do not change the data.
 #[derive(Default)]
 pub struct RunOptions {
+    /// Continue from the run's checkpoint if there is one (without it, an existing
+    /// checkpoint is an error).
     pub resume: bool,
     /// Called after each episode.
     pub on_episode: Option<EpisodeHook>,
@@ -762,10 +812,13 @@ pub struct RunOptions {
 
 /// Result of [`run`].
 pub struct RunOutput {
+    /// The task files written, one per task of the run.
     pub files: Vec<PathBuf>,
+    /// Speed of this invocation.
     pub stats: RunStats,
     /// (env steps, mean deterministic return) pairs.
     pub evals: Vec<(u64, f64)>,
+    /// Mean deterministic return of slot 0 over 5 episodes at the end (when evaluating).
     pub final_eval: Option<f64>,
     /// (successes, episodes) among the last [`RECENT_EPISODES`] episodes of the run (before
     /// and after a resume), on families with a success test (Meta-World).

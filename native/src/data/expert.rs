@@ -44,7 +44,9 @@ pub struct ExpertConfig {
     pub episodes_per_task: usize,
     /// Noise standard deviation around the expert at skill 0.
     pub max_noise: f32,
+    /// Discount of the returns written into the task files.
     pub gamma: f64,
+    /// Seed of the reset seeds and of each task's noise generator.
     pub seed: u64,
 }
 
@@ -64,8 +66,11 @@ impl ExpertConfig {
 /// One recorded episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
+    /// The class's setup the episode ran (`e mod 50` for episode `e`).
     pub setup: usize,
+    /// Skill level of the episode, in [0, 1] (see [`skill`]).
     pub skill: f64,
+    /// Undiscounted sum of the episode's rewards.
     #[serde(rename = "return")]
     pub ret: f64,
     /// The task's success test held at some step of the episode.
@@ -75,8 +80,11 @@ pub struct EpisodeRecord {
 /// One task's episodes, in order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TaskRecord {
+    /// The task id.
     pub task: usize,
+    /// The task's Meta-World class name.
     pub class: String,
+    /// Its episodes in collection order (rising skill).
     pub episodes: Vec<EpisodeRecord>,
 }
 

@@ -27,16 +27,25 @@ use super::{
 };
 use crate::mujoco::Sim;
 
+/// Number of Ant-Dir tasks (directions).
 pub const NUM_TASKS: usize = 50;
+/// Held-out task ids; the other 45 are the train tasks.
 pub const TEST_TASKS: [usize; 5] = [6, 17, 23, 30, 41];
 /// Seed of the generator that draws the 50 directions.
 pub const TASK_SEED: u64 = 0x00a1_7d1e;
+/// Weight of the control cost, per unit of |a|^2.
 pub const CTRL_COST: f64 = 0.5;
+/// Weight of the contact cost, per unit of the sum of clipped `cfrc_ext` entries squared.
 pub const CONTACT_COST: f64 = 0.5 * 1e-3;
+/// Reward added every step (gym's healthy reward).
 pub const SURVIVE_REWARD: f64 = 1.0;
+/// Torso heights (`qpos[2]`) in which the episode goes on, bounds included.
 pub const HEALTHY_Z: (f64, f64) = (0.2, 1.0);
+/// Half-width of the uniform noise added to every `qpos` entry at reset.
 pub const RESET_QPOS_NOISE: f64 = 0.1;
+/// Standard deviation of the normal noise that makes up `qvel` at reset.
 pub const RESET_QVEL_STD: f64 = 0.1;
+/// Physics steps per environment step.
 pub const FRAME_SKIP: usize = 5;
 
 /// The 50 task directions (radians), always the same.
@@ -71,6 +80,7 @@ pub fn terminated(qpos: &[f64], qvel: &[f64]) -> bool {
     !(finite && z >= HEALTHY_Z.0 && z <= HEALTHY_Z.1)
 }
 
+/// Ant-Dir: the Ant rewarded for its velocity along its task's direction.
 #[derive(Debug)]
 pub struct AntDir {
     sim: Sim,
@@ -84,6 +94,7 @@ pub struct AntDir {
 }
 
 impl AntDir {
+    /// Makes the environment on `model` (the loaded `ant.xml`) and `task`, reset with seed 0.
     pub fn new(model: MjModel, task: usize) -> Result<Self, EnvError> {
         MujocoEnv::AntDir.check_task(task)?;
         let sim = Sim::new(model, FRAME_SKIP, MujocoEnv::AntDir.model_file())?;

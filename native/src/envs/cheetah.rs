@@ -65,6 +65,8 @@ pub struct Cheetah {
 }
 
 impl Cheetah {
+    /// Makes the environment on `model` (the loaded `half_cheetah.xml`) and `task`, reset
+    /// with seed 0. Panics if `name` is not a Cheetah family.
     pub fn new(name: MujocoEnv, model: MjModel, task: usize) -> Result<Self, EnvError> {
         assert!(matches!(
             name,

@@ -41,11 +41,16 @@ pub use macaw_core::families::EPISODE_LEN;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EnvName {
+    /// Cheetah-Dir: run forwards or backwards ([`Cheetah`]).
     CheetahDir,
+    /// Cheetah-Vel: run at one of 40 goal velocities ([`Cheetah`]).
     CheetahVel,
     /// Cheetah-Vel with the out-of-distribution split of the paper's appendix C.2.
     CheetahVelOod,
+    /// Ant-Dir: walk in one of 50 planar directions ([`AntDir`]).
     AntDir,
+    /// Walker-Params: walk forwards under one of 50 sets of physics parameters
+    /// ([`WalkerParams`]).
     WalkerParams,
     /// Meta-World ML45 (appendix C.3), through the `metaworld` package ([`metaworld`]).
     #[serde(rename = "metaworld-ml45")]
@@ -314,7 +319,9 @@ impl FromStr for EnvName {
 /// Task ids for meta-training and for evaluation.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TaskSplit {
+    /// Task ids whose offline data meta-training uses.
     pub train: Vec<usize>,
+    /// Held-out task ids that evaluation adapts to.
     pub test: Vec<usize>,
 }
 
@@ -333,15 +340,29 @@ impl TaskSplit {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum TaskParams {
     /// Cheetah-Dir: reward d * v_x.
-    Direction { direction: f64 },
+    Direction {
+        /// +1 (forwards, task 0) or -1 (backwards, task 1).
+        direction: f64,
+    },
     /// Cheetah-Vel: reward -|v_x - goal_velocity|.
-    Velocity { goal_velocity: f64 },
+    Velocity {
+        /// Target forward velocity v_x, 0.075 (i + 1) for task i.
+        goal_velocity: f64,
+    },
     /// Ant-Dir: reward v_xy . (cos angle, sin angle).
-    Angle { angle: f64 },
+    Angle {
+        /// Walking direction in the x-y plane, radians in [0, 2 pi).
+        angle: f64,
+    },
     /// Walker-Params: element-wise multipliers of the model's parameters.
     Physics(PhysicsScales),
     /// Meta-World: one manipulation class (its setups vary from episode to episode).
-    Class { index: usize, name: String },
+    Class {
+        /// The class's task id in ML45's order (`0..45` train, `45..50` test).
+        index: usize,
+        /// The class's Meta-World name (e.g. `door-lock-v3`).
+        name: String,
+    },
 }
 
 /// Multipliers applied element-wise to the base model's parameters (Walker-Params).
@@ -360,44 +381,73 @@ pub struct PhysicsScales {
 /// Errors from the environments.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
+    /// A family name that [`EnvName`] does not know.
     #[error(
         "unknown environment '{0}' (known: cheetah-dir, cheetah-vel, cheetah-vel-ood, \
          ant-dir, walker-params, metaworld-ml45)"
     )]
     UnknownEnv(String),
+    /// A task id outside the family's `0..count`.
     #[error("{env} has no task {task}: its tasks are 0..{count}")]
     UnknownTask {
+        /// The family.
         env: EnvName,
+        /// The id given.
         task: usize,
+        /// The family's number of tasks.
         count: usize,
     },
+    /// An action (or a batch of actions) of the wrong length.
     #[error("{env} takes actions of length {expected}, got {got}")]
     ActionLength {
+        /// The family.
         env: EnvName,
+        /// The length the family (or batch) takes.
         expected: usize,
+        /// The length given.
         got: usize,
     },
+    /// An action entry that is NaN or infinite.
     #[error("action entry {index} is {value}; actions must be finite numbers")]
-    NonFiniteAction { index: usize, value: f32 },
+    NonFiniteAction {
+        /// Position of the entry in the action.
+        index: usize,
+        /// The entry's value.
+        value: f32,
+    },
+    /// A `qpos` or `qvel` given to [`Env::set_state`] of the wrong length.
     #[error("{what} has length {got}, {env} needs {expected}")]
     StateLength {
+        /// The family.
         env: EnvName,
+        /// Which vector: `"qpos"` or `"qvel"`.
         what: &'static str,
+        /// The model's `nq` or `nv`.
         expected: usize,
+        /// The length given.
         got: usize,
     },
+    /// A `qpos` or `qvel` entry given to [`Env::set_state`] that is NaN or infinite.
     #[error("{what} entry {index} is {value}; states must be finite numbers")]
     NonFiniteState {
+        /// Which vector: `"qpos"` or `"qvel"`.
         what: &'static str,
+        /// Position of the entry in the vector.
         index: usize,
+        /// The entry's value.
         value: f64,
     },
+    /// A batch of environments misused or broken (empty, mixed families, wrong number of
+    /// seeds, a worker thread that could not start or panicked).
     #[error("{0}")]
     Batch(String),
+    /// Loading or simulating the MuJoCo model failed.
     #[error(transparent)]
     Mujoco(#[from] MujocoError),
+    /// The Meta-World workers failed.
     #[error(transparent)]
     MetaWorld(#[from] metaworld::MetaWorldError),
+    /// A family that runs in Meta-World's workers where a MuJoCo family is needed.
     #[error(
         "{0} is not simulated here on MuJoCo: its environments run in Python workers \
          (native::envs::metaworld)"
@@ -408,7 +458,9 @@ pub enum EnvError {
 /// Result of one environment step; `obs` is the observation after the step.
 #[derive(Debug)]
 pub struct StepResult<'a> {
+    /// The observation after the step (the environment's own buffer).
     pub obs: &'a [f32],
+    /// The step's reward.
     pub reward: f64,
     /// The family's termination rule fired (Ant-Dir, Walker-Params).
     pub terminated: bool,
@@ -417,6 +469,7 @@ pub struct StepResult<'a> {
 }
 
 impl StepResult<'_> {
+    /// Whether the episode ended, by termination or truncation.
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
     }
@@ -426,15 +479,19 @@ impl StepResult<'_> {
 pub trait Env: Send {
     /// The family.
     fn name(&self) -> MujocoEnv;
+    /// Number of tasks of the family (ids `0..num_tasks()`).
     fn num_tasks(&self) -> usize {
         self.name().num_tasks()
     }
+    /// The family's train/test task ids.
     fn split(&self) -> TaskSplit {
         self.name().split()
     }
+    /// Length of an observation.
     fn obs_dim(&self) -> usize {
         self.name().obs_dim()
     }
+    /// Length of an action.
     fn act_dim(&self) -> usize {
         self.name().act_dim()
     }
@@ -444,7 +501,9 @@ pub trait Env: Send {
     fn timestep(&self) -> f64;
     /// The MuJoCo model as the current task has it.
     fn model(&self) -> &mujoco_rs::prelude::MjModel;
+    /// Length of `qpos` (MuJoCo's `nq`, generalised position coordinates).
     fn nq(&self) -> usize;
+    /// Length of `qvel` (MuJoCo's `nv`, degrees of freedom).
     fn nv(&self) -> usize;
     /// The current task id.
     fn task(&self) -> usize;
@@ -465,8 +524,11 @@ pub trait Env: Send {
     /// One environment step. Actions outside [-1, 1] are clamped by the actuators' control
     /// range; the control cost uses the action as given (as gym does).
     fn step(&mut self, action: &[f32]) -> Result<StepResult<'_>, EnvError>;
+    /// The current observation (as the last reset, `set_state` or step left it).
     fn observation(&self) -> &[f32];
+    /// The current generalised positions (length [`Env::nq`]).
     fn qpos(&self) -> &[f64];
+    /// The current generalised velocities (length [`Env::nv`]).
     fn qvel(&self) -> &[f64];
     /// Steps since the last reset.
     fn elapsed_steps(&self) -> usize;

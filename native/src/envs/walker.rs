@@ -23,21 +23,33 @@ use super::{
 };
 use crate::mujoco::Sim;
 
+/// Number of Walker-Params tasks (parameter sets).
 pub const NUM_TASKS: usize = 50;
+/// Held-out task ids; the other 45 are the train tasks.
 pub const TEST_TASKS: [usize; 5] = [2, 12, 15, 39, 43];
 /// Seed of the generator that draws the 50 parameter sets.
 pub const TASK_SEED: u64 = 0x03a1_4e12;
 /// log-scale limit: multipliers are base^U(-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT).
 pub const LOG_SCALE_LIMIT: f64 = 3.0;
+/// Base of the body mass multipliers.
 pub const MASS_BASE: f64 = 1.5;
+/// Base of the body inertia multipliers.
 pub const INERTIA_BASE: f64 = 1.5;
+/// Base of the dof damping multipliers.
 pub const DAMPING_BASE: f64 = 1.3;
+/// Base of the geom friction multipliers.
 pub const FRICTION_BASE: f64 = 1.5;
+/// Weight of the control cost, per unit of |a|^2.
 pub const CTRL_COST: f64 = 1e-3;
+/// Reward added every step.
 pub const ALIVE_BONUS: f64 = 1.0;
+/// Bound on the velocities in the observation: each is clipped to [-10, 10].
 pub const QVEL_CLIP: f64 = 10.0;
+/// Heights (`qpos[1]`) strictly between which the episode goes on.
 pub const HEALTHY_HEIGHT: (f64, f64) = (0.8, 2.0);
+/// Torso angles (`qpos[2]`, radians) strictly between which the episode goes on.
 pub const HEALTHY_ANGLE: (f64, f64) = (-1.0, 1.0);
+/// Half-width of the uniform noise added to `qpos` and making up `qvel` at reset.
 pub const RESET_NOISE: f64 = 0.005;
 /// Physics steps per environment step (`rand_param_envs` hard-codes 4).
 pub const FRAME_SKIP: usize = 4;
@@ -83,6 +95,7 @@ struct BaseParams {
     geom_friction: Vec<[f64; 3]>,
 }
 
+/// Walker-Params: the Walker2d rewarded for forward velocity, with its task's physics.
 #[derive(Debug)]
 pub struct WalkerParams {
     sim: Sim,
@@ -96,6 +109,8 @@ pub struct WalkerParams {
 }
 
 impl WalkerParams {
+    /// Makes the environment on `model` (the loaded `walker2d.xml`, whose parameters are the
+    /// base the tasks scale) with `task`'s parameters written in, reset with seed 0.
     pub fn new(model: MjModel, task: usize) -> Result<Self, EnvError> {
         MujocoEnv::WalkerParams.check_task(task)?;
         let base = BaseParams {

@@ -67,38 +67,68 @@ pub fn default_python() -> PathBuf {
 /// Errors from the Meta-World workers.
 #[derive(Debug, thiserror::Error)]
 pub enum MetaWorldError {
+    /// The configured Python does not exist.
     #[error(
         "no Python for Meta-World at {}: run scripts/setup-metaworld.sh (it makes \
          .venv-metaworld with metaworld {METAWORLD_VERSION}) or set {PYTHON_VAR} to a Python \
          that has it",
         path.display()
     )]
-    PythonMissing { path: PathBuf },
+    PythonMissing {
+        /// The pool's configured Python (by default [`default_python`]).
+        path: PathBuf,
+    },
+    /// A worker process could not be started.
     #[error("could not start the Meta-World worker {}: {source}", python.display())]
     Spawn {
+        /// The Python it was started with.
         python: PathBuf,
+        /// Why starting it failed.
         source: std::io::Error,
     },
+    /// A worker exited or closed its pipes.
     #[error("Meta-World worker {worker} stopped ({status}); the end of its stderr:\n{stderr}")]
     WorkerDied {
+        /// The worker's index in the pool (from 0).
         worker: usize,
+        /// Its exit status, as far as it is known.
         status: String,
+        /// The last lines it wrote to stderr.
         stderr: String,
     },
+    /// A worker gave no answer within the pool's timeout and was killed.
     #[error(
         "Meta-World worker {worker} (pid {pid}) did not answer within {seconds} s and was \
          stopped (set {TIMEOUT_VAR} to wait longer); the end of its stderr:\n{stderr}"
     )]
     WorkerTimeout {
+        /// The worker's index in the pool (from 0).
         worker: usize,
+        /// Its process id.
         pid: u32,
+        /// The timeout that ran out, in seconds.
         seconds: f64,
+        /// The last lines it wrote to stderr.
         stderr: String,
     },
+    /// A worker reported an error of its own (a Python exception, e.g. `metaworld` missing).
     #[error("Meta-World worker {worker}: {message}{}", setup_hint(message))]
-    Worker { worker: usize, message: String },
+    Worker {
+        /// The worker's index in the pool (from 0).
+        worker: usize,
+        /// The worker's message.
+        message: String,
+    },
+    /// A worker's answer did not follow the protocol, or disagrees with this build (protocol
+    /// version, sizes, class names).
     #[error("Meta-World worker {worker} answered out of protocol: {what}")]
-    Protocol { worker: usize, what: String },
+    Protocol {
+        /// The worker's index in the pool (from 0).
+        worker: usize,
+        /// What was wrong with the answer.
+        what: String,
+    },
+    /// The pool was called wrongly (bad configuration, task, setup or buffer lengths).
     #[error("{0}")]
     Usage(String),
 }
