@@ -7,6 +7,8 @@
 //! [`cli`]: the arguments of every subcommand and the thin functions that run them on these
 //! modules. See native/README.md.
 
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod cli;
 pub mod data;
