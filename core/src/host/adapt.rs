@@ -1,8 +1,9 @@
 //! The inner loop on the host engine, as [`crate::adapt`] computes it (its twin): the
 //! advantages, `k` value steps on the Monte-Carlo loss, then `k` policy steps on AWR and the
-//! advantage head's regression, with the inner policy gradient in two forms (on a tape with
-//! gradients for the meta-gradient; by rows, with the weight gradients deferred, for
-//! adaptation). Then adaptation itself: a model's parameters in host memory with W^wt z of
+//! advantage head's regression, with the inner policy gradient in one function of three forms
+//! (`PolicyGradForm`: on a tape with gradients for the meta-gradient; for adaptation, with
+//! the weight gradients deferred, the advantages read before or after most of the backward
+//! pass). Then adaptation itself: a model's parameters in host memory with W^wt z of
 //! every layer computed once, so an adaptation is the forward and backward passes on the
 //! batch plus two passes over each W^wt (as [`crate::adapt::adapt`] computes it), made
 //! block by block from a copy of W^wt by columns where that is faster (so that W^wt is read
@@ -38,6 +39,38 @@ pub enum Advantage<'c, R> {
     Ready(Var),
     /// Computed when first needed.
     Later([usize; 3], Box<dyn FnOnce() -> Vec<R> + Send + 'c>),
+}
+
+/// How [`Graph::policy_inner_grads`] computes the inner policy gradient. The three forms give
+/// the same gradient up to f32 rounding (the factors that depend on the advantages are
+/// multiplied in at different points), and each one's rounding is pinned: the tape's by the
+/// meta-gradient, the others by adaptation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PolicyGradForm {
+    /// On a tape with gradients (meta-training): the gradient of the loss as tape nodes,
+    /// weight gradients included, so that the meta-gradient flows through it.
+    Tape,
+    /// On a tape without gradients, with the advantages read first
+    /// ([`Graph::with_advantages_first`], one thread): the AWR gradient scaled by the weights,
+    /// the head's by `out - A`, then one backward pass through the head and the body.
+    AfterAdvantages,
+    /// On a tape without gradients, with most of the backward pass done before the
+    /// advantages are read (two cores, while the value half computes them): pre-activation
+    /// gradients for unit factors, scaled row by row when the advantages arrive.
+    ByRows,
+}
+
+/// The advantage head's part of a policy step: its forward pass and coefficient.
+struct HeadPass<'s> {
+    spec: &'s MlpSpec,
+    thetas: Vec<Var>,
+    /// The head input's pre-activation (see [`Graph::head_input`]).
+    input_pre: Var,
+    trace: Trace,
+    /// The head's output `[T, N, 1]`.
+    out: Var,
+    /// The regression's coefficient softplus(raw) (detached for the first order).
+    coef: Var,
 }
 
 impl<'a, R: Real> Graph<'a, R> {
@@ -85,7 +118,10 @@ impl<'a, R: Real> Graph<'a, R> {
 
     /// Inner policy loss and its gradients (body, head; on a tape without gradients still to
     /// compute, see [`LayerGrads`]). The forward passes of body and head run before the
-    /// advantages are read, so a pending advantage can still be on its way.
+    /// advantages are read, so a pending advantage can still be on its way. The gradient is
+    /// computed in one of three forms (`PolicyGradForm`): on the tape where gradients are
+    /// recorded, otherwise with the weight gradients deferred, the advantages read before or
+    /// after most of the backward pass ([`Graph::with_advantages_first`]).
     pub fn policy_inner_grads(
         &mut self,
         body: &Mlp,
@@ -93,6 +129,11 @@ impl<'a, R: Real> Graph<'a, R> {
         adv: &mut Advantage<'_, R>,
         batch: &BatchVars,
     ) -> (Var, LayerGrads, Option<LayerGrads>) {
+        let form = match (self.grad, self.advantages_first) {
+            (true, _) => PolicyGradForm::Tape,
+            (false, true) => PolicyGradForm::AfterAdvantages,
+            (false, false) => PolicyGradForm::ByRows,
+        };
         let first_order = self.first_order();
         let layout = self.layout;
         let body_t = self.thetas(body, first_order);
@@ -106,98 +147,193 @@ impl<'a, R: Real> Graph<'a, R> {
             }
             _ => None,
         };
-        if !self.grad {
-            return self.policy_grads_by_rows(mean, &body_t, &trace, head_fwd, adv, batch);
+        let head = match (head_fwd, layout.adv_coef) {
+            (Some((spec, thetas, input_pre, trace)), Some(coef_idx)) => {
+                let out = *trace.pre.last().expect("a layer");
+                let mut coef = self.adv_coef(coef_idx);
+                if first_order {
+                    coef = self.tape.detach(coef);
+                }
+                Some(HeadPass {
+                    spec,
+                    thetas,
+                    input_pre,
+                    trace,
+                    out,
+                    coef,
+                })
+            }
+            _ => None,
+        };
+        match form {
+            PolicyGradForm::Tape => {
+                let adv = self.resolve(adv);
+                let (loss, weights) = self.policy_inner_loss(mean, batch, adv, head.as_ref());
+                let d_mean = self.awr_grad(mean, batch.actions, weights);
+                let dm = self.tape.one_minus_sq(mean);
+                let top = self.tape.mul(d_mean, dm);
+                let head = head.map(|h| {
+                    let d_out = self.mse_grad(h.out, adv);
+                    let d_out = self.tape.mul(d_out, h.coef);
+                    (h, d_out)
+                });
+                let (body_grads, head_grads) =
+                    self.one_backward_pass(&body_t, &trace, top, head, true);
+                (loss, body_grads, head_grads)
+            }
+            PolicyGradForm::AfterAdvantages => {
+                let unit = self.awr_unit_grad(mean, batch);
+                let adv = self.resolve(adv);
+                let (loss, weights) = self.policy_inner_loss(mean, batch, adv, head.as_ref());
+                let top = self.tape.mul(unit, weights);
+                // d/d out of coef mean (out - A)^2: 2 coef (out - A) / n.
+                let head = head.map(|h| {
+                    let f = self.tape.sub(h.out, adv);
+                    let d_out = self.two_coef_over_n(&h);
+                    let d_out = self.tape.mul(d_out, f);
+                    (h, d_out)
+                });
+                let (body_grads, head_grads) =
+                    self.one_backward_pass(&body_t, &trace, top, head, false);
+                (loss, body_grads, head_grads)
+            }
+            PolicyGradForm::ByRows => {
+                self.policy_grads_by_rows(mean, &body_t, &trace, head, adv, batch)
+            }
         }
-        let adv = self.resolve(adv);
+    }
+
+    /// The inner policy loss per task and the AWR weights of the advantages: AWR, plus the
+    /// advantage head's regression `coef mse(out, A)` where there is a head.
+    fn policy_inner_loss(
+        &mut self,
+        mean: Var,
+        batch: &BatchVars,
+        adv: Var,
+        head: Option<&HeadPass<'_>>,
+    ) -> (Var, Var) {
         let weights = self.awr_weights(adv);
         let mut loss = self.awr(mean, batch.actions, weights);
-        let d_mean = self.awr_grad(mean, batch.actions, weights);
-        let dm = self.tape.one_minus_sq(mean);
-        let d_pre = self.tape.mul(d_mean, dm);
-        let (mut extra, mut head_grads) = (None, None);
-        if let (Some((head_spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
-            (head_fwd, layout.adv_coef)
-        {
-            let out = *head_trace.pre.last().expect("a layer");
-            let mut coef = self.adv_coef(coef_idx);
-            if first_order {
-                coef = self.tape.detach(coef);
-            }
-            let reg = self.mse(out, adv);
-            let reg = self.tape.mul(reg, coef);
+        if let Some(h) = head {
+            let reg = self.mse(h.out, adv);
+            let reg = self.tape.mul(reg, h.coef);
             loss = self.tape.add(loss, reg);
-            let d_out = self.mse_grad(out, adv);
-            let d_out = self.tape.mul(d_out, coef);
+        }
+        (loss, weights)
+    }
+
+    /// The AWR gradient at the pre-activation of the policy's output, per unit weight:
+    /// `(mean - a) (1 - mean^2) / (n var)`.
+    fn awr_unit_grad(&mut self, mean: Var, batch: &BatchVars) -> Var {
+        let cfg = &self.config.loss;
+        let n = self.tape.shape(mean)[1] as f64;
+        let var = cfg.policy_std * cfg.policy_std;
+        let d = self.tape.sub(mean, batch.actions);
+        let d = self.tape.scale(d, 1.0 / (n * var));
+        let dm = self.tape.one_minus_sq(mean);
+        self.tape.mul(d, dm)
+    }
+
+    /// `2 coef / n` per row of the head's output: the regression's gradient at the output per
+    /// unit `out - A`.
+    fn two_coef_over_n(&mut self, h: &HeadPass<'_>) -> Var {
+        let shape = self.tape.shape(h.out);
+        let n = shape[1] as f64;
+        let two = vec![R::from_f64(2.0 / n); shape.iter().product()];
+        let two = self.tape.constant(shape, two);
+        self.tape.mul(two, h.coef)
+    }
+
+    /// One backward pass through the head (from `d_out` at its output) and the body (from
+    /// `top` at its output, the head's gradient added at layer [`head_source_layer`]): the
+    /// weight gradients as nodes (`on_tape`) or still to compute, each with one term.
+    fn one_backward_pass(
+        &mut self,
+        body_t: &[Var],
+        trace: &Trace,
+        top: Var,
+        head: Option<(HeadPass<'_>, Var)>,
+        on_tape: bool,
+    ) -> (LayerGrads, Option<LayerGrads>) {
+        let layout = self.layout;
+        let (mut extra, mut head_grads) = (None, None);
+        if let Some((h, d_out)) = head {
             let (grads, d_input) =
-                self.backward(head_spec, &head_t, &head_trace, d_out, None, true);
-            let d_src = self.head_input_grad(d_input.expect("input gradient"), input_pre);
+                self.layer_grads(h.spec, &h.thetas, &h.trace, d_out, None, true, on_tape);
+            let d_src = self.head_input_grad(d_input.expect("input gradient"), h.input_pre);
             extra = Some((head_source_layer(layout), d_src));
             head_grads = Some(grads);
         }
-        let (body_grads, _) = self.backward(&layout.policy, &body_t, &trace, d_pre, extra, false);
-        let head_grads = head_grads.map(LayerGrads::Ready);
-        (loss, LayerGrads::Ready(body_grads), head_grads)
+        let (body_grads, _) =
+            self.layer_grads(&layout.policy, body_t, trace, top, extra, false, on_tape);
+        (body_grads, head_grads)
     }
 
-    /// The inner policy loss and gradients as [`Graph::policy_inner_grads`] computes them,
-    /// for a tape without gradients (adaptation), with most of the backward pass done before
-    /// the advantages are read. Each term of the loss has one factor per row that depends on
-    /// the advantages: the AWR weight `w_i`, and `out_i - A_i` in the head's regression. The
-    /// backward pass through fixed activations acts on each row alone and is linear, so the
-    /// pre-activation gradients are computed for unit factors first (for the head: through
-    /// the head and on into the body below the layer it reads) and scaled row by row when the
-    /// advantages arrive. Only the weight gradients `x^T dp` wait for them; they are returned
-    /// still to compute, so that each layer's step follows its own gradient, and the head's are
-    /// never computed where the head does not step.
+    /// [`Graph::backward`] (`on_tape`) or the pre-activation gradients of [`Graph::chain_dps`]
+    /// with the weight gradients still to compute (one term each, factor 1).
+    #[allow(clippy::too_many_arguments)]
+    fn layer_grads(
+        &mut self,
+        spec: &MlpSpec,
+        thetas: &[Var],
+        trace: &Trace,
+        d_out: Var,
+        extra: Option<(usize, Var)>,
+        input_grad: bool,
+        on_tape: bool,
+    ) -> (LayerGrads, Option<Var>) {
+        if on_tape {
+            let (grads, d_input) = self.backward(spec, thetas, trace, d_out, extra, input_grad);
+            return (LayerGrads::Ready(grads), d_input);
+        }
+        let top = (spec.layers.len() - 1, d_out);
+        let (dps, d_input) = self.chain_dps(spec, thetas, trace, top, extra, input_grad);
+        let [t, n, _] = self.tape.shape(trace.inputs[0]);
+        let ones = self.tape.constant([t, n, 1], vec![R::one(); t * n]);
+        (
+            LayerGrads::Deferred(deferred_jobs(&trace.inputs, &dps, ones)),
+            d_input,
+        )
+    }
+
+    /// The [`PolicyGradForm::ByRows`] form of [`Graph::policy_inner_grads`]. Each term of the
+    /// loss has one factor per row that depends on the advantages: the AWR weight `w_i`, and
+    /// `out_i - A_i` in the head's regression. The backward pass through fixed activations
+    /// acts on each row alone and is linear, so the pre-activation gradients are computed for
+    /// unit factors first (for the head: through the head and on into the body below the
+    /// layer it reads) and scaled row by row when the advantages arrive. Only the weight
+    /// gradients `x^T dp` wait for them; they are returned still to compute, so that each
+    /// layer's step follows its own gradient, and the head's are never computed where the
+    /// head does not step.
     fn policy_grads_by_rows(
         &mut self,
         mean: Var,
         body_t: &[Var],
         trace: &Trace,
-        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
+        head: Option<HeadPass<'_>>,
         adv: &mut Advantage<'_, R>,
         batch: &BatchVars,
     ) -> (Var, LayerGrads, Option<LayerGrads>) {
         let layout = self.layout;
-        let cfg = &self.config.loss;
-        let n = self.tape.shape(mean)[1] as f64;
-        let var = cfg.policy_std * cfg.policy_std;
-        // AWR, per unit weight: (mean - a) (1 - mean^2) / (n var).
-        let d = self.tape.sub(mean, batch.actions);
-        let d = self.tape.scale(d, 1.0 / (n * var));
-        let dm = self.tape.one_minus_sq(mean);
-        let unit = self.tape.mul(d, dm);
-        if self.advantages_first {
-            return self
-                .policy_grads_after_advantages(mean, unit, body_t, trace, head_fwd, adv, batch);
-        }
+        let unit = self.awr_unit_grad(mean, batch);
         let top = layout.policy.layers.len() - 1;
         let (awr_dps, _) = self.chain_dps(&layout.policy, body_t, trace, (top, unit), None, false);
         // The head, per unit (out - A): 2 coef / n, into the body from layer `src` down.
         let src = head_source_layer(layout);
-        let head = match (head_fwd, layout.adv_coef) {
-            (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) => {
-                let out = *head_trace.pre.last().expect("a layer");
-                let coef = self.adv_coef(coef_idx);
-                let shape = self.tape.shape(out);
-                let ones = vec![R::from_f64(2.0 / n); shape.iter().product()];
-                let ones = self.tape.constant(shape, ones);
-                let unit = self.tape.mul(ones, coef);
-                let head_top = (spec.layers.len() - 1, unit);
-                let (head_dps, d_input) =
-                    self.chain_dps(spec, &head_t, &head_trace, head_top, None, true);
-                let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
-                let (body_dps, _) =
-                    self.chain_dps(&layout.policy, body_t, trace, (src, e), None, false);
-                Some((out, coef, head_trace, head_dps, body_dps))
-            }
-            _ => None,
-        };
+        let head = head.map(|h| {
+            let unit = self.two_coef_over_n(&h);
+            let head_top = (h.spec.layers.len() - 1, unit);
+            let (head_dps, d_input) =
+                self.chain_dps(h.spec, &h.thetas, &h.trace, head_top, None, true);
+            let e = self.head_input_grad(d_input.expect("input gradient"), h.input_pre);
+            let (body_dps, _) =
+                self.chain_dps(&layout.policy, body_t, trace, (src, e), None, false);
+            (h, head_dps, body_dps)
+        });
         let adv = self.resolve(adv);
-        let weights = self.awr_weights(adv);
-        let mut loss = self.awr(mean, batch.actions, weights);
-        let factor = head.as_ref().map(|(out, ..)| self.tape.sub(*out, adv));
+        let (loss, weights) =
+            self.policy_inner_loss(mean, batch, adv, head.as_ref().map(|(h, ..)| h));
+        let factor = head.as_ref().map(|(h, ..)| self.tape.sub(h.out, adv));
         // The weight gradients, still to compute: one job per layer (body, then head).
         let mut body_jobs: Vec<GradJob> = Vec::new();
         for (i, &dp) in awr_dps.iter().enumerate() {
@@ -209,77 +345,9 @@ impl<'a, R: Real> Graph<'a, R> {
             }
             body_jobs.push((trace.inputs[i], terms));
         }
-        let body_grads = LayerGrads::Deferred(body_jobs);
-        let mut head_grads = None;
-        if let (Some((out, coef, head_trace, head_dps, _)), Some(f)) = (head, factor) {
-            let reg = self.mse(out, adv);
-            let reg = self.tape.mul(reg, coef);
-            loss = self.tape.add(loss, reg);
-            head_grads = Some(LayerGrads::Deferred(deferred_jobs(
-                &head_trace.inputs,
-                &head_dps,
-                f,
-            )));
-        }
-        (loss, body_grads, head_grads)
-    }
-
-    /// [`Graph::policy_grads_by_rows`] with the advantages read first
-    /// ([`Graph::with_advantages_first`]): the AWR gradient `unit` (per unit weight) scaled by
-    /// the weights, the head's by `out - A`, and one backward pass through the body from the
-    /// top with the head's gradient added at layer `src`. The weight gradients are returned
-    /// still to compute, as there, each with one term (factor 1).
-    #[allow(clippy::too_many_arguments)]
-    fn policy_grads_after_advantages(
-        &mut self,
-        mean: Var,
-        unit: Var,
-        body_t: &[Var],
-        trace: &Trace,
-        head_fwd: Option<(&'a MlpSpec, Vec<Var>, Var, Trace)>,
-        adv: &mut Advantage<'_, R>,
-        batch: &BatchVars,
-    ) -> (Var, LayerGrads, Option<LayerGrads>) {
-        let layout = self.layout;
-        let n = self.tape.shape(mean)[1] as f64;
-        let adv = self.resolve(adv);
-        let weights = self.awr_weights(adv);
-        let mut loss = self.awr(mean, batch.actions, weights);
-        let rows = self.tape.shape(adv);
-        let ones = self
-            .tape
-            .constant(rows, vec![R::one(); rows.iter().product()]);
-        let src = head_source_layer(layout);
-        let (mut extra, mut head_grads) = (None, None);
-        if let (Some((spec, head_t, input_pre, head_trace)), Some(coef_idx)) =
-            (head_fwd, layout.adv_coef)
-        {
-            let out = *head_trace.pre.last().expect("a layer");
-            let coef = self.adv_coef(coef_idx);
-            let reg = self.mse(out, adv);
-            let reg = self.tape.mul(reg, coef);
-            loss = self.tape.add(loss, reg);
-            // d/d out of coef mean (out - A)^2: 2 coef (out - A) / n.
-            let f = self.tape.sub(out, adv);
-            let two = vec![R::from_f64(2.0 / n); self.tape.value(f).len()];
-            let two = self.tape.constant(self.tape.shape(f), two);
-            let d_out = self.tape.mul(two, coef);
-            let d_out = self.tape.mul(d_out, f);
-            let head_top = (spec.layers.len() - 1, d_out);
-            let (head_dps, d_input) =
-                self.chain_dps(spec, &head_t, &head_trace, head_top, None, true);
-            let e = self.head_input_grad(d_input.expect("input gradient"), input_pre);
-            extra = Some((src, e));
-            head_grads = Some(LayerGrads::Deferred(deferred_jobs(
-                &head_trace.inputs,
-                &head_dps,
-                ones,
-            )));
-        }
-        let top = self.tape.mul(unit, weights);
-        let last = layout.policy.layers.len() - 1;
-        let (dps, _) = self.chain_dps(&layout.policy, body_t, trace, (last, top), extra, false);
-        let body_jobs = deferred_jobs(&trace.inputs, &dps, ones);
+        let head_grads = head.zip(factor).map(|((h, head_dps, _), f)| {
+            LayerGrads::Deferred(deferred_jobs(&h.trace.inputs, &head_dps, f))
+        });
         (loss, LayerGrads::Deferred(body_jobs), head_grads)
     }
 
