@@ -138,17 +138,11 @@ impl<'a, R: Real> Graph<'a, R> {
         let layout = self.layout;
         let body_t = self.thetas(body, first_order);
         let (mean, trace) = self.policy_mean(&body_t, batch.obs);
-        let head_fwd = match (&layout.head, head) {
-            (Some(head_spec), Some(head)) => {
-                let head_t = self.thetas(head, first_order);
+        let head = match (&layout.head, head, layout.adv_coef) {
+            (Some(spec), Some(head), Some(coef_idx)) => {
+                let thetas = self.thetas(head, first_order);
                 let (input_pre, input) = self.head_input(&trace, batch.actions);
-                let head_trace = self.forward(head_spec, &head_t, input);
-                Some((head_spec, head_t, input_pre, head_trace))
-            }
-            _ => None,
-        };
-        let head = match (head_fwd, layout.adv_coef) {
-            (Some((spec, thetas, input_pre, trace)), Some(coef_idx)) => {
+                let trace = self.forward(spec, &thetas, input);
                 let out = *trace.pre.last().expect("a layer");
                 let mut coef = self.adv_coef(coef_idx);
                 if first_order {
@@ -166,6 +160,7 @@ impl<'a, R: Real> Graph<'a, R> {
             _ => None,
         };
         match form {
+            // The gradient as tape nodes (its twins: the next arm and `policy_grads_by_rows`).
             PolicyGradForm::Tape => {
                 let adv = self.resolve(adv);
                 let (loss, weights) = self.policy_inner_loss(mean, batch, adv, head.as_ref());
@@ -181,6 +176,7 @@ impl<'a, R: Real> Graph<'a, R> {
                     self.one_backward_pass(&body_t, &trace, top, head, true);
                 (loss, body_grads, head_grads)
             }
+            // Scaled before one backward pass, weight gradients deferred (twin of the arm above).
             PolicyGradForm::AfterAdvantages => {
                 let unit = self.awr_unit_grad(mean, batch);
                 let adv = self.resolve(adv);
@@ -296,7 +292,8 @@ impl<'a, R: Real> Graph<'a, R> {
         )
     }
 
-    /// The [`PolicyGradForm::ByRows`] form of [`Graph::policy_inner_grads`]. Each term of the
+    /// The [`PolicyGradForm::ByRows`] form of [`Graph::policy_inner_grads`] (its twins: the
+    /// `Tape` and `AfterAdvantages` arms there, the same gradient up to rounding). Each term of the
     /// loss has one factor per row that depends on the advantages: the AWR weight `w_i`, and
     /// `out_i - A_i` in the head's regression. The backward pass through fixed activations
     /// acts on each row alone and is linear, so the pre-activation gradients are computed for
