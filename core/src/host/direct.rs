@@ -98,7 +98,7 @@ pub(crate) struct StepValues<R: Real> {
     pub wz: Vec<R>,
 }
 
-/// One SGD step of a weight-transform layer without corrections, as
+/// One SGD step of a weight-transform layer without corrections, as its twin
 /// [`super::graph::Graph::step_layer`] computes it on the tape (two passes over W^wt). With
 /// column blocks and one task, the two passes go block by block: the same values up to the
 /// order of the sums in `g W` and `W z'`.

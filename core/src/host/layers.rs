@@ -201,7 +201,9 @@ impl<'a, R: Real> Graph<'a, R> {
         theta
     }
 
-    /// One SGD step of a layer given `g = dL/dtheta` (`[T, 1, P]`).
+    /// One SGD step of a layer given `g = dL/dtheta` (`[T, 1, P]`). On a tape without
+    /// gradients, a weight-transform layer's first step is computed by its twin
+    /// `direct::step_values` instead (outside the tape, see `Graph::step_mlp_with`).
     pub fn step_layer(&mut self, spec: &LayerSpec, layer: &Layer, g: Var) -> Layer {
         let first_order = self.first_order();
         let g = if first_order { self.tape.detach(g) } else { g };
