@@ -119,7 +119,15 @@ pub fn meta_gradient<R: Real>(
     inner: &HostTasks<R>,
     outer: &HostTasks<R>,
 ) -> FastMetaGradient<Vec<R>> {
-    let r = meta_gradient_with(layout, config, params, inner, outer, false, None);
+    let r = meta_gradient_with(MetaInputs {
+        layout,
+        config,
+        params,
+        inner,
+        outer,
+        factored: false,
+        cached: None,
+    });
     FastMetaGradient {
         objective: r.objective,
         value_inner: r.value_inner,
@@ -142,38 +150,51 @@ pub fn meta_gradient_factored<R: Real>(
     outer: &HostTasks<R>,
     cached: Option<&CachedWz<R>>,
 ) -> FastMetaGradient<TensorGrad<R>> {
-    meta_gradient_with(layout, config, params, inner, outer, true, cached)
+    meta_gradient_with(MetaInputs {
+        layout,
+        config,
+        params,
+        inner,
+        outer,
+        factored: true,
+        cached,
+    })
 }
+
+/// What both halves of a meta-gradient read: the model, its parameters, the task batches,
+/// whether the W^wt gradients stay factored, and the W^wt z already known.
+struct MetaInputs<'a, R: Real> {
+    layout: &'a ModelLayout,
+    config: &'a MacawConfig,
+    params: &'a [Vec<R>],
+    inner: &'a HostTasks<R>,
+    outer: &'a HostTasks<R>,
+    factored: bool,
+    cached: Option<&'a CachedWz<R>>,
+}
+
+impl<R: Real> Clone for MetaInputs<'_, R> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<R: Real> Copy for MetaInputs<'_, R> {}
 
 /// The two halves on the two cores ([`parallel::halves`]: the scheduling, apart from the
 /// mathematics below), then combined.
-fn meta_gradient_with<R: Real>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &[Vec<R>],
-    inner: &HostTasks<R>,
-    outer: &HostTasks<R>,
-    factored: bool,
-    cached: Option<&CachedWz<R>>,
-) -> FastMetaGradient<TensorGrad<R>> {
+fn meta_gradient_with<R: Real>(x: MetaInputs<'_, R>) -> FastMetaGradient<TensorGrad<R>> {
     // The value half hands the policy half the advantages of the inner batch, then those of
     // the outer batch.
     let (value, policy) = parallel::halves(
         |[adv_inner, adv_outer]: [Give<Vec<R>>; 2]| {
-            let adv_inner = |a| adv_inner.give(a);
-            let adv_outer = |a| adv_outer.give(a);
-            value_half(
-                layout, config, params, inner, outer, adv_inner, adv_outer, factored, cached,
-            )
+            value_half(x, |a| adv_inner.give(a), |a| adv_outer.give(a))
         },
         |[adv_inner, adv_outer]: [Take<Vec<R>>; 2]| {
-            let (adv_inner, adv_outer) = (move || adv_inner.take(), move || adv_outer.take());
-            policy_half(
-                layout, config, params, inner, outer, adv_inner, adv_outer, factored, cached,
-            )
+            policy_half(x, move || adv_inner.take(), move || adv_outer.take())
         },
     );
-    combine(value, policy, params, inner.tasks)
+    combine(value, policy, x.params, x.inner.tasks)
 }
 
 /// The value half: adapt the value function on the inner batch, then the outer value loss of
@@ -182,18 +203,20 @@ fn meta_gradient_with<R: Real>(
 /// the advantages (no gradient) of the inner batch (`adv_inner`) as soon as the adapted value
 /// function exists, and those of the outer batch (`adv_outer`), bootstrapped from it, after
 /// its outer forward pass.
-#[allow(clippy::too_many_arguments)]
 fn value_half<R: Real>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &[Vec<R>],
-    inner: &HostTasks<R>,
-    outer: &HostTasks<R>,
+    x: MetaInputs<'_, R>,
     adv_inner: impl FnOnce(Vec<R>),
     adv_outer: impl FnOnce(Vec<R>),
-    factored: bool,
-    cached: Option<&CachedWz<R>>,
 ) -> Half<R> {
+    let MetaInputs {
+        layout,
+        config,
+        params,
+        inner,
+        outer,
+        factored,
+        cached,
+    } = x;
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
     let v0 = g.initial_mlp(&layout.value, cached.map(|c| c.get(Net::Value)));
@@ -227,18 +250,20 @@ fn value_half<R: Real>(
 /// (`Graph::policy_outer_loss`) of the adapted policy on the outer batch. `adv_inner` and
 /// `adv_outer` deliver the advantages of the two batches when they are needed (the value half
 /// computes them on another thread).
-#[allow(clippy::too_many_arguments)]
 fn policy_half<R: Real>(
-    layout: &ModelLayout,
-    config: &MacawConfig,
-    params: &[Vec<R>],
-    inner: &HostTasks<R>,
-    outer: &HostTasks<R>,
+    x: MetaInputs<'_, R>,
     adv_inner: impl FnOnce() -> Vec<R> + Send,
     adv_outer: impl FnOnce() -> Vec<R>,
-    factored: bool,
-    cached: Option<&CachedWz<R>>,
 ) -> Half<R> {
+    let MetaInputs {
+        layout,
+        config,
+        params,
+        inner,
+        outer,
+        factored,
+        cached,
+    } = x;
     let mut g = Graph::new(layout, config, params, true);
     let (bi, bo) = (g.batch(inner), g.batch(outer));
     let body0 = g.initial_mlp(&layout.policy, cached.map(|c| c.get(Net::Policy)));
