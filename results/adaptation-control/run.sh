@@ -19,3 +19,4 @@ row walker-params walker-params-macaw data 2,12,15,39,43 12,15,39,43,2
 row cheetah-vel-ood-16k cheetah-vel-ood-16k-macaw data/cv16k 27,28,29,30,31,32,33,34,35,36,37,38,39 33,34,35,36,37,38,39,27,28,29,30,31,32
 row walker-params-pertask23 walker-params-probe-macaw data/wp-pertask 2,12,15,39,43 12,15,39,43,2
 row walker-params-pertask walker-params-pertask-macaw data/wp-pertask 2,12,15,39,43 12,15,39,43,2
+row walker-params-50k walker-params-macaw-50k data 2,12,15,39,43 12,15,39,43,2
