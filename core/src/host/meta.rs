@@ -9,7 +9,7 @@
 //! is [`super::parallel::halves`]'s business.
 
 use super::adapt::Advantage;
-use super::batch::HostTasks;
+use super::batch::{BatchVars, HostTasks};
 use super::graph::Graph;
 use super::kernels::{self, Real};
 use super::parallel::{self, Give, Take};
@@ -181,6 +181,15 @@ impl<R: Real> Clone for MetaInputs<'_, R> {
 
 impl<R: Real> Copy for MetaInputs<'_, R> {}
 
+impl<'a, R: Real> MetaInputs<'a, R> {
+    /// A differentiable graph over the parameters, with the inner and outer batches on it.
+    fn graph(self) -> (Graph<'a, R>, BatchVars, BatchVars) {
+        let mut g = Graph::new(self.layout, self.config, self.params, true);
+        let (bi, bo) = (g.batch(self.inner), g.batch(self.outer));
+        (g, bi, bo)
+    }
+}
+
 /// The two halves on the two cores ([`parallel::halves`]: the scheduling, apart from the
 /// mathematics below), then combined.
 fn meta_gradient_with<R: Real>(x: MetaInputs<'_, R>) -> FastMetaGradient<TensorGrad<R>> {
@@ -208,17 +217,8 @@ fn value_half<R: Real>(
     adv_inner: impl FnOnce(Vec<R>),
     adv_outer: impl FnOnce(Vec<R>),
 ) -> Half<R> {
-    let MetaInputs {
-        layout,
-        config,
-        params,
-        inner,
-        outer,
-        factored,
-        cached,
-    } = x;
-    let mut g = Graph::new(layout, config, params, true);
-    let (bi, bo) = (g.batch(inner), g.batch(outer));
+    let (layout, cached) = (x.layout, x.cached);
+    let (mut g, bi, bo) = x.graph();
     let v0 = g.initial_mlp(&layout.value, cached.map(|c| c.get(Net::Value)));
     let (v1, value_losses) = g.adapt_value(&v0, &bi);
     let v1_thetas = g.thetas(&v1, false);
@@ -232,12 +232,12 @@ fn value_half<R: Real>(
     let a_outer = g.tape.sub(r, v_outer_det);
     adv_outer(g.tape.value(a_outer).to_vec());
     // The outer value loss against the target network's bootstrapped return.
-    let target = g.mix_mlp(&v0, &v1, config.loss.target_tau, &layout.value);
+    let target = g.mix_mlp(&v0, &v1, x.config.loss.target_tau, &layout.value);
     let target_thetas = g.thetas(&target, true);
     let y = g.bootstrapped_return(&target_thetas, &bo);
     let y = g.tape.detach(y);
     let loss = g.value_outer_loss(v_outer, y);
-    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks, factored);
+    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, x.inner.tasks, x.factored);
     Half {
         inner_loss: values(&g, value_losses[0]),
         outer_loss,
@@ -255,27 +255,20 @@ fn policy_half<R: Real>(
     adv_inner: impl FnOnce() -> Vec<R> + Send,
     adv_outer: impl FnOnce() -> Vec<R>,
 ) -> Half<R> {
-    let MetaInputs {
-        layout,
-        config,
-        params,
-        inner,
-        outer,
-        factored,
-        cached,
-    } = x;
-    let mut g = Graph::new(layout, config, params, true);
-    let (bi, bo) = (g.batch(inner), g.batch(outer));
+    let (layout, cached) = (x.layout, x.cached);
+    let (mut g, bi, bo) = x.graph();
     let body0 = g.initial_mlp(&layout.policy, cached.map(|c| c.get(Net::Policy)));
     let head0 = layout
         .head
         .as_ref()
         .map(|h| g.initial_mlp(h, cached.map(|c| c.get(Net::Head))));
-    let mut adv_inner = Advantage::Later([inner.tasks, inner.len, 1], Box::new(adv_inner));
+    let mut adv_inner = Advantage::Later([x.inner.tasks, x.inner.len, 1], Box::new(adv_inner));
     let (body1, _, losses) = g.adapt_policy(&body0, head0.as_ref(), &mut adv_inner, &bi, false);
-    let adv_outer = g.tape.constant([outer.tasks, outer.len, 1], adv_outer());
+    let adv_outer = g
+        .tape
+        .constant([x.outer.tasks, x.outer.len, 1], adv_outer());
     let loss = g.policy_outer_loss(&body1, &bo, adv_outer);
-    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, inner.tasks, factored);
+    let (outer_loss, grads, finite) = half_gradient(&mut g, loss, x.inner.tasks, x.factored);
     Half {
         inner_loss: values(&g, losses[0]),
         outer_loss,
