@@ -163,6 +163,7 @@ pub fn meta_gradient_factored<R: Real>(
 
 /// What both halves of a meta-gradient read: the model, its parameters, the task batches,
 /// whether the W^wt gradients stay factored, and the W^wt z already known.
+#[derive(Clone, Copy)]
 struct MetaInputs<'a, R: Real> {
     layout: &'a ModelLayout,
     config: &'a MacawConfig,
@@ -172,14 +173,6 @@ struct MetaInputs<'a, R: Real> {
     factored: bool,
     cached: Option<&'a CachedWz<R>>,
 }
-
-impl<R: Real> Clone for MetaInputs<'_, R> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-
-impl<R: Real> Copy for MetaInputs<'_, R> {}
 
 impl<'a, R: Real> MetaInputs<'a, R> {
     /// A differentiable graph over the parameters, with the inner and outer batches on it.
