@@ -17,7 +17,7 @@ use macaw_core::meta::Engine;
 
 use super::collect::collect_command;
 use super::collect::{CollectArgs, Preset as CollectPreset};
-use super::train_run::{RunFields, TrainRunArgs};
+use super::train_run::TrainRunArgs;
 use crate::envs::EnvName;
 use crate::train::{
     self, sparse_split, AdaptWindow, Preset, ScaleOut, TrainBackend, TrainConfig, Variant,
@@ -306,23 +306,4 @@ pub fn run(models_dir: &Path, args: &MetaTrainArgs) -> Result<()> {
         ));
     }
     Ok(())
-}
-
-impl RunFields for TrainConfig {
-    fn schedule(&mut self) -> [&mut u64; 4] {
-        [
-            &mut self.steps,
-            &mut self.eval_every,
-            &mut self.checkpoint_every,
-            &mut self.log_every,
-        ]
-    }
-
-    fn data_dir(&mut self) -> &mut PathBuf {
-        &mut self.data_dir
-    }
-
-    fn seed(&mut self) -> &mut u64 {
-        &mut self.seed
-    }
 }

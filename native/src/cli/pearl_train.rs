@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 
-use super::train_run::{RunFields, TrainRunArgs};
+use super::train_run::TrainRunArgs;
 use crate::envs::EnvName;
 use crate::pearl::train::{run as train, PearlTrainConfig};
 use crate::train::{EvalRow, Preset};
@@ -119,23 +119,4 @@ pub fn run(models_dir: &Path, args: &PearlTrainArgs) -> Result<()> {
         }
     }
     Ok(())
-}
-
-impl RunFields for PearlTrainConfig {
-    fn schedule(&mut self) -> [&mut u64; 4] {
-        [
-            &mut self.steps,
-            &mut self.eval_every,
-            &mut self.checkpoint_every,
-            &mut self.log_every,
-        ]
-    }
-
-    fn data_dir(&mut self) -> &mut PathBuf {
-        &mut self.data_dir
-    }
-
-    fn seed(&mut self) -> &mut u64 {
-        &mut self.seed
-    }
 }

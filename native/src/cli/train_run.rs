@@ -14,7 +14,8 @@ use clap::Args;
 
 use super::values::env_name_parser;
 use crate::envs::EnvName;
-use crate::train::Preset;
+use crate::pearl::train::PearlTrainConfig;
+use crate::train::{Preset, TrainConfig};
 
 /// The run arguments of `meta-train` and `pearl-train`.
 #[derive(Args, Debug, Clone, Default)]
@@ -66,6 +67,33 @@ pub trait RunFields {
     /// The run's seed.
     fn seed(&mut self) -> &mut u64;
 }
+
+/// [`RunFields`] for a configuration whose fields have the shared names (`steps`,
+/// `eval_every`, `checkpoint_every`, `log_every`, `data_dir`, `seed`).
+macro_rules! run_fields {
+    ($($config:ty),*) => {$(
+        impl RunFields for $config {
+            fn schedule(&mut self) -> [&mut u64; 4] {
+                [
+                    &mut self.steps,
+                    &mut self.eval_every,
+                    &mut self.checkpoint_every,
+                    &mut self.log_every,
+                ]
+            }
+
+            fn data_dir(&mut self) -> &mut PathBuf {
+                &mut self.data_dir
+            }
+
+            fn seed(&mut self) -> &mut u64 {
+                &mut self.seed
+            }
+        }
+    )*};
+}
+
+run_fields!(TrainConfig, PearlTrainConfig);
 
 impl TrainRunArgs {
     /// The flags on a configuration read from the `--config` file `path`, of family
