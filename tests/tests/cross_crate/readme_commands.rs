@@ -67,6 +67,18 @@ pub(super) fn cargo_run(line: &str) -> Option<Vec<String>> {
     Some(rest[..end].split_whitespace().map(synopsis_word).collect())
 }
 
+/// The arguments after `--` of a `cargo run` command of package `native` (none without
+/// `--`), or `None` for another package's command.
+pub(super) fn native_args(words: &[String]) -> Option<&[String]> {
+    if !words.windows(2).any(|w| w == ["-p", "native"]) {
+        return None;
+    }
+    Some(match words.iter().position(|w| w == "--") {
+        Some(i) => &words[i + 1..],
+        None => &[],
+    })
+}
+
 /// A word of a synopsis as a command line would have it.
 fn synopsis_word(word: &str) -> String {
     let w = word.trim_matches(|c| c == '[' || c == ']');
@@ -113,12 +125,8 @@ fn the_readmes_commands_parse() {
                 examples += 1;
                 continue;
             }
-            if !words.windows(2).any(|w| w == ["-p", "native"]) {
+            let Some(args) = native_args(&words) else {
                 continue;
-            }
-            let args = match words.iter().position(|w| w == "--") {
-                Some(i) => &words[i + 1..],
-                None => &[][..],
             };
             // `--help` and `--version` stop clap before the rest is checked: leave them out.
             let args = args

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use native::cli::{self, Cli};
 
-use super::readme_commands::{cargo_run, root, sh_lines_of};
+use super::readme_commands::{cargo_run, native_args, root, sh_lines_of};
 
 /// The `native` arguments (after `--`) of the `cargo run -p native` commands in the README
 /// section under `heading`, in order.
@@ -22,11 +22,7 @@ fn native_commands_of_section(heading: &str) -> Vec<Vec<String>> {
     sh_lines_of(section)
         .into_iter()
         .filter_map(|(_, line)| cargo_run(&line))
-        .filter(|words| words.windows(2).any(|w| w == ["-p", "native"]))
-        .map(|words| match words.iter().position(|w| w == "--") {
-            Some(i) => words[i + 1..].to_vec(),
-            None => Vec::new(),
-        })
+        .filter_map(|words| native_args(&words).map(<[String]>::to_vec))
         .collect()
 }
 
